@@ -1,1 +1,3 @@
+//! World role: VTOL dynamics, RK4, laser, metrics.
 
+pub mod laser;

@@ -1,0 +1,1 @@
+//! Occupancy maps (owned by the planner work, issue 3).
