@@ -1,0 +1,139 @@
+//! The TOML file as written: every section optional where a default makes sense.
+
+use super::{ControllerParams, Mode, VehicleParams};
+use serde::{Deserialize, Serialize};
+
+/// Top level of a scenario file.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    pub name: String,
+    #[serde(default)]
+    pub mode: Mode,
+    #[serde(default = "default_rate_hz")]
+    pub rate_hz: f64,
+    #[serde(default = "default_duration_s")]
+    pub duration_s: f64,
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default = "default_max_agents")]
+    pub max_agents: usize,
+    #[serde(default = "default_divergence_radius_m")]
+    pub divergence_radius_m: f64,
+    #[serde(default)]
+    pub vehicle: VehicleParams,
+    #[serde(default)]
+    pub controller: ControllerParams,
+    pub reference: ReferenceSection,
+    pub graph: GraphSection,
+    #[serde(default)]
+    pub agents: Vec<AgentEntry>,
+    pub swarm: Option<SwarmSection>,
+}
+
+fn default_rate_hz() -> f64 {
+    1000.0
+}
+fn default_duration_s() -> f64 {
+    20.0
+}
+fn default_max_agents() -> usize {
+    256
+}
+fn default_divergence_radius_m() -> f64 {
+    1000.0
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceKind {
+    Sinusoid,
+    ConstantVelocity,
+    Hover,
+    None,
+}
+
+/// `[reference]`: which fields apply depends on `kind`.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct ReferenceSection {
+    pub kind: ReferenceKind,
+    pub center: Option<[f64; 2]>,
+    pub amplitude: Option<[f64; 2]>,
+    pub omega: Option<f64>,
+    pub phase: Option<f64>,
+    pub start: Option<[f64; 2]>,
+    pub velocity: Option<[f64; 2]>,
+    pub position: Option<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GraphKind {
+    Edges,
+    Ring,
+    Complete,
+    KNearest,
+}
+
+/// `[graph]`.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct GraphSection {
+    pub kind: GraphKind,
+    /// For `edges`: pairs of agent ids.
+    pub edges: Option<Vec<[u32; 2]>>,
+    /// For `k_nearest`: each agent's number of nearest neighbours by formation offset.
+    pub k: Option<usize>,
+}
+
+/// One `[[agents]]` entry.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentEntry {
+    pub id: u32,
+    pub position: [f64; 2],
+    pub offset: [f64; 2],
+    #[serde(default)]
+    pub velocity: [f64; 2],
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FormationShape {
+    /// Offsets on a regular polygon.
+    Circle,
+    /// Offsets on a square grid, row by row.
+    Grid,
+}
+
+/// `[swarm]`: generates `count` agents (ids 1..=count) so that large N needs no list.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct SwarmSection {
+    pub count: usize,
+    #[serde(default = "default_formation")]
+    pub formation: FormationShape,
+    /// Distance between neighbouring formation slots, m.
+    #[serde(default = "default_spacing_m")]
+    pub spacing_m: f64,
+    /// Where the agents start: each at `start_center + offset + U(−spread, spread)²`.
+    #[serde(default)]
+    pub start_center: [f64; 2],
+    /// Half-width of the seeded uniform start perturbation, m.
+    #[serde(default = "default_spread_m")]
+    pub start_spread_m: f64,
+    /// Half-width of the seeded uniform initial velocity, m/s (0: at rest).
+    #[serde(default)]
+    pub start_speed_spread: f64,
+}
+
+fn default_formation() -> FormationShape {
+    FormationShape::Circle
+}
+fn default_spacing_m() -> f64 {
+    1.5
+}
+fn default_spread_m() -> f64 {
+    1.0
+}

@@ -1,0 +1,215 @@
+//! Scenarios: the TOML file a user writes, and the validated configuration every process runs.
+//!
+//! [`file`] mirrors the TOML text; [`validate`] turns it into a [`Scenario`], refusing bad
+//! input with the file, line and dotted key. The launcher validates once and hands the
+//! [`Scenario`] to every child as postcard bytes, so all processes run the same numbers.
+
+mod file;
+mod locate;
+mod validate;
+
+pub use file::ScenarioFile;
+pub use validate::{Problem, ScenarioError};
+
+use crate::graph::Graph;
+use crate::reference::Reference;
+use serde::{Deserialize, Serialize};
+
+/// The paper's scenario (Zhao et al. §4), embedded so that `vtolflock run` needs no file.
+pub const PAPER_TOML: &str = include_str!("paper.toml");
+
+/// The largest N any scenario may ask for, whatever its `max_agents` says: event ids and
+/// per-service port limits are sized from N, and beyond this the world's file descriptors
+/// (about 15 per agent) outgrow common limits.
+pub const MAX_AGENTS_CEILING: usize = 1024;
+
+/// How the world advances time.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// The world steps only when every live agent has answered tick k: deterministic.
+    #[default]
+    Lockstep,
+    /// The world steps on the wall clock and holds each agent's latest command.
+    Realtime,
+}
+
+impl Mode {
+    #[must_use]
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::Lockstep => "lockstep",
+            Self::Realtime => "realtime",
+        }
+    }
+}
+
+/// Vehicle constants (SPEC §1).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VehicleParams {
+    /// Roll-moment coupling ε (dimensionless), paper eq 1. Default 0.1.
+    pub epsilon: f64,
+    /// Gravity g, m/s². Default 9.81.
+    pub gravity: f64,
+}
+
+impl Default for VehicleParams {
+    fn default() -> Self {
+        Self { epsilon: 0.1, gravity: 9.81 }
+    }
+}
+
+/// Gains of the distributed backstepping law (SPEC §2, paper eqs 13/14/18/30 with errata).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerParams {
+    /// β = (β1, β2): position-error gain per axis, 1/s. Default (1.1, 1.1).
+    pub position_gain: [f64; 2],
+    /// (β3, β4): attitude-loop gains, 1/s. Default (2, 2); the paper's 0.5 diverges (SPEC §2).
+    pub attitude_gain: [f64; 2],
+    /// β5: gain on the virtual-velocity error z̃2 (erratum F2), 1/s. Default 1.1.
+    pub velocity_error_gain: f64,
+    /// r = (r1, r2): neighbour-consensus gain on z̃2 per axis. Default (1, 1).
+    pub consensus_gain: [f64; 2],
+    /// ωn of the attitude command filter, rad/s. Default 40.
+    pub filter_natural_frequency: f64,
+    /// ζf of the attitude command filter. Default 1 (critically damped).
+    pub filter_damping: f64,
+}
+
+impl Default for ControllerParams {
+    fn default() -> Self {
+        Self {
+            position_gain: [1.1, 1.1],
+            attitude_gain: [2.0, 2.0],
+            velocity_error_gain: 1.1,
+            consensus_gain: [1.0, 1.0],
+            filter_natural_frequency: 40.0,
+            filter_damping: 1.0,
+        }
+    }
+}
+
+/// One agent: its id, where it starts and where it sits in the formation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AgentSpec {
+    pub id: u32,
+    /// Initial position, m.
+    pub position: [f64; 2],
+    /// Initial velocity, m/s.
+    pub velocity: [f64; 2],
+    /// Formation offset p_i from the centroid, m.
+    pub offset: [f64; 2],
+}
+
+/// A validated scenario: what every process runs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Scenario {
+    pub name: String,
+    pub mode: Mode,
+    /// World integration rate, Hz; dt = 1 / rate.
+    pub rate_hz: f64,
+    pub duration_s: f64,
+    pub seed: u64,
+    pub vehicle: VehicleParams,
+    pub controller: ControllerParams,
+    pub reference: Reference,
+    /// Sorted by id; the graph's vertex `i` is `agents[i]`.
+    pub agents: Vec<AgentSpec>,
+    pub graph: Graph,
+    /// A run stops as diverged once any agent is farther than this from the reference
+    /// centroid (or from the origin without one), m.
+    pub divergence_radius_m: f64,
+}
+
+impl Scenario {
+    /// The embedded paper scenario.
+    ///
+    /// # Errors
+    /// Never in a correct build; the embedded file is covered by tests.
+    pub fn paper() -> Result<Self, ScenarioError> {
+        Self::from_toml_str(PAPER_TOML, "<embedded paper.toml>")
+    }
+
+    /// Parses and validates TOML text; `origin` names it in errors (a path, usually).
+    ///
+    /// # Errors
+    /// [`ScenarioError`] naming the origin, line and key of the first problem found.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        validate::from_toml_str(text, origin)
+    }
+
+    /// Reads and validates a file.
+    ///
+    /// # Errors
+    /// [`ScenarioError::Read`] or any validation error.
+    pub fn from_path(path: &std::path::Path) -> Result<Self, ScenarioError> {
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path)
+            .map_err(|source| ScenarioError::Read { file: origin.clone(), source })?;
+        Self::from_toml_str(&text, &origin)
+    }
+
+    /// dt = 1 / rate, s.
+    #[must_use]
+    pub fn dt(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+
+    /// Number of world steps: round(duration · rate).
+    #[must_use]
+    pub fn ticks(&self) -> u64 {
+        (self.duration_s * self.rate_hz).round() as u64
+    }
+
+    /// Index of the agent with this id.
+    #[must_use]
+    pub fn index_of(&self, id: u32) -> Option<usize> {
+        self.agents.binary_search_by_key(&id, |a| a.id).ok()
+    }
+
+    /// The same scenario with its fields overridden, re-checked.
+    ///
+    /// # Errors
+    /// [`ScenarioError::Invalid`] when an override breaks a rule.
+    pub fn with_overrides(mut self, o: &Overrides) -> Result<Self, ScenarioError> {
+        if let Some(v) = o.duration_s {
+            self.duration_s = v;
+        }
+        if let Some(v) = o.rate_hz {
+            self.rate_hz = v;
+        }
+        if let Some(v) = o.mode {
+            self.mode = v;
+        }
+        if let Some(v) = o.seed {
+            self.seed = v;
+        }
+        validate::check_runtime(&self, "<command line>")?;
+        Ok(self)
+    }
+
+    /// postcard bytes, as handed to child processes.
+    ///
+    /// # Errors
+    /// Only if serialisation itself fails (it does not for these types).
+    pub fn to_bytes(&self) -> Result<Vec<u8>, postcard::Error> {
+        postcard::to_allocvec(self)
+    }
+
+    /// # Errors
+    /// [`postcard::Error`] for bytes that are not a scenario of this build.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, postcard::Error> {
+        postcard::from_bytes(bytes)
+    }
+}
+
+/// Command-line overrides of scenario fields, applied after validation and re-checked.
+#[derive(Debug, Clone, Default)]
+pub struct Overrides {
+    pub duration_s: Option<f64>,
+    pub rate_hz: Option<f64>,
+    pub mode: Option<Mode>,
+    pub seed: Option<u64>,
+}

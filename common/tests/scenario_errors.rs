@@ -1,0 +1,137 @@
+//! Bad scenario files are refused with the file, the line and the key.
+
+use vtolflock_common::scenario::{PAPER_TOML, Problem, Scenario, ScenarioError};
+
+fn paper_with(from: &str, to: &str) -> String {
+    assert!(PAPER_TOML.contains(from), "fixture text {from:?} not in paper.toml");
+    PAPER_TOML.replacen(from, to, 1)
+}
+
+fn line_of(text: &str, needle: &str) -> usize {
+    text.lines().position(|l| l.contains(needle)).expect("needle") + 1
+}
+
+fn invalid(text: &str) -> (Option<usize>, String, Problem) {
+    match Scenario::from_toml_str(text, "test.toml") {
+        Err(ScenarioError::Invalid { line, key, problem, file }) => {
+            assert_eq!(file, "test.toml");
+            (line, key, problem)
+        }
+        other => panic!("expected Invalid, got {other:?}"),
+    }
+}
+
+#[test]
+fn paper_scenario_is_valid() {
+    let s = Scenario::paper().expect("embedded scenario");
+    assert_eq!(s.agents.len(), 5);
+    assert_eq!(s.ticks(), 20_000);
+    assert!((s.graph.algebraic_connectivity() - 1.382).abs() < 5e-4);
+    let bytes = s.to_bytes().expect("postcard");
+    assert_eq!(Scenario::from_bytes(&bytes).expect("decode"), s);
+}
+
+#[test]
+fn unknown_key_names_line_and_key() {
+    let text = paper_with("epsilon = 0.1", "epsilon = 0.1\nepsilonn = 0.2");
+    match Scenario::from_toml_str(&text, "test.toml") {
+        Err(e @ ScenarioError::Syntax { .. }) => {
+            let msg = e.to_string();
+            let ScenarioError::Syntax { line, .. } = e else { unreachable!() };
+            assert_eq!(line, line_of(&text, "epsilonn"));
+            assert!(msg.contains("epsilonn") && msg.starts_with("test.toml:"), "{msg}");
+        }
+        other => panic!("expected Syntax, got {other:?}"),
+    }
+}
+
+#[test]
+fn duplicate_id_is_refused_at_its_line() {
+    let text = paper_with("id = 4", "id = 2");
+    let (line, key, problem) = invalid(&text);
+    assert_eq!(problem, Problem::DuplicateId { id: 2 });
+    assert_eq!(key, "agents[3].id");
+    // The 4th agent's id line sits just above its position line.
+    assert_eq!(line, Some(line_of(&text, "position = [0.0, 4.0]") - 1));
+}
+
+#[test]
+fn edge_to_missing_agent_is_refused() {
+    let text = paper_with("[4, 5]]", "[4, 9]]");
+    let (line, key, problem) = invalid(&text);
+    assert_eq!(problem, Problem::UnknownAgent { id: 9 });
+    assert_eq!(key, "graph.edges[5][1]");
+    assert_eq!(line, Some(line_of(&text, "edges = ")));
+}
+
+#[test]
+fn disconnected_graph_is_refused() {
+    let text = paper_with("[[1, 2], [1, 3], [2, 4], [2, 5], [3, 5], [4, 5]]", "[[1, 2], [1, 3], [4, 5]]");
+    let (_, key, problem) = invalid(&text);
+    assert_eq!(key, "graph");
+    assert!(matches!(problem, Problem::Disconnected { components: 2, .. }), "{problem:?}");
+}
+
+#[test]
+fn non_finite_numbers_are_refused() {
+    for (from, to, key) in [
+        ("offset = [0.0, 2.0]", "offset = [0.0, nan]", "agents[3].offset[1]"),
+        ("gravity = 9.81", "gravity = inf", "vehicle.gravity"),
+        ("omega = 1.0", "omega = -inf", "reference.omega"),
+    ] {
+        let text = paper_with(from, to);
+        let (line, k, problem) = invalid(&text);
+        assert_eq!(k, key);
+        assert!(matches!(problem, Problem::NonFinite { .. }), "{problem:?}");
+        assert_eq!(line, Some(line_of(&text, to)));
+    }
+}
+
+#[test]
+fn too_many_agents_is_refused() {
+    let text = paper_with("max_agents = 256", "max_agents = 4");
+    let (_, key, problem) = invalid(&text);
+    assert_eq!(key, "agents");
+    assert_eq!(problem, Problem::TooManyAgents { count: 5, max: 4 });
+
+    let swarm = "name = \"big\"\nmax_agents = 10\n[reference]\nkind = \"hover\"\nposition = [0.0, 0.0]\n[graph]\nkind = \"ring\"\n[swarm]\ncount = 11\n";
+    let (line, key, problem) = invalid(swarm);
+    assert_eq!((line, key.as_str()), (Some(9), "swarm.count"));
+    assert_eq!(problem, Problem::TooManyAgents { count: 11, max: 10 });
+}
+
+#[test]
+fn out_of_range_gain_names_the_key() {
+    let text = paper_with("attitude_gain = [2.0, 2.0]", "attitude_gain = [2.0, -1.0]");
+    let (_, key, problem) = invalid(&text);
+    assert_eq!(key, "controller.attitude_gain[1]");
+    assert!(matches!(problem, Problem::OutOfRange { .. }));
+}
+
+#[test]
+fn missing_reference_field_is_named() {
+    let text = paper_with("omega = 1.0\n", "");
+    let (_, key, problem) = invalid(&text);
+    assert_eq!(key, "reference.omega");
+    assert!(matches!(problem, Problem::Missing { .. }));
+}
+
+#[test]
+fn swarm_generates_a_connected_seeded_flock() {
+    let text = "name = \"s\"\nseed = 7\n[reference]\nkind = \"hover\"\nposition = [0.0, 5.0]\n[graph]\nkind = \"k_nearest\"\nk = 3\n[swarm]\ncount = 40\nformation = \"grid\"\n";
+    let a = Scenario::from_toml_str(text, "s.toml").expect("valid");
+    let b = Scenario::from_toml_str(text, "s.toml").expect("valid");
+    assert_eq!(a, b, "same seed, same flock");
+    assert_eq!(a.agents.len(), 40);
+    assert!(a.graph.is_connected());
+    let other = Scenario::from_toml_str(&text.replace("seed = 7", "seed = 8"), "s.toml").expect("valid");
+    assert_ne!(a.agents, other.agents);
+}
+
+#[test]
+fn error_message_reads_file_line_key() {
+    let text = paper_with("[4, 5]]", "[4, 9]]");
+    let msg = Scenario::from_toml_str(&text, "my.toml").expect_err("invalid").to_string();
+    let line = line_of(&text, "edges = ");
+    assert_eq!(msg, format!("my.toml:{line}: `graph.edges[5][1]`: names agent 9, which is not in the scenario"));
+}
