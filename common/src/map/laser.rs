@@ -1,0 +1,130 @@
+//! The simulated 2-D laser (SPEC §3): pure ray casts against an [`OccupancyGrid`].
+//!
+//! It lives here, beside the grid, so that both the world process (`vtolflock_world::laser`
+//! re-exports it) and the planner library (FCE in closed loop) use one implementation without
+//! depending on each other.
+
+use nalgebra::{Point2, Vector2};
+
+use super::grid::OccupancyGrid;
+
+/// The laser's geometry. Beam `k` points at `heading − fov/2 + k · fov/(beam_count − 1)`; with the
+/// defaults that is `heading − 90° + 0.5° · k`, like the SICK LMS of the FCE paper.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LaserParams {
+    /// Field of view, rad. Default π (180°).
+    pub fov_rad: f64,
+    /// Number of beams, evenly spread over the field, both ends included. Default 361 (0.5°).
+    pub beam_count: usize,
+    /// Maximum range, m; a beam with no return reads this. Default 5.0.
+    pub max_range_m: f64,
+}
+
+impl Default for LaserParams {
+    fn default() -> Self {
+        Self {
+            fov_rad: std::f64::consts::PI,
+            beam_count: 361,
+            max_range_m: 5.0,
+        }
+    }
+}
+
+impl LaserParams {
+    /// Angle between neighbouring beams, rad (0.5° by default). Zero for a single beam.
+    #[must_use]
+    pub fn increment_rad(&self) -> f64 {
+        if self.beam_count > 1 {
+            self.fov_rad / (self.beam_count - 1) as f64
+        } else {
+            0.0
+        }
+    }
+
+    /// Angle of beam `k` relative to the heading, rad: `−fov/2 + k · increment`.
+    #[must_use]
+    pub fn beam_angle_rad(&self, k: usize) -> f64 {
+        if self.beam_count > 1 {
+            -0.5 * self.fov_rad + k as f64 * self.increment_rad()
+        } else {
+            0.0
+        }
+    }
+}
+
+/// Where the laser sits: position (world, m) and heading (rad, counter-clockwise from +x).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose2 {
+    /// Position in the world frame, m.
+    pub position: Point2<f64>,
+    /// Heading, rad, counter-clockwise from the world's +x axis.
+    pub heading_rad: f64,
+}
+
+impl Pose2 {
+    /// A pose at `(x, y)` m with heading `heading_rad`.
+    #[must_use]
+    pub fn new(x: f64, y: f64, heading_rad: f64) -> Self {
+        Self {
+            position: Point2::new(x, y),
+            heading_rad,
+        }
+    }
+}
+
+/// Why a scan could not be taken.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ScanError {
+    /// The output buffer does not hold one entry per beam.
+    #[error("scan buffer holds {found} ranges, the laser has {expected} beams")]
+    BufferLength {
+        /// `beam_count`.
+        expected: usize,
+        /// Length of the buffer given.
+        found: usize,
+    },
+    /// The pose is not finite.
+    #[error("laser pose is not finite: ({x}, {y}, {heading_rad})")]
+    NonFinitePose {
+        /// x, m.
+        x: f64,
+        /// y, m.
+        y: f64,
+        /// Heading, rad.
+        heading_rad: f64,
+    },
+}
+
+/// Writes one range per beam into `out` (m): the distance to the first blocked cell (or the map's
+/// edge) along the beam, or `max_range_m` where there is none. A laser inside a blocked cell reads
+/// 0 on every beam. Allocates nothing.
+///
+/// # Errors
+/// [`ScanError`] if `out.len() != beam_count` or the pose is NaN/∞.
+pub fn scan(
+    grid: &OccupancyGrid,
+    pose: Pose2,
+    params: &LaserParams,
+    out: &mut [f32],
+) -> Result<(), ScanError> {
+    if out.len() != params.beam_count {
+        return Err(ScanError::BufferLength {
+            expected: params.beam_count,
+            found: out.len(),
+        });
+    }
+    let p = pose.position;
+    if !(p.x.is_finite() && p.y.is_finite() && pose.heading_rad.is_finite()) {
+        return Err(ScanError::NonFinitePose {
+            x: p.x,
+            y: p.y,
+            heading_rad: pose.heading_rad,
+        });
+    }
+    for (k, r) in out.iter_mut().enumerate() {
+        let (s, c) = (pose.heading_rad + params.beam_angle_rad(k)).sin_cos();
+        let t = grid.cast_ray(p, Vector2::new(c, s), params.max_range_m);
+        *r = t.unwrap_or(params.max_range_m) as f32;
+    }
+    Ok(())
+}
