@@ -1,1 +1,5 @@
+//! Agent role: the distributed formation law, the neighbour exchange and the agent process.
 
+pub mod control;
+pub mod core;
+pub mod exchange;

@@ -1,8 +1,12 @@
 //! Shared by every role: payloads, service names, the iceoryx2 set-up, scenarios, maths.
 
+pub mod events;
 pub mod graph;
 pub mod map;
 pub mod math;
+pub mod messages;
 pub mod reference;
+pub mod run;
 pub mod scenario;
+pub mod services;
 pub mod vehicle;

@@ -2,6 +2,7 @@
 
 mod cmd;
 mod fonts;
+mod sim;
 
 use clap::{Parser, Subcommand};
 
@@ -9,7 +10,7 @@ use clap::{Parser, Subcommand};
 #[command(name = "vtolflock", version, about = "A swarm of planar VTOL agents, one process each, over iceoryx2")]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -25,8 +26,15 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Plan(a) => cmd::plan::execute(a),
-        Command::PlanBench(a) => cmd::plan_bench::execute(a),
-        Command::FceLog(a) => cmd::fce_log::execute(a),
+        None => {
+            let s = vtolflock_common::scenario::Scenario::paper()?;
+            let t = std::time::Instant::now();
+            let r = sim::simulate(&s, |_| {})?;
+            println!("{:?} {:?} {:?} {}", r.outcome, r.metrics, t.elapsed(), r.final_state_hash());
+            Ok(())
+        }
+        Some(Command::Plan(a)) => cmd::plan::execute(a),
+        Some(Command::PlanBench(a)) => cmd::plan_bench::execute(a),
+        Some(Command::FceLog(a)) => cmd::fce_log::execute(a),
     }
 }

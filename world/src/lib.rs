@@ -1,3 +1,7 @@
-//! World role: VTOL dynamics, RK4, laser, metrics.
+//! World role: VTOL dynamics, RK4, the lockstep engine, laser, metrics and the world process.
 
+pub mod dynamics;
+pub mod engine;
 pub mod laser;
+pub mod metrics;
+pub mod report;

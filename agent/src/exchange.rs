@@ -1,0 +1,94 @@
+//! Picks, per neighbour, the message of tick k−1 out of whatever has arrived (SPEC §2, "one
+//! round per tick"). A fast neighbour may already have published tick k; that one is kept
+//! for the next tick, never used early.
+
+use crate::control::ErrorTerms;
+
+/// A neighbour's message as it arrived: the tick it was computed at and its error terms.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Received {
+    pub tick: u64,
+    pub terms: ErrorTerms,
+}
+
+/// Why the values for a tick could not be assembled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum ExchangeError {
+    #[error("no message of tick {tick} from neighbour #{neighbour} (the last one seen is of tick {last:?})")]
+    Missing { neighbour: usize, tick: u64, last: Option<u64> },
+}
+
+/// Two slots per neighbour: enough, since at tick k only ticks k−1 and k can be unread.
+#[derive(Debug, Clone)]
+pub struct NeighbourSlots {
+    slots: Vec<[Option<Received>; 2]>,
+    gathered: Vec<ErrorTerms>,
+}
+
+impl NeighbourSlots {
+    #[must_use]
+    pub fn new(neighbours: usize) -> Self {
+        Self { slots: vec![[None, None]; neighbours], gathered: Vec::with_capacity(neighbours) }
+    }
+
+    /// Stores a message from neighbour number `neighbour` (its position in the sorted
+    /// neighbour list), replacing the older slot.
+    pub fn accept(&mut self, neighbour: usize, msg: Received) {
+        let pair = &mut self.slots[neighbour];
+        let older = match (&pair[0], &pair[1]) {
+            (None, _) => 0,
+            (_, None) => 1,
+            (Some(a), Some(b)) => usize::from(b.tick < a.tick),
+        };
+        pair[older] = Some(msg);
+    }
+
+    /// The tick-(k−1) terms of every neighbour, in neighbour order.
+    ///
+    /// # Errors
+    /// [`ExchangeError::Missing`] for the first neighbour without one.
+    pub fn gather(&mut self, tick: u64) -> Result<&[ErrorTerms], ExchangeError> {
+        let want = tick.wrapping_sub(1);
+        self.gathered.clear();
+        for (neighbour, pair) in self.slots.iter().enumerate() {
+            match pair.iter().flatten().find(|m| m.tick == want) {
+                Some(m) => self.gathered.push(m.terms),
+                None => {
+                    let last = pair.iter().flatten().map(|m| m.tick).max();
+                    return Err(ExchangeError::Missing { neighbour, tick: want, last });
+                }
+            }
+        }
+        Ok(&self.gathered)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn msg(tick: u64, x: f64) -> Received {
+        Received { tick, terms: ErrorTerms { position_error: [x, 0.0], ..ErrorTerms::default() } }
+    }
+
+    #[test]
+    fn uses_previous_tick_even_when_current_already_arrived() {
+        let mut s = NeighbourSlots::new(2);
+        s.accept(0, msg(4, 4.0));
+        s.accept(1, msg(4, 40.0));
+        s.accept(0, msg(5, 5.0)); // neighbour 0 is already a tick ahead
+        let got = s.gather(5).expect("both have tick 4");
+        assert_eq!(got[0].position_error[0], 4.0);
+        assert_eq!(got[1].position_error[0], 40.0);
+        s.accept(1, msg(5, 50.0));
+        let got = s.gather(6).expect("both have tick 5");
+        assert_eq!((got[0].position_error[0], got[1].position_error[0]), (5.0, 50.0));
+    }
+
+    #[test]
+    fn missing_message_is_reported() {
+        let mut s = NeighbourSlots::new(1);
+        s.accept(0, msg(2, 0.0));
+        assert_eq!(s.gather(5), Err(ExchangeError::Missing { neighbour: 0, tick: 4, last: Some(2) }));
+    }
+}

@@ -1,0 +1,104 @@
+//! The payloads that cross process boundaries: `#[repr(C)]`, fixed size, zero-copy.
+//! Every one carries the tick it belongs to and its sender.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// [`SenseMsg::flags`]: the run is over; the agent exits after reading this.
+pub const SENSE_FLAG_STOP: u32 = 1;
+
+/// World → agent i: the vehicle's sensed state at tick k.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vtolflock::SenseMsg")]
+#[repr(C)]
+pub struct SenseMsg {
+    pub tick: u64,
+    /// CLOCK_MONOTONIC at send, ns.
+    pub send_ns: u64,
+    pub agent_id: u32,
+    pub flags: u32,
+    /// `[x, y, θ, vx, vy, ω]`, SI.
+    pub state: [f64; 6],
+}
+
+/// Agent i → its neighbours: (z̃1, ż̃1, z̃2) from its own tick-k state (SPEC §2).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vtolflock::NeighbourMsg")]
+#[repr(C)]
+pub struct NeighbourMsg {
+    pub tick: u64,
+    pub send_ns: u64,
+    pub sender_id: u32,
+    pub _reserved: u32,
+    pub position_error: [f64; 2],
+    pub velocity_error: [f64; 2],
+    pub virtual_velocity_error: [f64; 2],
+}
+
+impl NeighbourMsg {
+    #[must_use]
+    pub fn is_finite(&self) -> bool {
+        self.position_error
+            .iter()
+            .chain(&self.velocity_error)
+            .chain(&self.virtual_velocity_error)
+            .all(|v| v.is_finite())
+    }
+}
+
+/// Agent's verdict on its own tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum CommandStatus {
+    Ok = 0,
+    /// The law produced a non-finite value: the run must stop as diverged.
+    Diverged = 1,
+    /// The agent could not assemble its inputs (protocol error); see its log.
+    Failed = 2,
+}
+
+impl CommandStatus {
+    #[must_use]
+    pub fn from_u32(v: u32) -> Option<Self> {
+        match v {
+            0 => Some(Self::Ok),
+            1 => Some(Self::Diverged),
+            2 => Some(Self::Failed),
+            _ => None,
+        }
+    }
+}
+
+/// Agent i → world: the inputs for tick k, held over [t_k, t_k+1).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vtolflock::CommandMsg")]
+#[repr(C)]
+pub struct CommandMsg {
+    pub tick: u64,
+    pub send_ns: u64,
+    pub agent_id: u32,
+    /// A [`CommandStatus`] as `u32`.
+    pub status: u32,
+    /// u1, m/s².
+    pub thrust: f64,
+    /// u2, rad/s².
+    pub moment: f64,
+}
+
+/// World → launcher, a few times a second: how far the run is.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vtolflock::StatusMsg")]
+#[repr(C)]
+pub struct StatusMsg {
+    pub tick: u64,
+    pub ticks_total: u64,
+    pub sim_time_s: f64,
+}
+
+/// CLOCK_MONOTONIC now, ns: comparable across the processes of one host.
+#[must_use]
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists on Linux.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}

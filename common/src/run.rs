@@ -1,0 +1,227 @@
+//! One iceoryx2 namespace per run: a shared-memory prefix and a root directory, both derived
+//! from the run id, and their removal afterwards.
+
+use iceoryx2::prelude::*;
+use std::path::{Path as StdPath, PathBuf};
+
+/// Every run's shared-memory files start with this, then the run id.
+pub const SHM_PREFIX_BASE: &str = "vtf_";
+/// Directory under which each run gets `<base>/<run id>/`; overridable for tests and CI.
+pub const RUN_BASE_ENV: &str = "VTOLFLOCK_RUN_BASE";
+const SHM_DIR: &str = "/dev/shm";
+
+/// `p<launcher pid>t<hex nanos>`: unique per launch, and tells whose run it is.
+#[derive(Debug, Clone, PartialEq, Eq, Hash)]
+pub struct RunId(String);
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunIdError {
+    #[error("run id {value:?} is not of the form p<pid>t<hex>")]
+    Malformed { value: String },
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum NamespaceError {
+    #[error("run directory {path}: {source}")]
+    Dir { path: PathBuf, source: std::io::Error },
+    #[error("iceoryx2 refused the namespace name {value:?} ({what})")]
+    Name { value: String, what: &'static str },
+}
+
+impl RunId {
+    /// A fresh id for a run launched by this process.
+    #[must_use]
+    pub fn fresh() -> Self {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static SEQ: AtomicU32 = AtomicU32::new(0);
+        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+        let seq = SEQ.fetch_add(1, Ordering::Relaxed);
+        Self(format!("p{}t{:x}", std::process::id(), (nanos as u64 & 0xffff_ffff) ^ u64::from(seq) << 32))
+    }
+
+    /// # Errors
+    /// [`RunIdError::Malformed`].
+    pub fn parse(value: &str) -> Result<Self, RunIdError> {
+        let bad = || RunIdError::Malformed { value: value.to_string() };
+        let rest = value.strip_prefix('p').ok_or_else(bad)?;
+        let (pid, hex) = rest.split_once('t').ok_or_else(bad)?;
+        if pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) || hex.is_empty() || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(bad());
+        }
+        Ok(Self(value.to_string()))
+    }
+
+    #[must_use]
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// The pid of the launcher that made this id.
+    #[must_use]
+    pub fn launcher_pid(&self) -> Option<i32> {
+        self.0.strip_prefix('p')?.split_once('t')?.0.parse().ok()
+    }
+
+    /// `vtf_<id>_`: the iceoryx2 prefix, the real isolator of POSIX shm names.
+    #[must_use]
+    pub fn shm_prefix(&self) -> String {
+        format!("{SHM_PREFIX_BASE}{}_", self.0)
+    }
+
+    /// `<base>/<id>`, base from `$VTOLFLOCK_RUN_BASE` or `<tmp>/vtolflock`.
+    #[must_use]
+    pub fn dir(&self) -> PathBuf {
+        run_base().join(&self.0)
+    }
+
+    /// The iceoryx2 root inside the run directory.
+    #[must_use]
+    pub fn iceoryx_root(&self) -> PathBuf {
+        self.dir().join("iox2")
+    }
+
+    /// Where the world leaves its report for the launcher.
+    #[must_use]
+    pub fn report_path(&self) -> PathBuf {
+        self.dir().join("report.postcard")
+    }
+
+    /// Creates the run directory (0700: only this user may open the run's files).
+    ///
+    /// # Errors
+    /// [`NamespaceError::Dir`].
+    pub fn create_dir(&self) -> Result<(), NamespaceError> {
+        use std::os::unix::fs::DirBuilderExt;
+        let path = self.iceoryx_root();
+        std::fs::DirBuilder::new().recursive(true).mode(0o700).create(&path).map_err(|source| NamespaceError::Dir { path, source })
+    }
+
+    /// The iceoryx2 config every node of this run is built with.
+    ///
+    /// # Errors
+    /// [`NamespaceError::Name`] if the prefix or path is not acceptable to iceoryx2.
+    pub fn iceoryx_config(&self) -> Result<Config, NamespaceError> {
+        let mut cfg = Config::default();
+        let prefix = self.shm_prefix();
+        cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| NamespaceError::Name { value: prefix.clone(), what: "shm prefix" })?;
+        let root = format!("{}/", self.iceoryx_root().display());
+        let path = Path::new(root.as_bytes()).map_err(|_| NamespaceError::Name { value: root.clone(), what: "root path" })?;
+        cfg.global.set_root_path(&path);
+        Ok(cfg)
+    }
+
+    /// Everything of this run still on disk: its `/dev/shm` files and its directory.
+    #[must_use]
+    pub fn leftovers(&self) -> Vec<PathBuf> {
+        let mut out = shm_files_with_prefix(&self.shm_prefix());
+        let dir = self.dir();
+        if dir.exists() {
+            out.push(dir);
+        }
+        out
+    }
+
+    /// Removes the run's shm files and directory; returns what it removed.
+    #[must_use]
+    pub fn remove_all(&self) -> Vec<PathBuf> {
+        let mut removed = Vec::new();
+        for f in shm_files_with_prefix(&self.shm_prefix()) {
+            if std::fs::remove_file(&f).is_ok() {
+                removed.push(f);
+            }
+        }
+        let dir = self.dir();
+        if dir.exists() && std::fs::remove_dir_all(&dir).is_ok() {
+            removed.push(dir);
+        }
+        removed
+    }
+}
+
+impl std::fmt::Display for RunId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+fn run_base() -> PathBuf {
+    std::env::var_os(RUN_BASE_ENV).map(PathBuf::from).unwrap_or_else(|| std::env::temp_dir().join("vtolflock"))
+}
+
+fn shm_files_with_prefix(prefix: &str) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else { return Vec::new() };
+    let mut out: Vec<PathBuf> = entries
+        .flatten()
+        .filter(|e| e.file_name().to_str().is_some_and(|n| n.starts_with(prefix)))
+        .map(|e| e.path())
+        .collect();
+    out.sort();
+    out
+}
+
+fn pid_alive(pid: i32) -> bool {
+    // SAFETY: signal 0 only checks existence and permission; it sends nothing.
+    let r = unsafe { libc::kill(pid, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+}
+
+/// Runs whose launcher is gone but whose files remain (a crashed or SIGKILLed launcher).
+#[must_use]
+pub fn stale_runs() -> Vec<RunId> {
+    let mut ids: Vec<RunId> = Vec::new();
+    let mut consider = |name: &str| {
+        if let Ok(id) = RunId::parse(name) {
+            if id.launcher_pid().is_some_and(|p| !pid_alive(p)) && !ids.contains(&id) {
+                ids.push(id);
+            }
+        }
+    };
+    if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
+        for e in entries.flatten() {
+            if let Some(rest) = e.file_name().to_str().and_then(|n| n.strip_prefix(SHM_PREFIX_BASE)) {
+                if let Some((id, _)) = rest.split_once('_') {
+                    consider(id);
+                }
+            }
+        }
+    }
+    if let Ok(entries) = std::fs::read_dir(run_base()) {
+        for e in entries.flatten() {
+            if let Some(name) = e.file_name().to_str() {
+                consider(name);
+            }
+        }
+    }
+    ids
+}
+
+/// Whether `path` is inside this run's namespace (for tests' leak checks).
+#[must_use]
+pub fn belongs_to(id: &RunId, path: &StdPath) -> bool {
+    path.starts_with(id.dir()) || path.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(&id.shm_prefix()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_ids_parse_and_name_their_launcher() {
+        let id = RunId::fresh();
+        assert_eq!(RunId::parse(id.as_str()).expect("own format"), id);
+        assert_eq!(id.launcher_pid(), Some(std::process::id() as i32));
+        assert!(id.shm_prefix().starts_with("vtf_p"));
+        assert_ne!(RunId::fresh(), RunId::fresh());
+        for bad in ["", "p12", "x12t3", "p12tzz", "pt1", "p1t"] {
+            assert!(RunId::parse(bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn config_carries_prefix_and_root() {
+        let id = RunId::fresh();
+        let cfg = id.iceoryx_config().expect("config");
+        assert_eq!(cfg.global.prefix.as_bytes(), id.shm_prefix().as_bytes());
+        assert!(cfg.global.root_path().as_bytes().starts_with(id.iceoryx_root().display().to_string().as_bytes()));
+    }
+}

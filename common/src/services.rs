@@ -1,0 +1,231 @@
+//! The only place that names services and sets their QoS. Every process opens every port
+//! through these functions: iceoryx2 keeps the creator's settings, so one definition keeps
+//! all sides in agreement. Each service carries the protocol version as an attribute, so a
+//! binary of another protocol fails at open instead of misreading payloads.
+
+use crate::events::Signal;
+use crate::messages::{CommandMsg, NeighbourMsg, SenseMsg, StatusMsg};
+use crate::run::{NamespaceError, RunId};
+use crate::scenario::Scenario;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+pub type Ipc = ipc::Service;
+pub type PubSub<T> = publish_subscribe::PortFactory<Ipc, T, ()>;
+pub type Event = event::PortFactory<Ipc>;
+
+/// Bumped whenever a payload layout or the tick protocol changes.
+pub const PROTOCOL_VERSION: &str = "1";
+const PROTOCOL_KEY: &str = "vtolflock.protocol";
+
+/// Spare ports per service beyond the steady state: room for a restarted process to
+/// connect before its predecessor's dead node is cleaned up.
+const SPARE: usize = 2;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    #[error(transparent)]
+    Namespace(#[from] NamespaceError),
+    #[error("cannot create iceoryx2 node {node:?}: {detail}")]
+    Node { node: String, detail: String },
+    #[error("cannot open service {service:?}: {detail}{}", hint(detail))]
+    Open { service: String, detail: String },
+    #[error("cannot create a port on {service:?}: {detail}")]
+    Port { service: String, detail: String },
+}
+
+fn hint(detail: &str) -> &'static str {
+    if detail.contains("IncompatibleTypes") || detail.contains("IncompatibleAttributes") || detail.contains("Incompatible") {
+        " (a process of another vtolflock build or protocol version opened this run's services)"
+    } else {
+        ""
+    }
+}
+
+/// Service sizes, derived from the scenario so that every opener asks for the same.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Sizing {
+    pub agents: usize,
+    pub max_degree: usize,
+}
+
+impl Sizing {
+    #[must_use]
+    pub fn of(s: &Scenario) -> Self {
+        let max_degree = (0..s.agents.len()).map(|i| s.graph.degree(i)).max().unwrap_or(0);
+        Self { agents: s.agents.len(), max_degree }
+    }
+}
+
+fn name(text: &str) -> Result<ServiceName, ServiceError> {
+    text.try_into().map_err(|e| ServiceError::Open { service: text.to_string(), detail: format!("{e:?}") })
+}
+
+fn protocol() -> AttributeVerifier {
+    // Key and value are short literals well inside iceoryx2's attribute limits.
+    let key = AttributeKey::new(PROTOCOL_KEY.as_bytes());
+    let value = AttributeValue::new(PROTOCOL_VERSION.as_bytes());
+    match (key, value) {
+        (Ok(k), Ok(v)) => AttributeVerifier::new().require(&k, &v).unwrap_or_default(),
+        _ => AttributeVerifier::new(),
+    }
+}
+
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+
+/// A node of this run, named for its role (`world`, `agent-3`, `launcher`).
+///
+/// # Errors
+/// [`ServiceError::Node`] or [`ServiceError::Namespace`].
+pub fn node(run: &RunId, role: &str) -> Result<Node<Ipc>, ServiceError> {
+    let cfg = run.iceoryx_config()?;
+    let node_name: NodeName = role.try_into().map_err(|e| ServiceError::Node { node: role.to_string(), detail: format!("{e:?}") })?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&cfg)
+        .create::<Ipc>()
+        .map_err(|e| ServiceError::Node { node: role.to_string(), detail: format!("{e:?}") })
+}
+
+fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
+    node: &Node<Ipc>,
+    service: &str,
+    publishers: usize,
+    subscribers: usize,
+    buffer: usize,
+    history: usize,
+) -> Result<PubSub<T>, ServiceError> {
+    node.service_builder(&name(service)?)
+        .publish_subscribe::<T>()
+        .max_publishers(publishers + SPARE)
+        .max_subscribers(subscribers + SPARE)
+        .max_nodes(publishers + subscribers + 2 * SPARE)
+        .subscriber_max_buffer_size(buffer)
+        .history_size(history)
+        .enable_safe_overflow(true)
+        .open_or_create_with_attributes(&protocol())
+        .map_err(|e| ServiceError::Open { service: service.to_string(), detail: format!("{e:?}") })
+}
+
+fn event_service(node: &Node<Ipc>, service: &str, notifiers: usize, listeners: usize, dead: bool) -> Result<Event, ServiceError> {
+    let b = node
+        .service_builder(&name(service)?)
+        .event()
+        .max_notifiers(notifiers + SPARE)
+        .max_listeners(listeners + SPARE)
+        .max_nodes(notifiers + listeners + 2 * SPARE)
+        .event_id_max_value(Signal::MAX_ID);
+    let b = if dead { b.notifier_dead_event(Signal::NotifierDead.id()) } else { b.disable_notifier_dead_event() };
+    b.disable_notifier_created_event()
+        .disable_notifier_dropped_event()
+        .open_or_create_with_attributes(&protocol())
+        .map_err(|e| ServiceError::Open { service: service.to_string(), detail: format!("{e:?}") })
+}
+
+/// World → agent `id`: its sensed state each tick.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn sense(node: &Node<Ipc>, _s: Sizing, id: u32) -> Result<PubSub<SenseMsg>, ServiceError> {
+    pubsub(node, &format!("vtolflock/sense/{id}"), 1, 1, 2, 0)
+}
+
+/// Agent `id` → its neighbours. Buffer 4: at tick k at most ticks k−1 and k are unread.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn neighbour(node: &Node<Ipc>, s: Sizing, id: u32) -> Result<PubSub<NeighbourMsg>, ServiceError> {
+    pubsub(node, &format!("vtolflock/neighbour/{id}"), 1, s.max_degree, 4, 0)
+}
+
+/// Every agent → the world: one shared service, the world drains it after each wake-up.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn command(node: &Node<Ipc>, s: Sizing) -> Result<PubSub<CommandMsg>, ServiceError> {
+    pubsub(node, "vtolflock/command", s.agents, 1, 4, 0)
+}
+
+/// World → launcher: progress.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn status(node: &Node<Ipc>) -> Result<PubSub<StatusMsg>, ServiceError> {
+    pubsub(node, "vtolflock/status", 1, 1, 2, 1)
+}
+
+/// Wakes agent `id` (world: Tick).
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn agent_wake(node: &Node<Ipc>, _s: Sizing, id: u32) -> Result<Event, ServiceError> {
+    event_service(node, &format!("vtolflock/agent/{id}/wake"), 2, 1, false)
+}
+
+/// Wakes the world (agents: Ready, Command; iceoryx2: NotifierDead).
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn world_wake(node: &Node<Ipc>, s: Sizing) -> Result<Event, ServiceError> {
+    event_service(node, "vtolflock/world/wake", s.agents + 1, 1, true)
+}
+
+const CONFIG: &str = "vtolflock/bootstrap/config";
+const HELLO: &str = "vtolflock/bootstrap/hello";
+const CONFIG_READY: &str = "vtolflock/bootstrap/config-ready";
+
+/// The launcher's side of the bootstrap: the config bytes (history 1) and the two events.
+/// Sized for `children` processes.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn bootstrap_create(node: &Node<Ipc>, children: usize) -> Result<(PubSub<[u8]>, Event, Event), ServiceError> {
+    let open_err = |service: &'static str| move |e: &dyn std::fmt::Debug| ServiceError::Open { service: service.to_string(), detail: format!("{e:?}") };
+    let config = node
+        .service_builder(&name(CONFIG)?)
+        .publish_subscribe::<[u8]>()
+        .max_publishers(1)
+        .max_subscribers(children + SPARE)
+        .max_nodes(children + 1 + SPARE)
+        .history_size(1)
+        .subscriber_max_buffer_size(1)
+        .create_with_attributes(&AttributeSpecifier::new())
+        .map_err(|e| open_err(CONFIG)(&e))?;
+    let hello = node
+        .service_builder(&name(HELLO)?)
+        .event()
+        .max_notifiers(children + SPARE)
+        .max_listeners(1)
+        .max_nodes(children + 1 + SPARE)
+        .event_id_max_value(Signal::MAX_ID)
+        .create()
+        .map_err(|e| open_err(HELLO)(&e))?;
+    let ready = node
+        .service_builder(&name(CONFIG_READY)?)
+        .event()
+        .max_notifiers(1)
+        .max_listeners(children + SPARE)
+        .max_nodes(children + 1 + SPARE)
+        .event_id_max_value(Signal::MAX_ID)
+        .create()
+        .map_err(|e| open_err(CONFIG_READY)(&e))?;
+    Ok((config, hello, ready))
+}
+
+/// A child's side of the bootstrap; the sizes are the launcher's (the child does not know
+/// the scenario yet).
+///
+/// # Errors
+/// [`ServiceError::Open`], typically because no launcher created this run.
+pub fn bootstrap_open(node: &Node<Ipc>) -> Result<(PubSub<[u8]>, Event, Event), ServiceError> {
+    let open_err = |service: &str, e: &dyn std::fmt::Debug| ServiceError::Open { service: service.to_string(), detail: format!("{e:?} (is the launcher of this run alive?)") };
+    let config = node.service_builder(&name(CONFIG)?).publish_subscribe::<[u8]>().open().map_err(|e| open_err(CONFIG, &e))?;
+    let hello = node.service_builder(&name(HELLO)?).event().open().map_err(|e| open_err(HELLO, &e))?;
+    let ready = node.service_builder(&name(CONFIG_READY)?).event().open().map_err(|e| open_err(CONFIG_READY, &e))?;
+    Ok((config, hello, ready))
+}
+
+/// Maps any port-creation error into [`ServiceError::Port`].
+pub fn port_err(service: &str) -> impl Fn(&dyn std::fmt::Debug) -> ServiceError + '_ {
+    move |e| ServiceError::Port { service: service.to_string(), detail: format!("{e:?}") }
+}

@@ -1,0 +1,56 @@
+//! The in-process reference simulator: the same agent and world libraries, no IPC.
+//! A lockstep multi-process run must end bit-identical to this.
+
+use vtolflock_agent::control::ErrorTerms;
+use vtolflock_agent::core::{AgentCore, AgentCoreError};
+use vtolflock_common::scenario::Scenario;
+use vtolflock_common::vehicle::Inputs;
+use vtolflock_world::engine::WorldEngine;
+use vtolflock_world::report::{Outcome, RunReport};
+
+/// Runs the scenario to the end (or to divergence) in this process.
+///
+/// `progress` is called now and then with the tick reached.
+///
+/// # Errors
+/// Only for protocol errors that cannot happen in-process (kept for symmetry with IPC).
+pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> Result<RunReport, AgentCoreError> {
+    let mut world = WorldEngine::new(s);
+    let mut agents: Vec<AgentCore> = s.agents.iter().map(|a| AgentCore::new(s, a.id)).collect::<Result<_, _>>()?;
+    let n = agents.len();
+    let mut inputs = vec![Inputs::default(); n];
+    let mut published: Vec<(u32, ErrorTerms)> = Vec::with_capacity(n);
+    let ticks = s.ticks();
+    for k in 0..ticks {
+        published.clear();
+        for (i, agent) in agents.iter_mut().enumerate() {
+            match agent.tick(k, &world.states()[i]) {
+                Ok(out) => {
+                    inputs[i] = out.inputs;
+                    published.push((agent.id(), out.published));
+                }
+                Err(AgentCoreError::NonFinite { .. }) => {
+                    let d = world.agent_diverged(i);
+                    return Ok(world.finish(Outcome::Diverged(d)));
+                }
+                Err(e) => return Err(e),
+            }
+        }
+        // Delivered after every agent has run tick k, exactly as over IPC, where they are
+        // read at tick k+1.
+        for agent in &mut agents {
+            for &(from, terms) in &published {
+                if agent.neighbour_ids().binary_search(&from).is_ok() {
+                    agent.accept(from, k, terms)?;
+                }
+            }
+        }
+        if let Err(d) = world.step(&inputs) {
+            return Ok(world.finish(Outcome::Diverged(d)));
+        }
+        if k % 1000 == 0 {
+            progress(k);
+        }
+    }
+    Ok(world.finish(Outcome::Completed))
+}

@@ -1,0 +1,107 @@
+//! What a run hands back: outcome, metrics, final states and the series for the figures.
+
+use crate::metrics::MetricsSummary;
+use serde::{Deserialize, Serialize};
+use vtolflock_common::vehicle::VehicleState;
+
+/// Why a run was stopped as diverged.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum DivergenceCause {
+    NonFiniteState,
+    NonFiniteCommand,
+    OutOfBounds { distance_m: f64 },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Divergence {
+    pub tick: u64,
+    pub at_s: f64,
+    pub agent_id: u32,
+    pub cause: DivergenceCause,
+}
+
+impl std::fmt::Display for Divergence {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "diverged at t = {:.3} s (tick {}): agent {} ", self.at_s, self.tick, self.agent_id)?;
+        match self.cause {
+            DivergenceCause::NonFiniteState => write!(f, "reached a non-finite state"),
+            DivergenceCause::NonFiniteCommand => write!(f, "computed a non-finite command"),
+            DivergenceCause::OutOfBounds { distance_m } => {
+                write!(f, "is {distance_m:.3e} m from the reference, beyond divergence_radius_m")
+            }
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Outcome {
+    Completed,
+    Diverged(Divergence),
+    /// Stopped early on request (Ctrl-C), at the tick reached.
+    Interrupted,
+}
+
+/// Decimated history for the figures.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Series {
+    pub ids: Vec<u32>,
+    pub times: Vec<f64>,
+    /// Per sample, per agent: `[x, y, vx, vy]`.
+    pub agents: Vec<Vec<[f64; 4]>>,
+    /// Per sample: the reference centroid r_d, if tracking.
+    pub reference: Vec<Option<[f64; 2]>>,
+    pub formation_error: Vec<f64>,
+}
+
+impl Series {
+    #[must_use]
+    pub fn new(ids: Vec<u32>, capacity: usize) -> Self {
+        Self {
+            ids,
+            times: Vec::with_capacity(capacity),
+            agents: Vec::with_capacity(capacity),
+            reference: Vec::with_capacity(capacity),
+            formation_error: Vec::with_capacity(capacity),
+        }
+    }
+
+    pub fn push(&mut self, t: f64, states: &[VehicleState], reference: Option<[f64; 2]>, formation_error: f64) {
+        self.times.push(t);
+        self.agents.push(states.iter().map(|s| [s.x, s.y, s.vx, s.vy]).collect());
+        self.reference.push(reference);
+        self.formation_error.push(formation_error);
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunReport {
+    pub ticks: u64,
+    pub sim_time_s: f64,
+    pub outcome: Outcome,
+    pub metrics: MetricsSummary,
+    /// (id, state), ascending id.
+    pub final_states: Vec<(u32, VehicleState)>,
+    pub series: Series,
+}
+
+impl RunReport {
+    /// FNV-1a 64 over the bit patterns of (id, x, y, θ, vx, vy, ω) of every final state, in id
+    /// order: equal hashes mean bit-identical final states.
+    #[must_use]
+    pub fn final_state_hash(&self) -> String {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bytes: &[u8]| {
+            for b in bytes {
+                h ^= u64::from(*b);
+                h = h.wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        };
+        for (id, s) in &self.final_states {
+            eat(&id.to_le_bytes());
+            for v in s.to_array() {
+                eat(&v.to_bits().to_le_bytes());
+            }
+        }
+        format!("{h:016x}")
+    }
+}
