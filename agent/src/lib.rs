@@ -3,3 +3,4 @@
 pub mod control;
 pub mod core;
 pub mod exchange;
+pub mod process;

@@ -1,5 +1,6 @@
 //! Shared by every role: payloads, service names, the iceoryx2 set-up, scenarios, maths.
 
+pub mod bootstrap;
 pub mod events;
 pub mod graph;
 pub mod map;

@@ -4,4 +4,5 @@ pub mod dynamics;
 pub mod engine;
 pub mod laser;
 pub mod metrics;
+pub mod process;
 pub mod report;

@@ -1,5 +1,8 @@
-//! One module per subcommand; each has an `Args` and an `execute`.
+//! One module per subcommand; each has its `Args` and an `execute`.
 
 pub mod fce_log;
+pub mod flock;
 pub mod plan;
 pub mod plan_bench;
+pub mod roles;
+pub mod scenario;

@@ -1,0 +1,183 @@
+//! The agent process: sense in, neighbour errors out and in, command out, once per tick.
+//! All numbers come from [`crate::core::AgentCore`]; this module only moves them.
+
+use crate::control::ErrorTerms;
+use crate::core::{AgentCore, AgentCoreError};
+use std::time::{Duration, Instant};
+use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
+use vtolflock_common::events::Signal;
+use vtolflock_common::messages::{CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_STOP, monotonic_ns};
+use vtolflock_common::run::RunId;
+use vtolflock_common::services::{self, Ipc, ServiceError, Sizing, port_err};
+use vtolflock_common::vehicle::VehicleState;
+
+#[derive(Debug, Clone)]
+pub struct AgentOptions {
+    pub id: u32,
+    /// How long to wait for the launcher's scenario.
+    pub bootstrap_timeout: Duration,
+    /// Between ticks, how often to check that the world is still alive.
+    pub watchdog: Duration,
+}
+
+/// How an agent process ended without error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AgentExit {
+    /// The world ended the run.
+    Stopped { ticks: u64 },
+    /// SIGINT or SIGTERM.
+    Terminated { ticks: u64 },
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum AgentProcessError {
+    #[error(transparent)]
+    Bootstrap(#[from] BootstrapError),
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    #[error(transparent)]
+    Core(#[from] AgentCoreError),
+    #[error("agent {id}: the world process (pid {pid}) is gone; stopping at tick {tick}")]
+    WorldGone { id: u32, pid: i32, tick: u64 },
+    #[error("agent {id}: no world node in this run")]
+    NoWorld { id: u32 },
+}
+
+/// Counters reported at exit, never logged per tick.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct AgentCounters {
+    pub ticks: u64,
+    pub dropped_non_finite: u64,
+    pub ignored_strangers: u64,
+}
+
+/// Runs agent `opts.id` of run `run` until the world stops it.
+///
+/// # Errors
+/// [`AgentProcessError`] for set-up failures, protocol errors and a vanished world.
+pub fn run(run: &RunId, opts: &AgentOptions) -> Result<(AgentExit, AgentCounters), AgentProcessError> {
+    let id = opts.id;
+    let node = services::node(run, &format!("agent-{id}"))?;
+    // Installs iceoryx2's SIGINT/SIGTERM handler before anything can block.
+    let _ = node.wait(Duration::ZERO);
+    let (scenario, _bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
+    let mut core = AgentCore::new(&scenario, id)?;
+    let sizing = Sizing::of(&scenario);
+    let world_pid = world_pid(&node).ok_or(AgentProcessError::NoWorld { id })?;
+
+    let sense = services::sense(&node, sizing, id)?.subscriber_builder().create().map_err(|e| port_err("sense")(&e))?;
+    let wake = services::agent_wake(&node, sizing, id)?.listener_builder().create().map_err(|e| port_err("agent wake")(&e))?;
+    let own_out = services::neighbour(&node, sizing, id)?.publisher_builder().create().map_err(|e| port_err("neighbour")(&e))?;
+    let mut inbox = Vec::with_capacity(core.neighbour_ids().len());
+    for &j in core.neighbour_ids() {
+        inbox.push(services::neighbour(&node, sizing, j)?.subscriber_builder().create().map_err(|e| port_err("neighbour")(&e))?);
+    }
+    let command = services::command(&node, sizing)?.publisher_builder().create().map_err(|e| port_err("command")(&e))?;
+    let world = services::world_wake(&node, sizing)?.notifier_builder().create().map_err(|e| port_err("world wake")(&e))?;
+
+    let send_command = |tick: u64, status: CommandStatus, thrust: f64, moment: f64| -> Result<(), ServiceError> {
+        let msg = CommandMsg { tick, send_ns: monotonic_ns(), agent_id: id, status: status as u32, thrust, moment };
+        let sample = command.loan_uninit().map_err(|e| port_err("command")(&e))?;
+        sample.write_payload(msg).send().map_err(|e| port_err("command")(&e))?;
+        world.notify_with_custom_event_id(Signal::Command.id()).map_err(|e| port_err("world wake")(&e))?;
+        Ok(())
+    };
+    // Ready: all ports exist, so every neighbour's tick-0 message will reach us.
+    send_command(u64::MAX, CommandStatus::Ok, 0.0, 0.0)?;
+    world.notify_with_custom_event_id(Signal::Ready.id()).map_err(|e| port_err("world wake")(&e))?;
+
+    let mut counters = AgentCounters::default();
+    let mut last_tick = 0;
+    loop {
+        let woke = wake.timed_wait(|_| {}, opts.watchdog).map_err(|e| port_err("agent wake")(&e))?;
+        if woke == 0 {
+            if node.wait(Duration::ZERO).is_err() {
+                return Ok((AgentExit::Terminated { ticks: counters.ticks }, counters));
+            }
+            if !pid_alive(world_pid) {
+                return Err(AgentProcessError::WorldGone { id, pid: world_pid, tick: last_tick });
+            }
+            continue;
+        }
+        while let Some(sample) = sense.receive().map_err(|e| port_err("sense")(&e))? {
+            let msg = *sample.payload();
+            drop(sample);
+            if msg.flags & SENSE_FLAG_STOP != 0 {
+                return Ok((AgentExit::Stopped { ticks: counters.ticks }, counters));
+            }
+            let state = VehicleState::from_array(msg.state);
+            if !state.is_finite() {
+                counters.dropped_non_finite += 1;
+                continue;
+            }
+            for (slot, sub) in inbox.iter().enumerate() {
+                while let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))? {
+                    let m = *s.payload();
+                    if !m.is_finite() {
+                        counters.dropped_non_finite += 1;
+                        continue;
+                    }
+                    if m.sender_id != core.neighbour_ids()[slot] {
+                        counters.ignored_strangers += 1;
+                        continue;
+                    }
+                    let terms = ErrorTerms { position_error: m.position_error, velocity_error: m.velocity_error, virtual_velocity_error: m.virtual_velocity_error };
+                    core.accept(m.sender_id, m.tick, terms)?;
+                }
+            }
+            let tick = msg.tick;
+            last_tick = tick;
+            match core.tick(tick, &state) {
+                Ok(out) => {
+                    let p = out.published;
+                    let n = NeighbourMsg {
+                        tick,
+                        send_ns: monotonic_ns(),
+                        sender_id: id,
+                        _reserved: 0,
+                        position_error: p.position_error,
+                        velocity_error: p.velocity_error,
+                        virtual_velocity_error: p.virtual_velocity_error,
+                    };
+                    own_out.loan_uninit().map_err(|e| port_err("neighbour")(&e))?.write_payload(n).send().map_err(|e| port_err("neighbour")(&e))?;
+                    send_command(tick, CommandStatus::Ok, out.inputs.thrust, out.inputs.moment)?;
+                    counters.ticks += 1;
+                }
+                Err(AgentCoreError::NonFinite { .. }) => send_command(tick, CommandStatus::Diverged, f64::NAN, f64::NAN)?,
+                Err(e) => {
+                    send_command(tick, CommandStatus::Failed, f64::NAN, f64::NAN)?;
+                    return Err(e.into());
+                }
+            }
+        }
+    }
+}
+
+fn world_pid(node: &iceoryx2::node::Node<Ipc>) -> Option<i32> {
+    use iceoryx2::node::NodeView;
+    use iceoryx2::prelude::*;
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let mut pid = None;
+        let _ = iceoryx2::node::Node::<Ipc>::list(node.config(), |state| {
+            if let NodeState::Alive(view) = &state {
+                if let Some(d) = view.details() {
+                    if d.name().as_str() == "world" {
+                        pid = Some(d.process_id().value());
+                        return CallbackProgression::Stop;
+                    }
+                }
+            }
+            CallbackProgression::Continue
+        });
+        if pid.is_some() || Instant::now() > deadline {
+            return pid;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn pid_alive(pid: i32) -> bool {
+    // SAFETY: signal 0 checks existence only.
+    unsafe { libc::kill(pid, 0) == 0 }
+}

@@ -1,0 +1,113 @@
+//! `run` and `sim`: the same flags, the same summary; processes or one process.
+
+use crate::launcher::{LaunchOptions, launch};
+use crate::summary::{self, RunContext, Summary};
+use crate::{Format, plot, sim};
+use anyhow::{Context, Result};
+use std::path::PathBuf;
+use std::time::Instant;
+use vtolflock_common::scenario::{Mode, Overrides, Scenario};
+use vtolflock_world::report::{Outcome, RunReport};
+
+#[derive(Debug, clap::Args)]
+pub struct FlockArgs {
+    /// Scenario file (TOML). Without one, the embedded paper scenario runs.
+    pub scenario: Option<PathBuf>,
+    /// Override `duration_s`, s.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Override `rate_hz`, Hz.
+    #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// Override `seed`.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Override `mode`.
+    #[arg(long, value_enum)]
+    pub mode: Option<ModeArg>,
+    /// Write the summary as JSON to this file (the same document `--format json` prints).
+    #[arg(long, value_name = "PATH")]
+    pub summary_json: Option<PathBuf>,
+    /// Draw the paper's Figs 3-7 as PNGs into this directory.
+    #[arg(long, value_name = "DIR")]
+    pub plots: Option<PathBuf>,
+    /// Extra argument for every agent process (repeatable; test hooks).
+    #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
+    pub agent_args: Vec<String>,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+pub enum ModeArg {
+    Lockstep,
+    Realtime,
+}
+
+/// Loads the scenario named on the command line (or the embedded one) with overrides.
+pub fn load(args: &FlockArgs) -> Result<Scenario> {
+    let s = match &args.scenario {
+        Some(p) => Scenario::from_path(p)?,
+        None => Scenario::paper()?,
+    };
+    let o = Overrides {
+        duration_s: args.duration_s,
+        rate_hz: args.rate_hz,
+        seed: args.seed,
+        mode: args.mode.map(|m| match m {
+            ModeArg::Lockstep => Mode::Lockstep,
+            ModeArg::Realtime => Mode::Realtime,
+        }),
+    };
+    Ok(s.with_overrides(&o)?)
+}
+
+/// Exit status of a finished run: 0 completed, 3 diverged, 130 interrupted.
+pub fn exit_code(r: &RunReport) -> u8 {
+    match r.outcome {
+        Outcome::Completed => 0,
+        Outcome::Diverged(_) => 3,
+        Outcome::Interrupted => 130,
+    }
+}
+
+fn finish(s: &Scenario, args: &FlockArgs, report: &RunReport, summary: &Summary, format: Format) -> Result<u8> {
+    let json = serde_json::to_string_pretty(summary)?;
+    if let Some(p) = &args.summary_json {
+        std::fs::write(p, &json).with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(dir) = &args.plots {
+        let files = plot::flock_figures(s, &report.series, dir)?;
+        tracing::info!("wrote {} figures to {}", files.len(), dir.display());
+    }
+    match format {
+        Format::Json => println!("{json}"),
+        Format::Text => print!("{}", summary.to_text()),
+    }
+    if let Outcome::Diverged(d) = &report.outcome {
+        eprintln!("error: {d}");
+    }
+    Ok(exit_code(report))
+}
+
+pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
+    let s = load(&args)?;
+    let launched = launch(&s, &LaunchOptions { progress: true, agent_args: args.agent_args.clone() })?;
+    let summary = summary::build(
+        &s,
+        &launched.report,
+        RunContext { runner: "processes", agent_pids: launched.agent_pids.clone(), world_pid: launched.world_pid, wall_time_s: launched.wall_time.as_secs_f64() },
+    );
+    finish(&s, &args, &launched.report, &summary, format)
+}
+
+pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
+    let s = load(&args)?;
+    let started = Instant::now();
+    let report = sim::simulate(&s, |_| {})?;
+    let pid = std::process::id();
+    let summary = summary::build(
+        &s,
+        &report,
+        RunContext { runner: "in-process", agent_pids: vec![pid; s.agents.len()], world_pid: pid, wall_time_s: started.elapsed().as_secs_f64() },
+    );
+    finish(&s, &args, &report, &summary, format)
+}

@@ -1,0 +1,117 @@
+//! The run summary: a stable JSON contract (documented in the README) and its text form.
+
+use serde::Serialize;
+use std::collections::BTreeMap;
+use vtolflock_common::scenario::Scenario;
+use vtolflock_world::report::{Outcome, RunReport};
+
+#[derive(Debug, Serialize)]
+pub struct FinalState {
+    pub id: u32,
+    pub x: f64,
+    pub y: f64,
+    pub theta: f64,
+    pub vx: f64,
+    pub vy: f64,
+    pub omega: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    pub scenario: String,
+    pub mode: &'static str,
+    /// `processes` (vtolflock run) or `in-process` (vtolflock sim).
+    pub runner: &'static str,
+    pub agents: usize,
+    /// One per agent, ascending id; in-process runs repeat the simulator's own pid.
+    pub agent_pids: Vec<u32>,
+    pub world_pid: u32,
+    pub rate_hz: f64,
+    pub ticks: u64,
+    pub sim_time_s: f64,
+    pub wall_time_s: f64,
+    pub lambda2: f64,
+    /// `completed`, `diverged` or `interrupted`.
+    pub outcome: &'static str,
+    pub diverged_at_s: Option<f64>,
+    pub divergence: Option<String>,
+    pub formation_error_final: f64,
+    /// Keys "5", "10", "20" (seconds), where the run reached them.
+    pub formation_error_at: BTreeMap<String, f64>,
+    pub centroid_error_final: Option<f64>,
+    pub velocity_disagreement_final: f64,
+    /// Keys "0.05" and "0.01" (metres): seconds, or null if never for good.
+    pub time_to_formation: BTreeMap<String, Option<f64>>,
+    pub final_state_hash: String,
+    pub final_states: Vec<FinalState>,
+}
+
+pub struct RunContext {
+    pub runner: &'static str,
+    pub agent_pids: Vec<u32>,
+    pub world_pid: u32,
+    pub wall_time_s: f64,
+}
+
+#[must_use]
+pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
+    let (outcome, diverged_at_s, divergence) = match &r.outcome {
+        Outcome::Completed => ("completed", None, None),
+        Outcome::Interrupted => ("interrupted", None, None),
+        Outcome::Diverged(d) => ("diverged", Some(d.at_s), Some(d.to_string())),
+    };
+    Summary {
+        scenario: s.name.clone(),
+        mode: s.mode.as_str(),
+        runner: ctx.runner,
+        agents: s.agents.len(),
+        agent_pids: ctx.agent_pids,
+        world_pid: ctx.world_pid,
+        rate_hz: s.rate_hz,
+        ticks: r.ticks,
+        sim_time_s: r.sim_time_s,
+        wall_time_s: ctx.wall_time_s,
+        lambda2: s.graph.algebraic_connectivity(),
+        outcome,
+        diverged_at_s,
+        divergence,
+        formation_error_final: r.metrics.formation_error_final,
+        formation_error_at: r.metrics.formation_error_at.iter().map(|(t, e)| (format!("{t}"), *e)).collect(),
+        centroid_error_final: r.metrics.centroid_error_final,
+        velocity_disagreement_final: r.metrics.velocity_disagreement_final,
+        time_to_formation: r.metrics.time_to_formation.iter().map(|(thr, t)| (format!("{thr}"), *t)).collect(),
+        final_state_hash: r.final_state_hash(),
+        final_states: r
+            .final_states
+            .iter()
+            .map(|(id, s)| FinalState { id: *id, x: s.x, y: s.y, theta: s.theta, vx: s.vx, vy: s.vy, omega: s.omega })
+            .collect(),
+    }
+}
+
+impl Summary {
+    /// The human-readable form printed by `run` and `sim` in text mode.
+    #[must_use]
+    pub fn to_text(&self) -> String {
+        use std::fmt::Write;
+        let mut o = String::new();
+        let opt = |v: Option<f64>, unit: &str| v.map_or("never".to_string(), |x| format!("{x:.3} {unit}"));
+        let _ = writeln!(o, "scenario       {} ({}, {}, {} agents, {} Hz)", self.scenario, self.mode, self.runner, self.agents, self.rate_hz);
+        let _ = writeln!(o, "outcome        {}{}", self.outcome, self.divergence.as_ref().map(|d| format!(": {d}")).unwrap_or_default());
+        let speed = if self.wall_time_s > 0.0 { self.sim_time_s / self.wall_time_s } else { f64::INFINITY };
+        let _ = writeln!(o, "time           {:.3} s simulated in {:.3} s wall ({speed:.1}x real time), {} ticks", self.sim_time_s, self.wall_time_s, self.ticks);
+        let _ = writeln!(o, "graph          lambda2 = {:.4}", self.lambda2);
+        let _ = writeln!(o, "formation      error {:.3e} m at the end", self.formation_error_final);
+        for (t, e) in &self.formation_error_at {
+            let _ = writeln!(o, "                 at t = {t:>2} s: {e:.3e} m");
+        }
+        for (thr, t) in &self.time_to_formation {
+            let _ = writeln!(o, "                 below {thr} m for good from {}", opt(*t, "s"));
+        }
+        let _ = writeln!(o, "centroid       error {}", self.centroid_error_final.map_or("n/a (no reference)".into(), |e| format!("{e:.3e} m")));
+        let _ = writeln!(o, "velocities     disagreement {:.3e} m/s", self.velocity_disagreement_final);
+        let _ = writeln!(o, "processes      world pid {}, agent pids {:?}", self.world_pid, self.agent_pids);
+        let _ = writeln!(o, "final state    hash {}", self.final_state_hash);
+        o
+    }
+}

@@ -1,0 +1,185 @@
+//! The world process: steps the vehicles in lockstep with the agents' commands.
+//!
+//! Tick k: publish every agent's sense sample, wake every agent, collect one command per
+//! live agent for tick k, step. Waiting is event-driven on the world's listener; the timeout
+//! only serves the watchdog (termination signals and vanished agents).
+
+use crate::engine::WorldEngine;
+use crate::report::{Outcome, RunReport};
+use std::time::{Duration, Instant};
+use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
+use vtolflock_common::events::Signal;
+use vtolflock_common::messages::{CommandStatus, SENSE_FLAG_STOP, SenseMsg, StatusMsg, monotonic_ns};
+use vtolflock_common::run::RunId;
+use vtolflock_common::scenario::Mode;
+use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::vehicle::Inputs;
+
+#[derive(Debug, Clone)]
+pub struct WorldOptions {
+    pub bootstrap_timeout: Duration,
+    /// How long to wait for every agent's Ready before giving up.
+    pub ready_timeout: Duration,
+    /// A tick whose commands take longer than this (wall time) fails the run as hung.
+    pub tick_timeout: Duration,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    #[error(transparent)]
+    Bootstrap(#[from] BootstrapError),
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    #[error("agents {missing:?} did not report ready within {timeout:?}")]
+    NotReady { missing: Vec<u32>, timeout: Duration },
+    #[error("tick {tick}: no command from agents {missing:?} within {timeout:?}")]
+    Hung { tick: u64, missing: Vec<u32>, timeout: Duration },
+    #[error("agent {id} failed at tick {tick} (see its log)")]
+    AgentFailed { id: u32, tick: u64 },
+    #[error("mode {0:?} is not implemented yet; use mode = \"lockstep\"")]
+    UnsupportedMode(Mode),
+    #[error("cannot write the report to {path}: {detail}")]
+    Report { path: String, detail: String },
+}
+
+/// Runs the world of run `run` to the end and leaves the report in the run directory.
+///
+/// # Errors
+/// [`WorldError`]; a diverged run is not an error (it is the report's outcome).
+pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
+    let node = services::node(run, "world")?;
+    let _ = node.wait(Duration::ZERO);
+    let (scenario, bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
+    if scenario.mode != Mode::Lockstep {
+        return Err(WorldError::UnsupportedMode(scenario.mode));
+    }
+    let sizing = Sizing::of(&scenario);
+    let ids: Vec<u32> = scenario.agents.iter().map(|a| a.id).collect();
+    let n = ids.len();
+
+    let mut sense = Vec::with_capacity(n);
+    let mut wake = Vec::with_capacity(n);
+    for &id in &ids {
+        sense.push(services::sense(&node, sizing, id)?.publisher_builder().create().map_err(|e| port_err("sense")(&e))?);
+        wake.push(services::agent_wake(&node, sizing, id)?.notifier_builder().create().map_err(|e| port_err("agent wake")(&e))?);
+    }
+    let commands = services::command(&node, sizing)?.subscriber_builder().create().map_err(|e| port_err("command")(&e))?;
+    let listener = services::world_wake(&node, sizing)?.listener_builder().create().map_err(|e| port_err("world wake")(&e))?;
+    let status = services::status(&node)?.publisher_builder().create().map_err(|e| port_err("status")(&e))?;
+    bootstrap.announce_ready()?;
+
+    // Ready: one sentinel command (tick u64::MAX) per agent.
+    let mut ready = vec![false; n];
+    let deadline = Instant::now() + opts.ready_timeout;
+    while ready.iter().any(|r| !r) {
+        while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
+            if let Ok(i) = ids.binary_search(&s.payload().agent_id) {
+                ready[i] = true;
+            }
+        }
+        if ready.iter().all(|r| *r) {
+            break;
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() || node.wait(Duration::ZERO).is_err() {
+            let missing = ids.iter().zip(&ready).filter(|(_, r)| !**r).map(|(id, _)| *id).collect();
+            return Err(WorldError::NotReady { missing, timeout: opts.ready_timeout });
+        }
+        listener.timed_wait(|_| {}, left.min(Duration::from_millis(100))).map_err(|e| port_err("world wake")(&e))?;
+    }
+
+    let mut engine = WorldEngine::new(&scenario);
+    let ticks = scenario.ticks();
+    let mut inputs = vec![Inputs::default(); n];
+    let mut answered = vec![false; n];
+    let mut last_status = Instant::now();
+    let status_every = Duration::from_millis(100);
+    let mut outcome = Outcome::Completed;
+
+    'ticks: for k in 0..ticks {
+        let states = engine.states();
+        for (i, publisher) in sense.iter().enumerate() {
+            let msg = SenseMsg { tick: k, send_ns: monotonic_ns(), agent_id: ids[i], flags: 0, state: states[i].to_array() };
+            publisher.loan_uninit().map_err(|e| port_err("sense")(&e))?.write_payload(msg).send().map_err(|e| port_err("sense")(&e))?;
+        }
+        for w in &wake {
+            w.notify_with_custom_event_id(Signal::Tick.id()).map_err(|e| port_err("agent wake")(&e))?;
+        }
+        answered.iter_mut().for_each(|a| *a = false);
+        let mut pending = n;
+        let tick_started = Instant::now();
+        while pending > 0 {
+            while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
+                let c = *s.payload();
+                let Ok(i) = ids.binary_search(&c.agent_id) else { continue };
+                if c.tick != k || answered[i] {
+                    continue;
+                }
+                match CommandStatus::from_u32(c.status) {
+                    Some(CommandStatus::Ok) => {
+                        inputs[i] = Inputs { thrust: c.thrust, moment: c.moment };
+                        answered[i] = true;
+                        pending -= 1;
+                    }
+                    Some(CommandStatus::Diverged) => {
+                        outcome = Outcome::Diverged(engine.agent_diverged(i));
+                        break 'ticks;
+                    }
+                    Some(CommandStatus::Failed) | None => return Err(WorldError::AgentFailed { id: c.agent_id, tick: k }),
+                }
+            }
+            if pending == 0 {
+                break;
+            }
+            let woke = listener.timed_wait(|_| {}, Duration::from_millis(100)).map_err(|e| port_err("world wake")(&e))?;
+            if woke == 0 {
+                if node.wait(Duration::ZERO).is_err() {
+                    outcome = Outcome::Interrupted;
+                    break 'ticks;
+                }
+                if tick_started.elapsed() > opts.tick_timeout {
+                    let missing = ids.iter().zip(&answered).filter(|(_, a)| !**a).map(|(id, _)| *id).collect();
+                    return Err(WorldError::Hung { tick: k, missing, timeout: opts.tick_timeout });
+                }
+            }
+        }
+        if let Err(d) = engine.step(&inputs) {
+            outcome = Outcome::Diverged(d);
+            break;
+        }
+        if k % 256 == 0 && last_status.elapsed() >= status_every {
+            last_status = Instant::now();
+            let m = StatusMsg { tick: k + 1, ticks_total: ticks, sim_time_s: engine.time() };
+            let _ = status.send_copy(m);
+            if node.wait(Duration::ZERO).is_err() {
+                outcome = Outcome::Interrupted;
+                break;
+            }
+        }
+    }
+
+    // Stop the agents: a final sense sample flagged STOP.
+    for (i, publisher) in sense.iter().enumerate() {
+        let msg = SenseMsg { tick: engine.tick(), send_ns: monotonic_ns(), agent_id: ids[i], flags: SENSE_FLAG_STOP, state: engine.states()[i].to_array() };
+        if let Ok(s) = publisher.loan_uninit() {
+            let _ = s.write_payload(msg).send();
+        }
+    }
+    for w in &wake {
+        let _ = w.notify_with_custom_event_id(Signal::Tick.id());
+    }
+    let _ = status.send_copy(StatusMsg { tick: engine.tick(), ticks_total: ticks, sim_time_s: engine.time() });
+    let report = engine.finish(outcome);
+    write_report(run, &report)?;
+    Ok(report)
+}
+
+/// Written to a temporary name and renamed, so the launcher never reads half a report.
+fn write_report(run: &RunId, report: &RunReport) -> Result<(), WorldError> {
+    let path = run.report_path();
+    let err = |detail: String| WorldError::Report { path: path.display().to_string(), detail };
+    let bytes = postcard::to_allocvec(report).map_err(|e| err(e.to_string()))?;
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| err(e.to_string()))?;
+    std::fs::rename(&tmp, &path).map_err(|e| err(e.to_string()))
+}
