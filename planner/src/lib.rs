@@ -1,1 +1,27 @@
+//! Path planners for the FCE comparison (SPEC §3), as a pure library: no transport.
+//!
+//! - [`fce`]: free-configuration eigenspaces (Zaheer & Gulrez 2015, Algorithms 1–2): the top
+//!   eigenvector of a window of laser scans, computed fast through the n × n Gram matrix, and a
+//!   naive 361 × 361 reference.
+//! - [`fce_planner`]: FCE with an explicit goal bias, in closed loop with the simulated laser.
+//! - Baselines [`astar`], [`apf`], [`rrt`] (RRT and RRT*), [`prm`]: all on one
+//!   [`CollisionChecker`], one [`Problem`] type and one [`Planner`] trait, seeded.
+//! - [`metrics`], [`harness`] (time + peak heap via [`alloc::CountingAlloc`]).
+//! - [`carmen`] and [`fig6`]: FCE offline on real CARMEN laser logs (the paper's Fig 6).
 
+pub mod alloc;
+pub mod apf;
+pub mod astar;
+pub mod carmen;
+pub mod checker;
+pub mod fce;
+pub mod fce_planner;
+pub mod fig6;
+pub mod harness;
+pub mod metrics;
+pub mod prm;
+pub mod problem;
+pub mod rrt;
+
+pub use checker::{CheckerParams, CollisionChecker};
+pub use problem::{Plan, PlanError, Planner, PlannerKind, Problem};

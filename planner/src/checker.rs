@@ -1,0 +1,353 @@
+//! The one collision model every planner shares: one grid, one robot-radius inflation, one
+//! segment-check step.
+//!
+//! A point is in collision when it is off the map or in an **inflated** cell: a cell whose centre
+//! is within `robot_radius_m` of the centre of a blocked cell (or of the ring of cells just
+//! outside the map). With radius 0 the inflated grid is the grid itself, as Moving AI assumes. A
+//! segment is free when every sample along it, at most `segment_step_cells` cells apart and both
+//! ends included, is free.
+
+use nalgebra::Point2;
+use vtolflock_common::map::{Cell, OccupancyGrid};
+
+use crate::problem::{PlanError, Problem};
+
+/// Parameters of the collision model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CheckerParams {
+    /// Robot radius, m: obstacles are inflated by it. Default 0.0 (point robot, Moving AI rules).
+    pub robot_radius_m: f64,
+    /// Largest gap between samples of a segment check, in cells. Default 0.25.
+    pub segment_step_cells: f64,
+}
+
+impl Default for CheckerParams {
+    fn default() -> Self {
+        Self {
+            robot_radius_m: 0.0,
+            segment_step_cells: 0.25,
+        }
+    }
+}
+
+/// Why a checker could not be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CheckerError {
+    /// A parameter is out of range.
+    #[error("checker parameter `{field}` must be {rule}, got {value}")]
+    BadParameter {
+        /// Field name.
+        field: &'static str,
+        /// The rule.
+        rule: &'static str,
+        /// Value received.
+        value: f64,
+    },
+}
+
+/// The shared collision model: the grid, its inflation and a clearance field.
+#[derive(Debug, Clone)]
+pub struct CollisionChecker {
+    grid: OccupancyGrid,
+    params: CheckerParams,
+    /// Inflated blocked flags, row-major like the grid.
+    inflated: Vec<bool>,
+    /// Distance from each cell centre to the nearest blocked cell centre (or off-map ring), cells.
+    clearance_cells: Vec<f64>,
+}
+
+impl CollisionChecker {
+    /// Builds the inflation and the clearance field (an exact Euclidean distance transform).
+    ///
+    /// # Errors
+    /// [`CheckerError`] if the radius is negative or the step is not in (0, 1].
+    pub fn new(grid: OccupancyGrid, params: CheckerParams) -> Result<Self, CheckerError> {
+        let r = params.robot_radius_m;
+        if !(r >= 0.0 && r.is_finite()) {
+            return Err(CheckerError::BadParameter {
+                field: "robot_radius_m",
+                rule: "inside [0, ∞)",
+                value: r,
+            });
+        }
+        let s = params.segment_step_cells;
+        if !(s > 0.0 && s <= 1.0) {
+            return Err(CheckerError::BadParameter {
+                field: "segment_step_cells",
+                rule: "inside (0, 1]",
+                value: s,
+            });
+        }
+        let clearance_cells = distance_transform(&grid);
+        let radius_cells = r / grid.resolution_m();
+        let inflated = clearance_cells.iter().map(|&d| d <= radius_cells).collect();
+        Ok(Self {
+            grid,
+            params,
+            inflated,
+            clearance_cells,
+        })
+    }
+
+    /// The grid (not inflated).
+    #[must_use]
+    pub fn grid(&self) -> &OccupancyGrid {
+        &self.grid
+    }
+
+    /// The parameters.
+    #[must_use]
+    pub fn params(&self) -> &CheckerParams {
+        &self.params
+    }
+
+    /// Inflated blocked flags, row-major (index `y · width + x`, row 0 at the top).
+    #[must_use]
+    pub fn inflated(&self) -> &[bool] {
+        &self.inflated
+    }
+
+    /// True when the cell is on the map and not inflated.
+    #[must_use]
+    pub fn cell_free(&self, cell: Cell) -> bool {
+        self.grid.contains(cell) && !self.inflated[self.grid.index(cell)]
+    }
+
+    /// True when the world point is on the map and in a cell that is not inflated.
+    #[must_use]
+    pub fn point_free(&self, p: Point2<f64>) -> bool {
+        self.grid.cell_at(p).is_some_and(|c| self.cell_free(c))
+    }
+
+    /// True when every sample of the segment `a → b` is free (see the module docs).
+    #[must_use]
+    pub fn segment_free(&self, a: Point2<f64>, b: Point2<f64>) -> bool {
+        let step_m = self.params.segment_step_cells * self.grid.resolution_m();
+        let len = (b - a).norm();
+        if !len.is_finite() {
+            return false;
+        }
+        let n = (len / step_m).ceil().max(1.0) as usize;
+        (0..=n).all(|i| self.point_free(a + (b - a) * (i as f64 / n as f64)))
+    }
+
+    /// Index of the first segment of `path` that is not free, or `None` if the whole path is.
+    /// A single point is checked as a point.
+    #[must_use]
+    pub fn first_collision(&self, path: &[Point2<f64>]) -> Option<usize> {
+        if let [p] = path {
+            return (!self.point_free(*p)).then_some(0);
+        }
+        path.windows(2).position(|w| !self.segment_free(w[0], w[1]))
+    }
+
+    /// Distance from the point's cell centre to the nearest obstacle cell centre, m (0 off-map).
+    #[must_use]
+    pub fn clearance_m(&self, p: Point2<f64>) -> f64 {
+        self.grid.cell_at(p).map_or(0.0, |c| {
+            self.clearance_cells[self.grid.index(c)] * self.grid.resolution_m()
+        })
+    }
+
+    /// Clearance of an on-map cell, in cells.
+    #[must_use]
+    pub fn clearance_cells(&self, cell: Cell) -> f64 {
+        if self.grid.contains(cell) {
+            self.clearance_cells[self.grid.index(cell)]
+        } else {
+            0.0
+        }
+    }
+
+    /// Checks a query: start and goal on the map and free.
+    ///
+    /// # Errors
+    /// [`PlanError::StartOffMap`], [`PlanError::StartBlocked`], [`PlanError::GoalOffMap`] or
+    /// [`PlanError::GoalBlocked`].
+    pub fn validate(&self, problem: &Problem) -> Result<(), PlanError> {
+        let (s, g) = (problem.start, problem.goal);
+        if self.grid.cell_at(s).is_none() {
+            return Err(PlanError::StartOffMap { x: s.x, y: s.y });
+        }
+        if !self.point_free(s) {
+            return Err(PlanError::StartBlocked { x: s.x, y: s.y });
+        }
+        if self.grid.cell_at(g).is_none() {
+            return Err(PlanError::GoalOffMap { x: g.x, y: g.y });
+        }
+        if !self.point_free(g) {
+            return Err(PlanError::GoalBlocked { x: g.x, y: g.y });
+        }
+        Ok(())
+    }
+}
+
+/// Exact Euclidean distance (in cells, centre to centre) from each cell to the nearest blocked
+/// cell, with the ring just outside the map counted as blocked. Felzenszwalb & Huttenlocher's
+/// separable lower-envelope algorithm, O(width · height).
+fn distance_transform(grid: &OccupancyGrid) -> Vec<f64> {
+    // Padded by one ring of blocked cells.
+    let (w, h) = (grid.width() + 2, grid.height() + 2);
+    const FAR: f64 = 1e20;
+    let mut f = vec![FAR; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let border = x == 0 || y == 0 || x == w - 1 || y == h - 1;
+            if border || grid.is_blocked(Cell::new(x - 1, y - 1)) {
+                f[y * w + x] = 0.0;
+            }
+        }
+    }
+    let n = w.max(h);
+    let (mut line, mut out) = (vec![0.0; n], vec![0.0; n]);
+    let (mut v, mut z) = (vec![0usize; n], vec![0.0; n + 1]);
+    // Columns, then rows.
+    for x in 0..w {
+        for y in 0..h {
+            line[y] = f[y * w + x];
+        }
+        edt_1d(&line[..h], &mut out[..h], &mut v, &mut z);
+        for y in 0..h {
+            f[y * w + x] = out[y];
+        }
+    }
+    for y in 0..h {
+        line[..w].copy_from_slice(&f[y * w..(y + 1) * w]);
+        edt_1d(&line[..w], &mut out[..w], &mut v, &mut z);
+        f[y * w..(y + 1) * w].copy_from_slice(&out[..w]);
+    }
+    let mut d = Vec::with_capacity(grid.len());
+    for y in 1..h - 1 {
+        for x in 1..w - 1 {
+            d.push(f[y * w + x].sqrt());
+        }
+    }
+    d
+}
+
+/// 1-D squared distance transform of the sampled function `f` (Felzenszwalb & Huttenlocher 2012).
+fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
+    let n = f.len();
+    let sq = |q: usize| (q * q) as f64;
+    let mut k = 0usize;
+    v[0] = 0;
+    z[0] = f64::NEG_INFINITY;
+    z[1] = f64::INFINITY;
+    for q in 1..n {
+        let mut s;
+        loop {
+            let p = v[k];
+            s = ((f[q] + sq(q)) - (f[p] + sq(p))) / (2.0 * (q as f64 - p as f64));
+            if s <= z[k] && k > 0 {
+                k -= 1;
+            } else {
+                break;
+            }
+        }
+        if s <= z[k] {
+            // k == 0 and the new parabola dominates everywhere.
+            v[0] = q;
+            z[0] = f64::NEG_INFINITY;
+            z[1] = f64::INFINITY;
+            continue;
+        }
+        k += 1;
+        v[k] = q;
+        z[k] = s;
+        z[k + 1] = f64::INFINITY;
+    }
+    k = 0;
+    for (q, dq) in d.iter_mut().enumerate() {
+        while z[k + 1] < q as f64 {
+            k += 1;
+        }
+        let p = v[k];
+        let dx = q as f64 - p as f64;
+        *dq = dx * dx + f[p];
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distance_transform_matches_brute_force() {
+        let g = OccupancyGrid::from_fn(13, 9, 1.0, |c| {
+            (c.x * 7 + c.y * 3) % 11 == 0 || (c.x == 6 && c.y > 2)
+        })
+        .unwrap();
+        let d = distance_transform(&g);
+        for y in 0..9i64 {
+            for x in 0..13i64 {
+                let mut best = f64::INFINITY;
+                for yy in -1..=9i64 {
+                    for xx in -1..=13i64 {
+                        let off = xx < 0 || yy < 0 || xx >= 13 || yy >= 9;
+                        if off || g.is_blocked(Cell::new(xx as usize, yy as usize)) {
+                            let dd = (((xx - x).pow(2) + (yy - y).pow(2)) as f64).sqrt();
+                            best = best.min(dd);
+                        }
+                    }
+                }
+                let got = d[(y * 13 + x) as usize];
+                assert!((got - best).abs() < 1e-12, "({x},{y}): {got} vs {best}");
+            }
+        }
+    }
+
+    #[test]
+    fn inflation_and_segments() {
+        // 20×20 of 0.1 m; one blocked cell at (10, 10).
+        let g = OccupancyGrid::from_fn(20, 20, 0.1, |c| c == Cell::new(10, 10)).unwrap();
+        let p0 = CollisionChecker::new(g.clone(), CheckerParams::default()).unwrap();
+        assert!(p0.cell_free(Cell::new(11, 10)));
+        assert!(!p0.cell_free(Cell::new(10, 10)));
+        let p = CheckerParams {
+            robot_radius_m: 0.2,
+            ..CheckerParams::default()
+        };
+        let c = CollisionChecker::new(g.clone(), p).unwrap();
+        assert!(
+            !c.cell_free(Cell::new(12, 10)),
+            "2 cells away = 0.2 m: inflated"
+        );
+        assert!(c.cell_free(Cell::new(12, 12)), "2√2 cells away: free");
+        assert!(
+            !c.cell_free(Cell::new(0, 5)),
+            "next to the map edge: inflated"
+        );
+        let centre = g.cell_center(Cell::new(10, 10));
+        let left = centre + nalgebra::Vector2::new(-0.5, 0.0);
+        let right = centre + nalgebra::Vector2::new(0.5, 0.0);
+        assert!(!p0.segment_free(left, right));
+        let above = nalgebra::Vector2::new(0.0, 0.1);
+        assert!(p0.segment_free(left + above, right + above));
+        assert_eq!(
+            p0.first_collision(&[left + above, right + above, right, left]),
+            Some(2)
+        );
+        assert!(!p0.point_free(Point2::new(-0.01, 0.5)));
+    }
+
+    #[test]
+    fn rejects_bad_parameters() {
+        let g = OccupancyGrid::new(2, 2, 1.0, vec![false; 4]).unwrap();
+        for p in [
+            CheckerParams {
+                robot_radius_m: -1.0,
+                ..CheckerParams::default()
+            },
+            CheckerParams {
+                segment_step_cells: 0.0,
+                ..CheckerParams::default()
+            },
+            CheckerParams {
+                segment_step_cells: f64::NAN,
+                ..CheckerParams::default()
+            },
+        ] {
+            assert!(CollisionChecker::new(g.clone(), p).is_err());
+        }
+    }
+}
