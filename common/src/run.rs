@@ -9,6 +9,8 @@ pub const SHM_PREFIX_BASE: &str = "vtf_";
 /// Directory under which each run gets `<base>/<run id>/`; overridable for tests and CI.
 pub const RUN_BASE_ENV: &str = "VTOLFLOCK_RUN_BASE";
 const SHM_DIR: &str = "/dev/shm";
+/// Longest unix socket path Linux accepts (sun_path less its NUL).
+const UNIX_SOCKET_PATH_MAX: usize = 107;
 
 /// `p<launcher pid>t<hex nanos>`: unique per launch, and tells whose run it is.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
@@ -26,6 +28,8 @@ pub enum NamespaceError {
     Dir { path: PathBuf, source: std::io::Error },
     #[error("iceoryx2 refused the namespace name {value:?} ({what})")]
     Name { value: String, what: &'static str },
+    #[error("run directory {path} is too long for iceoryx2's unix sockets ({len} + {overhead} > {max} bytes); set ${RUN_BASE_ENV} to a shorter directory")]
+    PathTooLong { path: PathBuf, len: usize, overhead: usize, max: usize },
 }
 
 impl RunId {
@@ -68,7 +72,8 @@ impl RunId {
         format!("{SHM_PREFIX_BASE}{}_", self.0)
     }
 
-    /// `<base>/<id>`, base from `$VTOLFLOCK_RUN_BASE` or `<tmp>/vtolflock`.
+    /// `<base>/<id>`, base from `$VTOLFLOCK_RUN_BASE` or `/tmp/vtolflock` (kept short: the
+    /// iceoryx2 root inside it also holds unix sockets, whose paths are limited to 107 bytes).
     #[must_use]
     pub fn dir(&self) -> PathBuf {
         run_base().join(&self.0)
@@ -77,7 +82,7 @@ impl RunId {
     /// The iceoryx2 root inside the run directory.
     #[must_use]
     pub fn iceoryx_root(&self) -> PathBuf {
-        self.dir().join("iox2")
+        self.dir().join("ipc")
     }
 
     /// Where the world leaves its report for the launcher.
@@ -89,9 +94,11 @@ impl RunId {
     /// Creates the run directory (0700: only this user may open the run's files).
     ///
     /// # Errors
-    /// [`NamespaceError::Dir`].
+    /// [`NamespaceError::Dir`], or [`NamespaceError::PathTooLong`] for a base directory too
+    /// deep for iceoryx2's sockets.
     pub fn create_dir(&self) -> Result<(), NamespaceError> {
         use std::os::unix::fs::DirBuilderExt;
+        self.iceoryx_config()?;
         let path = self.iceoryx_root();
         std::fs::DirBuilder::new().recursive(true).mode(0o700).create(&path).map_err(|source| NamespaceError::Dir { path, source })
     }
@@ -101,6 +108,7 @@ impl RunId {
     /// # Errors
     /// [`NamespaceError::Name`] if the prefix or path is not acceptable to iceoryx2.
     pub fn iceoryx_config(&self) -> Result<Config, NamespaceError> {
+        check_socket_room(&self.iceoryx_root(), &self.shm_prefix())?;
         let mut cfg = Config::default();
         let prefix = self.shm_prefix();
         cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| NamespaceError::Name { value: prefix.clone(), what: "shm prefix" })?;
@@ -144,8 +152,18 @@ impl std::fmt::Display for RunId {
     }
 }
 
+/// Event sockets are `<root>/<prefix><u128 in decimal>.event`, and sun_path holds 107 bytes.
+fn check_socket_room(root: &StdPath, prefix: &str) -> Result<(), NamespaceError> {
+    let len = root.as_os_str().len() + 1;
+    let overhead = prefix.len() + 39 + ".event".len();
+    if len + overhead > UNIX_SOCKET_PATH_MAX {
+        return Err(NamespaceError::PathTooLong { path: root.to_path_buf(), len, overhead, max: UNIX_SOCKET_PATH_MAX });
+    }
+    Ok(())
+}
+
 fn run_base() -> PathBuf {
-    std::env::var_os(RUN_BASE_ENV).map(PathBuf::from).unwrap_or_else(|| std::env::temp_dir().join("vtolflock"))
+    std::env::var_os(RUN_BASE_ENV).map(PathBuf::from).unwrap_or_else(|| PathBuf::from("/tmp/vtolflock"))
 }
 
 fn shm_files_with_prefix(prefix: &str) -> Vec<PathBuf> {
@@ -215,6 +233,16 @@ mod tests {
         for bad in ["", "p12", "x12t3", "p12tzz", "pt1", "p1t"] {
             assert!(RunId::parse(bad).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn too_deep_a_base_is_refused_clearly() {
+        let prefix = RunId::fresh().shm_prefix();
+        assert!(check_socket_room(StdPath::new("/tmp/vtolflock/p1t2/ipc"), &prefix).is_ok());
+        let long = PathBuf::from("/tmp/".to_string() + &"d".repeat(60));
+        let err = check_socket_room(&long, &prefix).expect_err("too long");
+        assert!(matches!(err, NamespaceError::PathTooLong { .. }));
+        assert!(err.to_string().contains(RUN_BASE_ENV));
     }
 
     #[test]

@@ -26,6 +26,8 @@ pub struct Summary {
     /// One per agent, ascending id; in-process runs repeat the simulator's own pid.
     pub agent_pids: Vec<u32>,
     pub world_pid: u32,
+    /// The run's iceoryx2 namespace id (`vtf_<run_id>_` in /dev/shm); null in-process.
+    pub run_id: Option<String>,
     pub rate_hz: f64,
     pub ticks: u64,
     pub sim_time_s: f64,
@@ -50,6 +52,7 @@ pub struct RunContext {
     pub runner: &'static str,
     pub agent_pids: Vec<u32>,
     pub world_pid: u32,
+    pub run_id: Option<String>,
     pub wall_time_s: f64,
 }
 
@@ -67,6 +70,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         agents: s.agents.len(),
         agent_pids: ctx.agent_pids,
         world_pid: ctx.world_pid,
+        run_id: ctx.run_id,
         rate_hz: s.rate_hz,
         ticks: r.ticks,
         sim_time_s: r.sim_time_s,
@@ -102,10 +106,12 @@ impl Summary {
         let _ = writeln!(o, "time           {:.3} s simulated in {:.3} s wall ({speed:.1}x real time), {} ticks", self.sim_time_s, self.wall_time_s, self.ticks);
         let _ = writeln!(o, "graph          lambda2 = {:.4}", self.lambda2);
         let _ = writeln!(o, "formation      error {:.3e} m at the end", self.formation_error_final);
-        for (t, e) in &self.formation_error_at {
+        let mut at: Vec<(&String, &f64)> = self.formation_error_at.iter().collect();
+        at.sort_by(|a, b| a.0.parse::<f64>().unwrap_or(0.0).total_cmp(&b.0.parse::<f64>().unwrap_or(0.0)));
+        for (t, e) in at {
             let _ = writeln!(o, "                 at t = {t:>2} s: {e:.3e} m");
         }
-        for (thr, t) in &self.time_to_formation {
+        for (thr, t) in self.time_to_formation.iter().rev() {
             let _ = writeln!(o, "                 below {thr} m for good from {}", opt(*t, "s"));
         }
         let _ = writeln!(o, "centroid       error {}", self.centroid_error_final.map_or("n/a (no reference)".into(), |e| format!("{e:.3e} m")));

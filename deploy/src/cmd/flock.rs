@@ -94,7 +94,7 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
     let summary = summary::build(
         &s,
         &launched.report,
-        RunContext { runner: "processes", agent_pids: launched.agent_pids.clone(), world_pid: launched.world_pid, wall_time_s: launched.wall_time.as_secs_f64() },
+        RunContext { runner: "processes", agent_pids: launched.agent_pids.clone(), world_pid: launched.world_pid, run_id: Some(launched.run_id.to_string()), wall_time_s: launched.wall_time.as_secs_f64() },
     );
     finish(&s, &args, &launched.report, &summary, format)
 }
@@ -107,7 +107,7 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
     let summary = summary::build(
         &s,
         &report,
-        RunContext { runner: "in-process", agent_pids: vec![pid; s.agents.len()], world_pid: pid, wall_time_s: started.elapsed().as_secs_f64() },
+        RunContext { runner: "in-process", agent_pids: vec![pid; s.agents.len()], world_pid: pid, run_id: None, wall_time_s: started.elapsed().as_secs_f64() },
     );
     finish(&s, &args, &report, &summary, format)
 }

@@ -4,5 +4,6 @@ pub mod fce_log;
 pub mod flock;
 pub mod plan;
 pub mod plan_bench;
+pub mod plan_plot;
 pub mod roles;
 pub mod scenario;
