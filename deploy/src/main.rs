@@ -9,6 +9,9 @@ mod plot;
 mod sim;
 mod summary;
 
+#[global_allocator]
+static ALLOC: vtolflock_planner::alloc::CountingAlloc = vtolflock_planner::alloc::CountingAlloc;
+
 use clap::{Parser, Subcommand, ValueEnum};
 use std::process::ExitCode;
 

@@ -97,8 +97,12 @@ fn unit_or(v: Vector2<f64>, fallback: Vector2<f64>) -> Vector2<f64> {
 }
 
 impl Planner for FceGoal {
+    /// `fce` (uncentred, the default) or `fce-centred`.
     fn name(&self) -> &'static str {
-        "fce"
+        match self.fce.centring {
+            crate::fce::Centring::Uncentred => "fce",
+            crate::fce::Centring::MeanCentred => "fce-centred",
+        }
     }
 
     fn plan(

@@ -41,9 +41,10 @@ pub struct RrtStar {
     /// Iterations run (RRT* keeps improving; it does not stop at the first solution).
     /// Default 5 000.
     pub iterations: usize,
-    /// Near-radius constant γ (PythonRobotics `connect_circle_dist`): `r = γ √(ln n / n)`, capped
-    /// at `step_cells`, cells. Default 50.
-    pub gamma_cells: f64,
+    /// Near radius `r = γ √(ln n / n)`, capped at `step_cells` (Karaman & Frazzoli 2011, eq. for
+    /// RRT*), with `γ = gamma_factor · γ*` and `γ* = 2 √(1.5 · A_free / π)` their lower bound for
+    /// asymptotic optimality in 2-D (`A_free`: free area of the inflated grid). Default 1.1.
+    pub gamma_factor: f64,
 }
 
 impl Default for RrtStar {
@@ -52,7 +53,7 @@ impl Default for RrtStar {
             step_cells: 10.0,
             goal_sample_rate: 0.05,
             iterations: 5_000,
-            gamma_cells: 50.0,
+            gamma_factor: 1.1,
         }
     }
 }
@@ -193,7 +194,9 @@ impl Planner for RrtStar {
         check_params(self.step_cells, self.goal_sample_rate)?;
         let res = checker.grid().resolution_m();
         let step = self.step_cells * res;
-        let gamma = self.gamma_cells * res;
+        let free_cells = checker.inflated().iter().filter(|&&b| !b).count() as f64;
+        let free_area = free_cells * res * res;
+        let gamma = self.gamma_factor * 2.0 * (1.5 * free_area / std::f64::consts::PI).sqrt();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut points = vec![problem.start];
         let mut parent = vec![0usize];

@@ -4,9 +4,9 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use vtolflock_common::math::Point2;
 use plotters::prelude::*;
 use vtolflock_common::map::{Cell, OccupancyGrid};
+use vtolflock_common::math::Point2;
 
 /// Colours cycled over the series.
 pub const PALETTE: [RGBColor; 7] = [
@@ -127,7 +127,10 @@ pub fn trajectories(out: &Path, title: &str, series: &[Series<'_>]) -> Result<()
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(40)
-        .build_cartesian_2d(cx - span / 2.0..cx + span / 2.0, cy - span / 2.0..cy + span / 2.0)?;
+        .build_cartesian_2d(
+            cx - span / 2.0..cx + span / 2.0,
+            cy - span / 2.0..cy + span / 2.0,
+        )?;
     chart
         .configure_mesh()
         .x_desc("x [m]")
