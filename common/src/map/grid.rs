@@ -324,7 +324,9 @@ impl OccupancyGrid {
                 t
             };
             // A NaN t or max_toi ends the cast as a miss.
-            if t.partial_cmp(&max_toi).is_none_or(std::cmp::Ordering::is_gt) {
+            if t.partial_cmp(&max_toi)
+                .is_none_or(std::cmp::Ordering::is_gt)
+            {
                 return None;
             }
             if self.blocked_up(col, row_up) {
