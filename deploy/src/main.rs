@@ -60,6 +60,10 @@ enum Command {
     /// Run FCE offline on a CARMEN laser log and compare with the recorded path.
     #[command(display_order = 12)]
     FceLog(cmd::fce_log::Args),
+    /// Simulate a scenario in-process (default: the paper's) and draw the paper's Figs 3-7 as
+    /// PNGs into --out; prints the paths written. JSON: ["<path>", ...], the files in figure order.
+    #[command(display_order = 4)]
+    Plot(cmd::plot::Args),
     /// [role] The world process, spawned by `run`.
     #[command(display_order = 100)]
     World(cmd::roles::WorldArgs),
@@ -91,6 +95,7 @@ fn main() -> ExitCode {
         Some(Command::Plan(a)) => cmd::plan::execute(a).map(|()| 0),
         Some(Command::PlanBench(a)) => cmd::plan_bench::execute(a).map(|()| 0),
         Some(Command::FceLog(a)) => cmd::fce_log::execute(a).map(|()| 0),
+        Some(Command::Plot(a)) => cmd::plot::execute(a, cli.format),
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
     };

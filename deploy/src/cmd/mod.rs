@@ -5,5 +5,6 @@ pub mod flock;
 pub mod plan;
 pub mod plan_bench;
 pub mod plan_plot;
+pub mod plot;
 pub mod roles;
 pub mod scenario;
