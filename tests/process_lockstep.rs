@@ -11,17 +11,28 @@ const LONG: Duration = Duration::from_secs(180);
 fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
     let sb = Sandbox::new("paper");
     let out = sb.run(&["run", "--format", "json"], LONG);
-    assert!(out.status.success(), "stderr:\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let first = json(&out);
     assert_eq!(first["outcome"], "completed");
     assert_eq!(first["runner"], "processes");
     assert_eq!(first["ticks"], 20_000);
-    let at20 = first["formation_error_at"]["20"].as_f64().expect("error at 20 s");
+    let at20 = first["formation_error_at"]["20"]
+        .as_f64()
+        .expect("error at 20 s");
     assert!(at20 < 1e-3, "formation error at 20 s: {at20}");
     assert!(first["centroid_error_final"].as_f64().expect("centroid") < 1e-2);
 
     // Distinct processes: five agents, a world, none of them this test.
-    let mut pids: Vec<u64> = first["agent_pids"].as_array().expect("pids").iter().map(|p| p.as_u64().expect("pid")).collect();
+    let mut pids: Vec<u64> = first["agent_pids"]
+        .as_array()
+        .expect("pids")
+        .iter()
+        .map(|p| p.as_u64().expect("pid"))
+        .collect();
     assert_eq!(pids.len(), 5);
     pids.push(first["world_pid"].as_u64().expect("world pid"));
     pids.push(u64::from(std::process::id()));
@@ -45,17 +56,38 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
 #[test]
 fn paper_attitude_gains_are_reported_as_diverged_not_hung() {
     let sb = Sandbox::new("diverge");
-    let file = paper_variant(&sb, "paper-gains", "attitude_gain = [2.0, 2.0]", "attitude_gain = [0.5, 0.5]");
+    let file = paper_variant(
+        &sb,
+        "paper-gains",
+        "attitude_gain = [2.0, 2.0]",
+        "attitude_gain = [0.5, 0.5]",
+    );
     let summary = sb.files.join("summary.json");
-    let out = sb.run(&["run", file.to_str().expect("path"), "--format", "json", "--summary-json", summary.to_str().expect("path")], LONG);
-    assert_eq!(out.status.code(), Some(3), "stderr:\n{}", String::from_utf8_lossy(&out.stderr));
+    let out = sb.run(
+        &[
+            "run",
+            file.to_str().expect("path"),
+            "--format",
+            "json",
+            "--summary-json",
+            summary.to_str().expect("path"),
+        ],
+        LONG,
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(3),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("diverged at t = "), "{stderr}");
     let s = json(&out);
     assert_eq!(s["outcome"], "diverged");
     let at = s["diverged_at_s"].as_f64().expect("diverged_at_s");
     assert!(at > 0.5 && at < 10.0, "diverged at {at} s");
-    let written: serde_json::Value = serde_json::from_slice(&std::fs::read(&summary).expect("summary file")).expect("json");
+    let written: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&summary).expect("summary file")).expect("json");
     assert_eq!(written, s);
     assert_clean(&sb, &s);
 }
@@ -63,13 +95,21 @@ fn paper_attitude_gains_are_reported_as_diverged_not_hung() {
 #[test]
 fn interrupt_stops_every_process_and_cleans_up() {
     let sb = Sandbox::new("sigint");
-    let child = sb.command(&["run", "--format", "json", "--duration-s", "600"]).spawn().expect("spawn");
+    let child = sb
+        .command(&["run", "--format", "json", "--duration-s", "600"])
+        .spawn()
+        .expect("spawn");
     let pid = child.id() as i32;
     std::thread::sleep(Duration::from_millis(1500));
     // SAFETY: the pid of our own child, not yet reaped.
     unsafe { libc::kill(pid, libc::SIGINT) };
     let out = support::wait_with_timeout(child, Duration::from_secs(30));
-    assert_eq!(out.status.code(), Some(130), "stderr:\n{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(
+        out.status.code(),
+        Some(130),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let s = json(&out);
     assert_eq!(s["outcome"], "interrupted");
     assert!(s["ticks"].as_u64().expect("ticks") > 0);
@@ -79,15 +119,24 @@ fn interrupt_stops_every_process_and_cleans_up() {
 #[test]
 fn a_killed_agent_ends_the_run_with_an_error_and_no_leftovers() {
     let sb = Sandbox::new("kill");
-    let child = sb.command(&["run", "--duration-s", "600", "--format", "json"]).spawn().expect("spawn");
+    let child = sb
+        .command(&["run", "--duration-s", "600", "--format", "json"])
+        .spawn()
+        .expect("spawn");
     let launcher = child.id();
     // Find an agent of this launcher once it is up.
     let deadline = std::time::Instant::now() + Duration::from_secs(20);
     let agent = loop {
-        if let Some(p) = support::children_of(launcher).into_iter().find(|&p| support::cmdline(p).contains(&"agent".to_string())) {
+        if let Some(p) = support::children_of(launcher)
+            .into_iter()
+            .find(|&p| support::cmdline(p).contains(&"agent".to_string()))
+        {
             break p;
         }
-        assert!(std::time::Instant::now() < deadline, "no agent process appeared");
+        assert!(
+            std::time::Instant::now() < deadline,
+            "no agent process appeared"
+        );
         std::thread::sleep(Duration::from_millis(50));
     };
     std::thread::sleep(Duration::from_millis(300));
@@ -99,5 +148,13 @@ fn a_killed_agent_ends_the_run_with_an_error_and_no_leftovers() {
     assert!(stderr.contains("agent"), "{stderr}");
     sb.assert_empty();
     assert!(support::children_of(launcher).is_empty());
-    assert!(std::fs::read_dir("/dev/shm").expect("shm").flatten().all(|e| !e.file_name().to_string_lossy().starts_with(&format!("vtf_p{launcher}t"))));
+    assert!(
+        std::fs::read_dir("/dev/shm")
+            .expect("shm")
+            .flatten()
+            .all(|e| !e
+                .file_name()
+                .to_string_lossy()
+                .starts_with(&format!("vtf_p{launcher}t")))
+    );
 }

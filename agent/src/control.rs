@@ -100,16 +100,30 @@ pub struct LawOutput {
 /// (L q)_i = deg_i · q_i(k) − Σ_j q_j(k−1) for q ∈ {z̃1, ż̃1, z̃2}; the sum runs in the order
 /// of `neighbours`, so every process and the in-process simulator add in the same order.
 #[must_use]
-pub fn step(own: &VehicleState, exchange: Exchange<'_>, law: &LawInputs<'_>, filter: &mut CommandFilter) -> LawOutput {
+pub fn step(
+    own: &VehicleState,
+    exchange: Exchange<'_>,
+    law: &LawInputs<'_>,
+    filter: &mut CommandFilter,
+) -> LawOutput {
     let p = law.controller;
     let eps = law.vehicle.epsilon;
     let g = law.vehicle.gravity;
     let (sin, cos) = own.theta.sin_cos();
     let q = [own.x - eps * sin, own.y + eps * (cos - 1.0)];
-    let q_dot = [own.vx - eps * own.omega * cos, own.vy - eps * own.omega * sin];
+    let q_dot = [
+        own.vx - eps * own.omega * cos,
+        own.vy - eps * own.omega * sin,
+    ];
     let r = law.reference;
     let (beta, beta5, ref_pos, ref_vel, ref_acc) = if law.tracking {
-        (p.position_gain, p.velocity_error_gain, [r.position.x, r.position.y], [r.velocity.x, r.velocity.y], [r.acceleration.x, r.acceleration.y])
+        (
+            p.position_gain,
+            p.velocity_error_gain,
+            [r.position.x, r.position.y],
+            [r.velocity.x, r.velocity.y],
+            [r.acceleration.x, r.acceleration.y],
+        )
     } else {
         ([0.0; 2], 0.0, [0.0; 2], [0.0; 2], [0.0; 2])
     };
@@ -145,7 +159,9 @@ pub fn step(own: &VehicleState, exchange: Exchange<'_>, law: &LawInputs<'_>, fil
     // Paper eqs 13/14 with errata F2 (−β5 z̃2) and F3 (r̈_d feed-forward).
     let mut accel = [0.0; 2];
     for a in 0..2 {
-        accel[a] = ref_acc[a] + beta[a] * e1_dot[a] + l_e1_dot[a] - p.consensus_gain[a] * l_e2[a] - beta5 * e2[a];
+        accel[a] = ref_acc[a] + beta[a] * e1_dot[a] + l_e1_dot[a]
+            - p.consensus_gain[a] * l_e2[a]
+            - beta5 * e2[a];
     }
     let (delta, gamma) = (accel[0], accel[1]);
     // Erratum F4: eq 18 misses the +g.
@@ -157,14 +173,22 @@ pub fn step(own: &VehicleState, exchange: Exchange<'_>, law: &LawInputs<'_>, fil
     let filter_accel = CommandFilter::acceleration(angle, rate, attitude_demand, p);
     let [b3, b4] = p.attitude_gain;
     // Erratum F5: eq 30 gains the θ̃ feedback term.
-    let moment = filter_accel - (b3 + b4) * (own.omega - rate) - b3 * b4 * wrap_angle(own.theta - angle);
+    let moment =
+        filter_accel - (b3 + b4) * (own.omega - rate) - b3 * b4 * wrap_angle(own.theta - angle);
     let (next_angle, next_rate) = CommandFilter::advance(angle, rate, attitude_demand, p, law.dt);
     filter.angle = Some(next_angle);
     filter.rate = next_rate;
 
     LawOutput {
-        inputs: Inputs { thrust: thrust_flat + eps * own.omega * own.omega, moment },
-        published: ErrorTerms { position_error: e1, velocity_error: e1_dot, virtual_velocity_error: e2 },
+        inputs: Inputs {
+            thrust: thrust_flat + eps * own.omega * own.omega,
+            moment,
+        },
+        published: ErrorTerms {
+            position_error: e1,
+            velocity_error: e1_dot,
+            virtual_velocity_error: e2,
+        },
         attitude_demand,
     }
 }
@@ -175,17 +199,37 @@ mod tests {
     use vtolflock_common::math::Vector2;
     use vtolflock_common::reference::Reference;
 
-    fn law<'a>(c: &'a ControllerParams, v: &'a VehicleParams, offset: [f64; 2], reference: ReferencePoint) -> LawInputs<'a> {
-        LawInputs { controller: c, vehicle: v, offset, reference, tracking: true, dt: 1e-3 }
+    fn law<'a>(
+        c: &'a ControllerParams,
+        v: &'a VehicleParams,
+        offset: [f64; 2],
+        reference: ReferencePoint,
+    ) -> LawInputs<'a> {
+        LawInputs {
+            controller: c,
+            vehicle: v,
+            offset,
+            reference,
+            tracking: true,
+            dt: 1e-3,
+        }
     }
 
     #[test]
     fn agent_on_its_slot_hovers() {
         let (c, v) = (ControllerParams::default(), VehicleParams::default());
-        let reference = Reference::Hover { position: [5.0, 10.0] }.at(0.0);
+        let reference = Reference::Hover {
+            position: [5.0, 10.0],
+        }
+        .at(0.0);
         let own = VehicleState::at_rest(4.0, 11.0);
         let mut f = CommandFilter::default();
-        let out = step(&own, Exchange::First, &law(&c, &v, [-1.0, 1.0], reference), &mut f);
+        let out = step(
+            &own,
+            Exchange::First,
+            &law(&c, &v, [-1.0, 1.0], reference),
+            &mut f,
+        );
         assert!((out.inputs.thrust - v.gravity).abs() < 1e-12);
         assert!(out.inputs.moment.abs() < 1e-12);
         assert_eq!(out.published.position_error, [0.0, 0.0]);
@@ -195,11 +239,19 @@ mod tests {
     #[test]
     fn position_error_pulls_towards_the_slot() {
         let (c, v) = (ControllerParams::default(), VehicleParams::default());
-        let reference = Reference::Hover { position: [0.0, 0.0] }.at(0.0);
+        let reference = Reference::Hover {
+            position: [0.0, 0.0],
+        }
+        .at(0.0);
         // Agent 1 m left of its slot: it must tilt right (θ̄ < 0 gives ẍ > 0) and push.
         let own = VehicleState::at_rest(-1.0, 0.0);
         let mut f = CommandFilter::default();
-        let out = step(&own, Exchange::First, &law(&c, &v, [0.0, 0.0], reference), &mut f);
+        let out = step(
+            &own,
+            Exchange::First,
+            &law(&c, &v, [0.0, 0.0], reference),
+            &mut f,
+        );
         assert!(out.attitude_demand < 0.0);
         assert_eq!(out.published.position_error, [1.0, 0.0]);
         // δ = β5·β1·e1 + β·ė1 … here ė1 = 0: δ = −β1 e2·… > 0 ⇒ θ̄ = atan2(−δ, g).
@@ -210,11 +262,22 @@ mod tests {
     #[test]
     fn laplacian_uses_own_current_and_neighbours_previous_values() {
         let (c, v) = (ControllerParams::default(), VehicleParams::default());
-        let reference = Reference::Hover { position: [0.0, 0.0] }.at(0.0);
+        let reference = Reference::Hover {
+            position: [0.0, 0.0],
+        }
+        .at(0.0);
         let own = VehicleState::at_rest(0.0, 0.0);
-        let neighbour = ErrorTerms { position_error: [0.5, 0.0], ..ErrorTerms::default() };
+        let neighbour = ErrorTerms {
+            position_error: [0.5, 0.0],
+            ..ErrorTerms::default()
+        };
         let mut f = CommandFilter::default();
-        let out = step(&own, Exchange::Received(&[neighbour]), &law(&c, &v, [0.0, 0.0], reference), &mut f);
+        let out = step(
+            &own,
+            Exchange::Received(&[neighbour]),
+            &law(&c, &v, [0.0, 0.0], reference),
+            &mut f,
+        );
         // (L e1) = 1·0 − 0.5 = −0.5 ⇒ e2.x = 0 − 0 − β1·0 + 0.5.
         assert!((out.published.virtual_velocity_error[0] - 0.5).abs() < 1e-15);
     }
@@ -233,7 +296,10 @@ mod tests {
     #[test]
     fn flocking_mode_ignores_the_reference() {
         let (c, v) = (ControllerParams::default(), VehicleParams::default());
-        let far = Reference::Hover { position: [100.0, 100.0] }.at(0.0);
+        let far = Reference::Hover {
+            position: [100.0, 100.0],
+        }
+        .at(0.0);
         let own = VehicleState::at_rest(0.0, 0.0);
         let mut f = CommandFilter::default();
         let mut l = law(&c, &v, [0.0, 0.0], far);

@@ -38,7 +38,12 @@ impl AgentCore {
     /// [`AgentCoreError::UnknownId`].
     pub fn new(s: &Scenario, id: u32) -> Result<Self, AgentCoreError> {
         let index = s.index_of(id).ok_or(AgentCoreError::UnknownId { id })?;
-        let neighbour_ids: Vec<u32> = s.graph.neighbours(index).iter().map(|&j| s.agents[j].id).collect();
+        let neighbour_ids: Vec<u32> = s
+            .graph
+            .neighbours(index)
+            .iter()
+            .map(|&j| s.agents[j].id)
+            .collect();
         Ok(Self {
             id,
             offset: s.agents[index].offset,
@@ -67,7 +72,12 @@ impl AgentCore {
     ///
     /// # Errors
     /// [`AgentCoreError::NotANeighbour`]; the message is then ignored.
-    pub fn accept(&mut self, from: u32, tick: u64, terms: ErrorTerms) -> Result<(), AgentCoreError> {
+    pub fn accept(
+        &mut self,
+        from: u32,
+        tick: u64,
+        terms: ErrorTerms,
+    ) -> Result<(), AgentCoreError> {
         let slot = self
             .neighbour_ids
             .binary_search(&from)
@@ -81,7 +91,11 @@ impl AgentCore {
     /// # Errors
     /// A missing neighbour message of tick−1, or a non-finite output.
     pub fn tick(&mut self, tick: u64, sensed: &VehicleState) -> Result<LawOutput, AgentCoreError> {
-        let exchange = if tick == 0 { Exchange::First } else { Exchange::Received(self.slots.gather(tick)?) };
+        let exchange = if tick == 0 {
+            Exchange::First
+        } else {
+            Exchange::Received(self.slots.gather(tick)?)
+        };
         let law = LawInputs {
             controller: &self.controller,
             vehicle: &self.vehicle,

@@ -14,8 +14,14 @@ pub struct Received {
 /// Why the values for a tick could not be assembled.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum ExchangeError {
-    #[error("no message of tick {tick} from neighbour #{neighbour} (the last one seen is of tick {last:?})")]
-    Missing { neighbour: usize, tick: u64, last: Option<u64> },
+    #[error(
+        "no message of tick {tick} from neighbour #{neighbour} (the last one seen is of tick {last:?})"
+    )]
+    Missing {
+        neighbour: usize,
+        tick: u64,
+        last: Option<u64>,
+    },
 }
 
 /// Two slots per neighbour: enough, since at tick k only ticks k−1 and k can be unread.
@@ -28,7 +34,10 @@ pub struct NeighbourSlots {
 impl NeighbourSlots {
     #[must_use]
     pub fn new(neighbours: usize) -> Self {
-        Self { slots: vec![[None, None]; neighbours], gathered: Vec::with_capacity(neighbours) }
+        Self {
+            slots: vec![[None, None]; neighbours],
+            gathered: Vec::with_capacity(neighbours),
+        }
     }
 
     /// Stores a message from neighbour number `neighbour` (its position in the sorted
@@ -55,7 +64,11 @@ impl NeighbourSlots {
                 Some(m) => self.gathered.push(m.terms),
                 None => {
                     let last = pair.iter().flatten().map(|m| m.tick).max();
-                    return Err(ExchangeError::Missing { neighbour, tick: want, last });
+                    return Err(ExchangeError::Missing {
+                        neighbour,
+                        tick: want,
+                        last,
+                    });
                 }
             }
         }
@@ -68,7 +81,13 @@ mod tests {
     use super::*;
 
     fn msg(tick: u64, x: f64) -> Received {
-        Received { tick, terms: ErrorTerms { position_error: [x, 0.0], ..ErrorTerms::default() } }
+        Received {
+            tick,
+            terms: ErrorTerms {
+                position_error: [x, 0.0],
+                ..ErrorTerms::default()
+            },
+        }
     }
 
     #[test]
@@ -82,13 +101,23 @@ mod tests {
         assert_eq!(got[1].position_error[0], 40.0);
         s.accept(1, msg(5, 50.0));
         let got = s.gather(6).expect("both have tick 5");
-        assert_eq!((got[0].position_error[0], got[1].position_error[0]), (5.0, 50.0));
+        assert_eq!(
+            (got[0].position_error[0], got[1].position_error[0]),
+            (5.0, 50.0)
+        );
     }
 
     #[test]
     fn missing_message_is_reported() {
         let mut s = NeighbourSlots::new(1);
         s.accept(0, msg(2, 0.0));
-        assert_eq!(s.gather(5), Err(ExchangeError::Missing { neighbour: 0, tick: 4, last: Some(2) }));
+        assert_eq!(
+            s.gather(5),
+            Err(ExchangeError::Missing {
+                neighbour: 0,
+                tick: 4,
+                last: Some(2)
+            })
+        );
     }
 }

@@ -6,10 +6,13 @@ use crate::core::{AgentCore, AgentCoreError};
 use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
-use vtolflock_common::messages::{CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_STOP, monotonic_ns};
+use vtolflock_common::messages::{
+    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_STOP, monotonic_ns,
+};
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, Ipc, ServiceError, Sizing, port_err};
 use vtolflock_common::vehicle::VehicleState;
+use vtolflock_common::wake::{Next, WakePlan, pin_to_cpu};
 
 #[derive(Debug, Clone)]
 pub struct AgentOptions {
@@ -55,7 +58,10 @@ pub struct AgentCounters {
 ///
 /// # Errors
 /// [`AgentProcessError`] for set-up failures, protocol errors and a vanished world.
-pub fn run(run: &RunId, opts: &AgentOptions) -> Result<(AgentExit, AgentCounters), AgentProcessError> {
+pub fn run(
+    run: &RunId,
+    opts: &AgentOptions,
+) -> Result<(AgentExit, AgentCounters), AgentProcessError> {
     let id = opts.id;
     let node = services::node(run, &format!("agent-{id}"))?;
     // Installs iceoryx2's SIGINT/SIGTERM handler before anything can block.
@@ -64,46 +70,130 @@ pub fn run(run: &RunId, opts: &AgentOptions) -> Result<(AgentExit, AgentCounters
     let mut core = AgentCore::new(&scenario, id)?;
     let sizing = Sizing::of(&scenario);
     let world_pid = world_pid(&node).ok_or(AgentProcessError::NoWorld { id })?;
+    let index = scenario
+        .index_of(id)
+        .ok_or(AgentCoreError::UnknownId { id })?;
+    let plan = WakePlan::new(scenario.agents.len(), &scenario.transport);
+    if let Some(cpu) = plan.cpu_of_agent(index)
+        && let Err(e) = pin_to_cpu(cpu)
+    {
+        tracing::warn!("agent {id}: cannot pin to CPU {cpu} ({e}); running unpinned");
+    }
 
-    let sense = services::sense(&node, sizing, id)?.subscriber_builder().create().map_err(|e| port_err("sense")(&e))?;
-    let wake = services::agent_wake(&node, sizing, id)?.listener_builder().create().map_err(|e| port_err("agent wake")(&e))?;
-    let own_out = services::neighbour(&node, sizing, id)?.publisher_builder().create().map_err(|e| port_err("neighbour")(&e))?;
+    let sense = services::sense(&node, sizing, id)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err("sense")(&e))?;
+    let wake = services::agent_wake(&node, sizing, id)?
+        .listener_builder()
+        .create()
+        .map_err(|e| port_err("agent wake")(&e))?;
+    let own_out = services::neighbour(&node, sizing, id)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_err("neighbour")(&e))?;
     let mut inbox = Vec::with_capacity(core.neighbour_ids().len());
     for &j in core.neighbour_ids() {
-        inbox.push(services::neighbour(&node, sizing, j)?.subscriber_builder().create().map_err(|e| port_err("neighbour")(&e))?);
+        inbox.push(
+            services::neighbour(&node, sizing, j)?
+                .subscriber_builder()
+                .create()
+                .map_err(|e| port_err("neighbour")(&e))?,
+        );
     }
-    let command = services::command(&node, sizing)?.publisher_builder().create().map_err(|e| port_err("command")(&e))?;
-    let world = services::world_wake(&node, sizing)?.notifier_builder().create().map_err(|e| port_err("world wake")(&e))?;
+    let command = services::command(&node, sizing)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_err("command")(&e))?;
+    let world = services::world_wake(&node, sizing)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| port_err("world wake")(&e))?;
+    let successor = match plan.next(index) {
+        Next::Agent(j) => Some(
+            services::agent_wake(&node, sizing, scenario.agents[j].id)?
+                .notifier_builder()
+                .create()
+                .map_err(|e| port_err("agent wake")(&e))?,
+        ),
+        Next::World => None,
+    };
+    // Hands the tick on: to the next agent of this chain, or back to the world.
+    let pass_on = || -> Result<(), ServiceError> {
+        match &successor {
+            Some(n) => n
+                .notify_with_custom_event_id(Signal::Tick.id())
+                .map(|_| ())
+                .map_err(|e| port_err("agent wake")(&e)),
+            None => world
+                .notify_with_custom_event_id(Signal::Command.id())
+                .map(|_| ())
+                .map_err(|e| port_err("world wake")(&e)),
+        }
+    };
 
-    let send_command = |tick: u64, status: CommandStatus, thrust: f64, moment: f64| -> Result<(), ServiceError> {
-        let msg = CommandMsg { tick, send_ns: monotonic_ns(), agent_id: id, status: status as u32, thrust, moment };
-        let sample = command.loan_uninit().map_err(|e| port_err("command")(&e))?;
-        sample.write_payload(msg).send().map_err(|e| port_err("command")(&e))?;
-        world.notify_with_custom_event_id(Signal::Command.id()).map_err(|e| port_err("world wake")(&e))?;
-        Ok(())
+    let send_command =
+        |tick: u64, status: CommandStatus, thrust: f64, moment: f64| -> Result<(), ServiceError> {
+            let msg = CommandMsg {
+                tick,
+                send_ns: monotonic_ns(),
+                agent_id: id,
+                status: status as u32,
+                thrust,
+                moment,
+            };
+            let sample = command.loan_uninit().map_err(|e| port_err("command")(&e))?;
+            sample
+                .write_payload(msg)
+                .send()
+                .map_err(|e| port_err("command")(&e))?;
+            Ok(())
+        };
+    // Anything but a normal command goes straight to the world, whatever the chain.
+    let alert_world = |signal: Signal| {
+        world
+            .notify_with_custom_event_id(signal.id())
+            .map(|_| ())
+            .map_err(|e| port_err("world wake")(&e))
     };
     // Ready: all ports exist, so every neighbour's tick-0 message will reach us.
     send_command(u64::MAX, CommandStatus::Ok, 0.0, 0.0)?;
-    world.notify_with_custom_event_id(Signal::Ready.id()).map_err(|e| port_err("world wake")(&e))?;
+    alert_world(Signal::Ready)?;
 
     let mut counters = AgentCounters::default();
     let mut last_tick = 0;
+    let mut tokens: u64 = 0;
     loop {
-        let woke = wake.timed_wait(|_| {}, opts.watchdog).map_err(|e| port_err("agent wake")(&e))?;
-        if woke == 0 {
-            if node.wait(Duration::ZERO).is_err() {
-                return Ok((AgentExit::Terminated { ticks: counters.ticks }, counters));
-            }
-            if !pid_alive(world_pid) {
-                return Err(AgentProcessError::WorldGone { id, pid: world_pid, tick: last_tick });
-            }
-            continue;
-        }
-        while let Some(sample) = sense.receive().map_err(|e| port_err("sense")(&e))? {
+        // One Tick token per tick: in a chain a sense sample may already be waiting before
+        // the predecessor has finished that tick, and using it early would hand the tick on
+        // twice. The token, not the sample's presence, says when it is this agent's turn.
+        services::wait_events(
+            &wake,
+            |e| {
+                if Signal::from(e.id) == Signal::Tick {
+                    tokens += e.count;
+                }
+            },
+            opts.watchdog,
+            "agent wake",
+        )?;
+        let mut worked = false;
+        while tokens > 0 {
+            let Some(sample) = sense.receive().map_err(|e| port_err("sense")(&e))? else {
+                tokens = 0;
+                break;
+            };
+            tokens -= 1;
             let msg = *sample.payload();
             drop(sample);
+            worked = true;
             if msg.flags & SENSE_FLAG_STOP != 0 {
-                return Ok((AgentExit::Stopped { ticks: counters.ticks }, counters));
+                return Ok((
+                    AgentExit::Stopped {
+                        ticks: counters.ticks,
+                    },
+                    counters,
+                ));
             }
             let state = VehicleState::from_array(msg.state);
             if !state.is_finite() {
@@ -121,7 +211,11 @@ pub fn run(run: &RunId, opts: &AgentOptions) -> Result<(AgentExit, AgentCounters
                         counters.ignored_strangers += 1;
                         continue;
                     }
-                    let terms = ErrorTerms { position_error: m.position_error, velocity_error: m.velocity_error, virtual_velocity_error: m.virtual_velocity_error };
+                    let terms = ErrorTerms {
+                        position_error: m.position_error,
+                        velocity_error: m.velocity_error,
+                        virtual_velocity_error: m.virtual_velocity_error,
+                    };
                     core.accept(m.sender_id, m.tick, terms)?;
                 }
             }
@@ -139,15 +233,48 @@ pub fn run(run: &RunId, opts: &AgentOptions) -> Result<(AgentExit, AgentCounters
                         velocity_error: p.velocity_error,
                         virtual_velocity_error: p.virtual_velocity_error,
                     };
-                    own_out.loan_uninit().map_err(|e| port_err("neighbour")(&e))?.write_payload(n).send().map_err(|e| port_err("neighbour")(&e))?;
-                    send_command(tick, CommandStatus::Ok, out.inputs.thrust, out.inputs.moment)?;
+                    own_out
+                        .loan_uninit()
+                        .map_err(|e| port_err("neighbour")(&e))?
+                        .write_payload(n)
+                        .send()
+                        .map_err(|e| port_err("neighbour")(&e))?;
+                    send_command(
+                        tick,
+                        CommandStatus::Ok,
+                        out.inputs.thrust,
+                        out.inputs.moment,
+                    )?;
+                    pass_on()?;
                     counters.ticks += 1;
                 }
-                Err(AgentCoreError::NonFinite { .. }) => send_command(tick, CommandStatus::Diverged, f64::NAN, f64::NAN)?,
+                Err(AgentCoreError::NonFinite { .. }) => {
+                    send_command(tick, CommandStatus::Diverged, f64::NAN, f64::NAN)?;
+                    alert_world(Signal::Command)?;
+                }
                 Err(e) => {
                     send_command(tick, CommandStatus::Failed, f64::NAN, f64::NAN)?;
+                    alert_world(Signal::Command)?;
                     return Err(e.into());
                 }
+            }
+        }
+        if !worked {
+            tracing::debug!(id, last_tick, "agent idle");
+            if node.wait(Duration::ZERO).is_err() {
+                return Ok((
+                    AgentExit::Terminated {
+                        ticks: counters.ticks,
+                    },
+                    counters,
+                ));
+            }
+            if !pid_alive(world_pid) {
+                return Err(AgentProcessError::WorldGone {
+                    id,
+                    pid: world_pid,
+                    tick: last_tick,
+                });
             }
         }
     }
@@ -160,13 +287,12 @@ fn world_pid(node: &iceoryx2::node::Node<Ipc>) -> Option<i32> {
     loop {
         let mut pid = None;
         let _ = iceoryx2::node::Node::<Ipc>::list(node.config(), |state| {
-            if let NodeState::Alive(view) = &state {
-                if let Some(d) = view.details() {
-                    if d.name().as_str() == "world" {
-                        pid = Some(d.process_id().value());
-                        return CallbackProgression::Stop;
-                    }
-                }
+            if let NodeState::Alive(view) = &state
+                && let Some(d) = view.details()
+                && d.name().as_str() == "world"
+            {
+                pid = Some(d.process_id().value());
+                return CallbackProgression::Stop;
             }
             CallbackProgression::Continue
         });

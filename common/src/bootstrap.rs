@@ -32,7 +32,10 @@ impl Bootstrap {
     /// # Errors
     /// [`ServiceError::Port`] if the notification cannot be sent.
     pub fn announce_ready(&self) -> Result<(), ServiceError> {
-        self.hello.notify_with_custom_event_id(Signal::Ready.id()).map(|_| ()).map_err(|e| port_err("bootstrap/hello")(&e))
+        self.hello
+            .notify_with_custom_event_id(Signal::Ready.id())
+            .map(|_| ())
+            .map_err(|e| port_err("bootstrap/hello")(&e))
     }
 }
 
@@ -40,23 +43,46 @@ impl Bootstrap {
 ///
 /// # Errors
 /// [`BootstrapError`]: no launcher, a timeout, undecodable bytes or a termination signal.
-pub fn receive_scenario(node: &Node<Ipc>, timeout: Duration) -> Result<(Scenario, Bootstrap), BootstrapError> {
+pub fn receive_scenario(
+    node: &Node<Ipc>,
+    timeout: Duration,
+) -> Result<(Scenario, Bootstrap), BootstrapError> {
     let (config, hello, ready) = services::bootstrap_open(node)?;
-    let subscriber = config.subscriber_builder().create().map_err(|e| port_err("bootstrap/config")(&e))?;
-    let listener = ready.listener_builder().create().map_err(|e| port_err("bootstrap/config-ready")(&e))?;
-    let notifier = hello.notifier_builder().create().map_err(|e| port_err("bootstrap/hello")(&e))?;
-    notifier.notify_with_custom_event_id(Signal::Hello.id()).map_err(|e| port_err("bootstrap/hello")(&e))?;
+    let subscriber = config
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err("bootstrap/config")(&e))?;
+    let listener = ready
+        .listener_builder()
+        .create()
+        .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
+    let notifier = hello
+        .notifier_builder()
+        .create()
+        .map_err(|e| port_err("bootstrap/hello")(&e))?;
+    notifier
+        .notify_with_custom_event_id(Signal::Hello.id())
+        .map_err(|e| port_err("bootstrap/hello")(&e))?;
     let deadline = Instant::now() + timeout;
     loop {
-        if let Some(sample) = subscriber.receive().map_err(|e| port_err("bootstrap/config")(&e))? {
-            let scenario = Scenario::from_bytes(sample.payload()).map_err(BootstrapError::Decode)?;
+        if let Some(sample) = subscriber
+            .receive()
+            .map_err(|e| port_err("bootstrap/config")(&e))?
+        {
+            let scenario =
+                Scenario::from_bytes(sample.payload()).map_err(BootstrapError::Decode)?;
             return Ok((scenario, Bootstrap { hello: notifier }));
         }
         let left = deadline.saturating_duration_since(Instant::now());
         if left.is_zero() {
             return Err(BootstrapError::Timeout(timeout));
         }
-        listener.timed_wait(|_| {}, left.min(Duration::from_millis(100))).map_err(|e| port_err("bootstrap/config-ready")(&e))?;
+        services::wait_events(
+            &listener,
+            |_| {},
+            left.min(Duration::from_millis(100)),
+            "bootstrap/config-ready",
+        )?;
         if node.wait(Duration::ZERO).is_err() {
             return Err(BootstrapError::Terminated);
         }

@@ -58,7 +58,15 @@ mod tests {
 
     #[test]
     fn ids_round_trip() {
-        for s in [Signal::Tick, Signal::Hello, Signal::ConfigReady, Signal::Ready, Signal::Command, Signal::NotifierDead, Signal::Unknown(99)] {
+        for s in [
+            Signal::Tick,
+            Signal::Hello,
+            Signal::ConfigReady,
+            Signal::Ready,
+            Signal::Command,
+            Signal::NotifierDead,
+            Signal::Unknown(99),
+        ] {
             assert_eq!(Signal::from(s.id()), s);
         }
         assert_eq!(Signal::from(EventId::new(0)), Signal::Unknown(0));

@@ -79,7 +79,15 @@ impl Graph {
         let mut out: Vec<usize> = self
             .edges
             .iter()
-            .filter_map(|&(a, b)| if a == i { Some(b) } else if b == i { Some(a) } else { None })
+            .filter_map(|&(a, b)| {
+                if a == i {
+                    Some(b)
+                } else if b == i {
+                    Some(a)
+                } else {
+                    None
+                }
+            })
             .collect();
         out.sort_unstable();
         out
@@ -87,7 +95,10 @@ impl Graph {
 
     #[must_use]
     pub fn degree(&self, i: usize) -> usize {
-        self.edges.iter().filter(|&&(a, b)| a == i || b == i).count()
+        self.edges
+            .iter()
+            .filter(|&&(a, b)| a == i || b == i)
+            .count()
     }
 
     /// The graph without the vertices in `removed` (indices kept, their edges dropped).
@@ -129,7 +140,11 @@ impl Graph {
     }
 
     fn laplacian_eigenvalues(&self) -> Vec<f64> {
-        let mut ev: Vec<f64> = SymmetricEigen::new(self.laplacian()).eigenvalues.iter().copied().collect();
+        let mut ev: Vec<f64> = SymmetricEigen::new(self.laplacian())
+            .eigenvalues
+            .iter()
+            .copied()
+            .collect();
         ev.sort_by(f64::total_cmp);
         ev
     }
@@ -148,7 +163,9 @@ impl Graph {
         let index_of = |v: usize| keep.iter().position(|&k| k == v);
         let sub = Graph::from_edges(
             keep.len(),
-            self.edges.iter().filter_map(|&(a, b)| Some((index_of(a)?, index_of(b)?))),
+            self.edges
+                .iter()
+                .filter_map(|&(a, b)| Some((index_of(a)?, index_of(b)?))),
         );
         sub.algebraic_connectivity()
     }
@@ -156,7 +173,12 @@ impl Graph {
     /// ‖B‖₂, the spectral norm of the incidence matrix: √λmax(L).
     #[must_use]
     pub fn incidence_norm(&self) -> f64 {
-        self.laplacian_eigenvalues().last().copied().unwrap_or(0.0).max(0.0).sqrt()
+        self.laplacian_eigenvalues()
+            .last()
+            .copied()
+            .unwrap_or(0.0)
+            .max(0.0)
+            .sqrt()
     }
 
     /// Number of connected components (isolated vertices count).
@@ -195,8 +217,16 @@ mod tests {
     #[test]
     fn paper_graph_spectral_figures() {
         let g = paper();
-        assert!((g.algebraic_connectivity() - 1.382).abs() < 5e-4, "{}", g.algebraic_connectivity());
-        assert!((g.incidence_norm() - 2.149).abs() < 5e-4, "{}", g.incidence_norm());
+        assert!(
+            (g.algebraic_connectivity() - 1.382).abs() < 5e-4,
+            "{}",
+            g.algebraic_connectivity()
+        );
+        assert!(
+            (g.incidence_norm() - 2.149).abs() < 5e-4,
+            "{}",
+            g.incidence_norm()
+        );
         // ‖B‖₂ from the incidence matrix itself agrees with √λmax(L).
         let sv = g.incidence().singular_values().max();
         assert!((sv - g.incidence_norm()).abs() < 1e-9);
@@ -212,7 +242,12 @@ mod tests {
 
     #[test]
     fn laplacian_rows_sum_to_zero_and_incidence_factors_it() {
-        for g in [paper(), Graph::ring(7), Graph::complete(4), Graph::k_nearest(&[[0.0, 0.0], [1.0, 0.0], [5.0, 0.0], [6.0, 1.0]], 1)] {
+        for g in [
+            paper(),
+            Graph::ring(7),
+            Graph::complete(4),
+            Graph::k_nearest(&[[0.0, 0.0], [1.0, 0.0], [5.0, 0.0], [6.0, 1.0]], 1),
+        ] {
             let l = g.laplacian();
             for r in 0..g.len() {
                 assert_eq!(l.row(r).sum(), 0.0);

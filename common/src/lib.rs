@@ -11,3 +11,4 @@ pub mod run;
 pub mod scenario;
 pub mod services;
 pub mod vehicle;
+pub mod wake;

@@ -11,7 +11,11 @@ pub fn wrap_angle(angle_rad: f64) -> f64 {
     use std::f64::consts::PI;
     let wrapped = (angle_rad + PI).rem_euclid(2.0 * PI) - PI;
     // rem_euclid gives [−π, π); the spec's interval is (−π, π].
-    if wrapped <= -PI { wrapped + 2.0 * PI } else { wrapped }
+    if wrapped <= -PI {
+        wrapped + 2.0 * PI
+    } else {
+        wrapped
+    }
 }
 
 /// Simulation time of tick `k` at `rate_hz`: t = k / rate, computed from the integer tick so

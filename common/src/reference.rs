@@ -38,7 +38,12 @@ impl Reference {
     /// The paper's sinusoid, §4.
     #[must_use]
     pub fn paper() -> Self {
-        Self::Sinusoid { center: [5.0, 10.0], amplitude: [0.0, 2.5], omega: 1.0, phase: 0.0 }
+        Self::Sinusoid {
+            center: [5.0, 10.0],
+            amplitude: [0.0, 2.5],
+            omega: 1.0,
+            phase: 0.0,
+        }
     }
 
     /// Whether the law tracks a reference at all.
@@ -51,7 +56,12 @@ impl Reference {
     #[must_use]
     pub fn at(&self, t: f64) -> ReferencePoint {
         match *self {
-            Self::Sinusoid { center, amplitude, omega, phase } => {
+            Self::Sinusoid {
+                center,
+                amplitude,
+                omega,
+                phase,
+            } => {
                 let (s, c) = (omega * t + phase).sin_cos();
                 let a = Vector2::from(amplitude);
                 ReferencePoint {
@@ -94,7 +104,12 @@ mod tests {
 
     #[test]
     fn derivatives_match_finite_differences() {
-        let r = Reference::Sinusoid { center: [1.0, 2.0], amplitude: [0.7, 2.5], omega: 1.3, phase: 0.2 };
+        let r = Reference::Sinusoid {
+            center: [1.0, 2.0],
+            amplitude: [0.7, 2.5],
+            omega: 1.3,
+            phase: 0.2,
+        };
         let (t, h) = (0.9, 1e-5);
         let fd_v = (r.at(t + h).position - r.at(t - h).position) / (2.0 * h);
         let fd_a = (r.at(t + h).velocity - r.at(t - h).velocity) / (2.0 * h);

@@ -25,11 +25,21 @@ pub enum RunIdError {
 #[derive(Debug, thiserror::Error)]
 pub enum NamespaceError {
     #[error("run directory {path}: {source}")]
-    Dir { path: PathBuf, source: std::io::Error },
+    Dir {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("iceoryx2 refused the namespace name {value:?} ({what})")]
     Name { value: String, what: &'static str },
-    #[error("run directory {path} is too long for iceoryx2's unix sockets ({len} + {overhead} > {max} bytes); set ${RUN_BASE_ENV} to a shorter directory")]
-    PathTooLong { path: PathBuf, len: usize, overhead: usize, max: usize },
+    #[error(
+        "run directory {path} is too long for iceoryx2's unix sockets ({len} + {overhead} > {max} bytes); set ${RUN_BASE_ENV} to a shorter directory"
+    )]
+    PathTooLong {
+        path: PathBuf,
+        len: usize,
+        overhead: usize,
+        max: usize,
+    },
 }
 
 impl RunId {
@@ -38,18 +48,31 @@ impl RunId {
     pub fn fresh() -> Self {
         use std::sync::atomic::{AtomicU32, Ordering};
         static SEQ: AtomicU32 = AtomicU32::new(0);
-        let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+        let nanos = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos())
+            .unwrap_or(0);
         let seq = SEQ.fetch_add(1, Ordering::Relaxed);
-        Self(format!("p{}t{:x}", std::process::id(), (nanos as u64 & 0xffff_ffff) ^ u64::from(seq) << 32))
+        Self(format!(
+            "p{}t{:x}",
+            std::process::id(),
+            (nanos as u64 & 0xffff_ffff) ^ u64::from(seq) << 32
+        ))
     }
 
     /// # Errors
     /// [`RunIdError::Malformed`].
     pub fn parse(value: &str) -> Result<Self, RunIdError> {
-        let bad = || RunIdError::Malformed { value: value.to_string() };
+        let bad = || RunIdError::Malformed {
+            value: value.to_string(),
+        };
         let rest = value.strip_prefix('p').ok_or_else(bad)?;
         let (pid, hex) = rest.split_once('t').ok_or_else(bad)?;
-        if pid.is_empty() || !pid.bytes().all(|b| b.is_ascii_digit()) || hex.is_empty() || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+        if pid.is_empty()
+            || !pid.bytes().all(|b| b.is_ascii_digit())
+            || hex.is_empty()
+            || !hex.bytes().all(|b| b.is_ascii_hexdigit())
+        {
             return Err(bad());
         }
         Ok(Self(value.to_string()))
@@ -100,7 +123,11 @@ impl RunId {
         use std::os::unix::fs::DirBuilderExt;
         self.iceoryx_config()?;
         let path = self.iceoryx_root();
-        std::fs::DirBuilder::new().recursive(true).mode(0o700).create(&path).map_err(|source| NamespaceError::Dir { path, source })
+        std::fs::DirBuilder::new()
+            .recursive(true)
+            .mode(0o700)
+            .create(&path)
+            .map_err(|source| NamespaceError::Dir { path, source })
     }
 
     /// The iceoryx2 config every node of this run is built with.
@@ -111,9 +138,15 @@ impl RunId {
         check_socket_room(&self.iceoryx_root(), &self.shm_prefix())?;
         let mut cfg = Config::default();
         let prefix = self.shm_prefix();
-        cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| NamespaceError::Name { value: prefix.clone(), what: "shm prefix" })?;
+        cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|_| NamespaceError::Name {
+            value: prefix.clone(),
+            what: "shm prefix",
+        })?;
         let root = format!("{}/", self.iceoryx_root().display());
-        let path = Path::new(root.as_bytes()).map_err(|_| NamespaceError::Name { value: root.clone(), what: "root path" })?;
+        let path = Path::new(root.as_bytes()).map_err(|_| NamespaceError::Name {
+            value: root.clone(),
+            what: "root path",
+        })?;
         cfg.global.set_root_path(&path);
         Ok(cfg)
     }
@@ -157,20 +190,33 @@ fn check_socket_room(root: &StdPath, prefix: &str) -> Result<(), NamespaceError>
     let len = root.as_os_str().len() + 1;
     let overhead = prefix.len() + 39 + ".event".len();
     if len + overhead > UNIX_SOCKET_PATH_MAX {
-        return Err(NamespaceError::PathTooLong { path: root.to_path_buf(), len, overhead, max: UNIX_SOCKET_PATH_MAX });
+        return Err(NamespaceError::PathTooLong {
+            path: root.to_path_buf(),
+            len,
+            overhead,
+            max: UNIX_SOCKET_PATH_MAX,
+        });
     }
     Ok(())
 }
 
 fn run_base() -> PathBuf {
-    std::env::var_os(RUN_BASE_ENV).map(PathBuf::from).unwrap_or_else(|| PathBuf::from("/tmp/vtolflock"))
+    std::env::var_os(RUN_BASE_ENV)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("/tmp/vtolflock"))
 }
 
 fn shm_files_with_prefix(prefix: &str) -> Vec<PathBuf> {
-    let Ok(entries) = std::fs::read_dir(SHM_DIR) else { return Vec::new() };
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
+        return Vec::new();
+    };
     let mut out: Vec<PathBuf> = entries
         .flatten()
-        .filter(|e| e.file_name().to_str().is_some_and(|n| n.starts_with(prefix)))
+        .filter(|e| {
+            e.file_name()
+                .to_str()
+                .is_some_and(|n| n.starts_with(prefix))
+        })
         .map(|e| e.path())
         .collect();
     out.sort();
@@ -188,18 +234,22 @@ fn pid_alive(pid: i32) -> bool {
 pub fn stale_runs() -> Vec<RunId> {
     let mut ids: Vec<RunId> = Vec::new();
     let mut consider = |name: &str| {
-        if let Ok(id) = RunId::parse(name) {
-            if id.launcher_pid().is_some_and(|p| !pid_alive(p)) && !ids.contains(&id) {
-                ids.push(id);
-            }
+        if let Ok(id) = RunId::parse(name)
+            && id.launcher_pid().is_some_and(|p| !pid_alive(p))
+            && !ids.contains(&id)
+        {
+            ids.push(id);
         }
     };
     if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
         for e in entries.flatten() {
-            if let Some(rest) = e.file_name().to_str().and_then(|n| n.strip_prefix(SHM_PREFIX_BASE)) {
-                if let Some((id, _)) = rest.split_once('_') {
-                    consider(id);
-                }
+            if let Some((id, _)) = e
+                .file_name()
+                .to_str()
+                .and_then(|n| n.strip_prefix(SHM_PREFIX_BASE))
+                .and_then(|rest| rest.split_once('_'))
+            {
+                consider(id);
             }
         }
     }
@@ -216,7 +266,11 @@ pub fn stale_runs() -> Vec<RunId> {
 /// Whether `path` is inside this run's namespace (for tests' leak checks).
 #[must_use]
 pub fn belongs_to(id: &RunId, path: &StdPath) -> bool {
-    path.starts_with(id.dir()) || path.file_name().and_then(|n| n.to_str()).is_some_and(|n| n.starts_with(&id.shm_prefix()))
+    path.starts_with(id.dir())
+        || path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .is_some_and(|n| n.starts_with(&id.shm_prefix()))
 }
 
 #[cfg(test)]
@@ -250,6 +304,11 @@ mod tests {
         let id = RunId::fresh();
         let cfg = id.iceoryx_config().expect("config");
         assert_eq!(cfg.global.prefix.as_bytes(), id.shm_prefix().as_bytes());
-        assert!(cfg.global.root_path().as_bytes().starts_with(id.iceoryx_root().display().to_string().as_bytes()));
+        assert!(
+            cfg.global
+                .root_path()
+                .as_bytes()
+                .starts_with(id.iceoryx_root().display().to_string().as_bytes())
+        );
     }
 }

@@ -35,7 +35,10 @@ pub enum ServiceError {
 }
 
 fn hint(detail: &str) -> &'static str {
-    if detail.contains("IncompatibleTypes") || detail.contains("IncompatibleAttributes") || detail.contains("Incompatible") {
+    if detail.contains("IncompatibleTypes")
+        || detail.contains("IncompatibleAttributes")
+        || detail.contains("Incompatible")
+    {
         " (a process of another vtolflock build or protocol version opened this run's services)"
     } else {
         ""
@@ -52,13 +55,22 @@ pub struct Sizing {
 impl Sizing {
     #[must_use]
     pub fn of(s: &Scenario) -> Self {
-        let max_degree = (0..s.agents.len()).map(|i| s.graph.degree(i)).max().unwrap_or(0);
-        Self { agents: s.agents.len(), max_degree }
+        let max_degree = (0..s.agents.len())
+            .map(|i| s.graph.degree(i))
+            .max()
+            .unwrap_or(0);
+        Self {
+            agents: s.agents.len(),
+            max_degree,
+        }
     }
 }
 
 fn name(text: &str) -> Result<ServiceName, ServiceError> {
-    text.try_into().map_err(|e| ServiceError::Open { service: text.to_string(), detail: format!("{e:?}") })
+    text.try_into().map_err(|e| ServiceError::Open {
+        service: text.to_string(),
+        detail: format!("{e:?}"),
+    })
 }
 
 fn protocol() -> AttributeVerifier {
@@ -79,12 +91,18 @@ use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 /// [`ServiceError::Node`] or [`ServiceError::Namespace`].
 pub fn node(run: &RunId, role: &str) -> Result<Node<Ipc>, ServiceError> {
     let cfg = run.iceoryx_config()?;
-    let node_name: NodeName = role.try_into().map_err(|e| ServiceError::Node { node: role.to_string(), detail: format!("{e:?}") })?;
+    let node_name: NodeName = role.try_into().map_err(|e| ServiceError::Node {
+        node: role.to_string(),
+        detail: format!("{e:?}"),
+    })?;
     NodeBuilder::new()
         .name(&node_name)
         .config(&cfg)
         .create::<Ipc>()
-        .map_err(|e| ServiceError::Node { node: role.to_string(), detail: format!("{e:?}") })
+        .map_err(|e| ServiceError::Node {
+            node: role.to_string(),
+            detail: format!("{e:?}"),
+        })
 }
 
 fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
@@ -104,10 +122,19 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
         .history_size(history)
         .enable_safe_overflow(true)
         .open_or_create_with_attributes(&protocol())
-        .map_err(|e| ServiceError::Open { service: service.to_string(), detail: format!("{e:?}") })
+        .map_err(|e| ServiceError::Open {
+            service: service.to_string(),
+            detail: format!("{e:?}"),
+        })
 }
 
-fn event_service(node: &Node<Ipc>, service: &str, notifiers: usize, listeners: usize, dead: bool) -> Result<Event, ServiceError> {
+fn event_service(
+    node: &Node<Ipc>,
+    service: &str,
+    notifiers: usize,
+    listeners: usize,
+    dead: bool,
+) -> Result<Event, ServiceError> {
     let b = node
         .service_builder(&name(service)?)
         .event()
@@ -115,11 +142,18 @@ fn event_service(node: &Node<Ipc>, service: &str, notifiers: usize, listeners: u
         .max_listeners(listeners + SPARE)
         .max_nodes(notifiers + listeners + 2 * SPARE)
         .event_id_max_value(Signal::MAX_ID);
-    let b = if dead { b.notifier_dead_event(Signal::NotifierDead.id()) } else { b.disable_notifier_dead_event() };
+    let b = if dead {
+        b.notifier_dead_event(Signal::NotifierDead.id())
+    } else {
+        b.disable_notifier_dead_event()
+    };
     b.disable_notifier_created_event()
         .disable_notifier_dropped_event()
         .open_or_create_with_attributes(&protocol())
-        .map_err(|e| ServiceError::Open { service: service.to_string(), detail: format!("{e:?}") })
+        .map_err(|e| ServiceError::Open {
+            service: service.to_string(),
+            detail: format!("{e:?}"),
+        })
 }
 
 /// World → agent `id`: its sensed state each tick.
@@ -134,8 +168,19 @@ pub fn sense(node: &Node<Ipc>, _s: Sizing, id: u32) -> Result<PubSub<SenseMsg>, 
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn neighbour(node: &Node<Ipc>, s: Sizing, id: u32) -> Result<PubSub<NeighbourMsg>, ServiceError> {
-    pubsub(node, &format!("vtolflock/neighbour/{id}"), 1, s.max_degree, 4, 0)
+pub fn neighbour(
+    node: &Node<Ipc>,
+    s: Sizing,
+    id: u32,
+) -> Result<PubSub<NeighbourMsg>, ServiceError> {
+    pubsub(
+        node,
+        &format!("vtolflock/neighbour/{id}"),
+        1,
+        s.max_degree,
+        4,
+        0,
+    )
 }
 
 /// Every agent → the world: one shared service, the world drains it after each wake-up.
@@ -179,8 +224,16 @@ const CONFIG_READY: &str = "vtolflock/bootstrap/config-ready";
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn bootstrap_create(node: &Node<Ipc>, children: usize) -> Result<(PubSub<[u8]>, Event, Event), ServiceError> {
-    let open_err = |service: &'static str| move |e: &dyn std::fmt::Debug| ServiceError::Open { service: service.to_string(), detail: format!("{e:?}") };
+pub fn bootstrap_create(
+    node: &Node<Ipc>,
+    children: usize,
+) -> Result<(PubSub<[u8]>, Event, Event), ServiceError> {
+    let open_err = |service: &'static str| {
+        move |e: &dyn std::fmt::Debug| ServiceError::Open {
+            service: service.to_string(),
+            detail: format!("{e:?}"),
+        }
+    };
     let config = node
         .service_builder(&name(CONFIG)?)
         .publish_subscribe::<[u8]>()
@@ -218,14 +271,50 @@ pub fn bootstrap_create(node: &Node<Ipc>, children: usize) -> Result<(PubSub<[u8
 /// # Errors
 /// [`ServiceError::Open`], typically because no launcher created this run.
 pub fn bootstrap_open(node: &Node<Ipc>) -> Result<(PubSub<[u8]>, Event, Event), ServiceError> {
-    let open_err = |service: &str, e: &dyn std::fmt::Debug| ServiceError::Open { service: service.to_string(), detail: format!("{e:?} (is the launcher of this run alive?)") };
-    let config = node.service_builder(&name(CONFIG)?).publish_subscribe::<[u8]>().open().map_err(|e| open_err(CONFIG, &e))?;
-    let hello = node.service_builder(&name(HELLO)?).event().open().map_err(|e| open_err(HELLO, &e))?;
-    let ready = node.service_builder(&name(CONFIG_READY)?).event().open().map_err(|e| open_err(CONFIG_READY, &e))?;
+    let open_err = |service: &str, e: &dyn std::fmt::Debug| ServiceError::Open {
+        service: service.to_string(),
+        detail: format!("{e:?} (is the launcher of this run alive?)"),
+    };
+    let config = node
+        .service_builder(&name(CONFIG)?)
+        .publish_subscribe::<[u8]>()
+        .open()
+        .map_err(|e| open_err(CONFIG, &e))?;
+    let hello = node
+        .service_builder(&name(HELLO)?)
+        .event()
+        .open()
+        .map_err(|e| open_err(HELLO, &e))?;
+    let ready = node
+        .service_builder(&name(CONFIG_READY)?)
+        .event()
+        .open()
+        .map_err(|e| open_err(CONFIG_READY, &e))?;
     Ok((config, hello, ready))
 }
 
 /// Maps any port-creation error into [`ServiceError::Port`].
 pub fn port_err(service: &str) -> impl Fn(&dyn std::fmt::Debug) -> ServiceError + '_ {
-    move |e| ServiceError::Port { service: service.to_string(), detail: format!("{e:?}") }
+    move |e| ServiceError::Port {
+        service: service.to_string(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// `listener.timed_wait`, except that a signal interrupting the wait is not an error: the
+/// caller's loop then sees the termination request on its next check.
+///
+/// # Errors
+/// [`ServiceError::Port`] for real listener failures.
+pub fn wait_events<F: FnMut(EventActivation)>(
+    listener: &iceoryx2::port::listener::Listener<Ipc>,
+    callback: F,
+    timeout: std::time::Duration,
+    service: &str,
+) -> Result<(), ServiceError> {
+    use iceoryx2::port::listener::ListenerWaitError;
+    match listener.timed_wait(callback, timeout) {
+        Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
+        Err(e) => Err(port_err(service)(&e)),
+    }
 }

@@ -19,7 +19,11 @@ impl VehicleState {
     /// At rest at `(x, y)`, level.
     #[must_use]
     pub fn at_rest(x: f64, y: f64) -> Self {
-        Self { x, y, ..Self::default() }
+        Self {
+            x,
+            y,
+            ..Self::default()
+        }
     }
 
     /// The state as the array the payloads carry: `[x, y, θ, vx, vy, ω]`.
@@ -30,7 +34,14 @@ impl VehicleState {
 
     #[must_use]
     pub fn from_array(a: [f64; 6]) -> Self {
-        Self { x: a[0], y: a[1], theta: a[2], vx: a[3], vy: a[4], omega: a[5] }
+        Self {
+            x: a[0],
+            y: a[1],
+            theta: a[2],
+            vx: a[3],
+            vy: a[4],
+            omega: a[5],
+        }
     }
 
     #[must_use]

@@ -3,17 +3,28 @@
 use vtolflock_common::scenario::{PAPER_TOML, Problem, Scenario, ScenarioError};
 
 fn paper_with(from: &str, to: &str) -> String {
-    assert!(PAPER_TOML.contains(from), "fixture text {from:?} not in paper.toml");
+    assert!(
+        PAPER_TOML.contains(from),
+        "fixture text {from:?} not in paper.toml"
+    );
     PAPER_TOML.replacen(from, to, 1)
 }
 
 fn line_of(text: &str, needle: &str) -> usize {
-    text.lines().position(|l| l.contains(needle)).expect("needle") + 1
+    text.lines()
+        .position(|l| l.contains(needle))
+        .expect("needle")
+        + 1
 }
 
 fn invalid(text: &str) -> (Option<usize>, String, Problem) {
     match Scenario::from_toml_str(text, "test.toml") {
-        Err(ScenarioError::Invalid { line, key, problem, file }) => {
+        Err(ScenarioError::Invalid {
+            line,
+            key,
+            problem,
+            file,
+        }) => {
             assert_eq!(file, "test.toml");
             (line, key, problem)
         }
@@ -37,9 +48,14 @@ fn unknown_key_names_line_and_key() {
     match Scenario::from_toml_str(&text, "test.toml") {
         Err(e @ ScenarioError::Syntax { .. }) => {
             let msg = e.to_string();
-            let ScenarioError::Syntax { line, .. } = e else { unreachable!() };
+            let ScenarioError::Syntax { line, .. } = e else {
+                unreachable!()
+            };
             assert_eq!(line, line_of(&text, "epsilonn"));
-            assert!(msg.contains("epsilonn") && msg.starts_with("test.toml:"), "{msg}");
+            assert!(
+                msg.contains("epsilonn") && msg.starts_with("test.toml:"),
+                "{msg}"
+            );
         }
         other => panic!("expected Syntax, got {other:?}"),
     }
@@ -66,16 +82,26 @@ fn edge_to_missing_agent_is_refused() {
 
 #[test]
 fn disconnected_graph_is_refused() {
-    let text = paper_with("[[1, 2], [1, 3], [2, 4], [2, 5], [3, 5], [4, 5]]", "[[1, 2], [1, 3], [4, 5]]");
+    let text = paper_with(
+        "[[1, 2], [1, 3], [2, 4], [2, 5], [3, 5], [4, 5]]",
+        "[[1, 2], [1, 3], [4, 5]]",
+    );
     let (_, key, problem) = invalid(&text);
     assert_eq!(key, "graph");
-    assert!(matches!(problem, Problem::Disconnected { components: 2, .. }), "{problem:?}");
+    assert!(
+        matches!(problem, Problem::Disconnected { components: 2, .. }),
+        "{problem:?}"
+    );
 }
 
 #[test]
 fn non_finite_numbers_are_refused() {
     for (from, to, key) in [
-        ("offset = [0.0, 2.0]", "offset = [0.0, nan]", "agents[3].offset[1]"),
+        (
+            "offset = [0.0, 2.0]",
+            "offset = [0.0, nan]",
+            "agents[3].offset[1]",
+        ),
         ("gravity = 9.81", "gravity = inf", "vehicle.gravity"),
         ("omega = 1.0", "omega = -inf", "reference.omega"),
     ] {
@@ -124,14 +150,20 @@ fn swarm_generates_a_connected_seeded_flock() {
     assert_eq!(a, b, "same seed, same flock");
     assert_eq!(a.agents.len(), 40);
     assert!(a.graph.is_connected());
-    let other = Scenario::from_toml_str(&text.replace("seed = 7", "seed = 8"), "s.toml").expect("valid");
+    let other =
+        Scenario::from_toml_str(&text.replace("seed = 7", "seed = 8"), "s.toml").expect("valid");
     assert_ne!(a.agents, other.agents);
 }
 
 #[test]
 fn error_message_reads_file_line_key() {
     let text = paper_with("[4, 5]]", "[4, 9]]");
-    let msg = Scenario::from_toml_str(&text, "my.toml").expect_err("invalid").to_string();
+    let msg = Scenario::from_toml_str(&text, "my.toml")
+        .expect_err("invalid")
+        .to_string();
     let line = line_of(&text, "edges = ");
-    assert_eq!(msg, format!("my.toml:{line}: `graph.edges[5][1]`: names agent 9, which is not in the scenario"));
+    assert_eq!(
+        msg,
+        format!("my.toml:{line}: `graph.edges[5][1]`: names agent 9, which is not in the scenario")
+    );
 }

@@ -55,7 +55,9 @@ impl RunGuard {
                 Ok(())
             });
         }
-        let child = cmd.spawn().with_context(|| format!("spawning {role} ({})", exe.display()))?;
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("spawning {role} ({})", exe.display()))?;
         let pid = child.id();
         self.children.push((role.to_string(), child));
         Ok(pid)
@@ -73,13 +75,14 @@ impl RunGuard {
     /// Reaps exited children; returns (role, status) of those that ended now.
     fn reap(&mut self) -> Vec<(String, u32, ExitStatus)> {
         let mut ended = Vec::new();
-        self.children.retain_mut(|(role, child)| match child.try_wait() {
-            Ok(Some(status)) => {
-                ended.push((role.clone(), child.id(), status));
-                false
-            }
-            _ => true,
-        });
+        self.children
+            .retain_mut(|(role, child)| match child.try_wait() {
+                Ok(Some(status)) => {
+                    ended.push((role.clone(), child.id(), status));
+                    false
+                }
+                _ => true,
+            });
         ended
     }
 }
@@ -108,7 +111,10 @@ pub fn clean_stale_runs() {
 /// Raises the soft file-descriptor limit to the hard one: the world holds about 15 per
 /// agent, and iceoryx2 fails silently when they run out.
 fn raise_fd_limit(agents: usize) -> Result<()> {
-    let mut lim = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
+    let mut lim = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
     // SAFETY: getrlimit/setrlimit on our own process with a valid struct.
     unsafe {
         if libc::getrlimit(libc::RLIMIT_NOFILE, &mut lim) == 0 && lim.rlim_cur < lim.rlim_max {
@@ -117,8 +123,11 @@ fn raise_fd_limit(agents: usize) -> Result<()> {
         }
     }
     let need = 20 * agents as u64 + 64;
-    if (lim.rlim_cur as u64) < need {
-        bail!("{agents} agents need about {need} file descriptors but the limit is {}; raise `ulimit -n`", lim.rlim_cur);
+    if lim.rlim_cur < need {
+        bail!(
+            "{agents} agents need about {need} file descriptors but the limit is {}; raise `ulimit -n`",
+            lim.rlim_cur
+        );
     }
     Ok(())
 }
@@ -144,12 +153,18 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let started = Instant::now();
     run.create_dir()?;
     let run = run.clone();
-    let mut guard = RunGuard { run: run.clone(), children: Vec::new() };
+    let mut guard = RunGuard {
+        run: run.clone(),
+        children: Vec::new(),
+    };
     let node = services::node(&run, "launcher")?;
     let _ = node.wait(Duration::ZERO);
     let children = s.agents.len() + 1;
     let (config, hello, ready) = services::bootstrap_create(&node, children)?;
-    let bytes = s.to_bytes().context("encoding the scenario")?;
+    // Resolved here once, so every child computes the same wake plan.
+    let mut resolved = s.clone();
+    resolved.transport = s.transport.resolved(s.agents.len());
+    let bytes = resolved.to_bytes().context("encoding the scenario")?;
     let publisher = config
         .publisher_builder()
         .initial_max_slice_len(bytes.len())
@@ -161,27 +176,40 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         .write_from_slice(&bytes)
         .send()
         .map_err(|e| port_err("bootstrap/config")(&e))?;
-    let hello = hello.listener_builder().create().map_err(|e| port_err("bootstrap/hello")(&e))?;
-    let ready = ready.notifier_builder().create().map_err(|e| port_err("bootstrap/config-ready")(&e))?;
-    let status = services::status(&node)?.subscriber_builder().create().map_err(|e| port_err("status")(&e))?;
+    let hello = hello
+        .listener_builder()
+        .create()
+        .map_err(|e| port_err("bootstrap/hello")(&e))?;
+    let ready = ready
+        .notifier_builder()
+        .create()
+        .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
+    let status = services::status(&node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err("status")(&e))?;
 
     // One step of the launcher's loop: serve hellos, note the world's Ready.
     let serve = |timeout: Duration| -> Result<bool> {
         let mut world_ready = false;
         let mut hellos = 0;
-        hello
-            .timed_wait(
-                |e| match Signal::from(e.id) {
-                    Signal::Hello => hellos += 1,
-                    Signal::Ready => world_ready = true,
-                    _ => {}
-                },
-                timeout,
-            )
-            .map_err(|e| port_err("bootstrap/hello")(&e))?;
+        services::wait_events(
+            &hello,
+            |e| match Signal::from(e.id) {
+                Signal::Hello => hellos += 1,
+                Signal::Ready => world_ready = true,
+                _ => {}
+            },
+            timeout,
+            "bootstrap/hello",
+        )?;
         if hellos > 0 {
-            publisher.update_connections().map_err(|e| anyhow!("delivering the scenario: {e:?}"))?;
-            ready.notify_with_custom_event_id(Signal::ConfigReady.id()).map_err(|e| port_err("bootstrap/config-ready")(&e))?;
+            publisher
+                .update_connections()
+                .map_err(|e| anyhow!("delivering the scenario: {e:?}"))?;
+            ready
+                .notify_with_custom_event_id(Signal::ConfigReady.id())
+                .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
         }
         Ok(world_ready)
     };
@@ -193,7 +221,10 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         Ok(())
     };
 
-    let world_pid = guard.spawn("world", &["world".into(), "--run-id".into(), run.to_string()])?;
+    let world_pid = guard.spawn(
+        "world",
+        &["world".into(), "--run-id".into(), run.to_string()],
+    )?;
     let deadline = Instant::now() + STARTUP_TIMEOUT;
     while !serve(Duration::from_millis(50))? {
         fail_on_exit(&mut guard)?;
@@ -206,7 +237,13 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     }
     let mut agent_pids = Vec::with_capacity(s.agents.len());
     for a in &s.agents {
-        let mut args = vec!["agent".into(), "--run-id".into(), run.to_string(), "--id".into(), a.id.to_string()];
+        let mut args = vec![
+            "agent".into(),
+            "--run-id".into(),
+            run.to_string(),
+            "--id".into(),
+            a.id.to_string(),
+        ];
         args.extend(opts.agent_args.iter().cloned());
         agent_pids.push(guard.spawn(&format!("agent {}", a.id), &args)?);
     }
@@ -219,7 +256,12 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         while let Ok(Some(m)) = status.receive() {
             if draw {
                 let p = m.payload();
-                eprint!("\r  t = {:8.3} s of {:.1} s  ({:3.0} %)  ", p.sim_time_s, s.duration_s, 100.0 * p.tick as f64 / p.ticks_total.max(1) as f64);
+                eprint!(
+                    "\r  t = {:8.3} s of {:.1} s  ({:3.0} %)  ",
+                    p.sim_time_s,
+                    s.duration_s,
+                    100.0 * p.tick as f64 / p.ticks_total.max(1) as f64
+                );
             }
         }
         for (role, pid, st) in guard.reap() {
@@ -254,9 +296,16 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let report_path = run.report_path();
     let world_status = world_status.ok_or_else(|| anyhow!("world status lost"))?;
     let report: RunReport = match std::fs::read(&report_path) {
-        Ok(bytes) => postcard::from_bytes(&bytes).with_context(|| format!("decoding {}", report_path.display()))?,
+        Ok(bytes) => postcard::from_bytes(&bytes)
+            .with_context(|| format!("decoding {}", report_path.display()))?,
         Err(_) => bail!("the world (pid {world_pid}) ended with {world_status} and left no report"),
     };
     let wall_time = started.elapsed();
-    Ok(Launched { report, agent_pids, world_pid, wall_time, run_id: run })
+    Ok(Launched {
+        report,
+        agent_pids,
+        world_pid,
+        wall_time,
+        run_id: run,
+    })
 }

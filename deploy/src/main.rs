@@ -121,22 +121,42 @@ mod tests {
     #[test]
     fn accepts_and_rejects() {
         assert!(Cli::try_parse_from(["vtolflock"]).is_ok());
-        assert!(Cli::try_parse_from(["vtolflock", "run", "--duration-s", "2", "--format", "json"]).is_ok());
+        assert!(
+            Cli::try_parse_from(["vtolflock", "run", "--duration-s", "2", "--format", "json"])
+                .is_ok()
+        );
         assert!(Cli::try_parse_from(["vtolflock", "sim", "x.toml", "--mode", "lockstep"]).is_ok());
         assert!(Cli::try_parse_from(["vtolflock", "run", "--mode", "fast"]).is_err());
-        assert!(Cli::try_parse_from(["vtolflock", "agent", "--run-id", "p1t2"]).is_err(), "agent needs --id");
-        assert!(Cli::try_parse_from(["vtolflock", "scenario", "check"]).is_err(), "check needs a file");
+        assert!(
+            Cli::try_parse_from(["vtolflock", "agent", "--run-id", "p1t2"]).is_err(),
+            "agent needs --id"
+        );
+        assert!(
+            Cli::try_parse_from(["vtolflock", "scenario", "check"]).is_err(),
+            "check needs a file"
+        );
     }
 
     #[test]
     fn json_commands_state_their_shape_in_help() {
         let mut cmd = Cli::command();
         for name in ["run", "sim"] {
-            let help = cmd.find_subcommand_mut(name).expect(name).render_help().to_string();
-            assert!(help.contains("JSON: the summary document"), "{name}: {help}");
+            let help = cmd
+                .find_subcommand_mut(name)
+                .expect(name)
+                .render_help()
+                .to_string();
+            assert!(
+                help.contains("JSON: the summary document"),
+                "{name}: {help}"
+            );
         }
         let scenario = cmd.find_subcommand_mut("scenario").expect("scenario");
-        let help = scenario.find_subcommand_mut("check").expect("check").render_long_help().to_string();
+        let help = scenario
+            .find_subcommand_mut("check")
+            .expect("check")
+            .render_long_help()
+            .to_string();
         assert!(help.contains("JSON: {\"file\""), "{help}");
     }
 }

@@ -16,7 +16,11 @@ use vtolflock_world::report::{Outcome, RunReport};
 /// Only for protocol errors that cannot happen in-process (kept for symmetry with IPC).
 pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> Result<RunReport, AgentCoreError> {
     let mut world = WorldEngine::new(s);
-    let mut agents: Vec<AgentCore> = s.agents.iter().map(|a| AgentCore::new(s, a.id)).collect::<Result<_, _>>()?;
+    let mut agents: Vec<AgentCore> = s
+        .agents
+        .iter()
+        .map(|a| AgentCore::new(s, a.id))
+        .collect::<Result<_, _>>()?;
     let n = agents.len();
     let mut inputs = vec![Inputs::default(); n];
     let mut published: Vec<(u32, ErrorTerms)> = Vec::with_capacity(n);

@@ -80,15 +80,33 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         diverged_at_s,
         divergence,
         formation_error_final: r.metrics.formation_error_final,
-        formation_error_at: r.metrics.formation_error_at.iter().map(|(t, e)| (format!("{t}"), *e)).collect(),
+        formation_error_at: r
+            .metrics
+            .formation_error_at
+            .iter()
+            .map(|(t, e)| (format!("{t}"), *e))
+            .collect(),
         centroid_error_final: r.metrics.centroid_error_final,
         velocity_disagreement_final: r.metrics.velocity_disagreement_final,
-        time_to_formation: r.metrics.time_to_formation.iter().map(|(thr, t)| (format!("{thr}"), *t)).collect(),
+        time_to_formation: r
+            .metrics
+            .time_to_formation
+            .iter()
+            .map(|(thr, t)| (format!("{thr}"), *t))
+            .collect(),
         final_state_hash: r.final_state_hash(),
         final_states: r
             .final_states
             .iter()
-            .map(|(id, s)| FinalState { id: *id, x: s.x, y: s.y, theta: s.theta, vx: s.vx, vy: s.vy, omega: s.omega })
+            .map(|(id, s)| FinalState {
+                id: *id,
+                x: s.x,
+                y: s.y,
+                theta: s.theta,
+                vx: s.vx,
+                vy: s.vy,
+                omega: s.omega,
+            })
             .collect(),
     }
 }
@@ -99,24 +117,71 @@ impl Summary {
     pub fn to_text(&self) -> String {
         use std::fmt::Write;
         let mut o = String::new();
-        let opt = |v: Option<f64>, unit: &str| v.map_or("never".to_string(), |x| format!("{x:.3} {unit}"));
-        let _ = writeln!(o, "scenario       {} ({}, {}, {} agents, {} Hz)", self.scenario, self.mode, self.runner, self.agents, self.rate_hz);
-        let _ = writeln!(o, "outcome        {}{}", self.outcome, self.divergence.as_ref().map(|d| format!(": {d}")).unwrap_or_default());
-        let speed = if self.wall_time_s > 0.0 { self.sim_time_s / self.wall_time_s } else { f64::INFINITY };
-        let _ = writeln!(o, "time           {:.3} s simulated in {:.3} s wall ({speed:.1}x real time), {} ticks", self.sim_time_s, self.wall_time_s, self.ticks);
+        let opt = |v: Option<f64>, unit: &str| {
+            v.map_or("never".to_string(), |x| format!("{x:.3} {unit}"))
+        };
+        let _ = writeln!(
+            o,
+            "scenario       {} ({}, {}, {} agents, {} Hz)",
+            self.scenario, self.mode, self.runner, self.agents, self.rate_hz
+        );
+        let _ = writeln!(
+            o,
+            "outcome        {}{}",
+            self.outcome,
+            self.divergence
+                .as_ref()
+                .map(|d| format!(": {d}"))
+                .unwrap_or_default()
+        );
+        let speed = if self.wall_time_s > 0.0 {
+            self.sim_time_s / self.wall_time_s
+        } else {
+            f64::INFINITY
+        };
+        let _ = writeln!(
+            o,
+            "time           {:.3} s simulated in {:.3} s wall ({speed:.1}x real time), {} ticks",
+            self.sim_time_s, self.wall_time_s, self.ticks
+        );
         let _ = writeln!(o, "graph          lambda2 = {:.4}", self.lambda2);
-        let _ = writeln!(o, "formation      error {:.3e} m at the end", self.formation_error_final);
+        let _ = writeln!(
+            o,
+            "formation      error {:.3e} m at the end",
+            self.formation_error_final
+        );
         let mut at: Vec<(&String, &f64)> = self.formation_error_at.iter().collect();
-        at.sort_by(|a, b| a.0.parse::<f64>().unwrap_or(0.0).total_cmp(&b.0.parse::<f64>().unwrap_or(0.0)));
+        at.sort_by(|a, b| {
+            a.0.parse::<f64>()
+                .unwrap_or(0.0)
+                .total_cmp(&b.0.parse::<f64>().unwrap_or(0.0))
+        });
         for (t, e) in at {
             let _ = writeln!(o, "                 at t = {t:>2} s: {e:.3e} m");
         }
         for (thr, t) in self.time_to_formation.iter().rev() {
-            let _ = writeln!(o, "                 below {thr} m for good from {}", opt(*t, "s"));
+            let _ = writeln!(
+                o,
+                "                 below {thr} m for good from {}",
+                opt(*t, "s")
+            );
         }
-        let _ = writeln!(o, "centroid       error {}", self.centroid_error_final.map_or("n/a (no reference)".into(), |e| format!("{e:.3e} m")));
-        let _ = writeln!(o, "velocities     disagreement {:.3e} m/s", self.velocity_disagreement_final);
-        let _ = writeln!(o, "processes      world pid {}, agent pids {:?}", self.world_pid, self.agent_pids);
+        let _ = writeln!(
+            o,
+            "centroid       error {}",
+            self.centroid_error_final
+                .map_or("n/a (no reference)".into(), |e| format!("{e:.3e} m"))
+        );
+        let _ = writeln!(
+            o,
+            "velocities     disagreement {:.3e} m/s",
+            self.velocity_disagreement_final
+        );
+        let _ = writeln!(
+            o,
+            "processes      world pid {}, agent pids {:?}",
+            self.world_pid, self.agent_pids
+        );
         let _ = writeln!(o, "final state    hash {}", self.final_state_hash);
         o
     }

@@ -24,7 +24,11 @@ impl Sandbox {
         static N: AtomicU32 = AtomicU32::new(0);
         // Short: iceoryx2's unix socket paths inside the run base are limited to 107 bytes.
         let _ = tag;
-        let root = PathBuf::from(format!("/tmp/vtft{}n{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
+        let root = PathBuf::from(format!(
+            "/tmp/vtft{}n{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        ));
         let (base, files) = (root.join("r"), root.join("f"));
         std::fs::create_dir_all(&base).expect("sandbox dir");
         std::fs::create_dir_all(&files).expect("sandbox dir");
@@ -33,7 +37,12 @@ impl Sandbox {
 
     pub fn command(&self, args: &[&str]) -> Command {
         let mut c = Command::new(BIN);
-        c.args(args).env("VTOLFLOCK_RUN_BASE", &self.base).env("RUST_LOG", "warn").stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+        c.args(args)
+            .env("VTOLFLOCK_RUN_BASE", &self.base)
+            .env("RUST_LOG", "warn")
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
         c
     }
 
@@ -45,7 +54,9 @@ impl Sandbox {
 
     /// Nothing of any run may remain in the base directory.
     pub fn assert_empty(&self) {
-        let left: Vec<_> = std::fs::read_dir(&self.base).map(|d| d.flatten().map(|e| e.path()).collect()).unwrap_or_default();
+        let left: Vec<_> = std::fs::read_dir(&self.base)
+            .map(|d| d.flatten().map(|e| e.path()).collect())
+            .unwrap_or_default();
         assert!(left.is_empty(), "run directories left behind: {left:?}");
     }
 }
@@ -64,7 +75,10 @@ pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
             None if Instant::now() > deadline => {
                 let _ = child.kill();
                 let out = child.wait_with_output().expect("output");
-                panic!("vtolflock did not finish within {timeout:?}; stderr:\n{}", String::from_utf8_lossy(&out.stderr));
+                panic!(
+                    "vtolflock did not finish within {timeout:?}; stderr:\n{}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
             }
             None => std::thread::sleep(Duration::from_millis(20)),
         }
@@ -75,7 +89,12 @@ pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
 pub fn shm_leftovers(run_id: &str) -> Vec<PathBuf> {
     let prefix = format!("vtf_{run_id}_");
     std::fs::read_dir("/dev/shm")
-        .map(|d| d.flatten().filter(|e| e.file_name().to_string_lossy().starts_with(&prefix)).map(|e| e.path()).collect())
+        .map(|d| {
+            d.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .map(|e| e.path())
+                .collect()
+        })
         .unwrap_or_default()
 }
 
@@ -83,22 +102,38 @@ pub fn shm_leftovers(run_id: &str) -> Vec<PathBuf> {
 pub fn is_our_process(pid: u32) -> bool {
     let exe = std::fs::read_link(format!("/proc/{pid}/exe"));
     let state = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let zombie = state.rsplit(')').next().is_some_and(|rest| rest.trim_start().starts_with('Z'));
+    let zombie = state
+        .rsplit(')')
+        .next()
+        .is_some_and(|rest| rest.trim_start().starts_with('Z'));
     exe.is_ok_and(|p| p == Path::new(BIN) || p.file_name() == Path::new(BIN).file_name()) && !zombie
 }
 
 pub fn json(out: &Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!("stdout is not JSON ({e}); stdout:\n{}\nstderr:\n{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr))
+        panic!(
+            "stdout is not JSON ({e}); stdout:\n{}\nstderr:\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        )
     })
 }
 
 /// Asserts that a finished process run left nothing: no shm, no run dir, no processes.
 pub fn assert_clean(sandbox: &Sandbox, summary: &serde_json::Value) {
     let run_id = summary["run_id"].as_str().expect("run_id");
-    assert!(shm_leftovers(run_id).is_empty(), "shm left: {:?}", shm_leftovers(run_id));
+    assert!(
+        shm_leftovers(run_id).is_empty(),
+        "shm left: {:?}",
+        shm_leftovers(run_id)
+    );
     sandbox.assert_empty();
-    let mut pids: Vec<u32> = summary["agent_pids"].as_array().expect("pids").iter().map(|p| p.as_u64().expect("pid") as u32).collect();
+    let mut pids: Vec<u32> = summary["agent_pids"]
+        .as_array()
+        .expect("pids")
+        .iter()
+        .map(|p| p.as_u64().expect("pid") as u32)
+        .collect();
     pids.push(summary["world_pid"].as_u64().expect("world pid") as u32);
     for pid in pids {
         assert!(!is_our_process(pid), "process {pid} is still running");
@@ -107,7 +142,11 @@ pub fn assert_clean(sandbox: &Sandbox, summary: &serde_json::Value) {
 
 /// The embedded paper scenario with one text substitution, written into the sandbox.
 pub fn paper_variant(sandbox: &Sandbox, name: &str, from: &str, to: &str) -> PathBuf {
-    let text = Command::new(BIN).args(["scenario", "show"]).output().expect("scenario show").stdout;
+    let text = Command::new(BIN)
+        .args(["scenario", "show"])
+        .output()
+        .expect("scenario show")
+        .stdout;
     let text = String::from_utf8(text).expect("utf8");
     assert!(text.contains(from), "{from:?} not in the paper scenario");
     let path = sandbox.files.join(format!("{name}.toml"));
@@ -119,11 +158,17 @@ pub fn paper_variant(sandbox: &Sandbox, name: &str, from: &str, to: &str) -> Pat
 pub fn children_of(parent: u32) -> Vec<u32> {
     let mut out = Vec::new();
     for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else { continue };
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
         let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-        let Some(rest) = stat.rsplit(')').next() else { continue };
+        let Some(rest) = stat.rsplit(')').next() else {
+            continue;
+        };
         let fields: Vec<&str> = rest.split_whitespace().collect();
-        if fields.get(1).and_then(|p| p.parse::<u32>().ok()) == Some(parent) && fields.first() != Some(&"Z") {
+        if fields.get(1).and_then(|p| p.parse::<u32>().ok()) == Some(parent)
+            && fields.first() != Some(&"Z")
+        {
             out.push(pid);
         }
     }
@@ -131,5 +176,9 @@ pub fn children_of(parent: u32) -> Vec<u32> {
 }
 
 pub fn cmdline(pid: u32) -> Vec<String> {
-    std::fs::read(format!("/proc/{pid}/cmdline")).unwrap_or_default().split(|b| *b == 0).map(|s| String::from_utf8_lossy(s).into_owned()).collect()
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .unwrap_or_default()
+        .split(|b| *b == 0)
+        .map(|s| String::from_utf8_lossy(s).into_owned())
+        .collect()
 }

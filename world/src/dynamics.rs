@@ -55,7 +55,10 @@ pub fn flat_outputs(s: &VehicleState, epsilon: f64) -> ([f64; 2], [f64; 2]) {
     let (sin, cos) = s.theta.sin_cos();
     (
         [s.x - epsilon * sin, s.y + epsilon * (cos - 1.0)],
-        [s.vx - epsilon * s.omega * cos, s.vy - epsilon * s.omega * sin],
+        [
+            s.vx - epsilon * s.omega * cos,
+            s.vy - epsilon * s.omega * sin,
+        ],
     )
 }
 
@@ -63,7 +66,10 @@ pub fn flat_outputs(s: &VehicleState, epsilon: f64) -> ([f64; 2], [f64; 2]) {
 mod tests {
     use super::*;
 
-    const P: VehicleParams = VehicleParams { epsilon: 0.1, gravity: 9.81 };
+    const P: VehicleParams = VehicleParams {
+        epsilon: 0.1,
+        gravity: 9.81,
+    };
 
     #[test]
     fn free_fall_matches_closed_form() {
@@ -82,7 +88,10 @@ mod tests {
     #[test]
     fn hover_is_an_equilibrium() {
         let s0 = VehicleState::at_rest(3.0, 7.0);
-        let u = Inputs { thrust: P.gravity, moment: 0.0 };
+        let u = Inputs {
+            thrust: P.gravity,
+            moment: 0.0,
+        };
         let mut s = s0;
         for _ in 0..5000 {
             s = rk4_step(&s, &u, &P, 1e-3);
@@ -93,8 +102,18 @@ mod tests {
     #[test]
     fn rk4_converges_at_fourth_order() {
         // A rolling, thrusting vehicle: nonlinear in θ.
-        let s0 = VehicleState { x: 0.0, y: 0.0, theta: 0.3, vx: 1.0, vy: -0.5, omega: 0.8 };
-        let u = Inputs { thrust: 12.0, moment: 1.5 };
+        let s0 = VehicleState {
+            x: 0.0,
+            y: 0.0,
+            theta: 0.3,
+            vx: 1.0,
+            vy: -0.5,
+            omega: 0.8,
+        };
+        let u = Inputs {
+            thrust: 12.0,
+            moment: 1.5,
+        };
         let run = |steps: usize| {
             let dt = 1.0 / steps as f64;
             let mut s = s0;
@@ -110,15 +129,28 @@ mod tests {
         };
         let (e1, e2, e3) = (err(32), err(64), err(128));
         let (o1, o2) = ((e1 / e2).log2(), (e2 / e3).log2());
-        assert!((o1 - 4.0).abs() < 0.3 && (o2 - 4.0).abs() < 0.3, "orders {o1} {o2}");
+        assert!(
+            (o1 - 4.0).abs() < 0.3 && (o2 - 4.0).abs() < 0.3,
+            "orders {o1} {o2}"
+        );
     }
 
     #[test]
     fn transform_identities_of_eq_2_and_3() {
         // z̈ = −ũ sin θ and ζ̈ = ũ cos θ − g with ũ = u1 − ε ω², checked by differentiating
         // the flat outputs along the exact dynamics.
-        let s = VehicleState { x: 0.4, y: -1.0, theta: 0.7, vx: 0.3, vy: 1.1, omega: -1.3 };
-        let u = Inputs { thrust: 11.0, moment: 2.2 };
+        let s = VehicleState {
+            x: 0.4,
+            y: -1.0,
+            theta: 0.7,
+            vx: 0.3,
+            vy: 1.1,
+            omega: -1.3,
+        };
+        let u = Inputs {
+            thrust: 11.0,
+            moment: 2.2,
+        };
         let d = derivative(&s, &u, &P);
         let (q, qd) = flat_outputs(&s, P.epsilon);
         let (sin, cos) = s.theta.sin_cos();
@@ -131,7 +163,11 @@ mod tests {
         let zdd = (ahead.1[0] - behind.1[0]) / (2.0 * h);
         let cdd = (ahead.1[1] - behind.1[1]) / (2.0 * h);
         let u_tilde = u.thrust - P.epsilon * s.omega * s.omega;
-        assert!((zdd + u_tilde * sin).abs() < 1e-6, "z̈ {zdd} vs {}", -u_tilde * sin);
+        assert!(
+            (zdd + u_tilde * sin).abs() < 1e-6,
+            "z̈ {zdd} vs {}",
+            -u_tilde * sin
+        );
         assert!((cdd - (u_tilde * cos - P.gravity)).abs() < 1e-6);
         // And the positions: z − x = −ε sin θ.
         assert!((q[0] - (s.x - P.epsilon * sin)).abs() < 1e-15);

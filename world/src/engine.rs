@@ -34,7 +34,11 @@ impl WorldEngine {
         let states: Vec<VehicleState> = s
             .agents
             .iter()
-            .map(|a| VehicleState { vx: a.velocity[0], vy: a.velocity[1], ..VehicleState::at_rest(a.position[0], a.position[1]) })
+            .map(|a| VehicleState {
+                vx: a.velocity[0],
+                vy: a.velocity[1],
+                ..VehicleState::at_rest(a.position[0], a.position[1])
+            })
             .collect();
         let n = states.len();
         let mut engine = Self {
@@ -49,7 +53,10 @@ impl WorldEngine {
             alive: vec![true; n],
             tick: 0,
             metrics: MetricsLog::new(s.rate_hz),
-            series: Series::new(s.agents.iter().map(|a| a.id).collect(), (s.ticks() / MAX_SERIES_SAMPLES + 1) as usize),
+            series: Series::new(
+                s.agents.iter().map(|a| a.id).collect(),
+                (s.ticks() / MAX_SERIES_SAMPLES + 1) as usize,
+            ),
             record_every: (s.ticks() / MAX_SERIES_SAMPLES).max(1),
         };
         engine.observe();
@@ -96,8 +103,14 @@ impl WorldEngine {
                 return Err(self.divergence(i, DivergenceCause::NonFiniteState));
             }
             let distance = (next.x - centre[0]).hypot(next.y - centre[1]);
-            if !(distance <= self.divergence_radius_m) {
-                return Err(self.divergence(i, DivergenceCause::OutOfBounds { distance_m: distance }));
+            // Written so that a NaN distance counts as out of bounds.
+            if distance.is_nan() || distance > self.divergence_radius_m {
+                return Err(self.divergence(
+                    i,
+                    DivergenceCause::OutOfBounds {
+                        distance_m: distance,
+                    },
+                ));
             }
             self.states[i] = next;
         }
@@ -113,17 +126,29 @@ impl WorldEngine {
     }
 
     fn divergence(&self, index: usize, cause: DivergenceCause) -> Divergence {
-        Divergence { tick: self.tick, at_s: self.time(), agent_id: self.ids[index], cause }
+        Divergence {
+            tick: self.tick,
+            at_s: self.time(),
+            agent_id: self.ids[index],
+            cause,
+        }
     }
 
     fn reference_centre(&self, tick: u64) -> [f64; 2] {
         let p = self.reference.at(tick_time(tick, self.rate_hz)).position;
-        if self.reference.is_tracking() { [p.x, p.y] } else { self.centroid() }
+        if self.reference.is_tracking() {
+            [p.x, p.y]
+        } else {
+            self.centroid()
+        }
     }
 
     fn centroid(&self) -> [f64; 2] {
         let n = self.states.len().max(1) as f64;
-        let (sx, sy) = self.states.iter().fold((0.0, 0.0), |(a, b), s| (a + s.x, b + s.y));
+        let (sx, sy) = self
+            .states
+            .iter()
+            .fold((0.0, 0.0), |(a, b), s| (a + s.x, b + s.y));
         [sx / n, sy / n]
     }
 
@@ -134,28 +159,35 @@ impl WorldEngine {
         });
         let snap = snapshot(&self.states, &self.offsets, &self.alive, r);
         self.metrics.record(self.tick, snap);
-        if self.tick % self.record_every == 0 {
-            self.series.push(self.time(), &self.states, r, snap.formation_error);
+        if self.tick.is_multiple_of(self.record_every) {
+            self.series
+                .push(self.time(), &self.states, r, snap.formation_error);
         }
     }
 
     /// Ends the run and hands over everything measured.
     #[must_use]
     pub fn finish(mut self, outcome: Outcome) -> RunReport {
-        if self.tick % self.record_every != 0 {
+        if !self.tick.is_multiple_of(self.record_every) {
             let r = self.reference.is_tracking().then(|| {
                 let p = self.reference.at(self.time()).position;
                 [p.x, p.y]
             });
             let snap = snapshot(&self.states, &self.offsets, &self.alive, r);
-            self.series.push(self.time(), &self.states, r, snap.formation_error);
+            self.series
+                .push(self.time(), &self.states, r, snap.formation_error);
         }
         RunReport {
             ticks: self.tick,
             sim_time_s: self.time(),
             outcome,
             metrics: self.metrics.summary(),
-            final_states: self.ids.iter().copied().zip(self.states.iter().copied()).collect(),
+            final_states: self
+                .ids
+                .iter()
+                .copied()
+                .zip(self.states.iter().copied())
+                .collect(),
             series: self.series,
         }
     }

@@ -21,7 +21,12 @@ pub struct Snapshot {
 
 /// Computes a snapshot over the agents flagged `alive`.
 #[must_use]
-pub fn snapshot(states: &[VehicleState], offsets: &[[f64; 2]], alive: &[bool], reference: Option<[f64; 2]>) -> Snapshot {
+pub fn snapshot(
+    states: &[VehicleState],
+    offsets: &[[f64; 2]],
+    alive: &[bool],
+    reference: Option<[f64; 2]>,
+) -> Snapshot {
     let mut formation = 0.0_f64;
     let mut velocity = 0.0_f64;
     let (mut cx, mut cy, mut n) = (0.0, 0.0, 0usize);
@@ -41,7 +46,11 @@ pub fn snapshot(states: &[VehicleState], offsets: &[[f64; 2]], alive: &[bool], r
         (Some(r), n) if n > 0 => Some((cx / n as f64 - r[0]).hypot(cy / n as f64 - r[1])),
         _ => None,
     };
-    Snapshot { formation_error: formation, centroid_error, velocity_disagreement: velocity }
+    Snapshot {
+        formation_error: formation,
+        centroid_error,
+        velocity_disagreement: velocity,
+    }
 }
 
 /// Accumulates what the summary needs from the per-tick snapshots.
@@ -69,7 +78,12 @@ pub struct MetricsSummary {
 impl MetricsLog {
     #[must_use]
     pub fn new(rate_hz: f64) -> Self {
-        Self { rate_hz, below_since: vec![None; FORMATION_THRESHOLDS_M.len()], at_samples: Vec::new(), last: Snapshot::default() }
+        Self {
+            rate_hz,
+            below_since: vec![None; FORMATION_THRESHOLDS_M.len()],
+            at_samples: Vec::new(),
+            last: Snapshot::default(),
+        }
     }
 
     /// Records the snapshot of the state at tick `tick`.
@@ -97,7 +111,11 @@ impl MetricsLog {
             formation_error_at: self.at_samples.clone(),
             centroid_error_final: self.last.centroid_error,
             velocity_disagreement_final: self.last.velocity_disagreement,
-            time_to_formation: FORMATION_THRESHOLDS_M.iter().copied().zip(self.below_since.iter().copied()).collect(),
+            time_to_formation: FORMATION_THRESHOLDS_M
+                .iter()
+                .copied()
+                .zip(self.below_since.iter().copied())
+                .collect(),
         }
     }
 }
@@ -109,7 +127,15 @@ mod tests {
     #[test]
     fn snapshot_of_a_perfect_formation_is_zero() {
         let offsets = [[0.0, 1.0], [1.0, 0.0], [-1.0, -1.0]];
-        let states: Vec<VehicleState> = offsets.iter().map(|o| VehicleState { x: o[0] + 5.0, y: o[1] + 2.0, vx: 1.0, ..VehicleState::default() }).collect();
+        let states: Vec<VehicleState> = offsets
+            .iter()
+            .map(|o| VehicleState {
+                x: o[0] + 5.0,
+                y: o[1] + 2.0,
+                vx: 1.0,
+                ..VehicleState::default()
+            })
+            .collect();
         let s = snapshot(&states, &offsets, &[true; 3], Some([5.0, 2.0]));
         assert_eq!(s.formation_error, 0.0);
         assert_eq!(s.velocity_disagreement, 0.0);
@@ -119,12 +145,15 @@ mod tests {
     #[test]
     fn snapshot_measures_worst_pair_and_skips_dead() {
         let offsets = [[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]];
-        let mut states: Vec<VehicleState> = offsets.iter().map(|o| VehicleState::at_rest(o[0], o[1])).collect();
+        let mut states: Vec<VehicleState> = offsets
+            .iter()
+            .map(|o| VehicleState::at_rest(o[0], o[1]))
+            .collect();
         states[1].y = 0.3;
         states[2].x = 100.0;
         states[2].vx = 7.0;
         let all = snapshot(&states, &offsets, &[true; 3], None);
-        assert!((all.formation_error - 98.0).abs() < 1e-12);
+        assert!((all.formation_error - 98.0_f64.hypot(0.3)).abs() < 1e-12);
         assert_eq!(all.velocity_disagreement, 7.0);
         let two = snapshot(&states, &offsets, &[true, true, false], None);
         assert!((two.formation_error - 0.3).abs() < 1e-12);
@@ -135,11 +164,23 @@ mod tests {
     #[test]
     fn time_to_formation_is_the_last_entry_below() {
         let mut log = MetricsLog::new(10.0);
-        for (k, e) in [1.0, 0.04, 0.2, 0.04, 0.03, 0.005, 0.004].iter().enumerate() {
-            log.record(k as u64, Snapshot { formation_error: *e, ..Snapshot::default() });
+        for (k, e) in [1.0, 0.04, 0.2, 0.04, 0.03, 0.005, 0.004]
+            .iter()
+            .enumerate()
+        {
+            log.record(
+                k as u64,
+                Snapshot {
+                    formation_error: *e,
+                    ..Snapshot::default()
+                },
+            );
         }
         let s = log.summary();
-        assert_eq!(s.time_to_formation, vec![(0.05, Some(0.3)), (0.01, Some(0.5))]);
+        assert_eq!(
+            s.time_to_formation,
+            vec![(0.05, Some(0.3)), (0.01, Some(0.5))]
+        );
         assert_eq!(s.formation_error_final, 0.004);
     }
 }

@@ -9,11 +9,14 @@ use crate::report::{Outcome, RunReport};
 use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
-use vtolflock_common::messages::{CommandStatus, SENSE_FLAG_STOP, SenseMsg, StatusMsg, monotonic_ns};
+use vtolflock_common::messages::{
+    CommandStatus, SENSE_FLAG_STOP, SenseMsg, StatusMsg, monotonic_ns,
+};
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Mode;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
 use vtolflock_common::vehicle::Inputs;
+use vtolflock_common::wake::{WakePlan, pin_to_cpu};
 
 #[derive(Debug, Clone)]
 pub struct WorldOptions {
@@ -31,9 +34,16 @@ pub enum WorldError {
     #[error(transparent)]
     Service(#[from] ServiceError),
     #[error("agents {missing:?} did not report ready within {timeout:?}")]
-    NotReady { missing: Vec<u32>, timeout: Duration },
+    NotReady {
+        missing: Vec<u32>,
+        timeout: Duration,
+    },
     #[error("tick {tick}: no command from agents {missing:?} within {timeout:?}")]
-    Hung { tick: u64, missing: Vec<u32>, timeout: Duration },
+    Hung {
+        tick: u64,
+        missing: Vec<u32>,
+        timeout: Duration,
+    },
     #[error("agent {id} failed at tick {tick} (see its log)")]
     AgentFailed { id: u32, tick: u64 },
     #[error("mode {0:?} is not implemented yet; use mode = \"lockstep\"")]
@@ -54,18 +64,44 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         return Err(WorldError::UnsupportedMode(scenario.mode));
     }
     let sizing = Sizing::of(&scenario);
+    let plan = WakePlan::new(scenario.agents.len(), &scenario.transport);
+    if let Some(cpu) = plan.world_cpu()
+        && let Err(e) = pin_to_cpu(cpu)
+    {
+        tracing::warn!("world: cannot pin to CPU {cpu} ({e}); running unpinned");
+    }
+    let heads = plan.heads();
     let ids: Vec<u32> = scenario.agents.iter().map(|a| a.id).collect();
     let n = ids.len();
 
     let mut sense = Vec::with_capacity(n);
     let mut wake = Vec::with_capacity(n);
     for &id in &ids {
-        sense.push(services::sense(&node, sizing, id)?.publisher_builder().create().map_err(|e| port_err("sense")(&e))?);
-        wake.push(services::agent_wake(&node, sizing, id)?.notifier_builder().create().map_err(|e| port_err("agent wake")(&e))?);
+        sense.push(
+            services::sense(&node, sizing, id)?
+                .publisher_builder()
+                .create()
+                .map_err(|e| port_err("sense")(&e))?,
+        );
+        wake.push(
+            services::agent_wake(&node, sizing, id)?
+                .notifier_builder()
+                .create()
+                .map_err(|e| port_err("agent wake")(&e))?,
+        );
     }
-    let commands = services::command(&node, sizing)?.subscriber_builder().create().map_err(|e| port_err("command")(&e))?;
-    let listener = services::world_wake(&node, sizing)?.listener_builder().create().map_err(|e| port_err("world wake")(&e))?;
-    let status = services::status(&node)?.publisher_builder().create().map_err(|e| port_err("status")(&e))?;
+    let commands = services::command(&node, sizing)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err("command")(&e))?;
+    let listener = services::world_wake(&node, sizing)?
+        .listener_builder()
+        .create()
+        .map_err(|e| port_err("world wake")(&e))?;
+    let status = services::status(&node)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_err("status")(&e))?;
     bootstrap.announce_ready()?;
 
     // Ready: one sentinel command (tick u64::MAX) per agent.
@@ -82,10 +118,23 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         }
         let left = deadline.saturating_duration_since(Instant::now());
         if left.is_zero() || node.wait(Duration::ZERO).is_err() {
-            let missing = ids.iter().zip(&ready).filter(|(_, r)| !**r).map(|(id, _)| *id).collect();
-            return Err(WorldError::NotReady { missing, timeout: opts.ready_timeout });
+            let missing = ids
+                .iter()
+                .zip(&ready)
+                .filter(|(_, r)| !**r)
+                .map(|(id, _)| *id)
+                .collect();
+            return Err(WorldError::NotReady {
+                missing,
+                timeout: opts.ready_timeout,
+            });
         }
-        listener.timed_wait(|_| {}, left.min(Duration::from_millis(100))).map_err(|e| port_err("world wake")(&e))?;
+        services::wait_events(
+            &listener,
+            |_| {},
+            left.min(Duration::from_millis(100)),
+            "world wake",
+        )?;
     }
 
     let mut engine = WorldEngine::new(&scenario);
@@ -99,11 +148,24 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     'ticks: for k in 0..ticks {
         let states = engine.states();
         for (i, publisher) in sense.iter().enumerate() {
-            let msg = SenseMsg { tick: k, send_ns: monotonic_ns(), agent_id: ids[i], flags: 0, state: states[i].to_array() };
-            publisher.loan_uninit().map_err(|e| port_err("sense")(&e))?.write_payload(msg).send().map_err(|e| port_err("sense")(&e))?;
+            let msg = SenseMsg {
+                tick: k,
+                send_ns: monotonic_ns(),
+                agent_id: ids[i],
+                flags: 0,
+                state: states[i].to_array(),
+            };
+            publisher
+                .loan_uninit()
+                .map_err(|e| port_err("sense")(&e))?
+                .write_payload(msg)
+                .send()
+                .map_err(|e| port_err("sense")(&e))?;
         }
-        for w in &wake {
-            w.notify_with_custom_event_id(Signal::Tick.id()).map_err(|e| port_err("agent wake")(&e))?;
+        for &h in &heads {
+            wake[h]
+                .notify_with_custom_event_id(Signal::Tick.id())
+                .map_err(|e| port_err("agent wake")(&e))?;
         }
         answered.iter_mut().for_each(|a| *a = false);
         let mut pending = n;
@@ -111,13 +173,18 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         while pending > 0 {
             while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
                 let c = *s.payload();
-                let Ok(i) = ids.binary_search(&c.agent_id) else { continue };
+                let Ok(i) = ids.binary_search(&c.agent_id) else {
+                    continue;
+                };
                 if c.tick != k || answered[i] {
                     continue;
                 }
                 match CommandStatus::from_u32(c.status) {
                     Some(CommandStatus::Ok) => {
-                        inputs[i] = Inputs { thrust: c.thrust, moment: c.moment };
+                        inputs[i] = Inputs {
+                            thrust: c.thrust,
+                            moment: c.moment,
+                        };
                         answered[i] = true;
                         pending -= 1;
                     }
@@ -125,21 +192,42 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                         outcome = Outcome::Diverged(engine.agent_diverged(i));
                         break 'ticks;
                     }
-                    Some(CommandStatus::Failed) | None => return Err(WorldError::AgentFailed { id: c.agent_id, tick: k }),
+                    Some(CommandStatus::Failed) | None => {
+                        return Err(WorldError::AgentFailed {
+                            id: c.agent_id,
+                            tick: k,
+                        });
+                    }
                 }
             }
             if pending == 0 {
                 break;
             }
-            let woke = listener.timed_wait(|_| {}, Duration::from_millis(100)).map_err(|e| port_err("world wake")(&e))?;
+            let mut woke = 0;
+            services::wait_events(
+                &listener,
+                |_| woke += 1,
+                Duration::from_millis(100),
+                "world wake",
+            )?;
             if woke == 0 {
+                tracing::debug!(tick = k, pending, "world idle");
                 if node.wait(Duration::ZERO).is_err() {
                     outcome = Outcome::Interrupted;
                     break 'ticks;
                 }
                 if tick_started.elapsed() > opts.tick_timeout {
-                    let missing = ids.iter().zip(&answered).filter(|(_, a)| !**a).map(|(id, _)| *id).collect();
-                    return Err(WorldError::Hung { tick: k, missing, timeout: opts.tick_timeout });
+                    let missing = ids
+                        .iter()
+                        .zip(&answered)
+                        .filter(|(_, a)| !**a)
+                        .map(|(id, _)| *id)
+                        .collect();
+                    return Err(WorldError::Hung {
+                        tick: k,
+                        missing,
+                        timeout: opts.tick_timeout,
+                    });
                 }
             }
         }
@@ -149,7 +237,11 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         }
         if k % 256 == 0 && last_status.elapsed() >= status_every {
             last_status = Instant::now();
-            let m = StatusMsg { tick: k + 1, ticks_total: ticks, sim_time_s: engine.time() };
+            let m = StatusMsg {
+                tick: k + 1,
+                ticks_total: ticks,
+                sim_time_s: engine.time(),
+            };
             let _ = status.send_copy(m);
             if node.wait(Duration::ZERO).is_err() {
                 outcome = Outcome::Interrupted;
@@ -160,7 +252,13 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
 
     // Stop the agents: a final sense sample flagged STOP.
     for (i, publisher) in sense.iter().enumerate() {
-        let msg = SenseMsg { tick: engine.tick(), send_ns: monotonic_ns(), agent_id: ids[i], flags: SENSE_FLAG_STOP, state: engine.states()[i].to_array() };
+        let msg = SenseMsg {
+            tick: engine.tick(),
+            send_ns: monotonic_ns(),
+            agent_id: ids[i],
+            flags: SENSE_FLAG_STOP,
+            state: engine.states()[i].to_array(),
+        };
         if let Ok(s) = publisher.loan_uninit() {
             let _ = s.write_payload(msg).send();
         }
@@ -168,7 +266,11 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     for w in &wake {
         let _ = w.notify_with_custom_event_id(Signal::Tick.id());
     }
-    let _ = status.send_copy(StatusMsg { tick: engine.tick(), ticks_total: ticks, sim_time_s: engine.time() });
+    let _ = status.send_copy(StatusMsg {
+        tick: engine.tick(),
+        ticks_total: ticks,
+        sim_time_s: engine.time(),
+    });
     let report = engine.finish(outcome);
     write_report(run, &report)?;
     Ok(report)
@@ -177,7 +279,10 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
 /// Written to a temporary name and renamed, so the launcher never reads half a report.
 fn write_report(run: &RunId, report: &RunReport) -> Result<(), WorldError> {
     let path = run.report_path();
-    let err = |detail: String| WorldError::Report { path: path.display().to_string(), detail };
+    let err = |detail: String| WorldError::Report {
+        path: path.display().to_string(),
+        detail,
+    };
     let bytes = postcard::to_allocvec(report).map_err(|e| err(e.to_string()))?;
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).map_err(|e| err(e.to_string()))?;

@@ -22,12 +22,19 @@ pub struct Divergence {
 
 impl std::fmt::Display for Divergence {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "diverged at t = {:.3} s (tick {}): agent {} ", self.at_s, self.tick, self.agent_id)?;
+        write!(
+            f,
+            "diverged at t = {:.3} s (tick {}): agent {} ",
+            self.at_s, self.tick, self.agent_id
+        )?;
         match self.cause {
             DivergenceCause::NonFiniteState => write!(f, "reached a non-finite state"),
             DivergenceCause::NonFiniteCommand => write!(f, "computed a non-finite command"),
             DivergenceCause::OutOfBounds { distance_m } => {
-                write!(f, "is {distance_m:.3e} m from the reference, beyond divergence_radius_m")
+                write!(
+                    f,
+                    "is {distance_m:.3e} m from the reference, beyond divergence_radius_m"
+                )
             }
         }
     }
@@ -65,9 +72,16 @@ impl Series {
         }
     }
 
-    pub fn push(&mut self, t: f64, states: &[VehicleState], reference: Option<[f64; 2]>, formation_error: f64) {
+    pub fn push(
+        &mut self,
+        t: f64,
+        states: &[VehicleState],
+        reference: Option<[f64; 2]>,
+        formation_error: f64,
+    ) {
         self.times.push(t);
-        self.agents.push(states.iter().map(|s| [s.x, s.y, s.vx, s.vy]).collect());
+        self.agents
+            .push(states.iter().map(|s| [s.x, s.y, s.vx, s.vy]).collect());
         self.reference.push(reference);
         self.formation_error.push(formation_error);
     }

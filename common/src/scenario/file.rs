@@ -24,6 +24,8 @@ pub struct ScenarioFile {
     pub vehicle: VehicleParams,
     #[serde(default)]
     pub controller: ControllerParams,
+    #[serde(default)]
+    pub transport: crate::wake::TransportParams,
     pub reference: ReferenceSection,
     pub graph: GraphSection,
     #[serde(default)]

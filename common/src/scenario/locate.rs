@@ -56,7 +56,11 @@ pub fn line_of(text: &str, path: &[Seg]) -> Option<usize> {
 /// 1-based line of a byte offset.
 #[must_use]
 pub fn line_at(text: &str, offset: usize) -> usize {
-    text.as_bytes()[..offset.min(text.len())].iter().filter(|&&b| b == b'\n').count() + 1
+    text.as_bytes()[..offset.min(text.len())]
+        .iter()
+        .filter(|&&b| b == b'\n')
+        .count()
+        + 1
 }
 
 #[cfg(test)]
@@ -66,13 +70,44 @@ mod tests {
     #[test]
     fn finds_nested_keys_and_array_items() {
         let text = "name = \"x\"\n[graph]\nkind = \"edges\"\n\n[[agents]]\nid = 1\n\n[[agents]]\nid = 2\noffset = [1.0, nan]\n";
-        assert_eq!(line_of(text, &[Seg::Key("graph"), Seg::Key("kind")]), Some(3));
-        assert_eq!(line_of(text, &[Seg::Key("agents"), Seg::Index(1), Seg::Key("id")]), Some(9));
-        assert_eq!(line_of(text, &[Seg::Key("agents"), Seg::Index(1), Seg::Key("offset"), Seg::Index(1)]), Some(10));
+        assert_eq!(
+            line_of(text, &[Seg::Key("graph"), Seg::Key("kind")]),
+            Some(3)
+        );
+        assert_eq!(
+            line_of(text, &[Seg::Key("agents"), Seg::Index(1), Seg::Key("id")]),
+            Some(9)
+        );
+        assert_eq!(
+            line_of(
+                text,
+                &[
+                    Seg::Key("agents"),
+                    Seg::Index(1),
+                    Seg::Key("offset"),
+                    Seg::Index(1)
+                ]
+            ),
+            Some(10)
+        );
         // A missing leaf falls back to its parent.
         let parent = line_of(text, &[Seg::Key("agents"), Seg::Index(0)]);
         assert!(parent.is_some());
-        assert_eq!(line_of(text, &[Seg::Key("agents"), Seg::Index(0), Seg::Key("offset")]), parent);
-        assert_eq!(dotted(&[Seg::Key("agents"), Seg::Index(1), Seg::Key("offset"), Seg::Index(1)]), "agents[1].offset[1]");
+        assert_eq!(
+            line_of(
+                text,
+                &[Seg::Key("agents"), Seg::Index(0), Seg::Key("offset")]
+            ),
+            parent
+        );
+        assert_eq!(
+            dotted(&[
+                Seg::Key("agents"),
+                Seg::Index(1),
+                Seg::Key("offset"),
+                Seg::Index(1)
+            ]),
+            "agents[1].offset[1]"
+        );
     }
 }

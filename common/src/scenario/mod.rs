@@ -56,7 +56,10 @@ pub struct VehicleParams {
 
 impl Default for VehicleParams {
     fn default() -> Self {
-        Self { epsilon: 0.1, gravity: 9.81 }
+        Self {
+            epsilon: 0.1,
+            gravity: 9.81,
+        }
     }
 }
 
@@ -121,6 +124,8 @@ pub struct Scenario {
     /// A run stops as diverged once any agent is farther than this from the reference
     /// centroid (or from the origin without one), m.
     pub divergence_radius_m: f64,
+    /// How the processes wake each other; changes speed, never results.
+    pub transport: crate::wake::TransportParams,
 }
 
 impl Scenario {
@@ -146,8 +151,10 @@ impl Scenario {
     /// [`ScenarioError::Read`] or any validation error.
     pub fn from_path(path: &std::path::Path) -> Result<Self, ScenarioError> {
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ScenarioError::Read { file: origin.clone(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            file: origin.clone(),
+            source,
+        })?;
         Self::from_toml_str(&text, &origin)
     }
 

@@ -15,13 +15,25 @@ use rand::{Rng, SeedableRng};
 pub enum ScenarioError {
     /// The file could not be read.
     #[error("{file}: cannot read the scenario: {source}")]
-    Read { file: String, source: std::io::Error },
+    Read {
+        file: String,
+        source: std::io::Error,
+    },
     /// TOML syntax, a wrong type, a missing key or an unknown key, as the TOML parser saw it.
     #[error("{file}:{line}: {message}")]
-    Syntax { file: String, line: usize, message: String },
+    Syntax {
+        file: String,
+        line: usize,
+        message: String,
+    },
     /// The file parsed but breaks a rule.
     #[error("{file}{}: `{key}`: {problem}", line.map(|l| format!(":{l}")).unwrap_or_default())]
-    Invalid { file: String, line: Option<usize>, key: String, problem: Problem },
+    Invalid {
+        file: String,
+        line: Option<usize>,
+        key: String,
+        problem: Problem,
+    },
 }
 
 /// The rule a value breaks.
@@ -37,7 +49,9 @@ pub enum Problem {
     UnknownAgent { id: u32 },
     #[error("joins agent {id} to itself")]
     SelfLoop { id: u32 },
-    #[error("the graph is disconnected: {components} components, λ2 = {lambda2:.3e}; every agent needs a path to every other")]
+    #[error(
+        "the graph is disconnected: {components} components, λ2 = {lambda2:.3e}; every agent needs a path to every other"
+    )]
     Disconnected { components: usize, lambda2: f64 },
     #[error("{count} agents exceed the maximum of {max}")]
     TooManyAgents { count: usize, max: usize },
@@ -69,7 +83,11 @@ impl Checker<'_> {
     }
 
     fn finite(&self, path: &[Seg], value: f64) -> Result<f64, ScenarioError> {
-        if value.is_finite() { Ok(value) } else { Err(self.err(path, Problem::NonFinite { value })) }
+        if value.is_finite() {
+            Ok(value)
+        } else {
+            Err(self.err(path, Problem::NonFinite { value }))
+        }
     }
 
     fn finite2(&self, path: &[Seg], v: [f64; 2]) -> Result<[f64; 2], ScenarioError> {
@@ -84,12 +102,26 @@ impl Checker<'_> {
     /// Written as "inside" so that NaN fails.
     fn positive(&self, path: &[Seg], value: f64) -> Result<f64, ScenarioError> {
         self.finite(path, value)?;
-        if value > 0.0 { Ok(value) } else { Err(self.err(path, Problem::OutOfRange { rule: "> 0", value })) }
+        if value > 0.0 {
+            Ok(value)
+        } else {
+            Err(self.err(path, Problem::OutOfRange { rule: "> 0", value }))
+        }
     }
 
     fn non_negative(&self, path: &[Seg], value: f64) -> Result<f64, ScenarioError> {
         self.finite(path, value)?;
-        if value >= 0.0 { Ok(value) } else { Err(self.err(path, Problem::OutOfRange { rule: ">= 0", value })) }
+        if value >= 0.0 {
+            Ok(value)
+        } else {
+            Err(self.err(
+                path,
+                Problem::OutOfRange {
+                    rule: ">= 0",
+                    value,
+                },
+            ))
+        }
     }
 }
 
@@ -114,10 +146,22 @@ pub(super) fn check_runtime(s: &Scenario, origin: &str) -> Result<(), ScenarioEr
         problem,
     };
     if !(s.rate_hz.is_finite() && s.rate_hz >= 1.0 && s.rate_hz <= 100_000.0) {
-        return Err(err("rate_hz", Problem::OutOfRange { rule: "inside [1, 100000] Hz", value: s.rate_hz }));
+        return Err(err(
+            "rate_hz",
+            Problem::OutOfRange {
+                rule: "inside [1, 100000] Hz",
+                value: s.rate_hz,
+            },
+        ));
     }
     if !(s.duration_s.is_finite() && s.duration_s > 0.0 && s.duration_s <= 86_400.0) {
-        return Err(err("duration_s", Problem::OutOfRange { rule: "inside (0, 86400] s", value: s.duration_s }));
+        return Err(err(
+            "duration_s",
+            Problem::OutOfRange {
+                rule: "inside (0, 86400] s",
+                value: s.duration_s,
+            },
+        ));
     }
     Ok(())
 }
@@ -128,14 +172,24 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
     c.finite(&[Key("duration_s")], raw.duration_s)?;
     c.positive(&[Key("divergence_radius_m")], raw.divergence_radius_m)?;
     if !(1..=MAX_AGENTS_CEILING).contains(&raw.max_agents) {
-        return Err(c.err(&[Key("max_agents")], Problem::OutOfRange { rule: "inside [1, 1024]", value: raw.max_agents as f64 }));
+        return Err(c.err(
+            &[Key("max_agents")],
+            Problem::OutOfRange {
+                rule: "inside [1, 1024]",
+                value: raw.max_agents as f64,
+            },
+        ));
     }
     let v = raw.vehicle;
     c.non_negative(&[Key("vehicle"), Key("epsilon")], v.epsilon)?;
     c.finite(&[Key("vehicle"), Key("gravity")], v.gravity)?;
     let k = raw.controller;
     let ctl = |name| [Key("controller"), Key(name)];
-    for (name, pair) in [("position_gain", k.position_gain), ("attitude_gain", k.attitude_gain), ("consensus_gain", k.consensus_gain)] {
+    for (name, pair) in [
+        ("position_gain", k.position_gain),
+        ("attitude_gain", k.attitude_gain),
+        ("consensus_gain", k.consensus_gain),
+    ] {
         c.finite2(&ctl(name), pair)?;
         for (i, x) in pair.iter().enumerate() {
             c.positive(&[Key("controller"), Key(name), Seg::Index(i)], *x)?;
@@ -148,8 +202,18 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
     let reference = resolve_reference(c, &raw.reference)?;
     let agents = resolve_agents(c, &raw)?;
     if agents.len() > raw.max_agents {
-        let path: &[Seg] = if raw.swarm.is_some() { &[Key("swarm"), Key("count")] } else { &[Key("agents")] };
-        return Err(c.err(path, Problem::TooManyAgents { count: agents.len(), max: raw.max_agents }));
+        let path: &[Seg] = if raw.swarm.is_some() {
+            &[Key("swarm"), Key("count")]
+        } else {
+            &[Key("agents")]
+        };
+        return Err(c.err(
+            path,
+            Problem::TooManyAgents {
+                count: agents.len(),
+                max: raw.max_agents,
+            },
+        ));
     }
     let graph = resolve_graph(c, &raw.graph, &agents)?;
     Ok(Scenario {
@@ -164,6 +228,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         agents,
         graph,
         divergence_radius_m: raw.divergence_radius_m,
+        transport: raw.transport,
     })
 }
 
@@ -174,7 +239,14 @@ fn resolve_reference(c: &Checker<'_>, r: &ReferenceSection) -> Result<Reference,
         None => Err(c.err(&[Key("reference"), Key(name)], Problem::Missing { when })),
     };
     let refuse = |name: &'static str, present: bool, when| {
-        if present { Err(c.err(&[Key("reference"), Key(name)], Problem::NotApplicable { when })) } else { Ok(()) }
+        if present {
+            Err(c.err(
+                &[Key("reference"), Key(name)],
+                Problem::NotApplicable { when },
+            ))
+        } else {
+            Ok(())
+        }
     };
     Ok(match r.kind {
         ReferenceKind::Sinusoid => {
@@ -184,7 +256,9 @@ fn resolve_reference(c: &Checker<'_>, r: &ReferenceSection) -> Result<Reference,
             refuse("position", r.position.is_some(), when)?;
             let omega = match r.omega {
                 Some(w) => c.finite(&[Key("reference"), Key("omega")], w)?,
-                None => return Err(c.err(&[Key("reference"), Key("omega")], Problem::Missing { when })),
+                None => {
+                    return Err(c.err(&[Key("reference"), Key("omega")], Problem::Missing { when }));
+                }
             };
             Reference::Sinusoid {
                 center: need2("center", r.center, when)?,
@@ -195,21 +269,47 @@ fn resolve_reference(c: &Checker<'_>, r: &ReferenceSection) -> Result<Reference,
         }
         ReferenceKind::ConstantVelocity => {
             let when = "kind = \"constant_velocity\"";
-            for (n, p) in [("center", r.center.is_some()), ("amplitude", r.amplitude.is_some()), ("omega", r.omega.is_some()), ("phase", r.phase.is_some()), ("position", r.position.is_some())] {
+            for (n, p) in [
+                ("center", r.center.is_some()),
+                ("amplitude", r.amplitude.is_some()),
+                ("omega", r.omega.is_some()),
+                ("phase", r.phase.is_some()),
+                ("position", r.position.is_some()),
+            ] {
                 refuse(n, p, when)?;
             }
-            Reference::ConstantVelocity { start: need2("start", r.start, when)?, velocity: need2("velocity", r.velocity, when)? }
+            Reference::ConstantVelocity {
+                start: need2("start", r.start, when)?,
+                velocity: need2("velocity", r.velocity, when)?,
+            }
         }
         ReferenceKind::Hover => {
             let when = "kind = \"hover\"";
-            for (n, p) in [("center", r.center.is_some()), ("amplitude", r.amplitude.is_some()), ("omega", r.omega.is_some()), ("phase", r.phase.is_some()), ("start", r.start.is_some()), ("velocity", r.velocity.is_some())] {
+            for (n, p) in [
+                ("center", r.center.is_some()),
+                ("amplitude", r.amplitude.is_some()),
+                ("omega", r.omega.is_some()),
+                ("phase", r.phase.is_some()),
+                ("start", r.start.is_some()),
+                ("velocity", r.velocity.is_some()),
+            ] {
                 refuse(n, p, when)?;
             }
-            Reference::Hover { position: need2("position", r.position, when)? }
+            Reference::Hover {
+                position: need2("position", r.position, when)?,
+            }
         }
         ReferenceKind::None => {
             let when = "kind = \"none\"";
-            for (n, p) in [("center", r.center.is_some()), ("amplitude", r.amplitude.is_some()), ("omega", r.omega.is_some()), ("phase", r.phase.is_some()), ("start", r.start.is_some()), ("velocity", r.velocity.is_some()), ("position", r.position.is_some())] {
+            for (n, p) in [
+                ("center", r.center.is_some()),
+                ("amplitude", r.amplitude.is_some()),
+                ("omega", r.omega.is_some()),
+                ("phase", r.phase.is_some()),
+                ("start", r.start.is_some()),
+                ("velocity", r.velocity.is_some()),
+                ("position", r.position.is_some()),
+            ] {
                 refuse(n, p, when)?;
             }
             Reference::None
@@ -225,7 +325,16 @@ fn resolve_agents(c: &Checker<'_>, raw: &ScenarioFile) -> Result<Vec<AgentSpec>,
         (Some(s), true) => generate_swarm(c, s, raw.seed, raw.max_agents),
         (None, false) => {
             let mut out: Vec<AgentSpec> = Vec::with_capacity(raw.agents.len());
-            for (i, AgentEntry { id, position, offset, velocity }) in raw.agents.iter().enumerate() {
+            for (
+                i,
+                AgentEntry {
+                    id,
+                    position,
+                    offset,
+                    velocity,
+                },
+            ) in raw.agents.iter().enumerate()
+            {
                 let at = |k| [Key("agents"), Index(i), Key(k)];
                 if out.iter().any(|a| a.id == *id) {
                     return Err(c.err(&at("id"), Problem::DuplicateId { id: *id }));
@@ -243,14 +352,31 @@ fn resolve_agents(c: &Checker<'_>, raw: &ScenarioFile) -> Result<Vec<AgentSpec>,
     }
 }
 
-fn generate_swarm(c: &Checker<'_>, s: &SwarmSection, seed: u64, max_agents: usize) -> Result<Vec<AgentSpec>, ScenarioError> {
+fn generate_swarm(
+    c: &Checker<'_>,
+    s: &SwarmSection,
+    seed: u64,
+    max_agents: usize,
+) -> Result<Vec<AgentSpec>, ScenarioError> {
     use Seg::Key;
     let at = |k| [Key("swarm"), Key(k)];
     if s.count == 0 {
-        return Err(c.err(&at("count"), Problem::OutOfRange { rule: ">= 1", value: 0.0 }));
+        return Err(c.err(
+            &at("count"),
+            Problem::OutOfRange {
+                rule: ">= 1",
+                value: 0.0,
+            },
+        ));
     }
     if s.count > max_agents {
-        return Err(c.err(&at("count"), Problem::TooManyAgents { count: s.count, max: max_agents }));
+        return Err(c.err(
+            &at("count"),
+            Problem::TooManyAgents {
+                count: s.count,
+                max: max_agents,
+            },
+        ));
     }
     let spacing = c.positive(&at("spacing_m"), s.spacing_m)?;
     let spread = c.non_negative(&at("start_spread_m"), s.start_spread_m)?;
@@ -260,7 +386,11 @@ fn generate_swarm(c: &Checker<'_>, s: &SwarmSection, seed: u64, max_agents: usiz
     let offsets: Vec<[f64; 2]> = match s.formation {
         FormationShape::Circle => {
             // Chord between neighbouring slots equals `spacing`.
-            let radius = if n == 1 { 0.0 } else { spacing / (2.0 * (std::f64::consts::PI / n as f64).sin()) };
+            let radius = if n == 1 {
+                0.0
+            } else {
+                spacing / (2.0 * (std::f64::consts::PI / n as f64).sin())
+            };
             (0..n)
                 .map(|i| {
                     let a = 2.0 * std::f64::consts::PI * i as f64 / n as f64;
@@ -272,33 +402,68 @@ fn generate_swarm(c: &Checker<'_>, s: &SwarmSection, seed: u64, max_agents: usiz
             let cols = (n as f64).sqrt().ceil() as usize;
             let rows = n.div_ceil(cols);
             let (cx, cy) = ((cols - 1) as f64 / 2.0, (rows - 1) as f64 / 2.0);
-            (0..n).map(|i| [((i % cols) as f64 - cx) * spacing, ((i / cols) as f64 - cy) * spacing]).collect()
+            (0..n)
+                .map(|i| {
+                    [
+                        ((i % cols) as f64 - cx) * spacing,
+                        ((i / cols) as f64 - cy) * spacing,
+                    ]
+                })
+                .collect()
         }
     };
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut uniform = |half: f64| if half > 0.0 { rng.random_range(-half..=half) } else { 0.0 };
+    let mut uniform = |half: f64| {
+        if half > 0.0 {
+            rng.random_range(-half..=half)
+        } else {
+            0.0
+        }
+    };
     Ok(offsets
         .iter()
         .enumerate()
         .map(|(i, off)| {
-            let position = [center[0] + off[0] + uniform(spread), center[1] + off[1] + uniform(spread)];
+            let position = [
+                center[0] + off[0] + uniform(spread),
+                center[1] + off[1] + uniform(spread),
+            ];
             let velocity = [uniform(speed), uniform(speed)];
-            AgentSpec { id: i as u32 + 1, position, velocity, offset: *off }
+            AgentSpec {
+                id: i as u32 + 1,
+                position,
+                velocity,
+                offset: *off,
+            }
         })
         .collect())
 }
 
-fn resolve_graph(c: &Checker<'_>, g: &GraphSection, agents: &[AgentSpec]) -> Result<Graph, ScenarioError> {
+fn resolve_graph(
+    c: &Checker<'_>,
+    g: &GraphSection,
+    agents: &[AgentSpec],
+) -> Result<Graph, ScenarioError> {
     use Seg::{Index, Key};
     let n = agents.len();
     let index_of = |id: u32| agents.binary_search_by_key(&id, |a| a.id).ok();
     let graph = match g.kind {
         GraphKind::Edges => {
             if g.k.is_some() {
-                return Err(c.err(&[Key("graph"), Key("k")], Problem::NotApplicable { when: "kind = \"edges\"" }));
+                return Err(c.err(
+                    &[Key("graph"), Key("k")],
+                    Problem::NotApplicable {
+                        when: "kind = \"edges\"",
+                    },
+                ));
             }
             let Some(edges) = &g.edges else {
-                return Err(c.err(&[Key("graph"), Key("edges")], Problem::Missing { when: "kind = \"edges\"" }));
+                return Err(c.err(
+                    &[Key("graph"), Key("edges")],
+                    Problem::Missing {
+                        when: "kind = \"edges\"",
+                    },
+                ));
             };
             let mut pairs = Vec::with_capacity(edges.len());
             for (e, [a, b]) in edges.iter().enumerate() {
@@ -306,36 +471,73 @@ fn resolve_graph(c: &Checker<'_>, g: &GraphSection, agents: &[AgentSpec]) -> Res
                 if a == b {
                     return Err(c.err(&at(0), Problem::SelfLoop { id: *a }));
                 }
-                let ia = index_of(*a).ok_or_else(|| c.err(&at(0), Problem::UnknownAgent { id: *a }))?;
-                let ib = index_of(*b).ok_or_else(|| c.err(&at(1), Problem::UnknownAgent { id: *b }))?;
+                let ia =
+                    index_of(*a).ok_or_else(|| c.err(&at(0), Problem::UnknownAgent { id: *a }))?;
+                let ib =
+                    index_of(*b).ok_or_else(|| c.err(&at(1), Problem::UnknownAgent { id: *b }))?;
                 pairs.push((ia, ib));
             }
             Graph::from_edges(n, pairs)
         }
         GraphKind::Ring | GraphKind::Complete => {
-            let when = if g.kind == GraphKind::Ring { "kind = \"ring\"" } else { "kind = \"complete\"" };
+            let when = if g.kind == GraphKind::Ring {
+                "kind = \"ring\""
+            } else {
+                "kind = \"complete\""
+            };
             if g.edges.is_some() {
-                return Err(c.err(&[Key("graph"), Key("edges")], Problem::NotApplicable { when }));
+                return Err(c.err(
+                    &[Key("graph"), Key("edges")],
+                    Problem::NotApplicable { when },
+                ));
             }
             if g.k.is_some() {
                 return Err(c.err(&[Key("graph"), Key("k")], Problem::NotApplicable { when }));
             }
-            if g.kind == GraphKind::Ring { Graph::ring(n) } else { Graph::complete(n) }
+            if g.kind == GraphKind::Ring {
+                Graph::ring(n)
+            } else {
+                Graph::complete(n)
+            }
         }
         GraphKind::KNearest => {
             if g.edges.is_some() {
-                return Err(c.err(&[Key("graph"), Key("edges")], Problem::NotApplicable { when: "kind = \"k_nearest\"" }));
+                return Err(c.err(
+                    &[Key("graph"), Key("edges")],
+                    Problem::NotApplicable {
+                        when: "kind = \"k_nearest\"",
+                    },
+                ));
             }
-            let k = g.k.ok_or_else(|| c.err(&[Key("graph"), Key("k")], Problem::Missing { when: "kind = \"k_nearest\"" }))?;
+            let k = g.k.ok_or_else(|| {
+                c.err(
+                    &[Key("graph"), Key("k")],
+                    Problem::Missing {
+                        when: "kind = \"k_nearest\"",
+                    },
+                )
+            })?;
             if k == 0 || k >= n.max(2) {
-                return Err(c.err(&[Key("graph"), Key("k")], Problem::OutOfRange { rule: "inside [1, N-1]", value: k as f64 }));
+                return Err(c.err(
+                    &[Key("graph"), Key("k")],
+                    Problem::OutOfRange {
+                        rule: "inside [1, N-1]",
+                        value: k as f64,
+                    },
+                ));
             }
             let offsets: Vec<[f64; 2]> = agents.iter().map(|a| a.offset).collect();
             Graph::k_nearest(&offsets, k)
         }
     };
     if n > 1 && !graph.is_connected() {
-        return Err(c.err(&[Key("graph")], Problem::Disconnected { components: graph.components(), lambda2: graph.algebraic_connectivity() }));
+        return Err(c.err(
+            &[Key("graph")],
+            Problem::Disconnected {
+                components: graph.components(),
+                lambda2: graph.algebraic_connectivity(),
+            },
+        ));
     }
     Ok(graph)
 }

@@ -69,7 +69,13 @@ pub fn exit_code(r: &RunReport) -> u8 {
     }
 }
 
-fn finish(s: &Scenario, args: &FlockArgs, report: &RunReport, summary: &Summary, format: Format) -> Result<u8> {
+fn finish(
+    s: &Scenario,
+    args: &FlockArgs,
+    report: &RunReport,
+    summary: &Summary,
+    format: Format,
+) -> Result<u8> {
     let json = serde_json::to_string_pretty(summary)?;
     if let Some(p) = &args.summary_json {
         std::fs::write(p, &json).with_context(|| format!("writing {}", p.display()))?;
@@ -90,11 +96,23 @@ fn finish(s: &Scenario, args: &FlockArgs, report: &RunReport, summary: &Summary,
 
 pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
     let s = load(&args)?;
-    let launched = launch(&s, &LaunchOptions { progress: true, agent_args: args.agent_args.clone() })?;
+    let launched = launch(
+        &s,
+        &LaunchOptions {
+            progress: true,
+            agent_args: args.agent_args.clone(),
+        },
+    )?;
     let summary = summary::build(
         &s,
         &launched.report,
-        RunContext { runner: "processes", agent_pids: launched.agent_pids.clone(), world_pid: launched.world_pid, run_id: Some(launched.run_id.to_string()), wall_time_s: launched.wall_time.as_secs_f64() },
+        RunContext {
+            runner: "processes",
+            agent_pids: launched.agent_pids.clone(),
+            world_pid: launched.world_pid,
+            run_id: Some(launched.run_id.to_string()),
+            wall_time_s: launched.wall_time.as_secs_f64(),
+        },
     );
     finish(&s, &args, &launched.report, &summary, format)
 }
@@ -107,7 +125,13 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
     let summary = summary::build(
         &s,
         &report,
-        RunContext { runner: "in-process", agent_pids: vec![pid; s.agents.len()], world_pid: pid, run_id: None, wall_time_s: started.elapsed().as_secs_f64() },
+        RunContext {
+            runner: "in-process",
+            agent_pids: vec![pid; s.agents.len()],
+            world_pid: pid,
+            run_id: None,
+            wall_time_s: started.elapsed().as_secs_f64(),
+        },
     );
     finish(&s, &args, &report, &summary, format)
 }

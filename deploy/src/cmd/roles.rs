@@ -61,7 +61,12 @@ pub fn agent(args: AgentArgs) -> Result<()> {
     let (exit, counters) = vtolflock_agent::process::run(&run, &opts)?;
     tracing::debug!(?exit, ?counters, "agent {} done", args.id);
     if counters.dropped_non_finite + counters.ignored_strangers > 0 {
-        tracing::warn!(dropped = counters.dropped_non_finite, ignored = counters.ignored_strangers, "agent {} refused bad messages", args.id);
+        tracing::warn!(
+            dropped = counters.dropped_non_finite,
+            ignored = counters.ignored_strangers,
+            "agent {} refused bad messages",
+            args.id
+        );
     }
     Ok(())
 }

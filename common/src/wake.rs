@@ -1,0 +1,255 @@
+//! Who wakes whom in a lockstep tick, and on which CPU each process runs.
+//!
+//! On a VM a wake-up across CPUs costs ~30 µs and one on the same CPU a few µs, so the
+//! default is a wake-up *chain* per CPU: the world wakes the head of each chain, every
+//! agent wakes its successor after publishing, and each chain's tail wakes the world. The
+//! exchange uses tick k−1 values, so the order within a tick cannot change any number.
+
+use serde::{Deserialize, Serialize};
+
+/// How the world and agents wake each other.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum WakeStrategy {
+    /// One wake-up chain per CPU (see the module doc).
+    #[default]
+    Chain,
+    /// The world wakes every agent; every agent wakes the world.
+    Broadcast,
+}
+
+/// `[transport]` of a scenario.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TransportParams {
+    /// Default `chain`.
+    pub wake: WakeStrategy,
+    /// Number of chains; 0 picks by N (see [`WakePlan::auto_chains`]). Default 0.
+    pub chains: usize,
+    /// Pin chain c (and its agents) to CPU c mod #CPUs, the world to CPU 0. Default true.
+    pub pin_cpus: bool,
+    /// CPUs to plan for; 0 = the launcher's count. Resolved once by the launcher, so that
+    /// every process (pinned or not) computes the same plan.
+    pub cpus: usize,
+}
+
+impl TransportParams {
+    /// Fixes `chains` and `cpus` to concrete values for `n` agents on this machine.
+    #[must_use]
+    pub fn resolved(mut self, n: usize) -> Self {
+        if self.cpus == 0 {
+            self.cpus = available_cpus();
+        }
+        if self.chains == 0 {
+            self.chains = WakePlan::auto_chains(n, self.cpus);
+        }
+        self
+    }
+}
+
+impl Default for TransportParams {
+    fn default() -> Self {
+        Self {
+            wake: WakeStrategy::Chain,
+            chains: 0,
+            pin_cpus: true,
+            cpus: 0,
+        }
+    }
+}
+
+/// Where each agent (by index) sits in the wake-up order.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WakePlan {
+    /// Agent indices per chain, in wake order. Broadcast: one single-agent chain per agent.
+    chains: Vec<Vec<usize>>,
+    /// CPU of each chain, when pinning.
+    cpus: Vec<Option<usize>>,
+    pinned: bool,
+}
+
+/// What one agent does after publishing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Next {
+    /// Wake this agent (index).
+    Agent(usize),
+    /// Wake the world.
+    World,
+}
+
+impl WakePlan {
+    /// Chains by N on `cpus` CPUs: one chain (all on one CPU) while the per-agent work is
+    /// smaller than a cross-CPU wake-up, one per CPU above that.
+    #[must_use]
+    pub fn auto_chains(n: usize, cpus: usize) -> usize {
+        if n <= 16 { 1 } else { cpus.max(1) }
+    }
+
+    /// The plan for `n` agents; `t` should be [`TransportParams::resolved`].
+    #[must_use]
+    pub fn new(n: usize, t: &TransportParams) -> Self {
+        let cpus = if t.cpus == 0 {
+            available_cpus()
+        } else {
+            t.cpus
+        };
+        let chains: Vec<Vec<usize>> = match t.wake {
+            WakeStrategy::Broadcast => (0..n).map(|i| vec![i]).collect(),
+            WakeStrategy::Chain => {
+                let k = if t.chains == 0 {
+                    Self::auto_chains(n, cpus)
+                } else {
+                    t.chains
+                }
+                .clamp(1, n.max(1));
+                // Contiguous blocks, so chain c holds agents c·n/k .. (c+1)·n/k.
+                (0..k)
+                    .map(|c| (c * n / k..(c + 1) * n / k).collect())
+                    .filter(|v: &Vec<usize>| !v.is_empty())
+                    .collect()
+            }
+        };
+        let pinned = t.pin_cpus && t.wake == WakeStrategy::Chain;
+        let cpus_of = chains
+            .iter()
+            .enumerate()
+            .map(|(c, _)| pinned.then_some(c % cpus))
+            .collect();
+        Self {
+            chains,
+            cpus: cpus_of,
+            pinned,
+        }
+    }
+
+    /// The agents the world wakes at the start of a tick.
+    #[must_use]
+    pub fn heads(&self) -> Vec<usize> {
+        self.chains
+            .iter()
+            .filter_map(|c| c.first().copied())
+            .collect()
+    }
+
+    /// How many wake-ups the world waits for per tick (one per chain tail).
+    #[must_use]
+    pub fn tails(&self) -> usize {
+        self.chains.len()
+    }
+
+    #[must_use]
+    pub fn next(&self, agent: usize) -> Next {
+        for chain in &self.chains {
+            if let Some(p) = chain.iter().position(|&a| a == agent) {
+                return chain.get(p + 1).map_or(Next::World, |&a| Next::Agent(a));
+            }
+        }
+        Next::World
+    }
+
+    /// The CPU to pin this agent to, if pinning.
+    #[must_use]
+    pub fn cpu_of_agent(&self, agent: usize) -> Option<usize> {
+        self.chains
+            .iter()
+            .position(|c| c.contains(&agent))
+            .and_then(|c| self.cpus[c])
+    }
+
+    /// The world's CPU, if pinning: the first chain's.
+    #[must_use]
+    pub fn world_cpu(&self) -> Option<usize> {
+        self.pinned.then_some(0)
+    }
+}
+
+/// Number of CPUs this process may run on.
+#[must_use]
+pub fn available_cpus() -> usize {
+    std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+}
+
+/// Pins the calling process to `cpu`.
+///
+/// # Errors
+/// The OS error, for example when a cgroup excludes that CPU; the caller warns and goes on.
+pub fn pin_to_cpu(cpu: usize) -> std::io::Result<()> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET and sched_setaffinity only
+    // touch the set we own and this process's own affinity.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_agent_is_woken_exactly_once_per_tick() {
+        for (n, wake, chains) in [
+            (5, WakeStrategy::Chain, 0),
+            (100, WakeStrategy::Chain, 0),
+            (7, WakeStrategy::Chain, 3),
+            (6, WakeStrategy::Broadcast, 0),
+            (1, WakeStrategy::Chain, 4),
+        ] {
+            let plan = WakePlan::new(
+                n,
+                &TransportParams {
+                    wake,
+                    chains,
+                    pin_cpus: true,
+                    cpus: 2,
+                },
+            );
+            let mut woken = vec![0; n];
+            let mut tails = 0;
+            for head in plan.heads() {
+                let mut a = head;
+                loop {
+                    woken[a] += 1;
+                    match plan.next(a) {
+                        Next::Agent(b) => a = b,
+                        Next::World => {
+                            tails += 1;
+                            break;
+                        }
+                    }
+                }
+            }
+            assert!(woken.iter().all(|&w| w == 1), "{n} {wake:?}: {woken:?}");
+            assert_eq!(tails, plan.tails());
+        }
+    }
+
+    #[test]
+    fn auto_plan_keeps_small_flocks_on_one_cpu() {
+        let t = TransportParams {
+            cpus: 2,
+            ..TransportParams::default()
+        };
+        let small = WakePlan::new(5, &t);
+        assert_eq!(small.heads(), vec![0]);
+        assert!((0..5).all(|a| small.cpu_of_agent(a) == Some(0)));
+        let big = WakePlan::new(100, &t);
+        assert_eq!(big.heads(), vec![0, 50]);
+        assert_eq!(big.cpu_of_agent(99), Some(1));
+        let broadcast = WakePlan::new(
+            4,
+            &TransportParams {
+                wake: WakeStrategy::Broadcast,
+                ..t
+            },
+        );
+        assert_eq!(broadcast.heads(), vec![0, 1, 2, 3]);
+        assert_eq!(broadcast.world_cpu(), None);
+    }
+}
