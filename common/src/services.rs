@@ -113,47 +113,55 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
     buffer: usize,
     history: usize,
 ) -> Result<PubSub<T>, ServiceError> {
-    node.service_builder(&name(service)?)
-        .publish_subscribe::<T>()
-        .max_publishers(publishers + SPARE)
-        .max_subscribers(subscribers + SPARE)
-        .max_nodes(publishers + subscribers + 2 * SPARE)
-        .subscriber_max_buffer_size(buffer)
-        .history_size(history)
-        .enable_safe_overflow(true)
-        .open_or_create_with_attributes(&protocol())
-        .map_err(|e| ServiceError::Open {
-            service: service.to_string(),
-            detail: format!("{e:?}"),
-        })
+    let service_name = name(service)?;
+    with_retry(service, || {
+        node.service_builder(&service_name)
+            .publish_subscribe::<T>()
+            .max_publishers(publishers + SPARE)
+            .max_subscribers(subscribers + SPARE)
+            .max_nodes(publishers + subscribers + 2 * SPARE)
+            .subscriber_max_buffer_size(buffer)
+            .history_size(history)
+            .enable_safe_overflow(true)
+            .open_or_create_with_attributes(&protocol())
+    })
 }
 
-fn event_service(
-    node: &Node<Ipc>,
-    service: &str,
-    notifiers: usize,
-    listeners: usize,
-    dead: bool,
-) -> Result<Event, ServiceError> {
-    let b = node
-        .service_builder(&name(service)?)
-        .event()
-        .max_notifiers(notifiers + SPARE)
-        .max_listeners(listeners + SPARE)
-        .max_nodes(notifiers + listeners + 2 * SPARE)
-        .event_id_max_value(Signal::MAX_ID);
-    let b = if dead {
-        b.notifier_dead_event(Signal::NotifierDead.id())
-    } else {
-        b.disable_notifier_dead_event()
-    };
-    b.disable_notifier_created_event()
-        .disable_notifier_dropped_event()
-        .open_or_create_with_attributes(&protocol())
-        .map_err(|e| ServiceError::Open {
-            service: service.to_string(),
-            detail: format!("{e:?}"),
-        })
+/// Runs an `open_or_create` until it succeeds, retrying the failures that only mean another
+/// process is creating or removing the same service right now (seen with 256 agents
+/// starting at once: `DoesNotExist` from an `open_or_create`).
+fn with_retry<T, E: std::fmt::Debug>(service: &str, mut attempt: impl FnMut() -> Result<T, E>) -> Result<T, ServiceError> {
+    const TRANSIENT: [&str; 6] = ["DoesNotExist", "SystemInFlux", "IsMarkedForDestruction", "InCorruptedState", "IsBeingCreatedByAnotherInstance", "HangsInCreation"];
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let mut backoff = std::time::Duration::from_micros(200);
+    loop {
+        match attempt() {
+            Ok(v) => return Ok(v),
+            Err(e) => {
+                let detail = format!("{e:?}");
+                if !TRANSIENT.iter().any(|t| detail.contains(t)) || std::time::Instant::now() > deadline {
+                    return Err(ServiceError::Open { service: service.to_string(), detail });
+                }
+                std::thread::sleep(backoff);
+                backoff = (backoff * 2).min(std::time::Duration::from_millis(50));
+            }
+        }
+    }
+}
+
+fn event_service(node: &Node<Ipc>, service: &str, notifiers: usize, listeners: usize, dead: bool) -> Result<Event, ServiceError> {
+    let service_name = name(service)?;
+    with_retry(service, || {
+        let b = node
+            .service_builder(&service_name)
+            .event()
+            .max_notifiers(notifiers + SPARE)
+            .max_listeners(listeners + SPARE)
+            .max_nodes(notifiers + listeners + 2 * SPARE)
+            .event_id_max_value(Signal::MAX_ID);
+        let b = if dead { b.notifier_dead_event(Signal::NotifierDead.id()) } else { b.disable_notifier_dead_event() };
+        b.disable_notifier_created_event().disable_notifier_dropped_event().open_or_create_with_attributes(&protocol())
+    })
 }
 
 /// World → agent `id`: its sensed state each tick.

@@ -10,5 +10,5 @@ pub fn init() {
         .with_target(false)
         .try_init();
     // iceoryx2 logs through its own logger; keep it to warnings unless asked.
-    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
 }

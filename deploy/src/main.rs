@@ -64,6 +64,9 @@ enum Command {
     /// PNGs into --out; prints the paths written. JSON: ["<path>", ...], the files in figure order.
     #[command(display_order = 4)]
     Plot(cmd::plot::Args),
+    /// Benchmarks that print figures (see docs/benchmarks.md).
+    #[command(subcommand, display_order = 20)]
+    Bench(cmd::bench::BenchCommand),
     /// [role] The world process, spawned by `run`.
     #[command(display_order = 100)]
     World(cmd::roles::WorldArgs),
@@ -96,6 +99,7 @@ fn main() -> ExitCode {
         Some(Command::PlanBench(a)) => cmd::plan_bench::execute(a).map(|()| 0),
         Some(Command::FceLog(a)) => cmd::fce_log::execute(a).map(|()| 0),
         Some(Command::Plot(a)) => cmd::plot::execute(a, cli.format),
+        Some(Command::Bench(c)) => cmd::bench::execute(c, cli.format),
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
     };

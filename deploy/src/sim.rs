@@ -25,6 +25,12 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> Result<RunReport
     let mut inputs = vec![Inputs::default(); n];
     let mut published: Vec<(u32, ErrorTerms)> = Vec::with_capacity(n);
     let ticks = s.ticks();
+    let started = std::time::Instant::now();
+    let done = |world: WorldEngine, outcome| {
+        let mut r = world.finish(outcome);
+        r.tick_loop_wall_s = started.elapsed().as_secs_f64();
+        r
+    };
     for k in 0..ticks {
         published.clear();
         for (i, agent) in agents.iter_mut().enumerate() {
@@ -35,7 +41,7 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> Result<RunReport
                 }
                 Err(AgentCoreError::NonFinite { .. }) => {
                     let d = world.agent_diverged(i);
-                    return Ok(world.finish(Outcome::Diverged(d)));
+                    return Ok(done(world, Outcome::Diverged(d)));
                 }
                 Err(e) => return Err(e),
             }
@@ -43,18 +49,21 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> Result<RunReport
         // Delivered after every agent has run tick k, exactly as over IPC, where they are
         // read at tick k+1.
         for agent in &mut agents {
-            for &(from, terms) in &published {
-                if agent.neighbour_ids().binary_search(&from).is_ok() {
-                    agent.accept(from, k, terms)?;
+            for n in 0..agent.neighbour_ids().len() {
+                let from = agent.neighbour_ids()[n];
+                // `published` is in agent order, and agents are sorted by id.
+                if let Some(j) = s.index_of(from) {
+                    let (id, terms) = published[j];
+                    agent.accept(id, k, terms)?;
                 }
             }
         }
         if let Err(d) = world.step(&inputs) {
-            return Ok(world.finish(Outcome::Diverged(d)));
+            return Ok(done(world, Outcome::Diverged(d)));
         }
         if k % 1000 == 0 {
             progress(k);
         }
     }
-    Ok(world.finish(Outcome::Completed))
+    Ok(done(world, Outcome::Completed))
 }

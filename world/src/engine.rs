@@ -179,6 +179,7 @@ impl WorldEngine {
         }
         RunReport {
             ticks: self.tick,
+            tick_loop_wall_s: 0.0,
             sim_time_s: self.time(),
             outcome,
             metrics: self.metrics.summary(),

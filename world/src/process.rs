@@ -144,6 +144,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let mut last_status = Instant::now();
     let status_every = Duration::from_millis(100);
     let mut outcome = Outcome::Completed;
+    let loop_started = Instant::now();
 
     'ticks: for k in 0..ticks {
         let states = engine.states();
@@ -271,7 +272,9 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         ticks_total: ticks,
         sim_time_s: engine.time(),
     });
-    let report = engine.finish(outcome);
+    let loop_wall = loop_started.elapsed();
+    let mut report = engine.finish(outcome);
+    report.tick_loop_wall_s = loop_wall.as_secs_f64();
     write_report(run, &report)?;
     Ok(report)
 }

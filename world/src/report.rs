@@ -90,6 +90,8 @@ impl Series {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunReport {
     pub ticks: u64,
+    /// Wall time of the tick loop alone (start-up excluded), s; set by whoever drove it.
+    pub tick_loop_wall_s: f64,
     pub sim_time_s: f64,
     pub outcome: Outcome,
     pub metrics: MetricsSummary,

@@ -1,5 +1,6 @@
 //! One module per subcommand; each has its `Args` and an `execute`.
 
+pub mod bench;
 pub mod fce_log;
 pub mod flock;
 pub mod plan;
