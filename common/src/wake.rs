@@ -122,6 +122,12 @@ impl WakePlan {
         }
     }
 
+    /// Agent indices per chain, in wake order.
+    #[must_use]
+    pub fn chains(&self) -> &[Vec<usize>] {
+        &self.chains
+    }
+
     /// The agents the world wakes at the start of a tick.
     #[must_use]
     pub fn heads(&self) -> Vec<usize> {

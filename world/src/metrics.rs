@@ -21,14 +21,10 @@ pub struct Snapshot {
 
 /// Computes a snapshot over the agents flagged `alive`.
 #[must_use]
-pub fn snapshot(
-    states: &[VehicleState],
-    offsets: &[[f64; 2]],
-    alive: &[bool],
-    reference: Option<[f64; 2]>,
-) -> Snapshot {
-    let mut formation = 0.0_f64;
-    let mut velocity = 0.0_f64;
+pub fn snapshot(states: &[VehicleState], offsets: &[[f64; 2]], alive: &[bool], reference: Option<[f64; 2]>) -> Snapshot {
+    // O(N²) pairs every tick: compare squared distances, take one square root at the end.
+    let mut formation_sq = 0.0_f64;
+    let mut velocity_sq = 0.0_f64;
     let (mut cx, mut cy, mut n) = (0.0, 0.0, 0usize);
     for i in (0..states.len()).filter(|&i| alive[i]) {
         let (si, pi) = (&states[i], offsets[i]);
@@ -38,19 +34,17 @@ pub fn snapshot(
         n += 1;
         for j in (i + 1..states.len()).filter(|&j| alive[j]) {
             let (sj, pj) = (&states[j], offsets[j]);
-            formation = formation.max((di_x - (sj.x - pj[0])).hypot(di_y - (sj.y - pj[1])));
-            velocity = velocity.max((si.vx - sj.vx).hypot(si.vy - sj.vy));
+            let (fx, fy) = (di_x - (sj.x - pj[0]), di_y - (sj.y - pj[1]));
+            formation_sq = formation_sq.max(fx * fx + fy * fy);
+            let (vx, vy) = (si.vx - sj.vx, si.vy - sj.vy);
+            velocity_sq = velocity_sq.max(vx * vx + vy * vy);
         }
     }
     let centroid_error = match (reference, n) {
         (Some(r), n) if n > 0 => Some((cx / n as f64 - r[0]).hypot(cy / n as f64 - r[1])),
         _ => None,
     };
-    Snapshot {
-        formation_error: formation,
-        centroid_error,
-        velocity_disagreement: velocity,
-    }
+    Snapshot { formation_error: formation_sq.sqrt(), centroid_error, velocity_disagreement: velocity_sq.sqrt() }
 }
 
 /// Accumulates what the summary needs from the per-tick snapshots.

@@ -70,7 +70,6 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     {
         tracing::warn!("world: cannot pin to CPU {cpu} ({e}); running unpinned");
     }
-    let heads = plan.heads();
     let ids: Vec<u32> = scenario.agents.iter().map(|a| a.id).collect();
     let n = ids.len();
 
@@ -147,26 +146,17 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let loop_started = Instant::now();
 
     'ticks: for k in 0..ticks {
+        // Chains on other CPUs first: their wake-up takes longest to land, and they can run
+        // while this CPU serves its own chain. Each chain's samples precede its Tick.
         let states = engine.states();
-        for (i, publisher) in sense.iter().enumerate() {
-            let msg = SenseMsg {
-                tick: k,
-                send_ns: monotonic_ns(),
-                agent_id: ids[i],
-                flags: 0,
-                state: states[i].to_array(),
-            };
-            publisher
-                .loan_uninit()
-                .map_err(|e| port_err("sense")(&e))?
-                .write_payload(msg)
-                .send()
-                .map_err(|e| port_err("sense")(&e))?;
-        }
-        for &h in &heads {
-            wake[h]
-                .notify_with_custom_event_id(Signal::Tick.id())
-                .map_err(|e| port_err("agent wake")(&e))?;
+        for chain in plan.chains().iter().rev() {
+            for &i in chain {
+                let msg = SenseMsg { tick: k, send_ns: monotonic_ns(), agent_id: ids[i], flags: 0, state: states[i].to_array() };
+                sense[i].loan_uninit().map_err(|e| port_err("sense")(&e))?.write_payload(msg).send().map_err(|e| port_err("sense")(&e))?;
+            }
+            if let Some(&head) = chain.first() {
+                wake[head].notify_with_custom_event_id(Signal::Tick.id()).map_err(|e| port_err("agent wake")(&e))?;
+            }
         }
         answered.iter_mut().for_each(|a| *a = false);
         let mut pending = n;
