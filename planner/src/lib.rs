@@ -19,6 +19,7 @@ pub mod fce_planner;
 pub mod fig6;
 pub mod harness;
 pub mod metrics;
+pub mod mission;
 pub mod prm;
 pub mod problem;
 pub mod rrt;

@@ -11,11 +11,13 @@
 //!
 //! Everything off the map counts as blocked: the map's edge is a wall.
 
+pub mod clearance;
 mod format;
 mod grid;
 pub mod laser;
 mod scen;
 
+pub use clearance::ClearanceMap;
 pub use format::{MapFileError, MapKind, load_map, parse_map};
 pub use grid::{Cell, GridError, OccupancyGrid};
 pub use laser::{LaserParams, Pose2, ScanError, scan};
