@@ -4,7 +4,7 @@
 use crate::control::{CommandFilter, ErrorTerms, Exchange, LawInputs, LawOutput, step};
 use crate::exchange::{ExchangeError, NeighbourSlots, Received};
 use vtolflock_common::math::tick_time;
-use vtolflock_common::reference::Reference;
+use vtolflock_common::reference::{Reference, ReferenceTracker};
 use vtolflock_common::scenario::{ControllerParams, Scenario, VehicleParams};
 use vtolflock_common::vehicle::VehicleState;
 
@@ -30,6 +30,8 @@ pub struct AgentCore {
     controller: ControllerParams,
     vehicle: VehicleParams,
     reference: Reference,
+    /// With a mission: the planner's waypoints smoothed into r_d, ṙ_d, r̈_d.
+    tracker: Option<ReferenceTracker>,
     rate_hz: f64,
 }
 
@@ -53,6 +55,7 @@ impl AgentCore {
             controller: s.controller,
             vehicle: s.vehicle,
             reference: s.reference.clone(),
+            tracker: s.reference_tracker(),
             rate_hz: s.rate_hz,
         })
     }
@@ -86,6 +89,13 @@ impl AgentCore {
         Ok(())
     }
 
+    /// Points the reference at the planner's waypoint (from this tick on).
+    pub fn set_waypoint(&mut self, target: [f64; 2]) {
+        if let Some(t) = &mut self.tracker {
+            t.set_target(target);
+        }
+    }
+
     /// Runs the law for tick `tick` on the sensed state.
     ///
     /// # Errors
@@ -100,11 +110,17 @@ impl AgentCore {
             controller: &self.controller,
             vehicle: &self.vehicle,
             offset: self.offset,
-            reference: self.reference.at(tick_time(tick, self.rate_hz)),
+            reference: match &self.tracker {
+                Some(t) => t.point(),
+                None => self.reference.at(tick_time(tick, self.rate_hz)),
+            },
             tracking: self.reference.is_tracking(),
             dt: 1.0 / self.rate_hz,
         };
         let out = step(sensed, exchange, &law, &mut self.filter);
+        if let Some(t) = &mut self.tracker {
+            t.advance(law.dt);
+        }
         if out.inputs.is_finite() && out.published.is_finite() {
             Ok(out)
         } else {

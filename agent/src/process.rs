@@ -3,14 +3,14 @@
 
 use crate::control::ErrorTerms;
 use crate::core::{AgentCore, AgentCoreError};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::{
-    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_STOP, monotonic_ns,
+    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_STOP, WaypointMsg, monotonic_ns,
 };
 use vtolflock_common::run::RunId;
-use vtolflock_common::services::{self, Ipc, ServiceError, Sizing, port_err};
+use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
 use vtolflock_common::vehicle::VehicleState;
 use vtolflock_common::wake::{Next, WakePlan, pin_to_cpu};
 
@@ -69,7 +69,7 @@ pub fn run(
     let (scenario, _bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
     let mut core = AgentCore::new(&scenario, id)?;
     let sizing = Sizing::of(&scenario);
-    let world_pid = world_pid(&node).ok_or(AgentProcessError::NoWorld { id })?;
+    let world_pid = services::node_pid(&node, "world").ok_or(AgentProcessError::NoWorld { id })?;
     let index = scenario
         .index_of(id)
         .ok_or(AgentCoreError::UnknownId { id })?;
@@ -101,6 +101,16 @@ pub fn run(
                 .map_err(|e| port_err("neighbour")(&e))?,
         );
     }
+    let waypoints = match scenario.mission {
+        Some(_) => Some(
+            services::waypoint(&node, sizing)?
+                .subscriber_builder()
+                .create()
+                .map_err(|e| port_err("waypoint")(&e))?,
+        ),
+        None => None,
+    };
+    let mut pending_waypoint: Option<WaypointMsg> = None;
     let command = services::command(&node, sizing)?
         .publisher_builder()
         .create()
@@ -220,6 +230,20 @@ pub fn run(
                 }
             }
             let tick = msg.tick;
+            if let Some(sub) = &waypoints {
+                // The world waits for the planner's waypoint of tick k before it publishes
+                // sense k, so it is here now; one of a later tick waits for its tick.
+                while let Some(w) = sub.receive().map_err(|e| port_err("waypoint")(&e))? {
+                    let w = *w.payload();
+                    if w.tick != u64::MAX && w.target.iter().all(|v| v.is_finite()) {
+                        pending_waypoint = Some(w);
+                    }
+                }
+                if let Some(w) = pending_waypoint.filter(|w| w.tick <= tick) {
+                    core.set_waypoint(w.target);
+                    pending_waypoint = None;
+                }
+            }
             last_tick = tick;
             match core.tick(tick, &state) {
                 Ok(out) => {
@@ -269,7 +293,7 @@ pub fn run(
                     counters,
                 ));
             }
-            if !pid_alive(world_pid) {
+            if !services::pid_alive(world_pid) {
                 return Err(AgentProcessError::WorldGone {
                     id,
                     pid: world_pid,
@@ -278,32 +302,4 @@ pub fn run(
             }
         }
     }
-}
-
-fn world_pid(node: &iceoryx2::node::Node<Ipc>) -> Option<i32> {
-    use iceoryx2::node::NodeView;
-    use iceoryx2::prelude::*;
-    let deadline = Instant::now() + Duration::from_secs(5);
-    loop {
-        let mut pid = None;
-        let _ = iceoryx2::node::Node::<Ipc>::list(node.config(), |state| {
-            if let NodeState::Alive(view) = &state
-                && let Some(d) = view.details()
-                && d.name().as_str() == "world"
-            {
-                pid = Some(d.process_id().value());
-                return CallbackProgression::Stop;
-            }
-            CallbackProgression::Continue
-        });
-        if pid.is_some() || Instant::now() > deadline {
-            return pid;
-        }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
-
-fn pid_alive(pid: i32) -> bool {
-    // SAFETY: signal 0 checks existence only.
-    unsafe { libc::kill(pid, 0) == 0 }
 }

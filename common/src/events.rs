@@ -16,6 +16,10 @@ pub enum Signal {
     Command,
     /// iceoryx2 → listeners: a notifier's node died (emitted on dead-node cleanup).
     NotifierDead,
+    /// World → planner: a scan frame is ready.
+    Scan,
+    /// Planner → world: the waypoint for the latest frame is published.
+    Waypoint,
     /// Any id this build does not know.
     Unknown(usize),
 }
@@ -30,12 +34,14 @@ impl Signal {
             Self::Ready => 4,
             Self::Command => 5,
             Self::NotifierDead => 6,
+            Self::Scan => 7,
+            Self::Waypoint => 8,
             Self::Unknown(v) => v,
         })
     }
 
     /// Largest id in use; services are sized to it.
-    pub const MAX_ID: usize = 6;
+    pub const MAX_ID: usize = 8;
 }
 
 impl From<EventId> for Signal {
@@ -47,6 +53,8 @@ impl From<EventId> for Signal {
             4 => Self::Ready,
             5 => Self::Command,
             6 => Self::NotifierDead,
+            7 => Self::Scan,
+            8 => Self::Waypoint,
             v => Self::Unknown(v),
         }
     }

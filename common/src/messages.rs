@@ -105,3 +105,38 @@ pub fn monotonic_ns() -> u64 {
     unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
+
+/// The most beams a scan frame carries (0.25° over 180°).
+pub const MAX_BEAMS: usize = 721;
+
+/// World → planner: one laser frame from the flock's centroid (SPEC §3).
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("vtolflock::ScanMsg")]
+#[repr(C)]
+pub struct ScanMsg {
+    pub tick: u64,
+    pub send_ns: u64,
+    /// Simulation time of the frame, s.
+    pub time_s: f64,
+    /// Laser pose: `[x, y, heading]`, m and rad.
+    pub pose: [f64; 3],
+    pub beam_count: u32,
+    pub _reserved: u32,
+    /// Ranges, m; the first `beam_count` are valid; no return reads the maximum range.
+    pub ranges: [f32; MAX_BEAMS],
+}
+
+/// Planner → agents and world: the waypoint the reference follows from tick `tick` on.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vtolflock::WaypointMsg")]
+#[repr(C)]
+pub struct WaypointMsg {
+    pub tick: u64,
+    pub send_ns: u64,
+    /// Waypoint, m.
+    pub target: [f64; 2],
+    /// 1 once the planner considers the goal reached.
+    pub goal_reached: u32,
+    /// Planner steps refused so far (no free direction).
+    pub refused_steps: u32,
+}

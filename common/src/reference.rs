@@ -32,6 +32,9 @@ pub enum Reference {
     /// Flocking without a reference (the paper's first objective): the law drops r_d and the
     /// β terms, and only the neighbour consensus remains.
     None,
+    /// The planner's waypoints, through a [`ReferenceTracker`] starting at `start`
+    /// (`at` gives that start, at rest).
+    Planner { start: [f64; 2] },
 }
 
 impl Reference {
@@ -75,7 +78,7 @@ impl Reference {
                 velocity: Vector2::from(velocity),
                 acceleration: Vector2::zeros(),
             },
-            Self::Hover { position } => ReferencePoint {
+            Self::Hover { position } | Self::Planner { start: position } => ReferencePoint {
                 position: Vector2::from(position),
                 velocity: Vector2::zeros(),
                 acceleration: Vector2::zeros(),
@@ -115,5 +118,126 @@ mod tests {
         let fd_a = (r.at(t + h).velocity - r.at(t - h).velocity) / (2.0 * h);
         assert!((fd_v - r.at(t).velocity).norm() < 1e-8);
         assert!((fd_a - r.at(t).acceleration).norm() < 1e-8);
+    }
+}
+
+/// Turns the planner's waypoints into a reference with bounded derivatives: a critically
+/// damped second-order follower of the latest waypoint, its acceleration and speed clamped.
+/// World, agents and the in-process simulator each run one, fed the same waypoints at the
+/// same ticks, so all of them see the same r_d, ṙ_d, r̈_d bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerParams {
+    /// Natural frequency of the follower, rad/s. Default 1.5.
+    pub natural_frequency: f64,
+    /// Largest |r̈_d|, m/s². Default 1.0.
+    pub max_acceleration: f64,
+    /// Largest |ṙ_d|, m/s. Default 1.0.
+    pub max_speed: f64,
+}
+
+impl Default for TrackerParams {
+    fn default() -> Self {
+        Self {
+            natural_frequency: 1.5,
+            max_acceleration: 1.0,
+            max_speed: 1.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReferenceTracker {
+    params: TrackerParams,
+    position: Vector2,
+    velocity: Vector2,
+    target: Vector2,
+}
+
+fn clamp_norm(v: Vector2, max: f64) -> Vector2 {
+    let n = v.norm();
+    if n > max { v * (max / n) } else { v }
+}
+
+impl ReferenceTracker {
+    /// At rest at `start`, aiming at it.
+    #[must_use]
+    pub fn new(start: [f64; 2], params: TrackerParams) -> Self {
+        let p = Vector2::from(start);
+        Self {
+            params,
+            position: p,
+            velocity: Vector2::zeros(),
+            target: p,
+        }
+    }
+
+    pub fn set_target(&mut self, target: [f64; 2]) {
+        self.target = Vector2::from(target);
+    }
+
+    fn acceleration(&self) -> Vector2 {
+        let w = self.params.natural_frequency;
+        clamp_norm(
+            (self.target - self.position) * (w * w) - self.velocity * (2.0 * w),
+            self.params.max_acceleration,
+        )
+    }
+
+    /// r_d, ṙ_d, r̈_d now; r̈_d is held over the next step.
+    #[must_use]
+    pub fn point(&self) -> ReferencePoint {
+        ReferencePoint {
+            position: self.position,
+            velocity: self.velocity,
+            acceleration: self.acceleration(),
+        }
+    }
+
+    /// Moves on by `dt` with the acceleration of [`Self::point`] held.
+    pub fn advance(&mut self, dt: f64) {
+        let a = self.acceleration();
+        let v = clamp_norm(self.velocity + a * dt, self.params.max_speed);
+        self.position += (self.velocity + v) * (dt / 2.0);
+        self.velocity = v;
+    }
+}
+
+#[cfg(test)]
+mod tracker_tests {
+    use super::*;
+
+    #[test]
+    fn tracker_reaches_its_target_with_bounded_derivatives() {
+        let p = TrackerParams::default();
+        let mut t = ReferenceTracker::new([0.0, 0.0], p);
+        t.set_target([3.0, 4.0]);
+        let mut max_v = 0.0_f64;
+        let mut max_a = 0.0_f64;
+        for _ in 0..30_000 {
+            let r = t.point();
+            max_v = max_v.max(r.velocity.norm());
+            max_a = max_a.max(r.acceleration.norm());
+            t.advance(1e-3);
+        }
+        assert!((t.point().position - Vector2::new(3.0, 4.0)).norm() < 1e-3);
+        assert!(
+            max_v <= p.max_speed + 1e-12 && max_a <= p.max_acceleration + 1e-12,
+            "{max_v} {max_a}"
+        );
+        assert!(
+            max_v > 0.5 * p.max_speed,
+            "the speed limit is actually reached on a 5 m move"
+        );
+    }
+
+    #[test]
+    fn tracker_at_its_target_stays_put() {
+        let mut t = ReferenceTracker::new([1.0, 2.0], TrackerParams::default());
+        for _ in 0..1000 {
+            t.advance(1e-3);
+        }
+        assert_eq!(t.point().position, Vector2::new(1.0, 2.0));
+        assert_eq!(t.point().acceleration, Vector2::zeros());
     }
 }

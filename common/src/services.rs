@@ -4,7 +4,7 @@
 //! binary of another protocol fails at open instead of misreading payloads.
 
 use crate::events::Signal;
-use crate::messages::{CommandMsg, NeighbourMsg, SenseMsg, StatusMsg};
+use crate::messages::{CommandMsg, NeighbourMsg, ScanMsg, SenseMsg, StatusMsg, WaypointMsg};
 use crate::run::{NamespaceError, RunId};
 use crate::scenario::Scenario;
 use iceoryx2::prelude::*;
@@ -130,8 +130,18 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
 /// Runs an `open_or_create` until it succeeds, retrying the failures that only mean another
 /// process is creating or removing the same service right now (seen with 256 agents
 /// starting at once: `DoesNotExist` from an `open_or_create`).
-fn with_retry<T, E: std::fmt::Debug>(service: &str, mut attempt: impl FnMut() -> Result<T, E>) -> Result<T, ServiceError> {
-    const TRANSIENT: [&str; 6] = ["DoesNotExist", "SystemInFlux", "IsMarkedForDestruction", "InCorruptedState", "IsBeingCreatedByAnotherInstance", "HangsInCreation"];
+fn with_retry<T, E: std::fmt::Debug>(
+    service: &str,
+    mut attempt: impl FnMut() -> Result<T, E>,
+) -> Result<T, ServiceError> {
+    const TRANSIENT: [&str; 6] = [
+        "DoesNotExist",
+        "SystemInFlux",
+        "IsMarkedForDestruction",
+        "InCorruptedState",
+        "IsBeingCreatedByAnotherInstance",
+        "HangsInCreation",
+    ];
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
     let mut backoff = std::time::Duration::from_micros(200);
     loop {
@@ -139,8 +149,13 @@ fn with_retry<T, E: std::fmt::Debug>(service: &str, mut attempt: impl FnMut() ->
             Ok(v) => return Ok(v),
             Err(e) => {
                 let detail = format!("{e:?}");
-                if !TRANSIENT.iter().any(|t| detail.contains(t)) || std::time::Instant::now() > deadline {
-                    return Err(ServiceError::Open { service: service.to_string(), detail });
+                if !TRANSIENT.iter().any(|t| detail.contains(t))
+                    || std::time::Instant::now() > deadline
+                {
+                    return Err(ServiceError::Open {
+                        service: service.to_string(),
+                        detail,
+                    });
                 }
                 std::thread::sleep(backoff);
                 backoff = (backoff * 2).min(std::time::Duration::from_millis(50));
@@ -149,7 +164,13 @@ fn with_retry<T, E: std::fmt::Debug>(service: &str, mut attempt: impl FnMut() ->
     }
 }
 
-fn event_service(node: &Node<Ipc>, service: &str, notifiers: usize, listeners: usize, dead: bool) -> Result<Event, ServiceError> {
+fn event_service(
+    node: &Node<Ipc>,
+    service: &str,
+    notifiers: usize,
+    listeners: usize,
+    dead: bool,
+) -> Result<Event, ServiceError> {
     let service_name = name(service)?;
     with_retry(service, || {
         let b = node
@@ -159,8 +180,14 @@ fn event_service(node: &Node<Ipc>, service: &str, notifiers: usize, listeners: u
             .max_listeners(listeners + SPARE)
             .max_nodes(notifiers + listeners + 2 * SPARE)
             .event_id_max_value(Signal::MAX_ID);
-        let b = if dead { b.notifier_dead_event(Signal::NotifierDead.id()) } else { b.disable_notifier_dead_event() };
-        b.disable_notifier_created_event().disable_notifier_dropped_event().open_or_create_with_attributes(&protocol())
+        let b = if dead {
+            b.notifier_dead_event(Signal::NotifierDead.id())
+        } else {
+            b.disable_notifier_dead_event()
+        };
+        b.disable_notifier_created_event()
+            .disable_notifier_dropped_event()
+            .open_or_create_with_attributes(&protocol())
     })
 }
 
@@ -220,7 +247,32 @@ pub fn agent_wake(node: &Node<Ipc>, _s: Sizing, id: u32) -> Result<Event, Servic
 /// # Errors
 /// [`ServiceError::Open`].
 pub fn world_wake(node: &Node<Ipc>, s: Sizing) -> Result<Event, ServiceError> {
-    event_service(node, "vtolflock/world/wake", s.agents + 1, 1, true)
+    event_service(node, "vtolflock/world/wake", s.agents + 2, 1, true)
+}
+
+/// World → planner: laser frames.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn scan(node: &Node<Ipc>) -> Result<PubSub<ScanMsg>, ServiceError> {
+    pubsub(node, "vtolflock/scan", 1, 1, 2, 0)
+}
+
+/// Planner → every agent and the world: waypoints. History 1, so a late subscriber still
+/// gets the current one.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn waypoint(node: &Node<Ipc>, s: Sizing) -> Result<PubSub<WaypointMsg>, ServiceError> {
+    pubsub(node, "vtolflock/waypoint", 1, s.agents + 1, 4, 1)
+}
+
+/// Wakes the planner (world: Scan).
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn planner_wake(node: &Node<Ipc>) -> Result<Event, ServiceError> {
+    event_service(node, "vtolflock/planner/wake", 1, 1, false)
 }
 
 const CONFIG: &str = "vtolflock/bootstrap/config";
@@ -325,4 +377,35 @@ pub fn wait_events<F: FnMut(EventActivation)>(
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(port_err(service)(&e)),
     }
+}
+
+/// The pid of the live node named `role` in this run (waits up to 5 s for it to appear).
+#[must_use]
+pub fn node_pid(node: &Node<Ipc>, role: &str) -> Option<i32> {
+    use iceoryx2::node::NodeView;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    loop {
+        let mut pid = None;
+        let _ = Node::<Ipc>::list(node.config(), |state| {
+            if let NodeState::Alive(view) = &state
+                && let Some(d) = view.details()
+                && d.name().as_str() == role
+            {
+                pid = Some(d.process_id().value());
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        if pid.is_some() || std::time::Instant::now() > deadline {
+            return pid;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
+/// Whether process `pid` exists.
+#[must_use]
+pub fn pid_alive(pid: i32) -> bool {
+    // SAFETY: signal 0 checks existence only; nothing is sent.
+    unsafe { libc::kill(pid, 0) == 0 }
 }

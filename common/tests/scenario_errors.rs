@@ -167,3 +167,37 @@ fn error_message_reads_file_line_key() {
         format!("my.toml:{line}: `graph.edges[5][1]`: names agent 9, which is not in the scenario")
     );
 }
+
+fn mission_text(map: &str, goal: &str) -> String {
+    format!(
+        "name = \"m\"\n[reference]\nkind = \"planner\"\nstart = [13.0, 12.95]\n[mission]\nmap = \"{map}\"\ngoal = {goal}\n[graph]\nkind = \"ring\"\n[swarm]\ncount = 3\nspacing_m = 0.5\nstart_center = [13.0, 12.95]\nstart_spread_m = 0.0\n"
+    )
+}
+
+const ROOM2: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/maps/room2.map");
+
+#[test]
+fn mission_scenario_resolves_its_map() {
+    let s = Scenario::from_toml_str(&mission_text(ROOM2, "[7.0, 6.95]"), "m.toml")
+        .expect("valid mission");
+    let m = s.mission.as_ref().expect("mission");
+    assert!(m.map_path.is_absolute());
+    assert_eq!(m.scan_period_ticks(s.rate_hz), 50);
+    assert!(s.reference_tracker().is_some());
+}
+
+#[test]
+fn mission_errors_name_the_key() {
+    let (_, key, problem) = invalid(&mission_text("/no/such/map.map", "[7.0, 6.95]"));
+    assert_eq!(key, "mission.map");
+    assert!(matches!(problem, Problem::NoSuchFile { .. }), "{problem:?}");
+    // (10, 10) is inside room 2's central block.
+    let (line, key, problem) = invalid(&mission_text(ROOM2, "[10.0, 10.0]"));
+    assert_eq!(key, "mission.goal");
+    assert_eq!(line, Some(7));
+    assert_eq!(problem, Problem::Blocked { x: 10.0, y: 10.0 });
+    // A planner reference needs a [mission].
+    let text = "name = \"m\"\n[reference]\nkind = \"planner\"\nstart = [1.0, 1.0]\n[graph]\nkind = \"ring\"\n[swarm]\ncount = 3\n";
+    let (_, key, _) = invalid(text);
+    assert_eq!(key, "reference.kind");
+}

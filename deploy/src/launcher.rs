@@ -159,7 +159,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     };
     let node = services::node(&run, "launcher")?;
     let _ = node.wait(Duration::ZERO);
-    let children = s.agents.len() + 1;
+    let children = s.agents.len() + 2;
     let (config, hello, ready) = services::bootstrap_create(&node, children)?;
     // Resolved here once, so every child computes the same wake plan.
     let mut resolved = s.clone();
@@ -234,6 +234,12 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         if Instant::now() > deadline {
             bail!("the world did not come up within {STARTUP_TIMEOUT:?}");
         }
+    }
+    if s.mission.is_some() {
+        guard.spawn(
+            "planner",
+            &["planner".into(), "--run-id".into(), run.to_string()],
+        )?;
     }
     let mut agent_pids = Vec::with_capacity(s.agents.len());
     for a in &s.agents {

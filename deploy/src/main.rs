@@ -70,6 +70,9 @@ enum Command {
     /// [role] The world process, spawned by `run`.
     #[command(display_order = 100)]
     World(cmd::roles::WorldArgs),
+    /// [role] The FCE planner process, spawned by `run` for a scenario with a [mission].
+    #[command(display_order = 102)]
+    Planner(cmd::roles::PlannerArgs),
     /// [role] One agent process, spawned by `run`.
     #[command(display_order = 101)]
     Agent(cmd::roles::AgentArgs),
@@ -102,6 +105,7 @@ fn main() -> ExitCode {
         Some(Command::Bench(c)) => cmd::bench::execute(c, cli.format),
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
+        Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),
     };
     match result {
         Ok(code) => ExitCode::from(code),

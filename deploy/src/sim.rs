@@ -3,9 +3,12 @@
 
 use vtolflock_agent::control::ErrorTerms;
 use vtolflock_agent::core::{AgentCore, AgentCoreError};
+use vtolflock_common::reference::Reference;
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::vehicle::Inputs;
+use vtolflock_planner::process::mission_planner;
 use vtolflock_world::engine::WorldEngine;
+use vtolflock_world::mission::{MissionMonitor, centroid, laser_heading};
 use vtolflock_world::report::{Outcome, RunReport};
 
 /// Runs the scenario to the end (or to divergence) in this process.
@@ -14,8 +17,8 @@ use vtolflock_world::report::{Outcome, RunReport};
 ///
 /// # Errors
 /// Only for protocol errors that cannot happen in-process (kept for symmetry with IPC).
-pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> Result<RunReport, AgentCoreError> {
-    let mut world = WorldEngine::new(s);
+pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<RunReport> {
+    let mut world = WorldEngine::new(s, s.reference_tracker());
     let mut agents: Vec<AgentCore> = s
         .agents
         .iter()
@@ -24,14 +27,40 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> Result<RunReport
     let n = agents.len();
     let mut inputs = vec![Inputs::default(); n];
     let mut published: Vec<(u32, ErrorTerms)> = Vec::with_capacity(n);
+    let mut mission = match (&s.mission, &s.reference) {
+        (Some(m), Reference::Planner { start }) => Some((
+            MissionMonitor::new(m, n)?,
+            mission_planner(s, m, *start)?,
+            m.scan_period_ticks(s.rate_hz),
+            m.goal,
+            m.stop_at_goal,
+        )),
+        _ => None,
+    };
     let ticks = s.ticks();
     let started = std::time::Instant::now();
-    let done = |world: WorldEngine, outcome| {
+    let done = |world: WorldEngine, outcome, mission: Option<&MissionMonitor>| {
         let mut r = world.finish(outcome);
         r.tick_loop_wall_s = started.elapsed().as_secs_f64();
+        r.mission = mission.map(MissionMonitor::summary);
         r
     };
     for k in 0..ticks {
+        // As over IPC: the frame of tick k is planned before any agent runs tick k.
+        if let Some((monitor, planner, period, goal, _)) = &mut mission
+            && k % *period == 0
+        {
+            let r = world.reference_point();
+            let c = centroid(world.states(), world.offsets());
+            let heading = laser_heading([r.velocity.x, r.velocity.y], c, *goal);
+            let (pose, ranges) = monitor.scan(world.states(), world.offsets(), heading);
+            let w = planner.step(ranges, pose);
+            monitor.set_refused_steps(planner.refused_steps());
+            world.set_waypoint([w.target.x, w.target.y]);
+            for agent in &mut agents {
+                agent.set_waypoint([w.target.x, w.target.y]);
+            }
+        }
         published.clear();
         for (i, agent) in agents.iter_mut().enumerate() {
             match agent.tick(k, &world.states()[i]) {
@@ -41,9 +70,13 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> Result<RunReport
                 }
                 Err(AgentCoreError::NonFinite { .. }) => {
                     let d = world.agent_diverged(i);
-                    return Ok(done(world, Outcome::Diverged(d)));
+                    return Ok(done(
+                        world,
+                        Outcome::Diverged(d),
+                        mission.as_ref().map(|m| &m.0),
+                    ));
                 }
-                Err(e) => return Err(e),
+                Err(e) => return Err(e.into()),
             }
         }
         // Delivered after every agent has run tick k, exactly as over IPC, where they are
@@ -59,11 +92,25 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> Result<RunReport
             }
         }
         if let Err(d) = world.step(&inputs) {
-            return Ok(done(world, Outcome::Diverged(d)));
+            return Ok(done(
+                world,
+                Outcome::Diverged(d),
+                mission.as_ref().map(|m| &m.0),
+            ));
+        }
+        if let Some((monitor, _, _, _, stop_at_goal)) = &mut mission
+            && monitor.observe(world.time(), world.states(), world.offsets())
+            && *stop_at_goal
+        {
+            break;
         }
         if k % 1000 == 0 {
             progress(k);
         }
     }
-    Ok(done(world, Outcome::Completed))
+    Ok(done(
+        world,
+        Outcome::Completed,
+        mission.as_ref().map(|m| &m.0),
+    ))
 }

@@ -46,6 +46,9 @@ pub struct Summary {
     pub time_to_formation: BTreeMap<String, Option<f64>>,
     pub final_state_hash: String,
     pub final_states: Vec<FinalState>,
+    /// With a `[mission]`: {goal_reached, time_to_goal_s, min_clearance_m, collisions,
+    /// path_length_m, refused_steps}; null otherwise.
+    pub mission: Option<vtolflock_world::mission::MissionSummary>,
 }
 
 pub struct RunContext {
@@ -108,6 +111,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
                 omega: s.omega,
             })
             .collect(),
+        mission: r.mission.clone(),
     }
 }
 
@@ -177,6 +181,23 @@ impl Summary {
             "velocities     disagreement {:.3e} m/s",
             self.velocity_disagreement_final
         );
+        if let Some(m) = &self.mission {
+            let _ = writeln!(
+                o,
+                "mission        goal {} {}, {} collisions, min clearance {:.3} m, path {:.2} m, {} refused planner steps",
+                if m.goal_reached {
+                    "reached"
+                } else {
+                    "NOT reached"
+                },
+                m.time_to_goal_s
+                    .map_or(String::new(), |t| format!("at {t:.2} s")),
+                m.collisions,
+                m.min_clearance_m,
+                m.path_length_m,
+                m.refused_steps
+            );
+        }
         let _ = writeln!(
             o,
             "processes      world pid {}, agent pids {:?}",

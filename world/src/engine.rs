@@ -5,7 +5,7 @@ use crate::dynamics::rk4_step;
 use crate::metrics::{MetricsLog, snapshot};
 use crate::report::{Divergence, DivergenceCause, Outcome, RunReport, Series};
 use vtolflock_common::math::tick_time;
-use vtolflock_common::reference::Reference;
+use vtolflock_common::reference::{Reference, ReferencePoint, ReferenceTracker};
 use vtolflock_common::scenario::{Scenario, VehicleParams};
 use vtolflock_common::vehicle::{Inputs, VehicleState};
 
@@ -17,6 +17,8 @@ pub struct WorldEngine {
     dt: f64,
     rate_hz: f64,
     reference: Reference,
+    /// With a mission: the same tracker every agent runs, for metrics and the laser heading.
+    tracker: Option<ReferenceTracker>,
     divergence_radius_m: f64,
     ids: Vec<u32>,
     offsets: Vec<[f64; 2]>,
@@ -29,8 +31,9 @@ pub struct WorldEngine {
 }
 
 impl WorldEngine {
+    /// `tracker`: the mission's reference tracker, as the agents build it.
     #[must_use]
-    pub fn new(s: &Scenario) -> Self {
+    pub fn new(s: &Scenario, tracker: Option<ReferenceTracker>) -> Self {
         let states: Vec<VehicleState> = s
             .agents
             .iter()
@@ -46,6 +49,7 @@ impl WorldEngine {
             dt: s.dt(),
             rate_hz: s.rate_hz,
             reference: s.reference.clone(),
+            tracker,
             divergence_radius_m: s.divergence_radius_m,
             ids: s.agents.iter().map(|a| a.id).collect(),
             offsets: s.agents.iter().map(|a| a.offset).collect(),
@@ -71,6 +75,27 @@ impl WorldEngine {
     #[must_use]
     pub fn time(&self) -> f64 {
         tick_time(self.tick, self.rate_hz)
+    }
+
+    /// r_d, ṙ_d, r̈_d at the current tick.
+    #[must_use]
+    pub fn reference_point(&self) -> ReferencePoint {
+        match &self.tracker {
+            Some(t) => t.point(),
+            None => self.reference.at(self.time()),
+        }
+    }
+
+    /// Points the mission's reference at a new waypoint from this tick on.
+    pub fn set_waypoint(&mut self, target: [f64; 2]) {
+        if let Some(t) = &mut self.tracker {
+            t.set_target(target);
+        }
+    }
+
+    #[must_use]
+    pub fn offsets(&self) -> &[[f64; 2]] {
+        &self.offsets
     }
 
     #[must_use]
@@ -114,6 +139,9 @@ impl WorldEngine {
             }
             self.states[i] = next;
         }
+        if let Some(t) = &mut self.tracker {
+            t.advance(self.dt);
+        }
         self.tick = next_tick;
         self.observe();
         Ok(())
@@ -135,7 +163,10 @@ impl WorldEngine {
     }
 
     fn reference_centre(&self, tick: u64) -> [f64; 2] {
-        let p = self.reference.at(tick_time(tick, self.rate_hz)).position;
+        let p = match &self.tracker {
+            Some(t) => t.point().position,
+            None => self.reference.at(tick_time(tick, self.rate_hz)).position,
+        };
         if self.reference.is_tracking() {
             [p.x, p.y]
         } else {
@@ -152,11 +183,15 @@ impl WorldEngine {
         [sx / n, sy / n]
     }
 
-    fn observe(&mut self) {
-        let r = self.reference.is_tracking().then(|| {
-            let p = self.reference.at(self.time()).position;
+    fn reference_now(&self) -> Option<[f64; 2]> {
+        self.reference.is_tracking().then(|| {
+            let p = self.reference_point().position;
             [p.x, p.y]
-        });
+        })
+    }
+
+    fn observe(&mut self) {
+        let r = self.reference_now();
         let snap = snapshot(&self.states, &self.offsets, &self.alive, r);
         self.metrics.record(self.tick, snap);
         if self.tick.is_multiple_of(self.record_every) {
@@ -169,10 +204,7 @@ impl WorldEngine {
     #[must_use]
     pub fn finish(mut self, outcome: Outcome) -> RunReport {
         if !self.tick.is_multiple_of(self.record_every) {
-            let r = self.reference.is_tracking().then(|| {
-                let p = self.reference.at(self.time()).position;
-                [p.x, p.y]
-            });
+            let r = self.reference_now();
             let snap = snapshot(&self.states, &self.offsets, &self.alive, r);
             self.series
                 .push(self.time(), &self.states, r, snap.formation_error);
@@ -190,6 +222,7 @@ impl WorldEngine {
                 .zip(self.states.iter().copied())
                 .collect(),
             series: self.series,
+            mission: None,
         }
     }
 }

@@ -4,5 +4,6 @@ pub mod dynamics;
 pub mod engine;
 pub mod laser;
 pub mod metrics;
+pub mod mission;
 pub mod process;
 pub mod report;

@@ -21,7 +21,12 @@ pub struct Snapshot {
 
 /// Computes a snapshot over the agents flagged `alive`.
 #[must_use]
-pub fn snapshot(states: &[VehicleState], offsets: &[[f64; 2]], alive: &[bool], reference: Option<[f64; 2]>) -> Snapshot {
+pub fn snapshot(
+    states: &[VehicleState],
+    offsets: &[[f64; 2]],
+    alive: &[bool],
+    reference: Option<[f64; 2]>,
+) -> Snapshot {
     // O(N²) pairs every tick: compare squared distances, take one square root at the end.
     let mut formation_sq = 0.0_f64;
     let mut velocity_sq = 0.0_f64;
@@ -44,7 +49,11 @@ pub fn snapshot(states: &[VehicleState], offsets: &[[f64; 2]], alive: &[bool], r
         (Some(r), n) if n > 0 => Some((cx / n as f64 - r[0]).hypot(cy / n as f64 - r[1])),
         _ => None,
     };
-    Snapshot { formation_error: formation_sq.sqrt(), centroid_error, velocity_disagreement: velocity_sq.sqrt() }
+    Snapshot {
+        formation_error: formation_sq.sqrt(),
+        centroid_error,
+        velocity_disagreement: velocity_sq.sqrt(),
+    }
 }
 
 /// Accumulates what the summary needs from the per-tick snapshots.

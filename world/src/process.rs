@@ -5,16 +5,18 @@
 //! only serves the watchdog (termination signals and vanished agents).
 
 use crate::engine::WorldEngine;
+use crate::mission::MissionMonitor;
 use crate::report::{Outcome, RunReport};
 use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::{
-    CommandStatus, SENSE_FLAG_STOP, SenseMsg, StatusMsg, monotonic_ns,
+    CommandStatus, MAX_BEAMS, SENSE_FLAG_STOP, ScanMsg, SenseMsg, StatusMsg, WaypointMsg,
+    monotonic_ns,
 };
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Mode;
-use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::services::{self, Ipc, ServiceError, Sizing, port_err};
 use vtolflock_common::vehicle::Inputs;
 use vtolflock_common::wake::{WakePlan, pin_to_cpu};
 
@@ -48,6 +50,12 @@ pub enum WorldError {
     AgentFailed { id: u32, tick: u64 },
     #[error("mode {0:?} is not implemented yet; use mode = \"lockstep\"")]
     UnsupportedMode(Mode),
+    #[error("mission map: {0}")]
+    Map(#[from] vtolflock_common::map::MapFileError),
+    #[error("the planner did not report ready within {0:?}")]
+    PlannerNotReady(Duration),
+    #[error("tick {tick}: no waypoint from the planner within {timeout:?}")]
+    PlannerHung { tick: u64, timeout: Duration },
     #[error("cannot write the report to {path}: {detail}")]
     Report { path: String, detail: String },
 }
@@ -101,19 +109,56 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         .publisher_builder()
         .create()
         .map_err(|e| port_err("status")(&e))?;
+    let mut mission = match &scenario.mission {
+        Some(m) => Some(MissionLink {
+            monitor: MissionMonitor::new(m, n)?,
+            scans: services::scan(&node)?
+                .publisher_builder()
+                .create()
+                .map_err(|e| port_err("scan")(&e))?,
+            planner: services::planner_wake(&node)?
+                .notifier_builder()
+                .create()
+                .map_err(|e| port_err("planner wake")(&e))?,
+            waypoints: services::waypoint(&node, sizing)?
+                .subscriber_builder()
+                .create()
+                .map_err(|e| port_err("waypoint")(&e))?,
+            period: m.scan_period_ticks(scenario.rate_hz),
+            goal: m.goal,
+            stop_at_goal: m.stop_at_goal,
+            planner_ready: false,
+        }),
+        None => None,
+    };
     bootstrap.announce_ready()?;
 
     // Ready: one sentinel command (tick u64::MAX) per agent.
     let mut ready = vec![false; n];
     let deadline = Instant::now() + opts.ready_timeout;
-    while ready.iter().any(|r| !r) {
+    let all_ready = |ready: &[bool], mission: &Option<MissionLink>| {
+        ready.iter().all(|r| *r) && mission.as_ref().is_none_or(|m| m.planner_ready)
+    };
+    while !all_ready(&ready, &mission) {
         while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
             if let Ok(i) = ids.binary_search(&s.payload().agent_id) {
                 ready[i] = true;
             }
         }
-        if ready.iter().all(|r| *r) {
+        if let Some(m) = &mut mission {
+            while let Some(w) = m
+                .waypoints
+                .receive()
+                .map_err(|e| port_err("waypoint")(&e))?
+            {
+                m.planner_ready |= w.payload().tick == u64::MAX;
+            }
+        }
+        if all_ready(&ready, &mission) {
             break;
+        }
+        if mission.as_ref().is_some_and(|m| !m.planner_ready) && Instant::now() > deadline {
+            return Err(WorldError::PlannerNotReady(opts.ready_timeout));
         }
         let left = deadline.saturating_duration_since(Instant::now());
         if left.is_zero() || node.wait(Duration::ZERO).is_err() {
@@ -136,7 +181,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         )?;
     }
 
-    let mut engine = WorldEngine::new(&scenario);
+    let mut engine = WorldEngine::new(&scenario, scenario.reference_tracker());
     let ticks = scenario.ticks();
     let mut inputs = vec![Inputs::default(); n];
     let mut answered = vec![false; n];
@@ -146,16 +191,35 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let loop_started = Instant::now();
 
     'ticks: for k in 0..ticks {
+        if let Some(m) = &mut mission
+            && k % m.period == 0
+        {
+            let target = m.exchange(k, &engine, &listener, &node, opts.tick_timeout)?;
+            engine.set_waypoint(target);
+        }
         // Chains on other CPUs first: their wake-up takes longest to land, and they can run
         // while this CPU serves its own chain. Each chain's samples precede its Tick.
         let states = engine.states();
         for chain in plan.chains().iter().rev() {
             for &i in chain {
-                let msg = SenseMsg { tick: k, send_ns: monotonic_ns(), agent_id: ids[i], flags: 0, state: states[i].to_array() };
-                sense[i].loan_uninit().map_err(|e| port_err("sense")(&e))?.write_payload(msg).send().map_err(|e| port_err("sense")(&e))?;
+                let msg = SenseMsg {
+                    tick: k,
+                    send_ns: monotonic_ns(),
+                    agent_id: ids[i],
+                    flags: 0,
+                    state: states[i].to_array(),
+                };
+                sense[i]
+                    .loan_uninit()
+                    .map_err(|e| port_err("sense")(&e))?
+                    .write_payload(msg)
+                    .send()
+                    .map_err(|e| port_err("sense")(&e))?;
             }
             if let Some(&head) = chain.first() {
-                wake[head].notify_with_custom_event_id(Signal::Tick.id()).map_err(|e| port_err("agent wake")(&e))?;
+                wake[head]
+                    .notify_with_custom_event_id(Signal::Tick.id())
+                    .map_err(|e| port_err("agent wake")(&e))?;
             }
         }
         answered.iter_mut().for_each(|a| *a = false);
@@ -226,6 +290,13 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             outcome = Outcome::Diverged(d);
             break;
         }
+        if let Some(m) = &mut mission
+            && m.monitor
+                .observe(engine.time(), engine.states(), engine.offsets())
+            && m.stop_at_goal
+        {
+            break;
+        }
         if k % 256 == 0 && last_status.elapsed() >= status_every {
             last_status = Instant::now();
             let m = StatusMsg {
@@ -241,7 +312,22 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         }
     }
 
-    // Stop the agents: a final sense sample flagged STOP.
+    // Stop the planner (a frame of tick u64::MAX) and the agents (a sense sample flagged STOP).
+    if let Some(m) = &mission
+        && let Ok(sample) = m.scans.loan_uninit()
+    {
+        let stop = ScanMsg {
+            tick: u64::MAX,
+            send_ns: monotonic_ns(),
+            time_s: engine.time(),
+            pose: [0.0; 3],
+            beam_count: 0,
+            _reserved: 0,
+            ranges: [0.0; MAX_BEAMS],
+        };
+        let _ = sample.write_payload(stop).send();
+        let _ = m.planner.notify_with_custom_event_id(Signal::Scan.id());
+    }
     for (i, publisher) in sense.iter().enumerate() {
         let msg = SenseMsg {
             tick: engine.tick(),
@@ -265,6 +351,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let loop_wall = loop_started.elapsed();
     let mut report = engine.finish(outcome);
     report.tick_loop_wall_s = loop_wall.as_secs_f64();
+    report.mission = mission.map(|m| m.monitor.summary());
     write_report(run, &report)?;
     Ok(report)
 }
@@ -280,4 +367,72 @@ fn write_report(run: &RunId, report: &RunReport) -> Result<(), WorldError> {
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).map_err(|e| err(e.to_string()))?;
     std::fs::rename(&tmp, &path).map_err(|e| err(e.to_string()))
+}
+
+/// The world's side of a mission: laser frames out, waypoints in.
+struct MissionLink {
+    monitor: MissionMonitor,
+    scans: iceoryx2::port::publisher::Publisher<Ipc, ScanMsg, ()>,
+    planner: iceoryx2::port::notifier::Notifier<Ipc>,
+    waypoints: iceoryx2::port::subscriber::Subscriber<Ipc, WaypointMsg, ()>,
+    period: u64,
+    goal: [f64; 2],
+    stop_at_goal: bool,
+    planner_ready: bool,
+}
+
+impl MissionLink {
+    /// Sends the frame of tick `k` and waits for the planner's waypoint for it (lockstep:
+    /// the agents apply it at this same tick).
+    fn exchange(
+        &mut self,
+        k: u64,
+        engine: &WorldEngine,
+        listener: &iceoryx2::port::listener::Listener<Ipc>,
+        node: &iceoryx2::node::Node<Ipc>,
+        timeout: Duration,
+    ) -> Result<[f64; 2], WorldError> {
+        let r = engine.reference_point();
+        let c = crate::mission::centroid(engine.states(), engine.offsets());
+        let heading = crate::mission::laser_heading([r.velocity.x, r.velocity.y], c, self.goal);
+        let (pose, ranges) = self
+            .monitor
+            .scan(engine.states(), engine.offsets(), heading);
+        let sample = self.scans.loan_uninit().map_err(|e| port_err("scan")(&e))?;
+        let mut msg = ScanMsg {
+            tick: k,
+            send_ns: monotonic_ns(),
+            time_s: engine.time(),
+            pose: [pose.position.x, pose.position.y, pose.heading_rad],
+            beam_count: ranges.len() as u32,
+            _reserved: 0,
+            ranges: [0.0; MAX_BEAMS],
+        };
+        msg.ranges[..ranges.len()].copy_from_slice(ranges);
+        sample
+            .write_payload(msg)
+            .send()
+            .map_err(|e| port_err("scan")(&e))?;
+        self.planner
+            .notify_with_custom_event_id(Signal::Scan.id())
+            .map_err(|e| port_err("planner wake")(&e))?;
+        let started = Instant::now();
+        loop {
+            while let Some(w) = self
+                .waypoints
+                .receive()
+                .map_err(|e| port_err("waypoint")(&e))?
+            {
+                let w = *w.payload();
+                if w.tick == k {
+                    self.monitor.set_refused_steps(u64::from(w.refused_steps));
+                    return Ok(w.target);
+                }
+            }
+            services::wait_events(listener, |_| {}, Duration::from_millis(100), "world wake")?;
+            if started.elapsed() > timeout || node.wait(Duration::ZERO).is_err() {
+                return Err(WorldError::PlannerHung { tick: k, timeout });
+            }
+        }
+    }
 }

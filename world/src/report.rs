@@ -97,6 +97,8 @@ pub struct RunReport {
     pub metrics: MetricsSummary,
     /// (id, state), ascending id.
     pub final_states: Vec<(u32, VehicleState)>,
+    /// With a mission: goal, collisions, clearance, path length.
+    pub mission: Option<crate::mission::MissionSummary>,
     pub series: Series,
 }
 

@@ -31,6 +31,63 @@ pub struct ScenarioFile {
     #[serde(default)]
     pub agents: Vec<AgentEntry>,
     pub swarm: Option<SwarmSection>,
+    pub mission: Option<MissionSection>,
+}
+
+/// `[mission]`: fly the flock across a map to a goal, steered by the FCE planner process.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct MissionSection {
+    /// Map file (Moving AI `.map` or vtolflock map), relative to the scenario file.
+    pub map: String,
+    /// Metres per cell for maps that do not state it. Default 0.05.
+    #[serde(default = "default_resolution_m")]
+    pub resolution_m: f64,
+    pub goal: [f64; 2],
+    #[serde(default = "default_goal_radius_m")]
+    pub goal_radius_m: f64,
+    /// Reference speed along the planned path, m/s. Default 0.5.
+    #[serde(default = "default_speed")]
+    pub speed_m_s: f64,
+    /// Weight of the goal direction against FCE's, in [0, 1]. Default 0.5.
+    #[serde(default = "default_goal_bias")]
+    pub goal_bias: f64,
+    /// Free space every planned segment keeps around it, m. Default 0.6.
+    #[serde(default = "default_clearance_m")]
+    pub clearance_m: f64,
+    /// Laser frames per second. Default 20.
+    #[serde(default = "default_scan_rate_hz")]
+    pub scan_rate_hz: f64,
+    /// Mean-centre the scan window before PCA. Default false (see docs/planners.md).
+    #[serde(default)]
+    pub centred: bool,
+    /// End the run once the centroid is in the goal region. Default true.
+    #[serde(default = "default_true")]
+    pub stop_at_goal: bool,
+    #[serde(default)]
+    pub tracker: crate::reference::TrackerParams,
+}
+
+fn default_resolution_m() -> f64 {
+    0.05
+}
+fn default_goal_radius_m() -> f64 {
+    0.5
+}
+fn default_speed() -> f64 {
+    0.5
+}
+fn default_goal_bias() -> f64 {
+    0.5
+}
+fn default_clearance_m() -> f64 {
+    0.6
+}
+fn default_scan_rate_hz() -> f64 {
+    20.0
+}
+fn default_true() -> bool {
+    true
 }
 
 fn default_rate_hz() -> f64 {
@@ -53,6 +110,7 @@ pub enum ReferenceKind {
     ConstantVelocity,
     Hover,
     None,
+    Planner,
 }
 
 /// `[reference]`: which fields apply depends on `kind`.

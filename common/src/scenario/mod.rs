@@ -126,6 +126,40 @@ pub struct Scenario {
     pub divergence_radius_m: f64,
     /// How the processes wake each other; changes speed, never results.
     pub transport: crate::wake::TransportParams,
+    /// A map, a goal and the FCE planner in the loop; `None` for free flight.
+    pub mission: Option<Mission>,
+}
+
+/// A validated `[mission]`; the map path is absolute, so every process loads the same file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Mission {
+    pub map_path: std::path::PathBuf,
+    pub resolution_m: f64,
+    pub goal: [f64; 2],
+    pub goal_radius_m: f64,
+    pub speed_m_s: f64,
+    pub goal_bias: f64,
+    pub clearance_m: f64,
+    pub scan_rate_hz: f64,
+    pub centred: bool,
+    pub stop_at_goal: bool,
+    pub tracker: crate::reference::TrackerParams,
+}
+
+impl Mission {
+    /// Loads the mission's map.
+    ///
+    /// # Errors
+    /// [`crate::map::MapFileError`] naming the file.
+    pub fn load_map(&self) -> Result<crate::map::OccupancyGrid, crate::map::MapFileError> {
+        crate::map::load_map(&self.map_path, self.resolution_m).map(|(g, _)| g)
+    }
+
+    /// Ticks between laser frames at `rate_hz`.
+    #[must_use]
+    pub fn scan_period_ticks(&self, rate_hz: f64) -> u64 {
+        ((rate_hz / self.scan_rate_hz).round() as u64).max(1)
+    }
 }
 
 impl Scenario {
@@ -156,6 +190,18 @@ impl Scenario {
             source,
         })?;
         Self::from_toml_str(&text, &origin)
+    }
+
+    /// The tracker a mission's reference runs through (`None` without a mission). Every
+    /// process builds its own from the same scenario, so all agree bit for bit.
+    #[must_use]
+    pub fn reference_tracker(&self) -> Option<crate::reference::ReferenceTracker> {
+        match (&self.reference, &self.mission) {
+            (Reference::Planner { start }, Some(m)) => {
+                Some(crate::reference::ReferenceTracker::new(*start, m.tracker))
+            }
+            _ => None,
+        }
     }
 
     /// dt = 1 / rate, s.

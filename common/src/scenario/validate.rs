@@ -1,11 +1,11 @@
 //! File → [`Scenario`], with errors that name the file, line and key.
 
 use super::file::{
-    AgentEntry, FormationShape, GraphKind, GraphSection, ReferenceKind, ReferenceSection,
-    ScenarioFile, SwarmSection,
+    AgentEntry, FormationShape, GraphKind, GraphSection, MissionSection, ReferenceKind,
+    ReferenceSection, ScenarioFile, SwarmSection,
 };
 use super::locate::{Seg, dotted, line_at, line_of};
-use super::{AgentSpec, MAX_AGENTS_CEILING, Scenario};
+use super::{AgentSpec, MAX_AGENTS_CEILING, Mission, Scenario};
 use crate::graph::Graph;
 use crate::reference::Reference;
 use rand::{Rng, SeedableRng};
@@ -65,6 +65,12 @@ pub enum Problem {
     NoAgents,
     #[error("this mode is not implemented yet")]
     Unsupported,
+    #[error("no such file: {path}")]
+    NoSuchFile { path: String },
+    #[error("{detail}")]
+    BadMap { detail: String },
+    #[error("({x}, {y}) is inside an obstacle or off the map")]
+    Blocked { x: f64, y: f64 },
 }
 
 struct Checker<'a> {
@@ -200,6 +206,18 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
     c.positive(&ctl("filter_damping"), k.filter_damping)?;
 
     let reference = resolve_reference(c, &raw.reference)?;
+    let mission = match &raw.mission {
+        Some(m) => Some(resolve_mission(c, m, &reference)?),
+        None if matches!(reference, Reference::Planner { .. }) => {
+            return Err(c.err(
+                &[Key("reference"), Key("kind")],
+                Problem::Missing {
+                    when: "kind = \"planner\" (add a [mission] section)",
+                },
+            ));
+        }
+        None => None,
+    };
     let agents = resolve_agents(c, &raw)?;
     if agents.len() > raw.max_agents {
         let path: &[Seg] = if raw.swarm.is_some() {
@@ -229,6 +247,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         graph,
         divergence_radius_m: raw.divergence_radius_m,
         transport: raw.transport,
+        mission,
     })
 }
 
@@ -299,6 +318,22 @@ fn resolve_reference(c: &Checker<'_>, r: &ReferenceSection) -> Result<Reference,
                 position: need2("position", r.position, when)?,
             }
         }
+        ReferenceKind::Planner => {
+            let when = "kind = \"planner\"";
+            for (n, p) in [
+                ("center", r.center.is_some()),
+                ("amplitude", r.amplitude.is_some()),
+                ("omega", r.omega.is_some()),
+                ("phase", r.phase.is_some()),
+                ("velocity", r.velocity.is_some()),
+                ("position", r.position.is_some()),
+            ] {
+                refuse(n, p, when)?;
+            }
+            Reference::Planner {
+                start: need2("start", r.start, when)?,
+            }
+        }
         ReferenceKind::None => {
             let when = "kind = \"none\"";
             for (n, p) in [
@@ -315,6 +350,93 @@ fn resolve_reference(c: &Checker<'_>, r: &ReferenceSection) -> Result<Reference,
             Reference::None
         }
     })
+}
+
+fn resolve_mission(
+    c: &Checker<'_>,
+    m: &MissionSection,
+    reference: &Reference,
+) -> Result<Mission, ScenarioError> {
+    use Seg::Key;
+    let at = |k| [Key("mission"), Key(k)];
+    let Reference::Planner { start } = *reference else {
+        return Err(c.err(
+            &[Key("reference"), Key("kind")],
+            Problem::OutOfRange {
+                rule: "\"planner\" when a [mission] is given",
+                value: f64::NAN,
+            },
+        ));
+    };
+    let base = std::path::Path::new(c.file)
+        .parent()
+        .unwrap_or(std::path::Path::new("."));
+    let map_path = base.join(&m.map);
+    let map_path = map_path.canonicalize().map_err(|_| {
+        c.err(
+            &at("map"),
+            Problem::NoSuchFile {
+                path: map_path.display().to_string(),
+            },
+        )
+    })?;
+    let mission = Mission {
+        map_path,
+        resolution_m: c.positive(&at("resolution_m"), m.resolution_m)?,
+        goal: c.finite2(&at("goal"), m.goal)?,
+        goal_radius_m: c.positive(&at("goal_radius_m"), m.goal_radius_m)?,
+        speed_m_s: c.positive(&at("speed_m_s"), m.speed_m_s)?,
+        goal_bias: c.non_negative(&at("goal_bias"), m.goal_bias)?,
+        clearance_m: c.non_negative(&at("clearance_m"), m.clearance_m)?,
+        scan_rate_hz: c.positive(&at("scan_rate_hz"), m.scan_rate_hz)?,
+        centred: m.centred,
+        stop_at_goal: m.stop_at_goal,
+        tracker: m.tracker,
+    };
+    if mission.goal_bias > 1.0 {
+        return Err(c.err(
+            &at("goal_bias"),
+            Problem::OutOfRange {
+                rule: "inside [0, 1]",
+                value: mission.goal_bias,
+            },
+        ));
+    }
+    for (k, v) in [
+        ("natural_frequency", m.tracker.natural_frequency),
+        ("max_acceleration", m.tracker.max_acceleration),
+        ("max_speed", m.tracker.max_speed),
+    ] {
+        c.positive(&[Key("mission"), Key("tracker"), Key(k)], v)?;
+    }
+    let grid = mission.load_map().map_err(|e| {
+        c.err(
+            &at("map"),
+            Problem::BadMap {
+                detail: e.to_string(),
+            },
+        )
+    })?;
+    let free = |p: [f64; 2]| !grid.is_blocked_at(nalgebra::Point2::new(p[0], p[1]));
+    if !free(mission.goal) {
+        return Err(c.err(
+            &at("goal"),
+            Problem::Blocked {
+                x: mission.goal[0],
+                y: mission.goal[1],
+            },
+        ));
+    }
+    if !free(start) {
+        return Err(c.err(
+            &[Key("reference"), Key("start")],
+            Problem::Blocked {
+                x: start[0],
+                y: start[1],
+            },
+        ));
+    }
+    Ok(mission)
 }
 
 fn resolve_agents(c: &Checker<'_>, raw: &ScenarioFile) -> Result<Vec<AgentSpec>, ScenarioError> {

@@ -62,9 +62,16 @@ pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
     for &n in &args.agents {
         let ticks = (args.ticks * smallest as u64 / n.max(1) as u64).max(500);
         for wake in &args.wake {
-            let s = swarm(n, wake, ticks).with_context(|| format!("bench scenario N = {n}, wake = {wake}"))?;
+            let s = swarm(n, wake, ticks)
+                .with_context(|| format!("bench scenario N = {n}, wake = {wake}"))?;
             let t = s.transport.resolved(n);
-            let run = match launch(&s, &LaunchOptions { progress: false, agent_args: Vec::new() }) {
+            let run = match launch(
+                &s,
+                &LaunchOptions {
+                    progress: false,
+                    agent_args: Vec::new(),
+                },
+            ) {
                 Ok(run) => run,
                 Err(e) => {
                     // One failed size must not cost the whole table.
@@ -90,17 +97,27 @@ pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
         }
     }
     if let Some(p) = &args.json {
-        std::fs::write(p, serde_json::to_string_pretty(&rows)?).with_context(|| format!("writing {}", p.display()))?;
+        std::fs::write(p, serde_json::to_string_pretty(&rows)?)
+            .with_context(|| format!("writing {}", p.display()))?;
     }
     match format {
         Format::Json => println!("{}", serde_json::to_string_pretty(&rows)?),
         Format::Text => {
-            println!("| N | wake | chains | pinned | ticks | loop wall (s) | real-time factor | ticks/s |");
+            println!(
+                "| N | wake | chains | pinned | ticks | loop wall (s) | real-time factor | ticks/s |"
+            );
             println!("|---:|---|---:|---|---:|---:|---:|---:|");
             for r in &rows {
                 println!(
                     "| {} | {} | {} | {} | {} | {:.3} | {:.2} | {:.0} |",
-                    r.agents, r.wake, r.chains, r.pinned, r.ticks, r.loop_wall_s, r.real_time_factor, r.ticks_per_s
+                    r.agents,
+                    r.wake,
+                    r.chains,
+                    r.pinned,
+                    r.ticks,
+                    r.loop_wall_s,
+                    r.real_time_factor,
+                    r.ticks_per_s
                 );
             }
         }

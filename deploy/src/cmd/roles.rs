@@ -39,6 +39,29 @@ pub struct AgentArgs {
     pub watchdog_ms: u64,
 }
 
+#[derive(Debug, clap::Args)]
+pub struct PlannerArgs {
+    #[command(flatten)]
+    pub role: RoleArgs,
+    /// Between frames, check this often that the world is still alive, ms.
+    #[arg(long, default_value_t = 50)]
+    pub watchdog_ms: u64,
+}
+
+pub fn planner(args: PlannerArgs) -> Result<()> {
+    let run = args.role.run()?;
+    let opts = vtolflock_planner::process::PlannerOptions {
+        bootstrap_timeout: Duration::from_secs(30),
+        watchdog: Duration::from_millis(args.watchdog_ms),
+    };
+    let exit = vtolflock_planner::process::run(&run, &opts)?;
+    tracing::debug!(?exit, "planner done");
+    if exit.world_gone {
+        anyhow::bail!("the world vanished after {} frames", exit.frames);
+    }
+    Ok(())
+}
+
 pub fn world(args: WorldArgs) -> Result<()> {
     let run = args.role.run()?;
     let opts = vtolflock_world::process::WorldOptions {
