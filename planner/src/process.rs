@@ -7,7 +7,7 @@ use nalgebra::Point2;
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
-use vtolflock_common::map::{LaserParams, MapFileError, Pose2};
+use vtolflock_common::map::{MapFileError, Pose2};
 use vtolflock_common::messages::{WaypointMsg, monotonic_ns};
 use vtolflock_common::reference::Reference;
 use vtolflock_common::run::RunId;
@@ -64,7 +64,7 @@ pub fn mission_planner(
             },
             ..FceParams::default()
         },
-        laser: LaserParams::default(),
+        laser: m.laser(),
         goal: Point2::new(m.goal[0], m.goal[1]),
         goal_radius_m: m.goal_radius_m,
         speed_m_s: m.speed_m_s,

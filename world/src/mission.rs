@@ -41,7 +41,7 @@ impl MissionMonitor {
     pub fn new(m: &Mission, agents: usize) -> Result<Self, MapFileError> {
         let grid = m.load_map()?;
         let clearance = ClearanceMap::new(&grid);
-        let laser = LaserParams::default();
+        let laser = m.laser();
         Ok(Self {
             ranges: vec![0.0; laser.beam_count],
             grid,

@@ -66,6 +66,26 @@ pub struct MissionSection {
     pub stop_at_goal: bool,
     #[serde(default)]
     pub tracker: crate::reference::TrackerParams,
+    #[serde(default)]
+    pub laser: LaserSection,
+}
+
+/// `[mission.laser]`: the simulated laser of the world (SPEC §3).
+#[derive(Debug, Clone, Copy, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LaserSection {
+    /// Field of view, degrees. Default 180.
+    pub fov_deg: f64,
+    /// Beams across the field, both ends included. Default 361 (0.5° apart).
+    pub beams: usize,
+    /// Maximum range, m; no return reads this. Default 5.
+    pub range_m: f64,
+}
+
+impl Default for LaserSection {
+    fn default() -> Self {
+        Self { fov_deg: 180.0, beams: 361, range_m: 5.0 }
+    }
 }
 
 fn default_resolution_m() -> f64 {

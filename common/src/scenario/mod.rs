@@ -144,6 +144,10 @@ pub struct Mission {
     pub centred: bool,
     pub stop_at_goal: bool,
     pub tracker: crate::reference::TrackerParams,
+    /// Field of view (rad), beam count and range (m) of the world's laser.
+    pub laser_fov_rad: f64,
+    pub laser_beams: usize,
+    pub laser_range_m: f64,
 }
 
 impl Mission {
@@ -153,6 +157,12 @@ impl Mission {
     /// [`crate::map::MapFileError`] naming the file.
     pub fn load_map(&self) -> Result<crate::map::OccupancyGrid, crate::map::MapFileError> {
         crate::map::load_map(&self.map_path, self.resolution_m).map(|(g, _)| g)
+    }
+
+    /// The world's laser.
+    #[must_use]
+    pub fn laser(&self) -> crate::map::LaserParams {
+        crate::map::LaserParams { fov_rad: self.laser_fov_rad, beam_count: self.laser_beams, max_range_m: self.laser_range_m }
     }
 
     /// Ticks between laser frames at `rate_hz`.
