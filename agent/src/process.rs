@@ -173,17 +173,19 @@ pub fn run(
     let mut counters = AgentCounters::default();
     let mut last_tick = 0;
     let mut tokens: u64 = 0;
+    let spin = scenario.transport.spin();
     loop {
         // One Tick token per tick: in a chain a sense sample may already be waiting before
         // the predecessor has finished that tick, and using it early would hand the tick on
         // twice. The token, not the sample's presence, says when it is this agent's turn.
-        services::wait_events(
+        services::spin_then_wait(
             &wake,
             |e| {
                 if Signal::from(e.id) == Signal::Tick {
                     tokens += e.count;
                 }
             },
+            spin,
             opts.watchdog,
             "agent wake",
         )?;

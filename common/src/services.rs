@@ -379,6 +379,51 @@ pub fn wait_events<F: FnMut(EventActivation)>(
     }
 }
 
+/// Like [`wait_events`], but first polls the listener for up to `spin`, yielding the CPU
+/// between polls: on one CPU the process being waited for then runs without a full
+/// sleep/wake-up cycle. Returns the number of events seen.
+///
+/// # Errors
+/// [`ServiceError::Port`] for real listener failures.
+pub fn spin_then_wait<F: FnMut(EventActivation)>(
+    listener: &iceoryx2::port::listener::Listener<Ipc>,
+    mut callback: F,
+    spin: std::time::Duration,
+    timeout: std::time::Duration,
+    service: &str,
+) -> Result<u64, ServiceError> {
+    let mut seen = 0;
+    if !spin.is_zero() {
+        let until = std::time::Instant::now() + spin;
+        loop {
+            listener
+                .try_wait(|e| {
+                    seen += 1;
+                    callback(e);
+                })
+                .map_err(|e| port_err(service)(&e))?;
+            if seen > 0 {
+                return Ok(seen);
+            }
+            if std::time::Instant::now() >= until {
+                break;
+            }
+            // SAFETY: sched_yield has no preconditions.
+            unsafe { libc::sched_yield() };
+        }
+    }
+    wait_events(
+        listener,
+        |e| {
+            seen += 1;
+            callback(e);
+        },
+        timeout,
+        service,
+    )?;
+    Ok(seen)
+}
+
 /// The pid of the live node named `role` in this run (waits up to 5 s for it to appear).
 #[must_use]
 pub fn node_pid(node: &Node<Ipc>, role: &str) -> Option<i32> {

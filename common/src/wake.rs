@@ -11,8 +11,11 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum WakeStrategy {
-    /// One wake-up chain per CPU (see the module doc).
+    /// Chosen by N from measurements on a 2-vCPU VM (docs/benchmarks.md): broadcast up to
+    /// 16 agents, chains above.
     #[default]
+    Auto,
+    /// One wake-up chain per CPU (see the module doc).
     Chain,
     /// The world wakes every agent; every agent wakes the world.
     Broadcast,
@@ -22,7 +25,7 @@ pub enum WakeStrategy {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TransportParams {
-    /// Default `chain`.
+    /// Default `auto`.
     pub wake: WakeStrategy,
     /// Number of chains; 0 picks by N (see [`WakePlan::auto_chains`]). Default 0.
     pub chains: usize,
@@ -31,17 +34,36 @@ pub struct TransportParams {
     /// CPUs to plan for; 0 = the launcher's count. Resolved once by the launcher, so that
     /// every process (pinned or not) computes the same plan.
     pub cpus: usize,
+    /// Before blocking on a wake-up, poll for it this long (yielding between polls), µs.
+    /// Default: 50 up to 64 agents, 0 above (spinning processes crowd out the working ones).
+    pub spin_us: Option<u64>,
 }
 
 impl TransportParams {
+    /// The spin budget (after [`Self::resolved`]; 0 if unresolved and unset).
+    #[must_use]
+    pub fn spin(&self) -> std::time::Duration {
+        std::time::Duration::from_micros(self.spin_us.unwrap_or(0))
+    }
+
     /// Fixes `chains` and `cpus` to concrete values for `n` agents on this machine.
     #[must_use]
     pub fn resolved(mut self, n: usize) -> Self {
         if self.cpus == 0 {
             self.cpus = available_cpus();
         }
+        if self.wake == WakeStrategy::Auto {
+            self.wake = if n <= 16 {
+                WakeStrategy::Broadcast
+            } else {
+                WakeStrategy::Chain
+            };
+        }
         if self.chains == 0 {
             self.chains = WakePlan::auto_chains(n, self.cpus);
+        }
+        if self.spin_us.is_none() {
+            self.spin_us = Some(if n <= 64 { 50 } else { 0 });
         }
         self
     }
@@ -50,10 +72,11 @@ impl TransportParams {
 impl Default for TransportParams {
     fn default() -> Self {
         Self {
-            wake: WakeStrategy::Chain,
+            wake: WakeStrategy::Auto,
             chains: 0,
             pin_cpus: true,
             cpus: 0,
+            spin_us: None,
         }
     }
 }
@@ -93,8 +116,9 @@ impl WakePlan {
         } else {
             t.cpus
         };
+        let t = &t.resolved(n);
         let chains: Vec<Vec<usize>> = match t.wake {
-            WakeStrategy::Broadcast => (0..n).map(|i| vec![i]).collect(),
+            WakeStrategy::Broadcast | WakeStrategy::Auto => (0..n).map(|i| vec![i]).collect(),
             WakeStrategy::Chain => {
                 let k = if t.chains == 0 {
                     Self::auto_chains(n, cpus)
@@ -214,6 +238,7 @@ mod tests {
                     chains,
                     pin_cpus: true,
                     cpus: 2,
+                    spin_us: None,
                 },
             );
             let mut woken = vec![0; n];
@@ -237,25 +262,37 @@ mod tests {
     }
 
     #[test]
-    fn auto_plan_keeps_small_flocks_on_one_cpu() {
-        let t = TransportParams {
+    fn auto_plan_follows_the_measurements() {
+        let auto = TransportParams {
             cpus: 2,
             ..TransportParams::default()
         };
-        let small = WakePlan::new(5, &t);
-        assert_eq!(small.heads(), vec![0]);
-        assert!((0..5).all(|a| small.cpu_of_agent(a) == Some(0)));
-        let big = WakePlan::new(100, &t);
+        // Small flocks: broadcast, unpinned, spinning.
+        let small = WakePlan::new(5, &auto);
+        assert_eq!(small.heads(), vec![0, 1, 2, 3, 4]);
+        assert_eq!(small.world_cpu(), None);
+        assert_eq!(auto.resolved(5).spin_us, Some(50));
+        // Large flocks: a pinned chain per CPU, no spinning.
+        let big = WakePlan::new(100, &auto);
         assert_eq!(big.heads(), vec![0, 50]);
         assert_eq!(big.cpu_of_agent(99), Some(1));
-        let broadcast = WakePlan::new(
-            4,
+        assert_eq!(auto.resolved(100).spin_us, Some(0));
+        // An explicit chain keeps a small flock on one CPU.
+        let chain = WakePlan::new(
+            5,
             &TransportParams {
-                wake: WakeStrategy::Broadcast,
-                ..t
+                wake: WakeStrategy::Chain,
+                ..auto
             },
         );
-        assert_eq!(broadcast.heads(), vec![0, 1, 2, 3]);
-        assert_eq!(broadcast.world_cpu(), None);
+        assert_eq!(chain.heads(), vec![0]);
+        assert!((0..5).all(|a| chain.cpu_of_agent(a) == Some(0)));
+        // Explicit settings win over the automatic ones.
+        let fixed = TransportParams {
+            spin_us: Some(7),
+            ..auto
+        }
+        .resolved(5);
+        assert_eq!(fixed.spin_us, Some(7));
     }
 }

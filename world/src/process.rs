@@ -188,6 +188,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let mut last_status = Instant::now();
     let status_every = Duration::from_millis(100);
     let mut outcome = Outcome::Completed;
+    let spin = scenario.transport.spin();
     let loop_started = Instant::now();
 
     'ticks: for k in 0..ticks {
@@ -258,10 +259,10 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             if pending == 0 {
                 break;
             }
-            let mut woke = 0;
-            services::wait_events(
+            let woke = services::spin_then_wait(
                 &listener,
-                |_| woke += 1,
+                |_| {},
+                spin,
                 Duration::from_millis(100),
                 "world wake",
             )?;

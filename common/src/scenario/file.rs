@@ -84,7 +84,11 @@ pub struct LaserSection {
 
 impl Default for LaserSection {
     fn default() -> Self {
-        Self { fov_deg: 180.0, beams: 361, range_m: 5.0 }
+        Self {
+            fov_deg: 180.0,
+            beams: 361,
+            range_m: 5.0,
+        }
     }
 }
 

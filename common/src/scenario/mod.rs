@@ -162,7 +162,11 @@ impl Mission {
     /// The world's laser.
     #[must_use]
     pub fn laser(&self) -> crate::map::LaserParams {
-        crate::map::LaserParams { fov_rad: self.laser_fov_rad, beam_count: self.laser_beams, max_range_m: self.laser_range_m }
+        crate::map::LaserParams {
+            fov_rad: self.laser_fov_rad,
+            beam_count: self.laser_beams,
+            max_range_m: self.laser_range_m,
+        }
     }
 
     /// Ticks between laser frames at `rate_hz`.

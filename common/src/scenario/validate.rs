@@ -392,15 +392,35 @@ fn resolve_mission(
         centred: m.centred,
         stop_at_goal: m.stop_at_goal,
         tracker: m.tracker,
-        laser_fov_rad: c.positive(&[Key("mission"), Key("laser"), Key("fov_deg")], m.laser.fov_deg)?.to_radians(),
+        laser_fov_rad: c
+            .positive(
+                &[Key("mission"), Key("laser"), Key("fov_deg")],
+                m.laser.fov_deg,
+            )?
+            .to_radians(),
         laser_beams: m.laser.beams,
-        laser_range_m: c.positive(&[Key("mission"), Key("laser"), Key("range_m")], m.laser.range_m)?,
+        laser_range_m: c.positive(
+            &[Key("mission"), Key("laser"), Key("range_m")],
+            m.laser.range_m,
+        )?,
     };
     if !(2..=crate::messages::MAX_BEAMS).contains(&m.laser.beams) {
-        return Err(c.err(&[Key("mission"), Key("laser"), Key("beams")], Problem::OutOfRange { rule: "inside [2, 721]", value: m.laser.beams as f64 }));
+        return Err(c.err(
+            &[Key("mission"), Key("laser"), Key("beams")],
+            Problem::OutOfRange {
+                rule: "inside [2, 721]",
+                value: m.laser.beams as f64,
+            },
+        ));
     }
     if m.laser.fov_deg > 360.0 {
-        return Err(c.err(&[Key("mission"), Key("laser"), Key("fov_deg")], Problem::OutOfRange { rule: "inside (0, 360]", value: m.laser.fov_deg }));
+        return Err(c.err(
+            &[Key("mission"), Key("laser"), Key("fov_deg")],
+            Problem::OutOfRange {
+                rule: "inside (0, 360]",
+                value: m.laser.fov_deg,
+            },
+        ));
     }
     if mission.goal_bias > 1.0 {
         return Err(c.err(
