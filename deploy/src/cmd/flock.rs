@@ -57,7 +57,11 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
             ModeArg::Realtime => Mode::Realtime,
         }),
     };
-    Ok(s.with_overrides(&o)?)
+    let s = s.with_overrides(&o)?;
+    if s.mode == Mode::Realtime {
+        anyhow::bail!("mode = \"realtime\" is not implemented yet; use mode = \"lockstep\" (the default)");
+    }
+    Ok(s)
 }
 
 /// Exit status of a finished run: 0 completed, 3 diverged, 130 interrupted.
