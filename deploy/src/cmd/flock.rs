@@ -59,7 +59,9 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
     };
     let s = s.with_overrides(&o)?;
     if s.mode == Mode::Realtime {
-        anyhow::bail!("mode = \"realtime\" is not implemented yet; use mode = \"lockstep\" (the default)");
+        anyhow::bail!(
+            "mode = \"realtime\" is not implemented yet; use mode = \"lockstep\" (the default)"
+        );
     }
     Ok(s)
 }
