@@ -201,3 +201,12 @@ fn mission_errors_name_the_key() {
     let (_, key, _) = invalid(text);
     assert_eq!(key, "reference.kind");
 }
+
+#[test]
+fn reference_fields_of_another_kind_are_refused() {
+    let text = paper_with("omega = 1.0", "omega = 1.0\nposition = [1.0, 2.0]");
+    let (line, key, problem) = invalid(&text);
+    assert_eq!(key, "reference.position");
+    assert_eq!(line, Some(line_of(&text, "position = [1.0, 2.0]")));
+    assert!(matches!(problem, Problem::NotApplicable { .. }), "{problem:?}");
+}

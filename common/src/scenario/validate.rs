@@ -253,26 +253,40 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
 
 fn resolve_reference(c: &Checker<'_>, r: &ReferenceSection) -> Result<Reference, ScenarioError> {
     use Seg::Key;
-    let need2 = |name: &'static str, v: Option<[f64; 2]>, when| match v {
+    let (when, allowed): (&'static str, &[&str]) = match r.kind {
+        ReferenceKind::Sinusoid => (
+            "kind = \"sinusoid\"",
+            &["center", "amplitude", "omega", "phase"],
+        ),
+        ReferenceKind::ConstantVelocity => ("kind = \"constant_velocity\"", &["start", "velocity"]),
+        ReferenceKind::Hover => ("kind = \"hover\"", &["position"]),
+        ReferenceKind::Planner => ("kind = \"planner\"", &["start"]),
+        ReferenceKind::None => ("kind = \"none\"", &[]),
+    };
+    let present = [
+        ("center", r.center.is_some()),
+        ("amplitude", r.amplitude.is_some()),
+        ("omega", r.omega.is_some()),
+        ("phase", r.phase.is_some()),
+        ("start", r.start.is_some()),
+        ("velocity", r.velocity.is_some()),
+        ("position", r.position.is_some()),
+    ];
+    if let Some((name, _)) = present
+        .iter()
+        .find(|(name, p)| *p && !allowed.contains(name))
+    {
+        return Err(c.err(
+            &[Key("reference"), Key(name)],
+            Problem::NotApplicable { when },
+        ));
+    }
+    let need2 = |name: &'static str, v: Option<[f64; 2]>| match v {
         Some(v) => c.finite2(&[Key("reference"), Key(name)], v),
         None => Err(c.err(&[Key("reference"), Key(name)], Problem::Missing { when })),
     };
-    let refuse = |name: &'static str, present: bool, when| {
-        if present {
-            Err(c.err(
-                &[Key("reference"), Key(name)],
-                Problem::NotApplicable { when },
-            ))
-        } else {
-            Ok(())
-        }
-    };
     Ok(match r.kind {
         ReferenceKind::Sinusoid => {
-            let when = "kind = \"sinusoid\"";
-            refuse("start", r.start.is_some(), when)?;
-            refuse("velocity", r.velocity.is_some(), when)?;
-            refuse("position", r.position.is_some(), when)?;
             let omega = match r.omega {
                 Some(w) => c.finite(&[Key("reference"), Key("omega")], w)?,
                 None => {
@@ -280,75 +294,23 @@ fn resolve_reference(c: &Checker<'_>, r: &ReferenceSection) -> Result<Reference,
                 }
             };
             Reference::Sinusoid {
-                center: need2("center", r.center, when)?,
-                amplitude: need2("amplitude", r.amplitude, when)?,
+                center: need2("center", r.center)?,
+                amplitude: need2("amplitude", r.amplitude)?,
                 omega,
                 phase: c.finite(&[Key("reference"), Key("phase")], r.phase.unwrap_or(0.0))?,
             }
         }
-        ReferenceKind::ConstantVelocity => {
-            let when = "kind = \"constant_velocity\"";
-            for (n, p) in [
-                ("center", r.center.is_some()),
-                ("amplitude", r.amplitude.is_some()),
-                ("omega", r.omega.is_some()),
-                ("phase", r.phase.is_some()),
-                ("position", r.position.is_some()),
-            ] {
-                refuse(n, p, when)?;
-            }
-            Reference::ConstantVelocity {
-                start: need2("start", r.start, when)?,
-                velocity: need2("velocity", r.velocity, when)?,
-            }
-        }
-        ReferenceKind::Hover => {
-            let when = "kind = \"hover\"";
-            for (n, p) in [
-                ("center", r.center.is_some()),
-                ("amplitude", r.amplitude.is_some()),
-                ("omega", r.omega.is_some()),
-                ("phase", r.phase.is_some()),
-                ("start", r.start.is_some()),
-                ("velocity", r.velocity.is_some()),
-            ] {
-                refuse(n, p, when)?;
-            }
-            Reference::Hover {
-                position: need2("position", r.position, when)?,
-            }
-        }
-        ReferenceKind::Planner => {
-            let when = "kind = \"planner\"";
-            for (n, p) in [
-                ("center", r.center.is_some()),
-                ("amplitude", r.amplitude.is_some()),
-                ("omega", r.omega.is_some()),
-                ("phase", r.phase.is_some()),
-                ("velocity", r.velocity.is_some()),
-                ("position", r.position.is_some()),
-            ] {
-                refuse(n, p, when)?;
-            }
-            Reference::Planner {
-                start: need2("start", r.start, when)?,
-            }
-        }
-        ReferenceKind::None => {
-            let when = "kind = \"none\"";
-            for (n, p) in [
-                ("center", r.center.is_some()),
-                ("amplitude", r.amplitude.is_some()),
-                ("omega", r.omega.is_some()),
-                ("phase", r.phase.is_some()),
-                ("start", r.start.is_some()),
-                ("velocity", r.velocity.is_some()),
-                ("position", r.position.is_some()),
-            ] {
-                refuse(n, p, when)?;
-            }
-            Reference::None
-        }
+        ReferenceKind::ConstantVelocity => Reference::ConstantVelocity {
+            start: need2("start", r.start)?,
+            velocity: need2("velocity", r.velocity)?,
+        },
+        ReferenceKind::Hover => Reference::Hover {
+            position: need2("position", r.position)?,
+        },
+        ReferenceKind::Planner => Reference::Planner {
+            start: need2("start", r.start)?,
+        },
+        ReferenceKind::None => Reference::None,
     })
 }
 
