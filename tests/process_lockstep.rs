@@ -117,10 +117,10 @@ fn interrupt_stops_every_process_and_cleans_up() {
 }
 
 #[test]
-fn a_killed_agent_ends_the_run_with_an_error_and_no_leftovers() {
+fn an_agent_killed_from_outside_is_removed_and_the_run_goes_on() {
     let sb = Sandbox::new("kill");
     let child = sb
-        .command(&["run", "--duration-s", "600", "--format", "json"])
+        .command(&["run", "--duration-s", "8", "--format", "json"])
         .spawn()
         .expect("spawn");
     let launcher = child.id();
@@ -139,22 +139,30 @@ fn a_killed_agent_ends_the_run_with_an_error_and_no_leftovers() {
         );
         std::thread::sleep(Duration::from_millis(50));
     };
-    std::thread::sleep(Duration::from_millis(300));
+    std::thread::sleep(Duration::from_millis(150));
     // SAFETY: a process this test's child spawned; checked by parent pid above.
     unsafe { libc::kill(agent as i32, libc::SIGKILL) };
     let out = support::wait_with_timeout(child, Duration::from_secs(60));
-    assert!(!out.status.success());
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("agent"), "{stderr}");
-    sb.assert_empty();
-    assert!(support::children_of(launcher).is_empty());
     assert!(
-        std::fs::read_dir("/dev/shm")
-            .expect("shm")
-            .flatten()
-            .all(|e| !e
-                .file_name()
-                .to_string_lossy()
-                .starts_with(&format!("vtf_p{launcher}t")))
+        out.status.success(),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
     );
+    let s = json(&out);
+    assert_eq!(s["outcome"], "completed");
+    let faults = s["faults"].as_array().expect("faults");
+    assert_eq!(faults.len(), 1, "{faults:?}");
+    assert_eq!(
+        faults[0]["survivors"].as_array().expect("survivors").len(),
+        4
+    );
+    assert!(faults[0]["detection_ms"].as_f64().expect("latency") < 1000.0);
+    assert!(
+        s["agent_pids"]
+            .as_array()
+            .expect("pids")
+            .iter()
+            .any(|p| p.as_u64() == Some(u64::from(agent)))
+    );
+    assert_clean(&sb, &s);
 }

@@ -71,6 +71,15 @@ impl AgentCore {
         &self.neighbour_ids
     }
 
+    /// Drops the edge to `id` (the world removed it); the Laplacian runs over the rest from the
+    /// next tick on. Returns the slot it had, if it was a neighbour.
+    pub fn remove_neighbour(&mut self, id: u32) -> Option<usize> {
+        let slot = self.neighbour_ids.binary_search(&id).ok()?;
+        self.neighbour_ids.remove(slot);
+        self.slots.remove(slot);
+        Some(slot)
+    }
+
     /// Stores what neighbour `from` published at `tick`.
     ///
     /// # Errors

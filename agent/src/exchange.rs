@@ -40,6 +40,13 @@ impl NeighbourSlots {
         }
     }
 
+    /// Forgets neighbour number `neighbour`; later ones move down one place.
+    pub fn remove(&mut self, neighbour: usize) {
+        if neighbour < self.slots.len() {
+            self.slots.remove(neighbour);
+        }
+    }
+
     /// Stores a message from neighbour number `neighbour` (its position in the sorted
     /// neighbour list), replacing the older slot.
     pub fn accept(&mut self, neighbour: usize, msg: Received) {

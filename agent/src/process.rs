@@ -7,7 +7,7 @@ use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::{
-    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_STOP, WaypointMsg, monotonic_ns,
+    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_STOP, WaypointMsg, is_removed, monotonic_ns,
 };
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
@@ -149,6 +149,8 @@ pub fn run(
                 send_ns: monotonic_ns(),
                 agent_id: id,
                 status: status as u32,
+                pid: std::process::id(),
+                _reserved: 0,
                 thrust,
                 moment,
             };
@@ -174,6 +176,7 @@ pub fn run(
     let mut last_tick = 0;
     let mut tokens: u64 = 0;
     let spin = scenario.transport.spin();
+    let kill_tick = scenario.kill_tick(id);
     loop {
         // One Tick token per tick: in a chain a sense sample may already be waiting before
         // the predecessor has finished that tick, and using it early would hand the tick on
@@ -206,6 +209,26 @@ pub fn run(
                     },
                     counters,
                 ));
+            }
+            if kill_tick == Some(msg.tick) {
+                // The scripted fault: die by a real SIGKILL before publishing anything of
+                // this tick, so it lands on the same tick every run.
+                // SAFETY: raise only signals this process.
+                unsafe { libc::raise(libc::SIGKILL) };
+            }
+            // Neighbours the world removed: drop the edge, and the subscriber that fed it.
+            let mut n = 0;
+            while n < core.neighbour_ids().len() {
+                let nid = core.neighbour_ids()[n];
+                if scenario
+                    .index_of(nid)
+                    .is_some_and(|j| is_removed(&msg.removed, j))
+                {
+                    core.remove_neighbour(nid);
+                    inbox.remove(n);
+                } else {
+                    n += 1;
+                }
             }
             let state = VehicleState::from_array(msg.state);
             if !state.is_finite() {

@@ -6,6 +6,9 @@ use iceoryx2::prelude::ZeroCopySend;
 /// [`SenseMsg::flags`]: the run is over; the agent exits after reading this.
 pub const SENSE_FLAG_STOP: u32 = 1;
 
+/// Words of the removed-agents bitmask: one bit per agent index, up to 1024 agents.
+pub const REMOVED_WORDS: usize = 16;
+
 /// World → agent i: the vehicle's sensed state at tick k.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("vtolflock::SenseMsg")]
@@ -18,6 +21,14 @@ pub struct SenseMsg {
     pub flags: u32,
     /// `[x, y, θ, vx, vy, ω]`, SI.
     pub state: [f64; 6],
+    /// Agents (by index) the world has removed; neighbours drop their edges from this tick.
+    pub removed: [u64; REMOVED_WORDS],
+}
+
+/// Whether agent index `i` is set in a removed-agents bitmask.
+#[must_use]
+pub fn is_removed(mask: &[u64; REMOVED_WORDS], i: usize) -> bool {
+    mask.get(i / 64).is_some_and(|w| w & (1 << (i % 64)) != 0)
 }
 
 /// Agent i → its neighbours: (z̃1, ż̃1, z̃2) from its own tick-k state (SPEC §2).
@@ -78,6 +89,9 @@ pub struct CommandMsg {
     pub agent_id: u32,
     /// A [`CommandStatus`] as `u32`.
     pub status: u32,
+    /// The sender's process id (the world watches it for liveness).
+    pub pid: u32,
+    pub _reserved: u32,
     /// u1, m/s².
     pub thrust: f64,
     /// u2, rad/s².

@@ -208,5 +208,29 @@ fn reference_fields_of_another_kind_are_refused() {
     let (line, key, problem) = invalid(&text);
     assert_eq!(key, "reference.position");
     assert_eq!(line, Some(line_of(&text, "position = [1.0, 2.0]")));
-    assert!(matches!(problem, Problem::NotApplicable { .. }), "{problem:?}");
+    assert!(
+        matches!(problem, Problem::NotApplicable { .. }),
+        "{problem:?}"
+    );
+}
+
+#[test]
+fn faults_are_checked() {
+    let ok =
+        format!("{PAPER_TOML}\n[[faults]]\nat_s = 8.0\nkind = \"kill\"\ntarget = \"agent:5\"\n");
+    let s = Scenario::from_toml_str(&ok, "f.toml").expect("valid fault");
+    assert_eq!(s.kill_tick(5), Some(8000));
+    assert_eq!(s.kill_tick(4), None);
+    for (kind, target, key, want) in [
+        ("stop", "agent:5", "faults[0].kind", "not implemented"),
+        ("kill", "world", "faults[0].target", "agent:N"),
+        ("kill", "agent:9", "faults[0].target", "not in the scenario"),
+    ] {
+        let text = format!(
+            "{PAPER_TOML}\n[[faults]]\nat_s = 8.0\nkind = \"{kind}\"\ntarget = \"{target}\"\n"
+        );
+        let (_, k, problem) = invalid(&text);
+        assert_eq!(k, key);
+        assert!(problem.to_string().contains(want), "{problem}");
+    }
 }

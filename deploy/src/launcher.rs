@@ -273,9 +273,14 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         for (role, pid, st) in guard.reap() {
             if role == "world" {
                 world_status = Some(st);
-            } else if !st.success() && world_status.is_none() {
+            } else if role == "planner" && !st.success() && world_status.is_none() {
+                // Without its planner a mission cannot go on; the world would only wait.
                 tracing::error!("{role} (pid {pid}) failed: {st}; stopping the run");
                 guard.signal("world", libc::SIGTERM);
+            } else if !st.success() {
+                // A lost agent is the world's to handle: it removes the vehicle and the
+                // neighbours drop the edge (reported as a fault in the summary).
+                tracing::warn!("{role} (pid {pid}) ended with {st}");
             }
         }
         if world_status.is_some() {

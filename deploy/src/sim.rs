@@ -9,7 +9,7 @@ use vtolflock_common::vehicle::Inputs;
 use vtolflock_planner::process::mission_planner;
 use vtolflock_world::engine::WorldEngine;
 use vtolflock_world::mission::{MissionMonitor, centroid, laser_heading};
-use vtolflock_world::report::{Outcome, RunReport};
+use vtolflock_world::report::{FaultEvent, Outcome, RunReport};
 
 /// Runs the scenario to the end (or to divergence) in this process.
 ///
@@ -26,7 +26,9 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
         .collect::<Result<_, _>>()?;
     let n = agents.len();
     let mut inputs = vec![Inputs::default(); n];
-    let mut published: Vec<(u32, ErrorTerms)> = Vec::with_capacity(n);
+    // Indexed by agent; `None` for an agent that did not run this tick.
+    let mut published: Vec<Option<(u32, ErrorTerms)>> = vec![None; n];
+    let mut faults: Vec<FaultEvent> = Vec::new();
     let mut mission = match (&s.mission, &s.reference) {
         (Some(m), Reference::Planner { start }) => Some((
             MissionMonitor::new(m, n)?,
@@ -39,12 +41,14 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
     };
     let ticks = s.ticks();
     let started = std::time::Instant::now();
-    let done = |world: WorldEngine, outcome, mission: Option<&MissionMonitor>| {
-        let mut r = world.finish(outcome);
-        r.tick_loop_wall_s = started.elapsed().as_secs_f64();
-        r.mission = mission.map(MissionMonitor::summary);
-        r
-    };
+    let done =
+        |world: WorldEngine, outcome, mission: Option<&MissionMonitor>, faults: &[FaultEvent]| {
+            let mut r = world.finish(outcome);
+            r.tick_loop_wall_s = started.elapsed().as_secs_f64();
+            r.mission = mission.map(MissionMonitor::summary);
+            r.faults = faults.to_vec();
+            r
+        };
     for k in 0..ticks {
         // As over IPC: the frame of tick k is planned before any agent runs tick k.
         if let Some((monitor, planner, period, goal, _)) = &mut mission
@@ -61,12 +65,30 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
                 agent.set_waypoint([w.target.x, w.target.y]);
             }
         }
-        published.clear();
+        // As over IPC: an agent the world removed at tick k−1 is dropped by its neighbours now;
+        // a scripted kill at tick k removes the agent before it runs tick k.
+        for i in 0..n {
+            if !world.alive()[i] {
+                for agent in &mut agents {
+                    agent.remove_neighbour(s.agents[i].id);
+                }
+            }
+        }
+        for i in 0..n {
+            if world.alive()[i] && s.kill_tick(s.agents[i].id) == Some(k) {
+                world.remove(i);
+                faults.push(FaultEvent::new(s, world.alive(), i, k, 0.0));
+            }
+        }
+        published.iter_mut().for_each(|p| *p = None);
         for (i, agent) in agents.iter_mut().enumerate() {
+            if !world.alive()[i] {
+                continue;
+            }
             match agent.tick(k, &world.states()[i]) {
                 Ok(out) => {
                     inputs[i] = out.inputs;
-                    published.push((agent.id(), out.published));
+                    published[i] = Some((agent.id(), out.published));
                 }
                 Err(AgentCoreError::NonFinite { .. }) => {
                     let d = world.agent_diverged(i);
@@ -74,6 +96,7 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
                         world,
                         Outcome::Diverged(d),
                         mission.as_ref().map(|m| &m.0),
+                        &faults,
                     ));
                 }
                 Err(e) => return Err(e.into()),
@@ -85,8 +108,7 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
             for n in 0..agent.neighbour_ids().len() {
                 let from = agent.neighbour_ids()[n];
                 // `published` is in agent order, and agents are sorted by id.
-                if let Some(j) = s.index_of(from) {
-                    let (id, terms) = published[j];
+                if let Some((id, terms)) = s.index_of(from).and_then(|j| published[j]) {
                     agent.accept(id, k, terms)?;
                 }
             }
@@ -96,6 +118,7 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
                 world,
                 Outcome::Diverged(d),
                 mission.as_ref().map(|m| &m.0),
+                &faults,
             ));
         }
         if let Some((monitor, _, _, _, stop_at_goal)) = &mut mission
@@ -112,5 +135,6 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
         world,
         Outcome::Completed,
         mission.as_ref().map(|m| &m.0),
+        &faults,
     ))
 }

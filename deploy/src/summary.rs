@@ -49,6 +49,9 @@ pub struct Summary {
     /// With a `[mission]`: {goal_reached, time_to_goal_s, min_clearance_m, collisions,
     /// path_length_m, refused_steps}; null otherwise.
     pub mission: Option<vtolflock_world::mission::MissionSummary>,
+    /// Agents lost during the run: [{agent_id, tick, at_s, detection_ms, survivors,
+    /// connected, lambda2}]; the formation figures above are over the survivors.
+    pub faults: Vec<vtolflock_world::report::FaultEvent>,
 }
 
 pub struct RunContext {
@@ -112,6 +115,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
             })
             .collect(),
         mission: r.mission.clone(),
+        faults: r.faults.clone(),
     }
 }
 
@@ -181,6 +185,13 @@ impl Summary {
             "velocities     disagreement {:.3e} m/s",
             self.velocity_disagreement_final
         );
+        for f in &self.faults {
+            let _ = writeln!(
+                o,
+                "fault          agent {} lost at t = {:.3} s (tick {}), detected in {:.1} ms; survivors {:?}, connected {}, lambda2 = {:.4}",
+                f.agent_id, f.at_s, f.tick, f.detection_ms, f.survivors, f.connected, f.lambda2
+            );
+        }
         if let Some(m) = &self.mission {
             let _ = writeln!(
                 o,

@@ -147,6 +147,19 @@ impl WorldEngine {
         Ok(())
     }
 
+    /// Removes agent `index` (its process died): its vehicle stops being integrated and
+    /// measured from this tick on.
+    pub fn remove(&mut self, index: usize) {
+        if let Some(a) = self.alive.get_mut(index) {
+            *a = false;
+        }
+    }
+
+    #[must_use]
+    pub fn alive(&self) -> &[bool] {
+        &self.alive
+    }
+
     /// The divergence an agent reported itself (its law produced a non-finite value).
     #[must_use]
     pub fn agent_diverged(&self, index: usize) -> Divergence {
@@ -223,6 +236,7 @@ impl WorldEngine {
                 .collect(),
             series: self.series,
             mission: None,
+            faults: Vec::new(),
         }
     }
 }

@@ -6,19 +6,22 @@
 
 use crate::engine::WorldEngine;
 use crate::mission::MissionMonitor;
-use crate::report::{Outcome, RunReport};
+use crate::report::{FaultEvent, Outcome, RunReport};
 use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::{
-    CommandStatus, MAX_BEAMS, SENSE_FLAG_STOP, ScanMsg, SenseMsg, StatusMsg, WaypointMsg,
-    monotonic_ns,
+    CommandStatus, MAX_BEAMS, REMOVED_WORDS, SENSE_FLAG_STOP, ScanMsg, SenseMsg, StatusMsg,
+    WaypointMsg, monotonic_ns,
 };
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Mode;
 use vtolflock_common::services::{self, Ipc, ServiceError, Sizing, port_err};
 use vtolflock_common::vehicle::Inputs;
 use vtolflock_common::wake::{WakePlan, pin_to_cpu};
+
+/// How long the world blocks before it checks on missing agents and termination requests.
+const WATCHDOG: Duration = Duration::from_millis(20);
 
 #[derive(Debug, Clone)]
 pub struct WorldOptions {
@@ -135,6 +138,8 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
 
     // Ready: one sentinel command (tick u64::MAX) per agent.
     let mut ready = vec![false; n];
+    // From the Ready sentinels: the world watches these for liveness.
+    let mut pids = vec![0i32; n];
     let deadline = Instant::now() + opts.ready_timeout;
     let all_ready = |ready: &[bool], mission: &Option<MissionLink>| {
         ready.iter().all(|r| *r) && mission.as_ref().is_none_or(|m| m.planner_ready)
@@ -143,6 +148,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
             if let Ok(i) = ids.binary_search(&s.payload().agent_id) {
                 ready[i] = true;
+                pids[i] = s.payload().pid as i32;
             }
         }
         if let Some(m) = &mut mission {
@@ -189,6 +195,8 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let status_every = Duration::from_millis(100);
     let mut outcome = Outcome::Completed;
     let spin = scenario.transport.spin();
+    let mut removed = [0u64; REMOVED_WORDS];
+    let mut faults: Vec<FaultEvent> = Vec::new();
     let loop_started = Instant::now();
 
     'ticks: for k in 0..ticks {
@@ -202,13 +210,14 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         // while this CPU serves its own chain. Each chain's samples precede its Tick.
         let states = engine.states();
         for chain in plan.chains().iter().rev() {
-            for &i in chain {
+            for &i in chain.iter().filter(|&&i| engine.alive()[i]) {
                 let msg = SenseMsg {
                     tick: k,
                     send_ns: monotonic_ns(),
                     agent_id: ids[i],
                     flags: 0,
                     state: states[i].to_array(),
+                    removed,
                 };
                 sense[i]
                     .loan_uninit()
@@ -217,14 +226,14 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                     .send()
                     .map_err(|e| port_err("sense")(&e))?;
             }
-            if let Some(&head) = chain.first() {
+            if let Some(&head) = chain.first().filter(|&&h| engine.alive()[h]) {
                 wake[head]
                     .notify_with_custom_event_id(Signal::Tick.id())
                     .map_err(|e| port_err("agent wake")(&e))?;
             }
         }
         answered.iter_mut().for_each(|a| *a = false);
-        let mut pending = n;
+        let mut pending = engine.alive().iter().filter(|a| **a).count();
         let tick_started = Instant::now();
         while pending > 0 {
             while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
@@ -259,15 +268,30 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             if pending == 0 {
                 break;
             }
-            let woke = services::spin_then_wait(
-                &listener,
-                |_| {},
-                spin,
-                Duration::from_millis(100),
-                "world wake",
-            )?;
+            let woke = services::spin_then_wait(&listener, |_| {}, spin, WATCHDOG, "world wake")?;
             if woke == 0 {
                 tracing::debug!(tick = k, pending, "world idle");
+                // An agent whose process is gone will never answer: remove it at this tick.
+                for i in 0..n {
+                    if engine.alive()[i] && !answered[i] && !services::pid_alive(pids[i]) {
+                        engine.remove(i);
+                        removed[i / 64] |= 1 << (i % 64);
+                        pending -= 1;
+                        let ms = tick_started.elapsed().as_secs_f64() * 1e3;
+                        let event = FaultEvent::new(&scenario, engine.alive(), i, k, ms);
+                        tracing::warn!(
+                            agent = ids[i],
+                            tick = k,
+                            detection_ms = ms,
+                            connected = event.connected,
+                            lambda2 = event.lambda2,
+                            "agent process died; removed from the flock"
+                        );
+                        faults.push(event);
+                        let cleaned = node.try_cleanup_dead_nodes();
+                        tracing::debug!(?cleaned, "dead nodes cleaned");
+                    }
+                }
                 if node.wait(Duration::ZERO).is_err() {
                     outcome = Outcome::Interrupted;
                     break 'ticks;
@@ -336,6 +360,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             agent_id: ids[i],
             flags: SENSE_FLAG_STOP,
             state: engine.states()[i].to_array(),
+            removed,
         };
         if let Ok(s) = publisher.loan_uninit() {
             let _ = s.write_payload(msg).send();
@@ -353,6 +378,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let mut report = engine.finish(outcome);
     report.tick_loop_wall_s = loop_wall.as_secs_f64();
     report.mission = mission.map(|m| m.monitor.summary());
+    report.faults = faults;
     write_report(run, &report)?;
     Ok(report)
 }

@@ -87,6 +87,46 @@ impl Series {
     }
 }
 
+/// One detected agent failure.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FaultEvent {
+    pub agent_id: u32,
+    /// The tick whose command never came; the agent is removed from it on.
+    pub tick: u64,
+    pub at_s: f64,
+    /// Wall time from the start of that tick to the detection, ms (0 in-process).
+    pub detection_ms: f64,
+    /// Ids of the agents still flying.
+    pub survivors: Vec<u32>,
+    /// Whether the survivors' graph is still connected, and its λ2.
+    pub connected: bool,
+    pub lambda2: f64,
+}
+
+impl FaultEvent {
+    /// The event for agent `index` removed at `tick`, with the survivors' graph figures.
+    #[must_use]
+    pub fn new(
+        s: &vtolflock_common::scenario::Scenario,
+        alive: &[bool],
+        index: usize,
+        tick: u64,
+        detection_ms: f64,
+    ) -> Self {
+        let keep: Vec<usize> = (0..alive.len()).filter(|&i| alive[i]).collect();
+        let lambda2 = s.graph.algebraic_connectivity_of(&keep);
+        Self {
+            agent_id: s.agents[index].id,
+            tick,
+            at_s: vtolflock_common::math::tick_time(tick, s.rate_hz),
+            detection_ms,
+            survivors: keep.iter().map(|&i| s.agents[i].id).collect(),
+            connected: keep.len() <= 1 || lambda2 > 1e-9,
+            lambda2,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunReport {
     pub ticks: u64,
@@ -99,6 +139,8 @@ pub struct RunReport {
     pub final_states: Vec<(u32, VehicleState)>,
     /// With a mission: goal, collisions, clearance, path length.
     pub mission: Option<crate::mission::MissionSummary>,
+    /// Agents lost during the run, in order.
+    pub faults: Vec<FaultEvent>,
     pub series: Series,
 }
 

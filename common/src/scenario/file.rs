@@ -32,6 +32,20 @@ pub struct ScenarioFile {
     pub agents: Vec<AgentEntry>,
     pub swarm: Option<SwarmSection>,
     pub mission: Option<MissionSection>,
+    #[serde(default)]
+    pub faults: Vec<FaultEntry>,
+}
+
+/// One `[[faults]]` entry: something done to a process at a simulation time.
+#[derive(Debug, Clone, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaultEntry {
+    /// Simulation time, s; the fault lands on tick round(at_s · rate).
+    pub at_s: f64,
+    /// `kill` (SIGKILL). Other kinds are not implemented yet.
+    pub kind: String,
+    /// `agent:N`.
+    pub target: String,
 }
 
 /// `[mission]`: fly the flock across a map to a goal, steered by the FCE planner process.

@@ -128,6 +128,27 @@ pub struct Scenario {
     pub transport: crate::wake::TransportParams,
     /// A map, a goal and the FCE planner in the loop; `None` for free flight.
     pub mission: Option<Mission>,
+    /// Scripted faults, sorted by tick.
+    pub faults: Vec<Fault>,
+}
+
+/// A validated fault: agent `agent_id` is SIGKILLed at the start of tick `tick`, before it
+/// publishes anything for that tick (it kills itself, so the tick is the same every run).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Fault {
+    pub tick: u64,
+    pub agent_id: u32,
+}
+
+impl Scenario {
+    /// The tick at which agent `id` is to be killed, if any.
+    #[must_use]
+    pub fn kill_tick(&self, id: u32) -> Option<u64> {
+        self.faults
+            .iter()
+            .find(|f| f.agent_id == id)
+            .map(|f| f.tick)
+    }
 }
 
 /// A validated `[mission]`; the map path is absolute, so every process loads the same file.

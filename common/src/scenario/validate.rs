@@ -5,7 +5,7 @@ use super::file::{
     ReferenceSection, ScenarioFile, SwarmSection,
 };
 use super::locate::{Seg, dotted, line_at, line_of};
-use super::{AgentSpec, MAX_AGENTS_CEILING, Mission, Scenario};
+use super::{AgentSpec, Fault, MAX_AGENTS_CEILING, Mission, Scenario};
 use crate::graph::Graph;
 use crate::reference::Reference;
 use rand::{Rng, SeedableRng};
@@ -71,6 +71,14 @@ pub enum Problem {
     BadMap { detail: String },
     #[error("({x}, {y}) is inside an obstacle or off the map")]
     Blocked { x: f64, y: f64 },
+    #[error("fault kind {kind:?} is not implemented yet (only \"kill\")")]
+    UnsupportedFault { kind: String },
+    #[error("target {target:?} is not of the form \"agent:N\"")]
+    BadTarget { target: String },
+    #[error(
+        "faults need [transport] wake = \"broadcast\" (the default up to 16 agents): a wake-up chain cannot yet route around a dead agent"
+    )]
+    FaultNeedsBroadcast,
 }
 
 struct Checker<'a> {
@@ -234,6 +242,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         ));
     }
     let graph = resolve_graph(c, &raw.graph, &agents)?;
+    let faults = resolve_faults(c, &raw, &agents)?;
     Ok(Scenario {
         name: raw.name,
         mode: raw.mode,
@@ -248,6 +257,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         divergence_radius_m: raw.divergence_radius_m,
         transport: raw.transport,
         mission,
+        faults,
     })
 }
 
@@ -312,6 +322,64 @@ fn resolve_reference(c: &Checker<'_>, r: &ReferenceSection) -> Result<Reference,
         },
         ReferenceKind::None => Reference::None,
     })
+}
+
+fn resolve_faults(
+    c: &Checker<'_>,
+    raw: &ScenarioFile,
+    agents: &[AgentSpec],
+) -> Result<Vec<Fault>, ScenarioError> {
+    use Seg::{Index, Key};
+    let mut out: Vec<Fault> = Vec::with_capacity(raw.faults.len());
+    for (i, f) in raw.faults.iter().enumerate() {
+        let at = |k| [Key("faults"), Index(i), Key(k)];
+        let at_s = c.non_negative(&at("at_s"), f.at_s)?;
+        if at_s > raw.duration_s {
+            return Err(c.err(
+                &at("at_s"),
+                Problem::OutOfRange {
+                    rule: "inside [0, duration_s]",
+                    value: at_s,
+                },
+            ));
+        }
+        if f.kind != "kill" {
+            return Err(c.err(
+                &at("kind"),
+                Problem::UnsupportedFault {
+                    kind: f.kind.clone(),
+                },
+            ));
+        }
+        let id = f
+            .target
+            .strip_prefix("agent:")
+            .and_then(|n| n.parse::<u32>().ok())
+            .ok_or_else(|| {
+                c.err(
+                    &at("target"),
+                    Problem::BadTarget {
+                        target: f.target.clone(),
+                    },
+                )
+            })?;
+        if agents.binary_search_by_key(&id, |a| a.id).is_err() {
+            return Err(c.err(&at("target"), Problem::UnknownAgent { id }));
+        }
+        if out.iter().any(|o| o.agent_id == id) {
+            return Err(c.err(&at("target"), Problem::DuplicateId { id }));
+        }
+        if raw.transport.wake == crate::wake::WakeStrategy::Chain
+            || (raw.transport.wake == crate::wake::WakeStrategy::Auto && agents.len() > 16)
+        {
+            return Err(c.err(&at("kind"), Problem::FaultNeedsBroadcast));
+        }
+        // Tick 0 is the first the agent would run; at least one tick must happen.
+        let tick = ((at_s * raw.rate_hz).round() as u64).max(1);
+        out.push(Fault { tick, agent_id: id });
+    }
+    out.sort_by_key(|f| (f.tick, f.agent_id));
+    Ok(out)
 }
 
 fn resolve_mission(
