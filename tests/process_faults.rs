@@ -39,3 +39,62 @@ fn agent_5_killed_at_8_s_leaves_four_in_formation() {
     ));
     assert_eq!(sim["final_state_hash"], s["final_state_hash"]);
 }
+
+#[test]
+fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
+    let sb = Sandbox::new("world");
+    let child = sb
+        .command(&["run", "--duration-s", "600"])
+        .spawn()
+        .expect("spawn");
+    let launcher = child.id();
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let (world, agents) = loop {
+        let kids = support::children_of(launcher);
+        let world = kids
+            .iter()
+            .copied()
+            .find(|&p| support::cmdline(p).contains(&"world".to_string()));
+        let agents: Vec<u32> = kids
+            .iter()
+            .copied()
+            .filter(|&p| support::cmdline(p).contains(&"agent".to_string()))
+            .collect();
+        if let (Some(w), 5) = (world, agents.len()) {
+            break (w, agents);
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "processes did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    // SAFETY: the world is this test's grandchild, found by parent pid above.
+    unsafe { libc::kill(world as i32, libc::SIGKILL) };
+    let killed = std::time::Instant::now();
+    // Every agent notices within its watchdog (50 ms) plus scheduling; allow a generous bound.
+    while agents.iter().any(|&a| support::is_our_process(a)) {
+        assert!(
+            killed.elapsed() < Duration::from_secs(5),
+            "agents still running after the world died"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let out = support::wait_with_timeout(child, Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("is gone") && stderr.contains("left no report"),
+        "{stderr}"
+    );
+    sb.assert_empty();
+    assert!(support::children_of(launcher).is_empty());
+    let prefix = format!("vtf_p{launcher}t");
+    assert!(
+        std::fs::read_dir("/dev/shm")
+            .expect("shm")
+            .flatten()
+            .all(|e| !e.file_name().to_string_lossy().starts_with(&prefix))
+    );
+}

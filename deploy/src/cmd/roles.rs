@@ -35,7 +35,7 @@ pub struct AgentArgs {
     #[arg(long)]
     pub id: u32,
     /// Between ticks, check this often that the world is still alive, ms.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = 20)]
     pub watchdog_ms: u64,
 }
 
