@@ -98,3 +98,54 @@ fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
             .all(|e| !e.file_name().to_string_lossy().starts_with(&prefix))
     );
 }
+
+#[test]
+fn a_frozen_agent_is_detected_and_the_run_does_not_hang() {
+    let sb = Sandbox::new("freeze");
+    let file = support::paper_variant(
+        &sb,
+        "freeze",
+        "max_agents = 256",
+        "max_agents = 256\nliveness_deadline_ms = 300",
+    );
+    let child = sb
+        .command(&["run", file.to_str().expect("path"), "--format", "json"])
+        .spawn()
+        .expect("spawn");
+    let launcher = child.id();
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let agent = loop {
+        if let Some(p) = support::children_of(launcher).into_iter().find(|&p| {
+            support::cmdline(p)
+                .windows(2)
+                .any(|w| w[0] == "--id" && w[1] == "3")
+        }) {
+            break p;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "agent 3 did not appear"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    std::thread::sleep(Duration::from_millis(100));
+    // SAFETY: our grandchild, found by parent pid and arguments above.
+    unsafe { libc::kill(agent as i32, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_millis(800));
+    // Continued after it was removed: it must not rejoin and must still exit at the end.
+    unsafe { libc::kill(agent as i32, libc::SIGCONT) };
+    let out = support::wait_with_timeout(child, Duration::from_secs(60));
+    assert!(
+        out.status.success(),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = json(&out);
+    assert_eq!(s["outcome"], "completed");
+    let f = &s["faults"][0];
+    assert_eq!(f["agent_id"], 3);
+    assert_eq!(f["cause"], "frozen");
+    assert!(f["detection_ms"].as_f64().expect("latency") >= 300.0);
+    assert_eq!(s["faults"].as_array().expect("faults").len(), 1);
+    assert_clean(&sb, &s);
+}

@@ -6,7 +6,7 @@
 
 use crate::engine::WorldEngine;
 use crate::mission::MissionMonitor;
-use crate::report::{FaultEvent, Outcome, RunReport};
+use crate::report::{FaultCause, FaultEvent, Outcome, RunReport};
 use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
@@ -196,6 +196,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let mut outcome = Outcome::Completed;
     let spin = scenario.transport.spin();
     let mut removed = [0u64; REMOVED_WORDS];
+    let freeze_deadline = Duration::from_millis(scenario.liveness_deadline_ms);
     let mut faults: Vec<FaultEvent> = Vec::new();
     let loop_started = Instant::now();
 
@@ -271,21 +272,32 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             let woke = services::spin_then_wait(&listener, |_| {}, spin, WATCHDOG, "world wake")?;
             if woke == 0 {
                 tracing::debug!(tick = k, pending, "world idle");
-                // An agent whose process is gone will never answer: remove it at this tick.
+                // An agent whose process is gone will never answer, and one that has not
+                // answered within the liveness deadline is taken as frozen: remove either at
+                // this tick (the failsafe). A frozen agent that is continued later is not
+                // taken back: the world no longer reads it.
+                let overdue = tick_started.elapsed() > freeze_deadline;
                 for i in 0..n {
-                    if engine.alive()[i] && !answered[i] && !services::pid_alive(pids[i]) {
+                    let dead = !services::pid_alive(pids[i]);
+                    if engine.alive()[i] && !answered[i] && (dead || overdue) {
                         engine.remove(i);
                         removed[i / 64] |= 1 << (i % 64);
                         pending -= 1;
                         let ms = tick_started.elapsed().as_secs_f64() * 1e3;
-                        let event = FaultEvent::new(&scenario, engine.alive(), i, k, ms);
+                        let mut event = FaultEvent::new(&scenario, engine.alive(), i, k, ms);
+                        event.cause = if dead {
+                            FaultCause::Died
+                        } else {
+                            FaultCause::Frozen
+                        };
                         tracing::warn!(
                             agent = ids[i],
                             tick = k,
                             detection_ms = ms,
                             connected = event.connected,
                             lambda2 = event.lambda2,
-                            "agent process died; removed from the flock"
+                            cause = ?event.cause,
+                            "agent lost; removed from the flock"
                         );
                         faults.push(event);
                         let cleaned = node.try_cleanup_dead_nodes();

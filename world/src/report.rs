@@ -87,10 +87,21 @@ impl Series {
     }
 }
 
+/// Why an agent was removed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FaultCause {
+    /// Its process was gone.
+    Died,
+    /// Alive but silent past the liveness deadline (SIGSTOP, a hang).
+    Frozen,
+}
+
 /// One detected agent failure.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FaultEvent {
     pub agent_id: u32,
+    pub cause: FaultCause,
     /// The tick whose command never came; the agent is removed from it on.
     pub tick: u64,
     pub at_s: f64,
@@ -117,6 +128,7 @@ impl FaultEvent {
         let lambda2 = s.graph.algebraic_connectivity_of(&keep);
         Self {
             agent_id: s.agents[index].id,
+            cause: FaultCause::Died,
             tick,
             at_s: vtolflock_common::math::tick_time(tick, s.rate_hz),
             detection_ms,

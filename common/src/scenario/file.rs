@@ -34,6 +34,13 @@ pub struct ScenarioFile {
     pub mission: Option<MissionSection>,
     #[serde(default)]
     pub faults: Vec<FaultEntry>,
+    /// Default 2000.
+    #[serde(default = "default_liveness_deadline_ms")]
+    pub liveness_deadline_ms: u64,
+}
+
+fn default_liveness_deadline_ms() -> u64 {
+    2000
 }
 
 /// One `[[faults]]` entry: something done to a process at a simulation time.

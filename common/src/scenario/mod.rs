@@ -130,6 +130,10 @@ pub struct Scenario {
     pub mission: Option<Mission>,
     /// Scripted faults, sorted by tick.
     pub faults: Vec<Fault>,
+    /// A live agent that has not answered a tick within this much wall time is taken as
+    /// frozen and removed, ms. Wall time, so it is the one rule that is not deterministic:
+    /// keep it well above any honest tick.
+    pub liveness_deadline_ms: u64,
 }
 
 /// A validated fault: agent `agent_id` is SIGKILLed at the start of tick `tick`, before it

@@ -258,6 +258,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         transport: raw.transport,
         mission,
         faults,
+        liveness_deadline_ms: raw.liveness_deadline_ms.max(1),
     })
 }
 
