@@ -25,6 +25,23 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
         .expect("error at 20 s");
     assert!(at20 < 1e-3, "formation error at 20 s: {at20}");
     assert!(first["centroid_error_final"].as_f64().expect("centroid") < 1e-2);
+    // Every hop's latency is there, finite and ordered.
+    for hop in ["sense", "neighbour", "command", "tick"] {
+        let h = &first["latency"][hop];
+        let v = |k: &str| {
+            h[k].as_f64()
+                .unwrap_or_else(|| panic!("latency.{hop}.{k}: {h}"))
+        };
+        assert!(h["count"].as_u64().expect("count") >= 20_000, "{hop}: {h}");
+        assert!(
+            v("p50_us") > 0.0 && v("p50_us") <= v("p90_us") && v("p90_us") <= v("p99_us"),
+            "{hop}: {h}"
+        );
+        assert!(
+            v("p99_us") <= v("p999_us") && v("p999_us") <= v("max_us") && v("max_us").is_finite(),
+            "{hop}: {h}"
+        );
+    }
 
     // Distinct processes: five agents, a world, none of them this test.
     let mut pids: Vec<u64> = first["agent_pids"]

@@ -6,6 +6,7 @@ use crate::core::{AgentCore, AgentCoreError};
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
+use vtolflock_common::latency::{AgentLatencyFile, HopRecorder, LatencyError};
 use vtolflock_common::messages::{
     CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_STOP, WaypointMsg, is_removed, monotonic_ns,
 };
@@ -42,6 +43,8 @@ pub enum AgentProcessError {
     Core(#[from] AgentCoreError),
     #[error("agent {id}: the world process (pid {pid}) is gone; stopping at tick {tick}")]
     WorldGone { id: u32, pid: i32, tick: u64 },
+    #[error(transparent)]
+    Latency(#[from] LatencyError),
     #[error("agent {id}: no world node in this run")]
     NoWorld { id: u32 },
 }
@@ -177,6 +180,8 @@ pub fn run(
     let mut tokens: u64 = 0;
     let spin = scenario.transport.spin();
     let kill_tick = scenario.kill_tick(id);
+    let mut sense_hop = HopRecorder::new()?;
+    let mut neighbour_hop = HopRecorder::new()?;
     loop {
         // One Tick token per tick: in a chain a sense sample may already be waiting before
         // the predecessor has finished that tick, and using it early would hand the tick on
@@ -202,7 +207,9 @@ pub fn run(
             let msg = *sample.payload();
             drop(sample);
             worked = true;
+            sense_hop.record_since(msg.send_ns, monotonic_ns());
             if msg.flags & SENSE_FLAG_STOP != 0 {
+                write_latency(run, id, &sense_hop, &neighbour_hop);
                 return Ok((
                     AgentExit::Stopped {
                         ticks: counters.ticks,
@@ -238,6 +245,7 @@ pub fn run(
             for (slot, sub) in inbox.iter().enumerate() {
                 while let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))? {
                     let m = *s.payload();
+                    neighbour_hop.record_since(m.send_ns, monotonic_ns());
                     if !m.is_finite() {
                         counters.dropped_non_finite += 1;
                         continue;
@@ -325,6 +333,21 @@ pub fn run(
                     tick: last_tick,
                 });
             }
+        }
+    }
+}
+
+/// Leaves this agent's histograms for the launcher; a failure only costs the figures.
+fn write_latency(run: &RunId, id: u32, sense: &HopRecorder, neighbour: &HopRecorder) {
+    let file = match (sense.to_bytes(), neighbour.to_bytes()) {
+        (Ok(sense), Ok(neighbour)) => AgentLatencyFile { sense, neighbour },
+        _ => return,
+    };
+    if let Ok(bytes) = postcard::to_allocvec(&file) {
+        let path = run.agent_latency_path(id);
+        let tmp = path.with_extension("tmp");
+        if std::fs::write(&tmp, bytes).is_ok() {
+            let _ = std::fs::rename(&tmp, &path);
         }
     }
 }

@@ -3,6 +3,7 @@
 pub mod bootstrap;
 pub mod events;
 pub mod graph;
+pub mod latency;
 pub mod map;
 pub mod math;
 pub mod messages;

@@ -108,6 +108,12 @@ impl RunId {
         self.dir().join("ipc")
     }
 
+    /// Where agent `id` leaves its latency histograms when it exits.
+    #[must_use]
+    pub fn agent_latency_path(&self, id: u32) -> PathBuf {
+        self.dir().join(format!("latency-agent-{id}.postcard"))
+    }
+
     /// Where the world leaves its report for the launcher.
     #[must_use]
     pub fn report_path(&self) -> PathBuf {

@@ -306,11 +306,12 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     }
     let report_path = run.report_path();
     let world_status = world_status.ok_or_else(|| anyhow!("world status lost"))?;
-    let report: RunReport = match std::fs::read(&report_path) {
+    let mut report: RunReport = match std::fs::read(&report_path) {
         Ok(bytes) => postcard::from_bytes(&bytes)
             .with_context(|| format!("decoding {}", report_path.display()))?,
         Err(_) => bail!("the world (pid {world_pid}) ended with {world_status} and left no report"),
     };
+    merge_agent_latency(&run, s, &mut report);
     let wall_time = started.elapsed();
     Ok(Launched {
         report,
@@ -319,4 +320,32 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         wall_time,
         run_id: run,
     })
+}
+
+/// Adds the agents' sense and neighbour histograms (left in the run directory as they
+/// exited) to the world's report. An agent that died left none; its hops are simply missing.
+fn merge_agent_latency(run: &RunId, s: &Scenario, report: &mut RunReport) {
+    use vtolflock_common::latency::{AgentLatencyFile, HopRecorder};
+    let (Ok(mut sense), Ok(mut neighbour)) = (HopRecorder::new(), HopRecorder::new()) else {
+        return;
+    };
+    for a in &s.agents {
+        let Ok(bytes) = std::fs::read(run.agent_latency_path(a.id)) else {
+            continue;
+        };
+        let Ok(file) = postcard::from_bytes::<AgentLatencyFile>(&bytes) else {
+            continue;
+        };
+        if let (Ok(s1), Ok(n1)) = (
+            HopRecorder::from_bytes(&file.sense),
+            HopRecorder::from_bytes(&file.neighbour),
+        ) {
+            sense.merge(&s1);
+            neighbour.merge(&n1);
+        }
+    }
+    if let Some(l) = &mut report.latency {
+        l.sense = Some(sense.stats()).filter(|h| h.count > 0);
+        l.neighbour = Some(neighbour.stats()).filter(|h| h.count > 0);
+    }
 }

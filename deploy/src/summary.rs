@@ -52,6 +52,9 @@ pub struct Summary {
     /// Agents lost during the run: [{agent_id, tick, at_s, detection_ms, survivors,
     /// connected, lambda2}]; the formation figures above are over the survivors.
     pub faults: Vec<vtolflock_world::report::FaultEvent>,
+    /// Per hop (`sense`, `neighbour`, `command`, `tick`): {count, p50_us, p90_us, p99_us,
+    /// p999_us, max_us}; null in-process.
+    pub latency: Option<vtolflock_world::report::LatencyReport>,
 }
 
 pub struct RunContext {
@@ -116,6 +119,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
             .collect(),
         mission: r.mission.clone(),
         faults: r.faults.clone(),
+        latency: r.latency.clone(),
     }
 }
 
@@ -185,6 +189,22 @@ impl Summary {
             "velocities     disagreement {:.3e} m/s",
             self.velocity_disagreement_final
         );
+        if let Some(l) = &self.latency {
+            for (hop, h) in [
+                ("sense", l.sense),
+                ("neighbour", l.neighbour),
+                ("command", l.command),
+                ("tick", l.tick),
+            ] {
+                if let Some(h) = h {
+                    let _ = writeln!(
+                        o,
+                        "latency        {hop:<9} p50 {:7.1} us  p99 {:7.1} us  max {:8.1} us  ({} samples)",
+                        h.p50_us, h.p99_us, h.max_us, h.count
+                    );
+                }
+            }
+        }
         for f in &self.faults {
             let _ = writeln!(
                 o,

@@ -237,6 +237,7 @@ impl WorldEngine {
             series: self.series,
             mission: None,
             faults: Vec::new(),
+            latency: None,
         }
     }
 }

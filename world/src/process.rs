@@ -6,10 +6,11 @@
 
 use crate::engine::WorldEngine;
 use crate::mission::MissionMonitor;
-use crate::report::{FaultCause, FaultEvent, Outcome, RunReport};
+use crate::report::{FaultCause, FaultEvent, LatencyReport, Outcome, RunReport};
 use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
+use vtolflock_common::latency::{HopRecorder, LatencyError};
 use vtolflock_common::messages::{
     CommandStatus, MAX_BEAMS, REMOVED_WORDS, SENSE_FLAG_STOP, ScanMsg, SenseMsg, StatusMsg,
     WaypointMsg, monotonic_ns,
@@ -53,6 +54,8 @@ pub enum WorldError {
     AgentFailed { id: u32, tick: u64 },
     #[error("mode {0:?} is not implemented yet; use mode = \"lockstep\"")]
     UnsupportedMode(Mode),
+    #[error(transparent)]
+    Latency(#[from] LatencyError),
     #[error("mission map: {0}")]
     Map(#[from] vtolflock_common::map::MapFileError),
     #[error("the planner did not report ready within {0:?}")]
@@ -196,6 +199,8 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let mut outcome = Outcome::Completed;
     let spin = scenario.transport.spin();
     let mut removed = [0u64; REMOVED_WORDS];
+    let mut command_hop = HopRecorder::new()?;
+    let mut tick_hop = HopRecorder::new()?;
     let freeze_deadline = Duration::from_millis(scenario.liveness_deadline_ms);
     let mut faults: Vec<FaultEvent> = Vec::new();
     let loop_started = Instant::now();
@@ -209,6 +214,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         }
         // Chains on other CPUs first: their wake-up takes longest to land, and they can run
         // while this CPU serves its own chain. Each chain's samples precede its Tick.
+        let tick_start_ns = monotonic_ns();
         let states = engine.states();
         for chain in plan.chains().iter().rev() {
             for &i in chain.iter().filter(|&&i| engine.alive()[i]) {
@@ -245,6 +251,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                 if c.tick != k || answered[i] {
                     continue;
                 }
+                command_hop.record_since(c.send_ns, monotonic_ns());
                 match CommandStatus::from_u32(c.status) {
                     Some(CommandStatus::Ok) => {
                         inputs[i] = Inputs {
@@ -323,6 +330,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                 }
             }
         }
+        tick_hop.record_since(tick_start_ns, monotonic_ns());
         if let Err(d) = engine.step(&inputs) {
             outcome = Outcome::Diverged(d);
             break;
@@ -391,6 +399,11 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     report.tick_loop_wall_s = loop_wall.as_secs_f64();
     report.mission = mission.map(|m| m.monitor.summary());
     report.faults = faults;
+    report.latency = Some(LatencyReport {
+        command: Some(command_hop.stats()),
+        tick: Some(tick_hop.stats()),
+        ..LatencyReport::default()
+    });
     write_report(run, &report)?;
     Ok(report)
 }

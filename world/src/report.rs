@@ -87,6 +87,19 @@ impl Series {
     }
 }
 
+/// Latency of each hop of the tick, µs percentiles; `None` where nothing was recorded.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+pub struct LatencyReport {
+    /// World → agent sense sample.
+    pub sense: Option<vtolflock_common::latency::HopStats>,
+    /// Agent → neighbour error terms.
+    pub neighbour: Option<vtolflock_common::latency::HopStats>,
+    /// Agent → world command.
+    pub command: Option<vtolflock_common::latency::HopStats>,
+    /// The whole tick: the world's first sense publish to the last command received.
+    pub tick: Option<vtolflock_common::latency::HopStats>,
+}
+
 /// Why an agent was removed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -153,6 +166,8 @@ pub struct RunReport {
     pub mission: Option<crate::mission::MissionSummary>,
     /// Agents lost during the run, in order.
     pub faults: Vec<FaultEvent>,
+    /// Per-hop latency (processes only).
+    pub latency: Option<LatencyReport>,
     pub series: Series,
 }
 

@@ -1,0 +1,124 @@
+//! Per-hop latency from the payloads' CLOCK_MONOTONIC send stamps, in HDR histograms that
+//! are sized at start-up, so recording on the tick path never allocates.
+
+use hdrhistogram::Histogram;
+use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
+use serde::{Deserialize, Serialize};
+
+/// Highest latency tracked, ns (10 s); above it values saturate.
+const MAX_NS: u64 = 10_000_000_000;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LatencyError {
+    #[error("histogram bounds: {0}")]
+    Create(String),
+    #[error("histogram bytes: {0}")]
+    Codec(String),
+}
+
+/// One hop's histogram, in ns.
+#[derive(Debug, Clone)]
+pub struct HopRecorder {
+    hist: Histogram<u64>,
+}
+
+impl HopRecorder {
+    /// # Errors
+    /// Never for these fixed bounds; kept typed for symmetry.
+    pub fn new() -> Result<Self, LatencyError> {
+        Histogram::new_with_bounds(1, MAX_NS, 3)
+            .map(|hist| Self { hist })
+            .map_err(|e| LatencyError::Create(format!("{e:?}")))
+    }
+
+    /// Records `now − send_ns` (0 if the clocks disagree).
+    pub fn record_since(&mut self, send_ns: u64, now_ns: u64) {
+        self.hist
+            .saturating_record(now_ns.saturating_sub(send_ns).max(1));
+    }
+
+    pub fn merge(&mut self, other: &HopRecorder) {
+        // Same bounds on both sides, so adding cannot fail.
+        let _ = self.hist.add(&other.hist);
+    }
+
+    /// # Errors
+    /// [`LatencyError::Codec`].
+    pub fn to_bytes(&self) -> Result<Vec<u8>, LatencyError> {
+        let mut out = Vec::new();
+        V2Serializer::new()
+            .serialize(&self.hist, &mut out)
+            .map_err(|e| LatencyError::Codec(format!("{e:?}")))?;
+        Ok(out)
+    }
+
+    /// # Errors
+    /// [`LatencyError::Codec`] for bytes that are not an HDR V2 histogram.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, LatencyError> {
+        let hist: Histogram<u64> = Deserializer::new()
+            .deserialize(&mut &bytes[..])
+            .map_err(|e| LatencyError::Codec(format!("{e:?}")))?;
+        Ok(Self { hist })
+    }
+
+    #[must_use]
+    pub fn stats(&self) -> HopStats {
+        let us = |ns: u64| ns as f64 / 1e3;
+        HopStats {
+            count: self.hist.len(),
+            p50_us: us(self.hist.value_at_quantile(0.5)),
+            p90_us: us(self.hist.value_at_quantile(0.9)),
+            p99_us: us(self.hist.value_at_quantile(0.99)),
+            p999_us: us(self.hist.value_at_quantile(0.999)),
+            max_us: us(self.hist.max()),
+        }
+    }
+}
+
+/// What the summary shows of one hop, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HopStats {
+    pub count: u64,
+    pub p50_us: f64,
+    pub p90_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+}
+
+/// An agent's two hops, left in the run directory when it exits.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct AgentLatencyFile {
+    pub sense: Vec<u8>,
+    pub neighbour: Vec<u8>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn percentiles_are_ordered_and_survive_a_round_trip() {
+        let mut r = HopRecorder::new().expect("bounds");
+        for i in 1..=1000u64 {
+            r.record_since(0, i * 1000);
+        }
+        let s = r.stats();
+        assert_eq!(s.count, 1000);
+        assert!((s.p50_us - 500.0).abs() < 1.0, "{s:?}");
+        assert!(
+            s.p50_us <= s.p90_us
+                && s.p90_us <= s.p99_us
+                && s.p99_us <= s.p999_us
+                && s.p999_us <= s.max_us
+        );
+        let back = HopRecorder::from_bytes(&r.to_bytes().expect("encode")).expect("decode");
+        assert_eq!(back.stats(), s);
+        let mut merged = back.clone();
+        merged.merge(&r);
+        assert_eq!(merged.stats().count, 2000);
+        // A send stamp later than now counts as the smallest latency, not a panic.
+        r.record_since(10, 5);
+        assert_eq!(r.stats().count, 1001);
+    }
+}
