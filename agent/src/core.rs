@@ -33,6 +33,8 @@ pub struct AgentCore {
     /// With a mission: the planner's waypoints smoothed into r_d, ṙ_d, r̈_d.
     tracker: Option<ReferenceTracker>,
     rate_hz: f64,
+    /// Real-time mode: neighbours' latest terms instead of exactly tick k−1's.
+    realtime: bool,
 }
 
 impl AgentCore {
@@ -57,6 +59,7 @@ impl AgentCore {
             reference: s.reference.clone(),
             tracker: s.reference_tracker(),
             rate_hz: s.rate_hz,
+            realtime: s.mode == vtolflock_common::scenario::Mode::Realtime,
         })
     }
 
@@ -112,6 +115,8 @@ impl AgentCore {
     pub fn tick(&mut self, tick: u64, sensed: &VehicleState) -> Result<LawOutput, AgentCoreError> {
         let exchange = if tick == 0 {
             Exchange::First
+        } else if self.realtime {
+            Exchange::Received(self.slots.gather_latest(tick))
         } else {
             Exchange::Received(self.slots.gather(tick)?)
         };

@@ -81,6 +81,24 @@ impl NeighbourSlots {
         }
         Ok(&self.gathered)
     }
+
+    /// Real-time mode: for each neighbour the newest terms older than `tick`, however old;
+    /// a neighbour that has sent nothing yet is left out (its edge counts from its first
+    /// message on).
+    pub fn gather_latest(&mut self, tick: u64) -> &[ErrorTerms] {
+        self.gathered.clear();
+        for pair in &self.slots {
+            if let Some(m) = pair
+                .iter()
+                .flatten()
+                .filter(|m| m.tick < tick)
+                .max_by_key(|m| m.tick)
+            {
+                self.gathered.push(m.terms);
+            }
+        }
+        &self.gathered
+    }
 }
 
 #[cfg(test)]
@@ -112,6 +130,17 @@ mod tests {
             (got[0].position_error[0], got[1].position_error[0]),
             (5.0, 50.0)
         );
+    }
+
+    #[test]
+    fn realtime_gather_takes_the_newest_older_message() {
+        let mut s = NeighbourSlots::new(3);
+        s.accept(0, msg(3, 3.0));
+        s.accept(0, msg(5, 5.0));
+        s.accept(1, msg(7, 7.0)); // not older than tick 7: left out
+        let got = s.gather_latest(7);
+        assert_eq!(got.len(), 1);
+        assert_eq!(got[0].position_error[0], 5.0);
     }
 
     #[test]

@@ -22,6 +22,8 @@ pub struct AgentOptions {
     pub bootstrap_timeout: Duration,
     /// Between ticks, how often to check that the world is still alive.
     pub watchdog: Duration,
+    /// Test hook: sleep this long in every tick, to provoke deadline misses.
+    pub test_delay: Duration,
 }
 
 /// How an agent process ended without error.
@@ -55,6 +57,8 @@ pub struct AgentCounters {
     pub ticks: u64,
     pub dropped_non_finite: u64,
     pub ignored_strangers: u64,
+    /// Real time: sense samples passed over because a newer one was waiting.
+    pub skipped_ticks: u64,
 }
 
 /// Runs agent `opts.id` of run `run` until the world stops it.
@@ -180,6 +184,7 @@ pub fn run(
     let mut tokens: u64 = 0;
     let spin = scenario.transport.spin();
     let kill_tick = scenario.kill_tick(id);
+    let realtime = scenario.mode == vtolflock_common::scenario::Mode::Realtime;
     let mut sense_hop = HopRecorder::new()?;
     let mut neighbour_hop = HopRecorder::new()?;
     loop {
@@ -204,8 +209,16 @@ pub fn run(
                 break;
             };
             tokens -= 1;
-            let msg = *sample.payload();
+            let mut msg = *sample.payload();
             drop(sample);
+            if realtime {
+                // Behind the wall clock: only the newest tick matters.
+                while let Some(newer) = sense.receive().map_err(|e| port_err("sense")(&e))? {
+                    msg = *newer.payload();
+                    tokens = tokens.saturating_sub(1);
+                    counters.skipped_ticks += 1;
+                }
+            }
             worked = true;
             sense_hop.record_since(msg.send_ns, monotonic_ns());
             if msg.flags & SENSE_FLAG_STOP != 0 {
@@ -278,7 +291,11 @@ pub fn run(
                 }
             }
             last_tick = tick;
-            match core.tick(tick, &state) {
+            let result = core.tick(tick, &state);
+            if !opts.test_delay.is_zero() {
+                std::thread::sleep(opts.test_delay);
+            }
+            match result {
                 Ok(out) => {
                     let p = out.published;
                     let n = NeighbourMsg {

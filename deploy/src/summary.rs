@@ -55,6 +55,19 @@ pub struct Summary {
     /// Per hop (`sense`, `neighbour`, `command`, `tick`): {count, p50_us, p90_us, p99_us,
     /// p999_us, max_us}; null in-process.
     pub latency: Option<vtolflock_world::report::LatencyReport>,
+    /// Real-time runs: {misses (per agent id), total_misses, miss_rate, overruns}; else null.
+    pub realtime: Option<RealtimeSummary>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct RealtimeSummary {
+    /// Ticks whose command missed its deadline, by agent id.
+    pub misses: BTreeMap<String, u64>,
+    pub total_misses: u64,
+    /// total_misses / (ticks · agents).
+    pub miss_rate: f64,
+    /// Ticks the world itself started more than a period late.
+    pub overruns: u64,
 }
 
 pub struct RunContext {
@@ -120,6 +133,20 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         mission: r.mission.clone(),
         faults: r.faults.clone(),
         latency: r.latency.clone(),
+        realtime: r.realtime.as_ref().map(|rt| {
+            let total: u64 = rt.misses.iter().sum();
+            RealtimeSummary {
+                misses: s
+                    .agents
+                    .iter()
+                    .zip(&rt.misses)
+                    .map(|(a, m)| (a.id.to_string(), *m))
+                    .collect(),
+                total_misses: total,
+                miss_rate: total as f64 / (rt.ticks.max(1) as f64 * s.agents.len().max(1) as f64),
+                overruns: rt.overruns,
+            }
+        }),
     }
 }
 
@@ -189,6 +216,15 @@ impl Summary {
             "velocities     disagreement {:.3e} m/s",
             self.velocity_disagreement_final
         );
+        if let Some(rt) = &self.realtime {
+            let _ = writeln!(
+                o,
+                "deadlines      {} missed commands ({:.4} % of agent-ticks), {} world overruns",
+                rt.total_misses,
+                100.0 * rt.miss_rate,
+                rt.overruns
+            );
+        }
         if let Some(l) = &self.latency {
             for (hop, h) in [
                 ("sense", l.sense),

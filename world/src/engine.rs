@@ -238,6 +238,7 @@ impl WorldEngine {
             mission: None,
             faults: Vec::new(),
             latency: None,
+            realtime: None,
         }
     }
 }

@@ -6,7 +6,7 @@
 
 use crate::engine::WorldEngine;
 use crate::mission::MissionMonitor;
-use crate::report::{FaultCause, FaultEvent, LatencyReport, Outcome, RunReport};
+use crate::report::{FaultCause, FaultEvent, LatencyReport, Outcome, RealtimeReport, RunReport};
 use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
@@ -20,6 +20,9 @@ use vtolflock_common::scenario::Mode;
 use vtolflock_common::services::{self, Ipc, ServiceError, Sizing, port_err};
 use vtolflock_common::vehicle::Inputs;
 use vtolflock_common::wake::{WakePlan, pin_to_cpu};
+
+/// Real time: share of the period by which a tick's commands must be in.
+const COMMAND_BUDGET: f64 = 0.8;
 
 /// How long the world blocks before it checks on missing agents and termination requests.
 const WATCHDOG: Duration = Duration::from_millis(20);
@@ -52,8 +55,6 @@ pub enum WorldError {
     },
     #[error("agent {id} failed at tick {tick} (see its log)")]
     AgentFailed { id: u32, tick: u64 },
-    #[error("mode {0:?} is not implemented yet; use mode = \"lockstep\"")]
-    UnsupportedMode(Mode),
     #[error(transparent)]
     Latency(#[from] LatencyError),
     #[error("mission map: {0}")]
@@ -74,9 +75,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let node = services::node(run, "world")?;
     let _ = node.wait(Duration::ZERO);
     let (scenario, bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
-    if scenario.mode != Mode::Lockstep {
-        return Err(WorldError::UnsupportedMode(scenario.mode));
-    }
+    let realtime = scenario.mode == Mode::Realtime;
     let sizing = Sizing::of(&scenario);
     let plan = WakePlan::new(scenario.agents.len(), &scenario.transport);
     if let Some(cpu) = plan.world_cpu()
@@ -200,10 +199,17 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let spin = scenario.transport.spin();
     let mut removed = [0u64; REMOVED_WORDS];
     let mut command_hop = HopRecorder::new()?;
+    let period = Duration::from_secs_f64(scenario.dt());
+    let mut rt = RealtimeReport {
+        misses: vec![0; n],
+        overruns: 0,
+        ticks: 0,
+    };
     let mut tick_hop = HopRecorder::new()?;
     let freeze_deadline = Duration::from_millis(scenario.liveness_deadline_ms);
     let mut faults: Vec<FaultEvent> = Vec::new();
     let loop_started = Instant::now();
+    let loop_started_ns = monotonic_ns();
 
     'ticks: for k in 0..ticks {
         if let Some(m) = &mut mission
@@ -214,6 +220,19 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         }
         // Chains on other CPUs first: their wake-up takes longest to land, and they can run
         // while this CPU serves its own chain. Each chain's samples precede its Tick.
+        // Real time: tick k starts at loop_start + k·dt (absolute, so lateness never drifts).
+        let collect_deadline = if realtime {
+            let start_at = loop_started + period.mul_f64(k as f64);
+            // Socket timeouts have scheduler-tick granularity (ms); the tick start needs the
+            // high-resolution timer: an absolute-deadline sleep, which cannot drift.
+            sleep_until(loop_started_ns + (period.as_nanos() as u64).saturating_mul(k));
+            if Instant::now() > start_at + period {
+                rt.overruns += 1;
+            }
+            Some(start_at + period.mul_f64(COMMAND_BUDGET))
+        } else {
+            None
+        };
         let tick_start_ns = monotonic_ns();
         let states = engine.states();
         for chain in plan.chains().iter().rev() {
@@ -243,6 +262,9 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         let mut pending = engine.alive().iter().filter(|a| **a).count();
         let tick_started = Instant::now();
         while pending > 0 {
+            if collect_deadline.is_some_and(|d| Instant::now() >= d) {
+                break;
+            }
             while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
                 let c = *s.payload();
                 let Ok(i) = ids.binary_search(&c.agent_id) else {
@@ -275,6 +297,13 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             }
             if pending == 0 {
                 break;
+            }
+            if let Some(d) = collect_deadline {
+                // Poll until the commands are in or the budget is spent: a blocking wait's
+                // timeout would overshoot a sub-millisecond budget by a scheduler tick.
+                let left = d.saturating_duration_since(Instant::now());
+                services::spin_then_wait(&listener, |_| {}, left, Duration::ZERO, "world wake")?;
+                continue;
             }
             let woke = services::spin_then_wait(&listener, |_| {}, spin, WATCHDOG, "world wake")?;
             if woke == 0 {
@@ -327,6 +356,20 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                         missing,
                         timeout: opts.tick_timeout,
                     });
+                }
+            }
+        }
+        if realtime {
+            // Missing commands: the last one is held (zero-order hold) and the miss counted;
+            // a dead process is removed.
+            for i in 0..n {
+                if engine.alive()[i] && !answered[i] {
+                    rt.misses[i] += 1;
+                    if !services::pid_alive(pids[i]) {
+                        engine.remove(i);
+                        removed[i / 64] |= 1 << (i % 64);
+                        faults.push(FaultEvent::new(&scenario, engine.alive(), i, k, 0.0));
+                    }
                 }
             }
         }
@@ -399,6 +442,10 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     report.tick_loop_wall_s = loop_wall.as_secs_f64();
     report.mission = mission.map(|m| m.monitor.summary());
     report.faults = faults;
+    if realtime {
+        rt.ticks = report.ticks;
+        report.realtime = Some(rt);
+    }
     report.latency = Some(LatencyReport {
         command: Some(command_hop.stats()),
         tick: Some(tick_hop.stats()),
@@ -487,4 +534,22 @@ impl MissionLink {
             }
         }
     }
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute; returns at once if past).
+fn sleep_until(deadline_ns: u64) {
+    let ts = libc::timespec {
+        tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
+        tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
+    };
+    // SAFETY: a valid timespec; TIMER_ABSTIME with CLOCK_MONOTONIC; EINTR just returns early,
+    // and the caller's next check handles it.
+    unsafe {
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        )
+    };
 }

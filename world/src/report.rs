@@ -100,6 +100,16 @@ pub struct LatencyReport {
     pub tick: Option<vtolflock_common::latency::HopStats>,
 }
 
+/// Real-time mode: commands that missed their tick's deadline, and the world's own overruns.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RealtimeReport {
+    /// Per agent (scenario order): ticks whose command was not in by the deadline.
+    pub misses: Vec<u64>,
+    /// Ticks the world started later than one period after their deadline.
+    pub overruns: u64,
+    pub ticks: u64,
+}
+
 /// Why an agent was removed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -168,6 +178,8 @@ pub struct RunReport {
     pub faults: Vec<FaultEvent>,
     /// Per-hop latency (processes only).
     pub latency: Option<LatencyReport>,
+    /// Deadline accounting of a real-time run.
+    pub realtime: Option<RealtimeReport>,
     pub series: Series,
 }
 

@@ -57,13 +57,7 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
             ModeArg::Realtime => Mode::Realtime,
         }),
     };
-    let s = s.with_overrides(&o)?;
-    if s.mode == Mode::Realtime {
-        anyhow::bail!(
-            "mode = \"realtime\" is not implemented yet; use mode = \"lockstep\" (the default)"
-        );
-    }
-    Ok(s)
+    Ok(s.with_overrides(&o)?)
 }
 
 /// Exit status of a finished run: 0 completed, 3 diverged, 130 interrupted.
@@ -125,6 +119,9 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
 
 pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
     let s = load(&args)?;
+    if s.mode == Mode::Realtime {
+        anyhow::bail!("`sim` runs in lockstep only; use `run` for mode = \"realtime\"");
+    }
     let started = Instant::now();
     let report = sim::simulate(&s, |_| {})?;
     let pid = std::process::id();

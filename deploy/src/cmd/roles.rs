@@ -37,6 +37,9 @@ pub struct AgentArgs {
     /// Between ticks, check this often that the world is still alive, ms.
     #[arg(long, default_value_t = 20)]
     pub watchdog_ms: u64,
+    /// Test hook: sleep this long in every tick (provokes real-time deadline misses), µs.
+    #[arg(long, default_value_t = 0, hide = true)]
+    pub test_delay_us: u64,
 }
 
 #[derive(Debug, clap::Args)]
@@ -80,6 +83,7 @@ pub fn agent(args: AgentArgs) -> Result<()> {
         id: args.id,
         bootstrap_timeout: Duration::from_secs(30),
         watchdog: Duration::from_millis(args.watchdog_ms),
+        test_delay: Duration::from_micros(args.test_delay_us),
     };
     let (exit, counters) = vtolflock_agent::process::run(&run, &opts)?;
     tracing::debug!(?exit, ?counters, "agent {} done", args.id);
