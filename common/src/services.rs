@@ -373,7 +373,13 @@ pub fn wait_events<F: FnMut(EventActivation)>(
     service: &str,
 ) -> Result<(), ServiceError> {
     use iceoryx2::port::listener::ListenerWaitError;
-    match listener.timed_wait(callback, timeout) {
+    // A zero socket timeout means "block forever" to the kernel: poll instead.
+    let waited = if timeout.is_zero() {
+        listener.try_wait(callback)
+    } else {
+        listener.timed_wait(callback, timeout)
+    };
+    match waited {
         Ok(_) | Err(ListenerWaitError::InterruptSignal) => Ok(()),
         Err(e) => Err(port_err(service)(&e)),
     }
@@ -453,4 +459,44 @@ pub fn node_pid(node: &Node<Ipc>, role: &str) -> Option<i32> {
 pub fn pid_alive(pid: i32) -> bool {
     // SAFETY: signal 0 checks existence only; nothing is sent.
     unsafe { libc::kill(pid, 0) == 0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::RunId;
+
+    /// A zero timeout must return at once: the kernel reads a zero socket timeout as
+    /// "forever", which once hung a real-time world whose tick budget had just run out.
+    #[test]
+    fn zero_timeout_waits_return_at_once() {
+        let run = RunId::fresh();
+        run.create_dir().expect("run dir");
+        let result = (|| -> Result<(), ServiceError> {
+            let node = node(&run, "test")?;
+            let listener = planner_wake(&node)?
+                .listener_builder()
+                .create()
+                .map_err(|e| port_err("planner wake")(&e))?;
+            let started = std::time::Instant::now();
+            wait_events(&listener, |_| {}, std::time::Duration::ZERO, "planner wake")?;
+            let seen = spin_then_wait(
+                &listener,
+                |_| {},
+                std::time::Duration::from_micros(200),
+                std::time::Duration::ZERO,
+                "planner wake",
+            )?;
+            assert_eq!(seen, 0);
+            assert!(
+                started.elapsed() < std::time::Duration::from_secs(2),
+                "{:?}",
+                started.elapsed()
+            );
+            Ok(())
+        })();
+        let _ = run.remove_all();
+        result.expect("iceoryx2 set-up");
+        assert!(run.leftovers().is_empty());
+    }
 }
