@@ -24,7 +24,7 @@ pub enum RunIdError {
 
 #[derive(Debug, thiserror::Error)]
 pub enum NamespaceError {
-    #[error("run directory {path}: {source}")]
+    #[error("cannot create the run directory {path}")]
     Dir {
         path: PathBuf,
         source: std::io::Error,

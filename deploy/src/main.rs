@@ -41,7 +41,7 @@ pub enum Format {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Fly a scenario: the world and every agent as separate processes (default: the paper's).
-    /// JSON: the summary document (see README, "The summary").
+    /// JSON: the summary document (see README, "What the summary means").
     #[command(display_order = 1)]
     Run(cmd::flock::FlockArgs),
     /// The same scenario in one process, no IPC: the reference the processes must match bit for bit.

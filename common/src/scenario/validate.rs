@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
     /// The file could not be read.
-    #[error("{file}: cannot read the scenario: {source}")]
+    #[error("{file}: cannot read the scenario")]
     Read {
         file: String,
         source: std::io::Error,
