@@ -48,27 +48,8 @@ fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
         .spawn()
         .expect("spawn");
     let launcher = child.id();
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
-    let (world, agents) = loop {
-        let kids = support::children_of(launcher);
-        let world = kids
-            .iter()
-            .copied()
-            .find(|&p| support::cmdline(p).contains(&"world".to_string()));
-        let agents: Vec<u32> = kids
-            .iter()
-            .copied()
-            .filter(|&p| support::cmdline(p).contains(&"agent".to_string()))
-            .collect();
-        if let (Some(w), 5) = (world, agents.len()) {
-            break (w, agents);
-        }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "processes did not come up"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let world = support::wait_for_children(launcher, 1, |a| support::is_role(a, "world"))[0];
+    let agents = support::wait_for_children(launcher, 5, |a| support::is_role(a, "agent"));
     std::thread::sleep(Duration::from_millis(300));
     // SAFETY: the world is this test's grandchild, found by parent pid above.
     unsafe { libc::kill(world as i32, libc::SIGKILL) };
@@ -113,21 +94,7 @@ fn a_frozen_agent_is_detected_and_the_run_does_not_hang() {
         .spawn()
         .expect("spawn");
     let launcher = child.id();
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
-    let agent = loop {
-        if let Some(p) = support::children_of(launcher).into_iter().find(|&p| {
-            support::cmdline(p)
-                .windows(2)
-                .any(|w| w[0] == "--id" && w[1] == "3")
-        }) {
-            break p;
-        }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "agent 3 did not appear"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let agent = support::wait_for_children(launcher, 1, |a| support::is_agent(a, 3))[0];
     std::thread::sleep(Duration::from_millis(100));
     // SAFETY: our grandchild, found by parent pid and arguments above.
     unsafe { libc::kill(agent as i32, libc::SIGSTOP) };

@@ -141,21 +141,7 @@ fn an_agent_killed_from_outside_is_removed_and_the_run_goes_on() {
         .spawn()
         .expect("spawn");
     let launcher = child.id();
-    // Find an agent of this launcher once it is up.
-    let deadline = std::time::Instant::now() + Duration::from_secs(20);
-    let agent = loop {
-        if let Some(p) = support::children_of(launcher)
-            .into_iter()
-            .find(|&p| support::cmdline(p).contains(&"agent".to_string()))
-        {
-            break p;
-        }
-        assert!(
-            std::time::Instant::now() < deadline,
-            "no agent process appeared"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let agent = support::wait_for_children(launcher, 1, |a| support::is_role(a, "agent"))[0];
     std::thread::sleep(Duration::from_millis(150));
     // SAFETY: a process this test's child spawned; checked by parent pid above.
     unsafe { libc::kill(agent as i32, libc::SIGKILL) };

@@ -182,3 +182,41 @@ pub fn cmdline(pid: u32) -> Vec<String> {
         .map(|s| String::from_utf8_lossy(s).into_owned())
         .collect()
 }
+
+/// The children of `launcher` for which `pick` holds on their arguments, once there are
+/// `count` of them (fails the test after 20 s).
+pub fn wait_for_children(
+    launcher: u32,
+    count: usize,
+    pick: impl Fn(&[String]) -> bool,
+) -> Vec<u32> {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let found: Vec<u32> = children_of(launcher)
+            .into_iter()
+            .filter(|&p| pick(&cmdline(p)))
+            .collect();
+        if found.len() >= count {
+            return found;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "only {} of {count} expected processes appeared",
+            found.len()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Whether the arguments are those of the given role (`world`, `agent`, `planner`).
+pub fn is_role(args: &[String], role: &str) -> bool {
+    args.get(1).is_some_and(|a| a == role)
+}
+
+/// Whether the arguments are those of agent `id`.
+pub fn is_agent(args: &[String], id: u32) -> bool {
+    is_role(args, "agent")
+        && args
+            .windows(2)
+            .any(|w| w[0] == "--id" && w[1] == id.to_string())
+}
