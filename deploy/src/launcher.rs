@@ -29,6 +29,8 @@ pub struct LaunchOptions {
 
 pub struct Launched {
     pub report: RunReport,
+    /// Largest resident set of any agent process seen during the run, KiB (sampled).
+    pub max_agent_rss_kib: u64,
     pub agent_pids: Vec<u32>,
     pub world_pid: u32,
     pub wall_time: Duration,
@@ -255,6 +257,8 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     }
 
     let draw = opts.progress && std::io::stderr().is_terminal();
+    let mut max_agent_rss_kib = 0;
+    let mut last_rss_sample = Instant::now();
     let mut world_status = None;
     let mut sent_term = false;
     loop {
@@ -286,6 +290,13 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         if world_status.is_some() {
             break;
         }
+        if last_rss_sample.elapsed() >= Duration::from_millis(200) {
+            last_rss_sample = Instant::now();
+            max_agent_rss_kib = agent_pids
+                .iter()
+                .map(|&p| rss_kib(p))
+                .fold(max_agent_rss_kib, u64::max);
+        }
         if interrupted() && !sent_term {
             tracing::warn!("interrupted: stopping the world and the agents");
             guard.signal("world", libc::SIGTERM);
@@ -315,6 +326,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let wall_time = started.elapsed();
     Ok(Launched {
         report,
+        max_agent_rss_kib,
         agent_pids,
         world_pid,
         wall_time,
@@ -348,4 +360,16 @@ fn merge_agent_latency(run: &RunId, s: &Scenario, report: &mut RunReport) {
         l.sense = Some(sense.stats()).filter(|h| h.count > 0);
         l.neighbour = Some(neighbour.stats()).filter(|h| h.count > 0);
     }
+}
+
+/// Resident set of process `pid`, KiB (0 if it is gone).
+fn rss_kib(pid: u32) -> u64 {
+    let statm = std::fs::read_to_string(format!("/proc/{pid}/statm")).unwrap_or_default();
+    // SAFETY: sysconf has no preconditions.
+    let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) }.max(1) as u64;
+    statm
+        .split_whitespace()
+        .nth(1)
+        .and_then(|v| v.parse::<u64>().ok())
+        .map_or(0, |pages| pages * page / 1024)
 }

@@ -15,6 +15,151 @@ pub enum BenchCommand {
     /// runs, tick loop only (start-up excluded). Prints a markdown table.
     /// JSON: [{"agents", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s", "real_time_factor", "ticks_per_s"}].
     Lockstep(LockstepArgs),
+    /// Scaling curves by N: the lockstep real-time factor at 1 kHz, the real-time miss rate at
+    /// 100 Hz and 1 kHz, and the largest agent resident set; prints a markdown table and draws
+    /// PNGs into --out. JSON: [{"agents", "lockstep_real_time_factor", "lockstep_ticks_per_s",
+    /// "realtime_miss_rate_100hz", "realtime_miss_rate_1khz", "agent_rss_mib"}].
+    Scale(ScaleArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ScaleArgs {
+    #[arg(long, value_delimiter = ',', default_values_t = [1, 5, 20, 50, 100, 256])]
+    pub agents: Vec<usize>,
+    /// Simulated seconds of each real-time run (also its wall time).
+    #[arg(long, default_value_t = 5.0)]
+    pub realtime_s: f64,
+    /// Lockstep ticks at N = 1; larger N run proportionally fewer (at least 500).
+    #[arg(long, default_value_t = 10_000)]
+    pub ticks: u64,
+    /// Directory for the PNG curves.
+    #[arg(long, default_value = "bench-scale")]
+    pub out: PathBuf,
+    #[arg(long, value_name = "PATH")]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Debug, Serialize)]
+struct ScaleRow {
+    agents: usize,
+    lockstep_real_time_factor: f64,
+    lockstep_ticks_per_s: f64,
+    realtime_miss_rate_100hz: Option<f64>,
+    realtime_miss_rate_1khz: Option<f64>,
+    agent_rss_mib: f64,
+}
+
+fn flock(n: usize, mode: &str, rate_hz: f64, duration_s: f64) -> Result<Scenario> {
+    let text = format!(
+        "name = \"scale-{n}\"\nmode = \"{mode}\"\nrate_hz = {rate_hz}\nduration_s = {duration_s}\nseed = 1\nmax_agents = {n}\n\
+         [reference]\nkind = \"hover\"\nposition = [0.0, 10.0]\n[graph]\nkind = \"ring\"\n\
+         [swarm]\ncount = {n}\nformation = \"circle\"\nstart_center = [0.0, 10.0]\n"
+    );
+    Ok(Scenario::from_toml_str(&text, "<bench scale>")?)
+}
+
+fn miss_rate(run: &crate::launcher::Launched) -> Option<f64> {
+    let rt = run.report.realtime.as_ref()?;
+    let total: u64 = rt.misses.iter().sum();
+    Some(total as f64 / (rt.ticks.max(1) as f64 * rt.misses.len().max(1) as f64))
+}
+
+fn scale(args: ScaleArgs, format: Format) -> Result<u8> {
+    let quiet = LaunchOptions {
+        progress: false,
+        agent_args: Vec::new(),
+    };
+    let mut rows = Vec::new();
+    for &n in &args.agents {
+        let ticks = (args.ticks / n.max(1) as u64).max(500);
+        let lock = launch(
+            &flock(n, "lockstep", 1000.0, ticks as f64 / 1000.0)?,
+            &quiet,
+        )
+        .with_context(|| format!("lockstep N = {n}"))?;
+        let wall = lock.report.tick_loop_wall_s.max(1e-9);
+        let mut rss = lock.max_agent_rss_kib;
+        let mut rt = |rate: f64| -> Option<f64> {
+            match launch(&flock(n, "realtime", rate, args.realtime_s).ok()?, &quiet) {
+                Ok(run) => {
+                    rss = rss.max(run.max_agent_rss_kib);
+                    miss_rate(&run)
+                }
+                Err(e) => {
+                    tracing::error!("real time N = {n} at {rate} Hz: {e:#}");
+                    None
+                }
+            }
+        };
+        let (m100, m1k) = (rt(100.0), rt(1000.0));
+        rows.push(ScaleRow {
+            agents: n,
+            lockstep_real_time_factor: lock.report.sim_time_s / wall,
+            lockstep_ticks_per_s: lock.report.ticks as f64 / wall,
+            realtime_miss_rate_100hz: m100,
+            realtime_miss_rate_1khz: m1k,
+            agent_rss_mib: rss as f64 / 1024.0,
+        });
+        tracing::info!(n, "scale point done");
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let pts = |f: &dyn Fn(&ScaleRow) -> Option<f64>| {
+        rows.iter()
+            .filter_map(|r| f(r).map(|v| (r.agents as f64, v)))
+            .collect::<Vec<_>>()
+    };
+    crate::plot::xy_log_plot(
+        &args.out.join("lockstep_rtf.png"),
+        "Lockstep real-time factor at 1 kHz",
+        ["agents N", "simulated s per wall s"],
+        &[(
+            "lockstep, auto transport".into(),
+            pts(&|r| Some(r.lockstep_real_time_factor)),
+        )],
+    )?;
+    crate::plot::xy_log_plot(
+        &args.out.join("realtime_miss_rate.png"),
+        "Real-time missed commands",
+        ["agents N", "share of agent-ticks"],
+        &[
+            ("100 Hz".into(), pts(&|r| r.realtime_miss_rate_100hz)),
+            ("1 kHz".into(), pts(&|r| r.realtime_miss_rate_1khz)),
+        ],
+    )?;
+    crate::plot::xy_log_plot(
+        &args.out.join("agent_rss.png"),
+        "Largest agent resident set",
+        ["agents N", "MiB"],
+        &[("agent RSS".into(), pts(&|r| Some(r.agent_rss_mib)))],
+    )?;
+    if let Some(p) = &args.json {
+        std::fs::write(p, serde_json::to_string_pretty(&rows)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    let pct = |v: Option<f64>| v.map_or("failed".to_string(), |v| format!("{:.3} %", 100.0 * v));
+    match format {
+        Format::Json => println!("{}", serde_json::to_string_pretty(&rows)?),
+        Format::Text => {
+            println!(
+                "| N | lockstep real-time factor | lockstep ticks/s | real-time misses at 100 Hz | real-time misses at 1 kHz | agent RSS (MiB) |"
+            );
+            println!("|---:|---:|---:|---:|---:|---:|");
+            for r in &rows {
+                println!(
+                    "| {} | {:.2} | {:.0} | {} | {} | {:.1} |",
+                    r.agents,
+                    r.lockstep_real_time_factor,
+                    r.lockstep_ticks_per_s,
+                    pct(r.realtime_miss_rate_100hz),
+                    pct(r.realtime_miss_rate_1khz),
+                    r.agent_rss_mib
+                );
+            }
+            println!("\nfigures: {}", args.out.display());
+        }
+    }
+    Ok(0)
 }
 
 #[derive(Debug, clap::Args)]
@@ -65,7 +210,10 @@ fn swarm(n: usize, wake: &str, spin_us: Option<u64>, ticks: u64) -> Result<Scena
 }
 
 pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
-    let BenchCommand::Lockstep(args) = cmd;
+    let args = match cmd {
+        BenchCommand::Lockstep(a) => a,
+        BenchCommand::Scale(a) => return scale(a, format),
+    };
     let smallest = args.agents.iter().copied().min().unwrap_or(1).max(1);
     let mut rows = Vec::new();
     let mut failures = 0u8;
