@@ -544,6 +544,43 @@ fn velocity_figure(
     })
 }
 
+/// A generic figure for benchmarks: each named series as a line with point markers, log
+/// y axis (the figures span orders of magnitude), linear x. Zeros, which a log axis cannot
+/// show, sit on the bottom edge.
+pub fn xy_log_plot(
+    path: &Path,
+    title: &str,
+    descs: [&str; 2],
+    series: &[(String, Vec<(f64, f64)>)],
+) -> Result<()> {
+    crate::fonts::register();
+    let xs = series.iter().flat_map(|(_, p)| p.iter().map(|q| q.0));
+    let ys = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().map(|q| q.1))
+        .filter(|v| *v > 0.0);
+    let y = log_range(ys);
+    let floor = y.start;
+    let lift = move |&(x, v): &(f64, f64)| (x, if v > 0.0 { v } else { floor });
+    figure(path, SIZE, title, |area| {
+        let mut chart = axes(area, padded(xs), y.log_scale(), descs, Some(&decade))?;
+        for (k, (label, points)) in series.iter().enumerate() {
+            let style = colour(k).stroke_width(2);
+            chart
+                .draw_series(LineSeries::new(points.iter().map(lift), style))?
+                .label(label.clone())
+                .legend(line_key(style));
+            chart.draw_series(
+                points
+                    .iter()
+                    .map(lift)
+                    .map(|p| Circle::new(p, 4, colour(k).filled())),
+            )?;
+        }
+        legend(&mut chart, SeriesLabelPosition::UpperRight)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -640,41 +677,4 @@ mod tests {
             "{x:?} {y:?}"
         );
     }
-}
-
-/// A generic figure for benchmarks: each named series as a line with point markers, log
-/// y axis (the figures span orders of magnitude), linear x. Zeros, which a log axis cannot
-/// show, sit on the bottom edge.
-pub fn xy_log_plot(
-    path: &Path,
-    title: &str,
-    descs: [&str; 2],
-    series: &[(String, Vec<(f64, f64)>)],
-) -> Result<()> {
-    crate::fonts::register();
-    let xs = series.iter().flat_map(|(_, p)| p.iter().map(|q| q.0));
-    let ys = series
-        .iter()
-        .flat_map(|(_, p)| p.iter().map(|q| q.1))
-        .filter(|v| *v > 0.0);
-    let y = log_range(ys);
-    let floor = y.start;
-    let lift = move |&(x, v): &(f64, f64)| (x, if v > 0.0 { v } else { floor });
-    figure(path, SIZE, title, |area| {
-        let mut chart = axes(area, padded(xs), y.log_scale(), descs, Some(&decade))?;
-        for (k, (label, points)) in series.iter().enumerate() {
-            let style = colour(k).stroke_width(2);
-            chart
-                .draw_series(LineSeries::new(points.iter().map(lift), style))?
-                .label(label.clone())
-                .legend(line_key(style));
-            chart.draw_series(
-                points
-                    .iter()
-                    .map(lift)
-                    .map(|p| Circle::new(p, 4, colour(k).filled())),
-            )?;
-        }
-        legend(&mut chart, SeriesLabelPosition::UpperRight)
-    })
 }
