@@ -8,6 +8,7 @@
 //! ends included, is free.
 
 use nalgebra::Point2;
+use vtolflock_common::map::clearance::edt_1d;
 use vtolflock_common::map::{Cell, OccupancyGrid};
 
 use crate::problem::{PlanError, Problem};
@@ -200,20 +201,20 @@ fn distance_transform(grid: &OccupancyGrid) -> Vec<f64> {
     }
     let n = w.max(h);
     let (mut line, mut out) = (vec![0.0; n], vec![0.0; n]);
-    let (mut v, mut z) = (vec![0usize; n], vec![0.0; n + 1]);
+    let (mut v, mut z, mut arg) = (vec![0usize; n], vec![0.0; n + 1], vec![0usize; n]);
     // Columns, then rows.
     for x in 0..w {
         for y in 0..h {
             line[y] = f[y * w + x];
         }
-        edt_1d(&line[..h], &mut out[..h], &mut v, &mut z);
+        edt_1d(&line[..h], &mut out[..h], &mut arg[..h], &mut v, &mut z);
         for y in 0..h {
             f[y * w + x] = out[y];
         }
     }
     for y in 0..h {
         line[..w].copy_from_slice(&f[y * w..(y + 1) * w]);
-        edt_1d(&line[..w], &mut out[..w], &mut v, &mut z);
+        edt_1d(&line[..w], &mut out[..w], &mut arg[..w], &mut v, &mut z);
         f[y * w..(y + 1) * w].copy_from_slice(&out[..w]);
     }
     let mut d = Vec::with_capacity(grid.len());
@@ -223,48 +224,6 @@ fn distance_transform(grid: &OccupancyGrid) -> Vec<f64> {
         }
     }
     d
-}
-
-/// 1-D squared distance transform of the sampled function `f` (Felzenszwalb & Huttenlocher 2012).
-fn edt_1d(f: &[f64], d: &mut [f64], v: &mut [usize], z: &mut [f64]) {
-    let n = f.len();
-    let sq = |q: usize| (q * q) as f64;
-    let mut k = 0usize;
-    v[0] = 0;
-    z[0] = f64::NEG_INFINITY;
-    z[1] = f64::INFINITY;
-    for q in 1..n {
-        let mut s;
-        loop {
-            let p = v[k];
-            s = ((f[q] + sq(q)) - (f[p] + sq(p))) / (2.0 * (q as f64 - p as f64));
-            if s <= z[k] && k > 0 {
-                k -= 1;
-            } else {
-                break;
-            }
-        }
-        if s <= z[k] {
-            // k == 0 and the new parabola dominates everywhere.
-            v[0] = q;
-            z[0] = f64::NEG_INFINITY;
-            z[1] = f64::INFINITY;
-            continue;
-        }
-        k += 1;
-        v[k] = q;
-        z[k] = s;
-        z[k + 1] = f64::INFINITY;
-    }
-    k = 0;
-    for (q, dq) in d.iter_mut().enumerate() {
-        while z[k + 1] < q as f64 {
-            k += 1;
-        }
-        let p = v[k];
-        let dx = q as f64 - p as f64;
-        *dq = dx * dx + f[p];
-    }
 }
 
 #[cfg(test)]

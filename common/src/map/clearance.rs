@@ -206,8 +206,10 @@ impl ClearanceMap {
 }
 
 /// 1-D squared distance transform of the sampled function `f` (Felzenszwalb & Huttenlocher 2012):
-/// `d[q] = min_p (q − p)² + f[p]`, and `arg[q]` the minimising `p`.
-fn edt_1d(f: &[f64], d: &mut [f64], arg: &mut [usize], v: &mut [usize], z: &mut [f64]) {
+/// `d[q] = min_p (q − p)² + f[p]`, and `arg[q]` the minimising `p`. `d` and `arg` hold at least
+/// `f.len()` entries; `v` and `z` are scratch of at least `f.len()` and `f.len() + 1`. Shared by
+/// the clearance map and the planners' collision checker.
+pub fn edt_1d(f: &[f64], d: &mut [f64], arg: &mut [usize], v: &mut [usize], z: &mut [f64]) {
     let n = f.len();
     let sq = |q: usize| (q * q) as f64;
     let mut k = 0usize;
