@@ -4,6 +4,7 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use vtolflock_common::map::{Cell, OccupancyGrid};
 use vtolflock_common::math::Point2;
@@ -77,27 +78,12 @@ pub fn paths_over_map(
         }
     }
     chart.draw_series(runs)?;
-    for (i, sr) in series.iter().enumerate() {
-        let c = PALETTE[i % PALETTE.len()];
-        chart
-            .draw_series(LineSeries::new(
-                sr.points.iter().map(|p| (p.x, p.y)),
-                c.stroke_width(2),
-            ))?
-            .label(sr.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
-    }
+    draw_polylines(&mut chart, series)?;
     chart.draw_series([
         Circle::new((start.x, start.y), 6, BLACK.filled()),
         Circle::new((goal.x, goal.y), 6, GREEN.filled()),
     ])?;
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
+    draw_legend(&mut chart, Some(SeriesLabelPosition::UpperRight))?;
     root.present()
         .with_context(|| format!("writing {}", out.display()))?;
     Ok(())
@@ -137,6 +123,18 @@ pub fn trajectories(out: &Path, title: &str, series: &[Series<'_>]) -> Result<()
         .y_desc("y [m]")
         .label_style(("sans-serif", 12))
         .draw()?;
+    draw_polylines(&mut chart, series)?;
+    draw_legend(&mut chart, None)?;
+    root.present()
+        .with_context(|| format!("writing {}", out.display()))?;
+    Ok(())
+}
+
+type MetreChart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// Every series as a labelled line, one palette colour each.
+fn draw_polylines(chart: &mut MetreChart<'_, '_>, series: &[Series<'_>]) -> Result<()> {
     for (i, sr) in series.iter().enumerate() {
         let c = PALETTE[i % PALETTE.len()];
         chart
@@ -147,13 +145,22 @@ pub fn trajectories(out: &Path, title: &str, series: &[Series<'_>]) -> Result<()
             .label(sr.label.clone())
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
     }
-    chart
-        .configure_series_labels()
+    Ok(())
+}
+
+/// The legend box, at `position` (plotters' default when `None`).
+fn draw_legend<'a, 'b: 'a>(
+    chart: &mut MetreChart<'a, 'b>,
+    position: Option<SeriesLabelPosition>,
+) -> Result<()> {
+    let mut labels = chart.configure_series_labels();
+    labels
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()?;
-    root.present()
-        .with_context(|| format!("writing {}", out.display()))?;
+        .label_font(("sans-serif", 14));
+    if let Some(p) = position {
+        labels.position(p);
+    }
+    labels.draw()?;
     Ok(())
 }
