@@ -25,6 +25,8 @@ pub struct LaunchOptions {
     pub progress: bool,
     /// Extra arguments for every agent process (test hooks).
     pub agent_args: Vec<String>,
+    /// Extra arguments for every child process, whatever its role (scheduling options).
+    pub child_args: Vec<String>,
 }
 
 pub struct Launched {
@@ -40,13 +42,14 @@ pub struct Launched {
 struct RunGuard {
     run: RunId,
     children: Vec<(String, Child)>,
+    child_args: Vec<String>,
 }
 
 impl RunGuard {
     fn spawn(&mut self, role: &str, args: &[String]) -> Result<u32> {
         let exe = std::env::current_exe().context("locating the vtolflock executable")?;
         let mut cmd = Command::new(&exe);
-        cmd.args(args).stdin(Stdio::null());
+        cmd.args(args).args(&self.child_args).stdin(Stdio::null());
         // Own process group: a terminal's Ctrl-C reaches only the launcher, which then stops
         // the children in order. PDEATHSIG: if the launcher itself is killed, so are they.
         cmd.process_group(0);
@@ -158,6 +161,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let mut guard = RunGuard {
         run: run.clone(),
         children: Vec::new(),
+        child_args: opts.child_args.clone(),
     };
     let node = services::node(&run, "launcher")?;
     let _ = node.wait(Duration::ZERO);

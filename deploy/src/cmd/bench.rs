@@ -68,6 +68,7 @@ fn scale(args: ScaleArgs, format: Format) -> Result<u8> {
     let quiet = LaunchOptions {
         progress: false,
         agent_args: Vec::new(),
+        child_args: Vec::new(),
     };
     let mut rows = Vec::new();
     for &n in &args.agents {
@@ -240,6 +241,7 @@ pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
                     &LaunchOptions {
                         progress: false,
                         agent_args: Vec::new(),
+                        child_args: Vec::new(),
                     },
                 ) {
                     Ok(run) => {

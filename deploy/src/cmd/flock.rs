@@ -101,6 +101,7 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
         &LaunchOptions {
             progress: true,
             agent_args: args.agent_args.clone(),
+            child_args: Vec::new(),
         },
     )?;
     let summary = summary::build(
