@@ -1,6 +1,6 @@
-//! Scripted faults with real processes: agent 5 of the paper scenario dies by SIGKILL at
-//! t = 8 s; the world removes it, its neighbours drop the edge, the other four keep their
-//! formation, and the run is still bit-identical to the in-process simulator.
+//! Faults with real processes and real signals: agents killed, frozen, continued and
+//! restarted (scripted and by the restart policy), lossy and late links, hostile payloads
+//! and a killed world. After each, nothing is left behind.
 
 mod support;
 
@@ -81,7 +81,7 @@ fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
 }
 
 #[test]
-fn a_frozen_agent_is_detected_and_the_run_does_not_hang() {
+fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
     let sb = Sandbox::new("freeze");
     let file = support::paper_variant(
         &sb,
@@ -90,7 +90,14 @@ fn a_frozen_agent_is_detected_and_the_run_does_not_hang() {
         "max_agents = 256\nliveness_deadline_ms = 300",
     );
     let child = sb
-        .command(&["run", file.to_str().expect("path"), "--format", "json"])
+        .command(&[
+            "run",
+            file.to_str().expect("path"),
+            "--duration-s",
+            "60",
+            "--format",
+            "json",
+        ])
         .spawn()
         .expect("spawn");
     let launcher = child.id();
@@ -98,8 +105,8 @@ fn a_frozen_agent_is_detected_and_the_run_does_not_hang() {
     std::thread::sleep(Duration::from_millis(100));
     // SAFETY: our grandchild, found by parent pid and arguments above.
     unsafe { libc::kill(agent as i32, libc::SIGSTOP) };
-    std::thread::sleep(Duration::from_millis(800));
-    // Continued after it was removed: it must not rejoin and must still exit at the end.
+    std::thread::sleep(Duration::from_millis(600));
+    // Continued after it was removed: it reads the world's notice and asks to rejoin.
     unsafe { libc::kill(agent as i32, libc::SIGCONT) };
     let out = support::wait_with_timeout(child, Duration::from_secs(60));
     assert!(
@@ -109,10 +116,184 @@ fn a_frozen_agent_is_detected_and_the_run_does_not_hang() {
     );
     let s = json(&out);
     assert_eq!(s["outcome"], "completed");
-    let f = &s["faults"][0];
-    assert_eq!(f["agent_id"], 3);
-    assert_eq!(f["cause"], "frozen");
-    assert!(f["detection_ms"].as_f64().expect("latency") >= 300.0);
-    assert_eq!(s["faults"].as_array().expect("faults").len(), 1);
+    let faults = s["faults"].as_array().expect("faults");
+    let causes: Vec<&str> = faults
+        .iter()
+        .map(|f| f["cause"].as_str().expect("cause"))
+        .collect();
+    assert_eq!(causes, ["frozen", "rejoined"], "{faults:?}");
+    assert!(faults.iter().all(|f| f["agent_id"] == 3));
+    assert!(faults[0]["detection_ms"].as_f64().expect("latency") >= 300.0);
+    assert_eq!(faults[1]["survivors"], serde_json::json!([1, 2, 3, 4, 5]));
+    assert_eq!(s["counters"]["rejoin_requests"], 1);
+    let end = s["formation_error_final"].as_f64().expect("error");
+    assert!(end < 1e-3, "formation after the rejoin: {end}");
     assert_clean(&sb, &s);
+}
+
+/// The paper scenario with a scripted restart, a stop and continue, a lossy link and a late
+/// link: everyone is back in formation at the end, and the run is the simulator's bit for bit.
+#[test]
+fn scripted_restart_stop_drop_and_delay_rejoin_and_match_the_simulator() {
+    let sb = Sandbox::new("script");
+    let faults = "\n[[faults]]\nat_s = 4.0\nkind = \"restart\"\ntarget = \"agent:3\"\nduration_s = 0.5\n\
+                  [[faults]]\nat_s = 6.0\nkind = \"stop\"\ntarget = \"agent:2\"\nduration_s = 1.0\n\
+                  [[faults]]\nat_s = 2.0\nkind = \"drop\"\ntarget = \"agent:1\"\nprobability = 0.3\nduration_s = 3.0\n\
+                  [[faults]]\nat_s = 9.0\nkind = \"delay\"\ntarget = \"agent:4\"\ndelay_ticks = 5\nduration_s = 1.0\n";
+    let file = support::paper_variant(
+        &sb,
+        "script",
+        "max_agents = 256",
+        "max_agents = 256\nliveness_deadline_ms = 300",
+    );
+    let mut text = std::fs::read_to_string(&file).expect("read");
+    text.push_str(faults);
+    std::fs::write(&file, text).expect("write");
+    let path = file.to_str().expect("path");
+    let out = sb.run(&["run", path, "--format", "json"], Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = json(&out);
+    let events: Vec<(u64, &str, u64)> = s["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .map(|f| {
+            (
+                f["agent_id"].as_u64().expect("id"),
+                f["cause"].as_str().expect("cause"),
+                f["tick"].as_u64().expect("tick"),
+            )
+        })
+        .collect();
+    assert_eq!(
+        events,
+        [
+            (3, "restarted", 4000),
+            (3, "rejoined", 4500),
+            (2, "frozen", 6000),
+            (2, "rejoined", 7000)
+        ]
+    );
+    assert_eq!(s["restarts"][0]["reason"], "scripted");
+    let c = &s["counters"];
+    assert!(c["link_dropped"].as_u64().expect("dropped") > 0, "{c}");
+    assert!(c["link_delayed"].as_u64().expect("delayed") > 0, "{c}");
+    let at20 = s["formation_error_at"]["20"].as_f64().expect("error");
+    assert!(at20 < 1e-3, "formation at 20 s: {at20}");
+    assert_clean(&sb, &s);
+    let sim = json(&sb.run(&["sim", path, "--format", "json"], Duration::from_secs(60)));
+    assert_eq!(sim["final_state_hash"], s["final_state_hash"]);
+    assert_eq!(sim["counters"]["link_dropped"], c["link_dropped"]);
+    assert_eq!(sim["counters"]["link_delayed"], c["link_delayed"]);
+}
+
+#[test]
+fn the_restart_policy_brings_a_killed_agent_back() {
+    let sb = Sandbox::new("policy");
+    let file = support::paper_variant(
+        &sb,
+        "policy",
+        "max_agents = 256",
+        "max_agents = 256\n\n[supervisor]\nrestart = \"on-failure\"\nbackoff_initial_ms = 50\n",
+    );
+    let child = sb
+        .command(&[
+            "run",
+            file.to_str().expect("path"),
+            "--duration-s",
+            "60",
+            "--format",
+            "json",
+        ])
+        .spawn()
+        .expect("spawn");
+    let launcher = child.id();
+    let agent = support::wait_for_children(launcher, 1, |a| support::is_agent(a, 2))[0];
+    // Long enough for the world to be ticking (start-up takes a few hundred ms).
+    std::thread::sleep(Duration::from_millis(900));
+    // SAFETY: our grandchild, found by parent pid and arguments above.
+    unsafe { libc::kill(agent as i32, libc::SIGKILL) };
+    let out = support::wait_with_timeout(child, Duration::from_secs(60));
+    assert!(
+        out.status.success(),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = json(&out);
+    let r = &s["restarts"][0];
+    assert_eq!(r["role"], "agent 2");
+    assert_eq!(r["reason"], "policy");
+    assert_eq!(r["old_pid"], agent);
+    let causes: Vec<&str> = s["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .map(|f| f["cause"].as_str().expect("cause"))
+        .collect();
+    assert_eq!(causes, ["died", "rejoined"], "{s}");
+    let end = s["formation_error_final"].as_f64().expect("error");
+    assert!(end < 1e-3, "formation after the restart: {end}");
+    assert_clean(&sb, &s);
+}
+
+#[test]
+fn a_nan_from_every_neighbour_is_dropped_and_never_integrated() {
+    let sb = Sandbox::new("nan");
+    // Every agent publishes a NaN at tick 3000: each of its neighbours must drop it.
+    let out = sb.run(
+        &[
+            "run",
+            "--format",
+            "json",
+            "--agent-arg=--test-nan-at-tick",
+            "--agent-arg=3000",
+        ],
+        Duration::from_secs(120),
+    );
+    assert!(
+        out.status.success(),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = json(&out);
+    // The paper graph has 6 edges: 12 directed messages carry the NaN.
+    assert_eq!(s["counters"]["dropped_non_finite"], 12);
+    assert_eq!(s["counters"]["stale_neighbour_ticks"], 5, "one per agent");
+    assert_eq!(s["outcome"], "completed");
+    for st in s["final_states"].as_array().expect("states") {
+        for k in ["x", "y", "theta", "vx", "vy", "omega"] {
+            assert!(st[k].as_f64().is_some_and(f64::is_finite), "{st}");
+        }
+    }
+    let at20 = s["formation_error_at"]["20"].as_f64().expect("error");
+    assert!(at20 < 1e-3, "{at20}");
+    assert_clean(&sb, &s);
+}
+
+#[test]
+fn a_scripted_world_kill_stops_every_agent_and_says_so() {
+    let sb = Sandbox::new("wkill");
+    let file = support::paper_variant(&sb, "wkill", "max_agents = 256", "max_agents = 256");
+    let mut text = std::fs::read_to_string(&file).expect("read");
+    text.push_str("\n[[faults]]\nat_s = 5.0\nkind = \"kill\"\ntarget = \"world\"\n");
+    std::fs::write(&file, text).expect("write");
+    let child = sb
+        .command(&["run", file.to_str().expect("path")])
+        .spawn()
+        .expect("spawn");
+    let launcher = child.id();
+    let out = support::wait_with_timeout(child, Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("killed by the scripted fault at t = 5.000 s")
+            && stderr.contains("is gone"),
+        "{stderr}"
+    );
+    sb.assert_empty();
+    assert!(support::children_of(launcher).is_empty());
 }

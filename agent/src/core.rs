@@ -3,6 +3,7 @@
 
 use crate::control::{CommandFilter, ErrorTerms, Exchange, LawInputs, LawOutput, step};
 use crate::exchange::{ExchangeError, NeighbourSlots, Received};
+use crate::link::{FaultyLink, LinkCounters, Verdict};
 use vtolflock_common::math::tick_time;
 use vtolflock_common::reference::{Reference, ReferenceTracker};
 use vtolflock_common::scenario::{ControllerParams, Scenario, VehicleParams};
@@ -24,6 +25,9 @@ pub enum AgentCoreError {
 pub struct AgentCore {
     id: u32,
     offset: [f64; 2],
+    /// Every neighbour the scenario's graph gives this agent.
+    graph_neighbour_ids: Vec<u32>,
+    /// Those still in the flock, ascending.
     neighbour_ids: Vec<u32>,
     slots: NeighbourSlots,
     filter: CommandFilter,
@@ -35,6 +39,11 @@ pub struct AgentCore {
     rate_hz: f64,
     /// Real-time mode: neighbours' latest terms instead of exactly tick k−1's.
     realtime: bool,
+    /// The tick this agent (re)joined at: its first, without neighbour terms.
+    first_tick: u64,
+    link: FaultyLink,
+    /// Lockstep ticks run with some neighbour's older values, its k−1 message missing.
+    stale_ticks: u64,
 }
 
 impl AgentCore {
@@ -52,6 +61,7 @@ impl AgentCore {
             id,
             offset: s.agents[index].offset,
             slots: NeighbourSlots::new(neighbour_ids.len()),
+            graph_neighbour_ids: neighbour_ids.clone(),
             neighbour_ids,
             filter: CommandFilter::default(),
             controller: s.controller,
@@ -60,7 +70,62 @@ impl AgentCore {
             tracker: s.reference_tracker(),
             rate_hz: s.rate_hz,
             realtime: s.mode == vtolflock_common::scenario::Mode::Realtime,
+            first_tick: 0,
+            link: FaultyLink::new(s, id),
+            stale_ticks: 0,
         })
+    }
+
+    /// Starts afresh at tick `tick` after a restart or a freeze: a new command filter, no
+    /// neighbour values, the neighbours in `present` only, and (on a mission) the
+    /// reference tracker in `reference` (see `ReferenceTracker::to_array`).
+    pub fn rejoin(&mut self, tick: u64, present: impl Fn(u32) -> bool, reference: [f64; 6]) {
+        self.filter = CommandFilter::default();
+        self.neighbour_ids = self
+            .graph_neighbour_ids
+            .iter()
+            .copied()
+            .filter(|&j| present(j))
+            .collect();
+        self.slots = NeighbourSlots::new(self.neighbour_ids.len());
+        if let Some(t) = &mut self.tracker {
+            *t = ReferenceTracker::from_array(reference, t.params());
+        }
+        self.first_tick = tick;
+    }
+
+    /// Every neighbour the graph gives this agent, present or not.
+    #[must_use]
+    pub fn graph_neighbour_ids(&self) -> &[u32] {
+        &self.graph_neighbour_ids
+    }
+
+    /// Adds the edge to graph neighbour `id` back (it rejoined); its values count from its
+    /// first message on. Returns false if it is not a graph neighbour or already present.
+    pub fn add_neighbour(&mut self, id: u32) -> bool {
+        if self.graph_neighbour_ids.binary_search(&id).is_err() {
+            return false;
+        }
+        match self.neighbour_ids.binary_search(&id) {
+            Ok(_) => false,
+            Err(slot) => {
+                self.neighbour_ids.insert(slot, id);
+                self.slots.insert(slot);
+                true
+            }
+        }
+    }
+
+    /// Lockstep ticks that had to use a neighbour's older values.
+    #[must_use]
+    pub fn stale_ticks(&self) -> u64 {
+        self.stale_ticks
+    }
+
+    /// What the scripted link faults did so far.
+    #[must_use]
+    pub fn link_counters(&self) -> LinkCounters {
+        self.link.counters()
     }
 
     #[must_use]
@@ -80,6 +145,7 @@ impl AgentCore {
         let slot = self.neighbour_ids.binary_search(&id).ok()?;
         self.neighbour_ids.remove(slot);
         self.slots.remove(slot);
+        self.link.forget(id);
         Some(slot)
     }
 
@@ -97,7 +163,12 @@ impl AgentCore {
             .neighbour_ids
             .binary_search(&from)
             .map_err(|_| AgentCoreError::NotANeighbour { me: self.id, from })?;
-        self.slots.accept(slot, Received { tick, terms });
+        let msg = Received { tick, terms };
+        match self.link.judge(from, tick) {
+            Verdict::Deliver => self.slots.accept(slot, msg),
+            Verdict::Drop => {}
+            Verdict::DelayUntil(until) => self.link.hold(until, from, msg),
+        }
         Ok(())
     }
 
@@ -113,9 +184,20 @@ impl AgentCore {
     /// # Errors
     /// A missing neighbour message of tick−1, or a non-finite output.
     pub fn tick(&mut self, tick: u64, sensed: &VehicleState) -> Result<LawOutput, AgentCoreError> {
-        let exchange = if tick == 0 {
+        let (ids, slots) = (&self.neighbour_ids, &mut self.slots);
+        self.link.release(tick, |from, msg| {
+            if let Ok(slot) = ids.binary_search(&from) {
+                slots.accept(slot, msg);
+            }
+        });
+        let exchange = if tick == self.first_tick {
             Exchange::First
-        } else if self.realtime {
+        } else if self.realtime || self.link.is_faulty() {
+            Exchange::Received(self.slots.gather_latest(tick))
+        } else if !self.slots.complete(tick) {
+            // A neighbour's message of k−1 was refused (non-finite) or lost: go on with its
+            // newest values, as over a lossy link, and count it.
+            self.stale_ticks += 1;
             Exchange::Received(self.slots.gather_latest(tick))
         } else {
             Exchange::Received(self.slots.gather(tick)?)

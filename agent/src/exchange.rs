@@ -47,16 +47,39 @@ impl NeighbourSlots {
         }
     }
 
+    /// Makes room for a neighbour that (re)joined at position `neighbour`; it has sent nothing.
+    pub fn insert(&mut self, neighbour: usize) {
+        self.slots
+            .insert(neighbour.min(self.slots.len()), [None, None]);
+    }
+
     /// Stores a message from neighbour number `neighbour` (its position in the sorted
-    /// neighbour list), replacing the older slot.
+    /// neighbour list) in place of the older slot. One older than both is dropped: late
+    /// (delayed) messages never push out newer ones, so the two slots always hold the two
+    /// newest seen, whatever order they came in.
     pub fn accept(&mut self, neighbour: usize, msg: Received) {
         let pair = &mut self.slots[neighbour];
         let older = match (&pair[0], &pair[1]) {
             (None, _) => 0,
             (_, None) => 1,
-            (Some(a), Some(b)) => usize::from(b.tick < a.tick),
+            (Some(a), Some(b)) => {
+                let older = usize::from(b.tick < a.tick);
+                if pair[older].is_some_and(|o| msg.tick <= o.tick) {
+                    return;
+                }
+                older
+            }
         };
         pair[older] = Some(msg);
+    }
+
+    /// Whether every neighbour's tick-(k−1) message is in.
+    #[must_use]
+    pub fn complete(&self, tick: u64) -> bool {
+        let want = tick.wrapping_sub(1);
+        self.slots
+            .iter()
+            .all(|pair| pair.iter().flatten().any(|m| m.tick == want))
     }
 
     /// The tick-(k−1) terms of every neighbour, in neighbour order.
@@ -141,6 +164,19 @@ mod tests {
         let got = s.gather_latest(7);
         assert_eq!(got.len(), 1);
         assert_eq!(got[0].position_error[0], 5.0);
+    }
+
+    #[test]
+    fn a_late_message_never_pushes_out_newer_ones() {
+        let mut s = NeighbourSlots::new(1);
+        s.accept(0, msg(10, 10.0));
+        s.accept(0, msg(11, 11.0));
+        s.accept(0, msg(5, 5.0)); // released late by a delay fault
+        assert_eq!(s.gather_latest(12)[0].position_error[0], 11.0);
+        assert_eq!(
+            s.gather(11).expect("tick 10 kept")[0].position_error[0],
+            10.0
+        );
     }
 
     #[test]

@@ -3,4 +3,5 @@
 pub mod control;
 pub mod core;
 pub mod exchange;
+pub mod link;
 pub mod process;

@@ -6,9 +6,10 @@ use crate::core::{AgentCore, AgentCoreError};
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
-use vtolflock_common::latency::{AgentLatencyFile, HopRecorder, LatencyError};
+use vtolflock_common::latency::{AgentExitFile, HopRecorder, LatencyError};
 use vtolflock_common::messages::{
-    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_STOP, WaypointMsg, is_removed, monotonic_ns,
+    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
+    SENSE_FLAG_WELCOME, WaypointMsg, is_removed, monotonic_ns,
 };
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
@@ -24,6 +25,8 @@ pub struct AgentOptions {
     pub watchdog: Duration,
     /// Test hook: sleep this long in every tick, to provoke deadline misses.
     pub test_delay: Duration,
+    /// Test hook: publish NaN error terms to the neighbours at this tick (a hostile sender).
+    pub test_nan_tick: Option<u64>,
 }
 
 /// How an agent process ended without error.
@@ -59,6 +62,8 @@ pub struct AgentCounters {
     pub ignored_strangers: u64,
     /// Real time: sense samples passed over because a newer one was waiting.
     pub skipped_ticks: u64,
+    /// Times the world took this agent out and it asked to rejoin.
+    pub rejoins: u64,
 }
 
 /// Runs agent `opts.id` of run `run` until the world stops it.
@@ -99,14 +104,17 @@ pub fn run(
         .publisher_builder()
         .create()
         .map_err(|e| port_err("neighbour")(&e))?;
-    let mut inbox = Vec::with_capacity(core.neighbour_ids().len());
-    for &j in core.neighbour_ids() {
-        inbox.push(
+    // One subscriber per graph neighbour for the whole run: a neighbour that leaves and
+    // rejoins (a new process, a new publisher) reaches the same subscriber again.
+    let mut inbox = Vec::with_capacity(core.graph_neighbour_ids().len());
+    for &j in core.graph_neighbour_ids() {
+        inbox.push((
+            j,
             services::neighbour(&node, sizing, j)?
                 .subscriber_builder()
                 .create()
                 .map_err(|e| port_err("neighbour")(&e))?,
-        );
+        ));
     }
     let waypoints = match scenario.mission {
         Some(_) => Some(
@@ -117,6 +125,8 @@ pub fn run(
         ),
         None => None,
     };
+    let mut early: Vec<Option<(u64, ErrorTerms)>> = vec![None; inbox.len()];
+    let mut lookahead: Option<vtolflock_common::messages::SenseMsg> = None;
     let mut pending_waypoint: Option<WaypointMsg> = None;
     let command = services::command(&node, sizing)?
         .publisher_builder()
@@ -183,7 +193,6 @@ pub fn run(
     let mut last_tick = 0;
     let mut tokens: u64 = 0;
     let spin = scenario.transport.spin();
-    let kill_tick = scenario.kill_tick(id);
     let realtime = scenario.mode == vtolflock_common::scenario::Mode::Realtime;
     let mut sense_hop = HopRecorder::new()?;
     let mut neighbour_hop = HopRecorder::new()?;
@@ -204,15 +213,40 @@ pub fn run(
         )?;
         let mut worked = false;
         while tokens > 0 {
-            let Some(sample) = sense.receive().map_err(|e| port_err("sense")(&e))? else {
+            let next = match lookahead.take() {
+                Some(m) => Some(m),
+                None => sense
+                    .receive()
+                    .map_err(|e| port_err("sense")(&e))?
+                    .map(|s| *s.payload()),
+            };
+            let Some(mut msg) = next else {
                 tokens = 0;
                 break;
             };
             tokens -= 1;
-            let mut msg = *sample.payload();
-            drop(sample);
+            // One sample of lookahead: behind a tick this process was frozen in may wait the
+            // world's notice that it was taken out; the stale tick is then not run. A
+            // sample of the next tick waits for its own token.
+            if let Some(peek) = sense
+                .receive()
+                .map_err(|e| port_err("sense")(&e))?
+                .map(|s| *s.payload())
+            {
+                if peek.flags & (SENSE_FLAG_REMOVED | SENSE_FLAG_STOP) != 0 {
+                    msg = peek;
+                    tokens = tokens.saturating_sub(1);
+                } else {
+                    lookahead = Some(peek);
+                }
+            }
             if realtime {
                 // Behind the wall clock: only the newest tick matters.
+                if let Some(newer) = lookahead.take() {
+                    msg = newer;
+                    tokens = tokens.saturating_sub(1);
+                    counters.skipped_ticks += 1;
+                }
                 while let Some(newer) = sense.receive().map_err(|e| port_err("sense")(&e))? {
                     msg = *newer.payload();
                     tokens = tokens.saturating_sub(1);
@@ -222,7 +256,17 @@ pub fn run(
             worked = true;
             sense_hop.record_since(msg.send_ns, monotonic_ns());
             if msg.flags & SENSE_FLAG_STOP != 0 {
-                write_latency(run, id, &sense_hop, &neighbour_hop);
+                let link = core.link_counters();
+                let file = AgentExitFile {
+                    dropped_non_finite: counters.dropped_non_finite,
+                    ignored_strangers: counters.ignored_strangers,
+                    link_dropped: link.dropped,
+                    link_delayed: link.delayed,
+                    rejoins: counters.rejoins,
+                    stale_ticks: core.stale_ticks(),
+                    ..AgentExitFile::default()
+                };
+                write_exit_file(run, id, file, &sense_hop, &neighbour_hop);
                 return Ok((
                     AgentExit::Stopped {
                         ticks: counters.ticks,
@@ -230,24 +274,39 @@ pub fn run(
                     counters,
                 ));
             }
-            if kill_tick == Some(msg.tick) {
-                // The scripted fault: die by a real SIGKILL before publishing anything of
-                // this tick, so it lands on the same tick every run.
-                // SAFETY: raise only signals this process.
-                unsafe { libc::raise(libc::SIGKILL) };
+            if msg.flags & SENSE_FLAG_REMOVED != 0 {
+                // Taken out while frozen: ask to rejoin, and wait for the welcome.
+                counters.rejoins += 1;
+                tracing::warn!(
+                    id,
+                    tick = msg.tick,
+                    "taken out of the flock; asking to rejoin"
+                );
+                send_command(u64::MAX, CommandStatus::Ok, 0.0, 0.0)?;
+                alert_world(Signal::Ready)?;
+                continue;
             }
-            // Neighbours the world removed: drop the edge, and the subscriber that fed it.
-            let mut n = 0;
-            while n < core.neighbour_ids().len() {
-                let nid = core.neighbour_ids()[n];
-                if scenario
+            let present = |nid: u32| {
+                scenario
                     .index_of(nid)
-                    .is_some_and(|j| is_removed(&msg.removed, j))
-                {
-                    core.remove_neighbour(nid);
-                    inbox.remove(n);
+                    .is_some_and(|j| !is_removed(&msg.removed, j))
+            };
+            if msg.flags & SENSE_FLAG_WELCOME != 0 {
+                core.rejoin(msg.tick, present, msg.reference);
+                tracing::info!(id, tick = msg.tick, "joined the flock");
+            }
+            // Neighbours the world removed drop out, and those it took back come in again,
+            // with whatever they already sent for their first tick back.
+            for (slot, &(nid, _)) in inbox.iter().enumerate() {
+                if present(nid) {
+                    if core.add_neighbour(nid)
+                        && let Some((t, terms)) = early[slot].take()
+                    {
+                        core.accept(nid, t, terms)?;
+                    }
                 } else {
-                    n += 1;
+                    core.remove_neighbour(nid);
+                    early[slot] = None;
                 }
             }
             let state = VehicleState::from_array(msg.state);
@@ -255,15 +314,14 @@ pub fn run(
                 counters.dropped_non_finite += 1;
                 continue;
             }
-            for (slot, sub) in inbox.iter().enumerate() {
+            for (slot, (nid, sub)) in inbox.iter().enumerate() {
                 while let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))? {
                     let m = *s.payload();
-                    neighbour_hop.record_since(m.send_ns, monotonic_ns());
                     if !m.is_finite() {
                         counters.dropped_non_finite += 1;
                         continue;
                     }
-                    if m.sender_id != core.neighbour_ids()[slot] {
+                    if m.sender_id != *nid {
                         counters.ignored_strangers += 1;
                         continue;
                     }
@@ -272,6 +330,15 @@ pub fn run(
                         velocity_error: m.velocity_error,
                         virtual_velocity_error: m.virtual_velocity_error,
                     };
+                    neighbour_hop.record_since(m.send_ns, monotonic_ns());
+                    if core.neighbour_ids().binary_search(nid).is_err() {
+                        // From a neighbour not (yet) back: one of its first tick back counts
+                        // once it is; anything older is from before it left.
+                        if m.tick >= msg.tick && m.tick != u64::MAX {
+                            early[slot] = Some((m.tick, terms));
+                        }
+                        continue;
+                    }
                     core.accept(m.sender_id, m.tick, terms)?;
                 }
             }
@@ -297,7 +364,10 @@ pub fn run(
             }
             match result {
                 Ok(out) => {
-                    let p = out.published;
+                    let mut p = out.published;
+                    if opts.test_nan_tick == Some(tick) {
+                        p.position_error[0] = f64::NAN;
+                    }
                     let n = NeighbourMsg {
                         tick,
                         send_ns: monotonic_ns(),
@@ -354,12 +424,19 @@ pub fn run(
     }
 }
 
-/// Leaves this agent's histograms for the launcher; a failure only costs the figures.
-fn write_latency(run: &RunId, id: u32, sense: &HopRecorder, neighbour: &HopRecorder) {
-    let file = match (sense.to_bytes(), neighbour.to_bytes()) {
-        (Ok(sense), Ok(neighbour)) => AgentLatencyFile { sense, neighbour },
-        _ => return,
-    };
+/// Leaves this agent's counters and histograms for the launcher; a failure only costs the
+/// figures.
+fn write_exit_file(
+    run: &RunId,
+    id: u32,
+    mut file: AgentExitFile,
+    sense: &HopRecorder,
+    neighbour: &HopRecorder,
+) {
+    if let (Ok(s), Ok(n)) = (sense.to_bytes(), neighbour.to_bytes()) {
+        file.sense = s;
+        file.neighbour = n;
+    }
     if let Ok(bytes) = postcard::to_allocvec(&file) {
         let path = run.agent_latency_path(id);
         let tmp = path.with_extension("tmp");

@@ -32,8 +32,16 @@ impl Bootstrap {
     /// # Errors
     /// [`ServiceError::Port`] if the notification cannot be sent.
     pub fn announce_ready(&self) -> Result<(), ServiceError> {
+        self.notify_launcher(Signal::Ready)
+    }
+
+    /// Wakes the launcher with `signal` (the world: Ready, Fault).
+    ///
+    /// # Errors
+    /// [`ServiceError::Port`] when the notification fails.
+    pub fn notify_launcher(&self, signal: Signal) -> Result<(), ServiceError> {
         self.hello
-            .notify_with_custom_event_id(Signal::Ready.id())
+            .notify_with_custom_event_id(signal.id())
             .map(|_| ())
             .map_err(|e| port_err("bootstrap/hello")(&e))
     }

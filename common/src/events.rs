@@ -20,6 +20,10 @@ pub enum Signal {
     Scan,
     /// Planner → world: the waypoint for the latest frame is published.
     Waypoint,
+    /// World → launcher: a fault request is published.
+    Fault,
+    /// Launcher → world: the fault request is carried out.
+    FaultDone,
     /// Any id this build does not know.
     Unknown(usize),
 }
@@ -36,12 +40,14 @@ impl Signal {
             Self::NotifierDead => 6,
             Self::Scan => 7,
             Self::Waypoint => 8,
+            Self::Fault => 9,
+            Self::FaultDone => 10,
             Self::Unknown(v) => v,
         })
     }
 
     /// Largest id in use; services are sized to it.
-    pub const MAX_ID: usize = 8;
+    pub const MAX_ID: usize = 10;
 }
 
 impl From<EventId> for Signal {
@@ -55,6 +61,8 @@ impl From<EventId> for Signal {
             6 => Self::NotifierDead,
             7 => Self::Scan,
             8 => Self::Waypoint,
+            9 => Self::Fault,
+            10 => Self::FaultDone,
             v => Self::Unknown(v),
         }
     }

@@ -153,6 +153,10 @@ impl Graph {
     /// `keep` restricts the graph to those vertices first (the survivors of a fault).
     #[must_use]
     pub fn algebraic_connectivity(&self) -> f64 {
+        // nalgebra refuses the eigen-decomposition of an empty matrix; one vertex has only λ1.
+        if self.len() < 2 {
+            return 0.0;
+        }
         let ev = self.laplacian_eigenvalues();
         ev.get(1).copied().unwrap_or(0.0).max(0.0)
     }

@@ -86,9 +86,16 @@ pub struct HopStats {
     pub max_us: f64,
 }
 
-/// An agent's two hops, left in the run directory when it exits.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct AgentLatencyFile {
+/// What an agent leaves in the run directory when it exits: its counters and its two hops
+/// (serialised histograms; empty if they could not be written).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct AgentExitFile {
+    pub dropped_non_finite: u64,
+    pub ignored_strangers: u64,
+    pub link_dropped: u64,
+    pub link_delayed: u64,
+    pub rejoins: u64,
+    pub stale_ticks: u64,
     pub sense: Vec<u8>,
     pub neighbour: Vec<u8>,
 }

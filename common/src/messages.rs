@@ -5,6 +5,11 @@ use iceoryx2::prelude::ZeroCopySend;
 
 /// [`SenseMsg::flags`]: the run is over; the agent exits after reading this.
 pub const SENSE_FLAG_STOP: u32 = 1;
+/// The world has taken this agent out of the flock (it was frozen or lost); a process that
+/// reads this asks to rejoin.
+pub const SENSE_FLAG_REMOVED: u32 = 2;
+/// The first tick of an agent that (re)joins: it starts its law afresh from this state.
+pub const SENSE_FLAG_WELCOME: u32 = 4;
 
 /// Words of the removed-agents bitmask: one bit per agent index, up to 1024 agents.
 pub const REMOVED_WORDS: usize = 16;
@@ -23,6 +28,9 @@ pub struct SenseMsg {
     pub state: [f64; 6],
     /// Agents (by index) the world has removed; neighbours drop their edges from this tick.
     pub removed: [u64; REMOVED_WORDS],
+    /// With [`SENSE_FLAG_WELCOME`] on a mission: the reference tracker's state
+    /// (`ReferenceTracker::to_array`), so the newcomer runs the same reference.
+    pub reference: [f64; 6],
 }
 
 /// Whether agent index `i` is set in a removed-agents bitmask.
@@ -120,6 +128,10 @@ pub fn monotonic_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// The first frame after a replacement planner said Ready: it plans from this frame on and
+/// ignores any earlier one it may have caught.
+pub const SCAN_FLAG_RESYNC: u32 = 1;
+
 /// The most beams a scan frame carries (0.25° over 180°).
 pub const MAX_BEAMS: usize = 721;
 
@@ -134,8 +146,12 @@ pub struct ScanMsg {
     pub time_s: f64,
     /// Laser pose: `[x, y, heading]`, m and rad.
     pub pose: [f64; 3],
+    /// The waypoint the flock's reference is flying to, m: a replacement planner resumes
+    /// planning from it (it was checked for clearance when it was planned).
+    pub waypoint: [f64; 2],
     pub beam_count: u32,
-    pub _reserved: u32,
+    /// [`SCAN_FLAG_RESYNC`] or 0.
+    pub flags: u32,
     /// Ranges, m; the first `beam_count` are valid; no return reads the maximum range.
     pub ranges: [f32; MAX_BEAMS],
 }
@@ -153,4 +169,25 @@ pub struct WaypointMsg {
     pub goal_reached: u32,
     /// Planner steps refused so far (no free direction).
     pub refused_steps: u32,
+    /// The planner's process id (the world watches it for liveness).
+    pub pid: u32,
+    pub _reserved: u32,
+}
+
+/// World → launcher: carry out a process fault now (the world waits for `FaultDone`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("vtolflock::FaultRequestMsg")]
+#[repr(C)]
+pub struct FaultRequestMsg {
+    /// Numbers the requests of a run, from 1; the launcher acknowledges the latest.
+    pub seq: u64,
+    pub tick: u64,
+    /// `kill`, `stop`, `cont`, `restart` as 0..=3.
+    pub kind: u32,
+    /// 0 an agent (`agent_id`), 1 the world, 2 the planner.
+    pub target: u32,
+    pub agent_id: u32,
+    pub _reserved: u32,
+    /// A stopped world: continue it after this long, ms (0: not at all).
+    pub wall_ms: u64,
 }

@@ -176,6 +176,36 @@ impl ReferenceTracker {
         self.target = Vector2::from(target);
     }
 
+    /// Position, velocity and target as `[x, y, vx, vy, tx, ty]`: what a rejoining agent
+    /// needs to run the same reference as everyone else.
+    #[must_use]
+    pub fn to_array(&self) -> [f64; 6] {
+        [
+            self.position.x,
+            self.position.y,
+            self.velocity.x,
+            self.velocity.y,
+            self.target.x,
+            self.target.y,
+        ]
+    }
+
+    #[must_use]
+    pub fn params(&self) -> TrackerParams {
+        self.params
+    }
+
+    /// The tracker [`Self::to_array`] described.
+    #[must_use]
+    pub fn from_array(a: [f64; 6], params: TrackerParams) -> Self {
+        Self {
+            params,
+            position: Vector2::new(a[0], a[1]),
+            velocity: Vector2::new(a[2], a[3]),
+            target: Vector2::new(a[4], a[5]),
+        }
+    }
+
     fn acceleration(&self) -> Vector2 {
         let w = self.params.natural_frequency;
         clamp_norm(

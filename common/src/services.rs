@@ -4,7 +4,9 @@
 //! binary of another protocol fails at open instead of misreading payloads.
 
 use crate::events::Signal;
-use crate::messages::{CommandMsg, NeighbourMsg, ScanMsg, SenseMsg, StatusMsg, WaypointMsg};
+use crate::messages::{
+    CommandMsg, FaultRequestMsg, NeighbourMsg, ScanMsg, SenseMsg, StatusMsg, WaypointMsg,
+};
 use crate::run::{NamespaceError, RunId};
 use crate::scenario::Scenario;
 use iceoryx2::prelude::*;
@@ -273,6 +275,14 @@ pub fn waypoint(node: &Node<Ipc>, s: Sizing) -> Result<PubSub<WaypointMsg>, Serv
 /// [`ServiceError::Open`].
 pub fn planner_wake(node: &Node<Ipc>) -> Result<Event, ServiceError> {
     event_service(node, "vtolflock/planner/wake", 1, 1, false)
+}
+
+/// World → launcher: process faults to carry out (one outstanding at a time).
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn fault_request(node: &Node<Ipc>) -> Result<PubSub<FaultRequestMsg>, ServiceError> {
+    pubsub(node, "vtolflock/fault", 1, 1, 4, 0)
 }
 
 const CONFIG: &str = "vtolflock/bootstrap/config";

@@ -216,21 +216,114 @@ fn reference_fields_of_another_kind_are_refused() {
 
 #[test]
 fn faults_are_checked() {
-    let ok =
-        format!("{PAPER_TOML}\n[[faults]]\nat_s = 8.0\nkind = \"kill\"\ntarget = \"agent:5\"\n");
-    let s = Scenario::from_toml_str(&ok, "f.toml").expect("valid fault");
-    assert_eq!(s.kill_tick(5), Some(8000));
-    assert_eq!(s.kill_tick(4), None);
-    for (kind, target, key, want) in [
-        ("stop", "agent:5", "faults[0].kind", "not implemented"),
-        ("kill", "world", "faults[0].target", "agent:N"),
-        ("kill", "agent:9", "faults[0].target", "not in the scenario"),
+    use vtolflock_common::scenario::{FaultKind, FaultTarget};
+    let ok = format!(
+        "{PAPER_TOML}\n[[faults]]\nat_s = 8.0\nkind = \"kill\"\ntarget = \"agent:5\"\n\
+         [[faults]]\nat_s = 2.0\nkind = \"stop\"\ntarget = \"agent:2\"\nduration_s = 1.5\n\
+         [[faults]]\nat_s = 3.0\nkind = \"drop\"\ntarget = \"agent:1\"\nprobability = 0.25\n"
+    );
+    let s = Scenario::from_toml_str(&ok, "f.toml").expect("valid faults");
+    let got: Vec<(u64, FaultKind, FaultTarget)> = s
+        .faults
+        .iter()
+        .map(|f| (f.tick, f.kind, f.target))
+        .collect();
+    assert_eq!(
+        got,
+        [
+            (2000, FaultKind::Stop, FaultTarget::Agent(2)),
+            (3000, FaultKind::Drop, FaultTarget::Agent(1)),
+            (3500, FaultKind::Cont, FaultTarget::Agent(2)),
+            (8000, FaultKind::Kill, FaultTarget::Agent(5)),
+        ],
+        "a stop with a duration is a stop and a cont"
+    );
+    assert_eq!(s.faults[1].probability, 0.25);
+    for (extra, key, want) in [
+        (
+            "kind = \"kill\"\ntarget = \"world 1\"",
+            "faults[0].target",
+            "\"world\"",
+        ),
+        (
+            "kind = \"kill\"\ntarget = \"agent:9\"",
+            "faults[0].target",
+            "not in the scenario",
+        ),
+        (
+            "kind = \"kill\"\ntarget = \"planner\"",
+            "faults[0].target",
+            "[mission]",
+        ),
+        (
+            "kind = \"restart\"\ntarget = \"world\"",
+            "faults[0].target",
+            "cannot be restarted",
+        ),
+        (
+            "kind = \"drop\"\ntarget = \"world\"",
+            "faults[0].target",
+            "received messages",
+        ),
+        (
+            "kind = \"stop\"\ntarget = \"world\"",
+            "faults[0].duration_s",
+            "is required",
+        ),
+        (
+            "kind = \"delay\"\ntarget = \"agent:1\"",
+            "faults[0].delay_ticks",
+            "is required",
+        ),
+        (
+            "kind = \"kill\"\ntarget = \"agent:1\"\nprobability = 0.5",
+            "faults[0].probability",
+            "does not apply",
+        ),
+        (
+            "kind = \"drop\"\ntarget = \"agent:1\"\nprobability = 1.5",
+            "faults[0].probability",
+            "(0, 1]",
+        ),
     ] {
-        let text = format!(
-            "{PAPER_TOML}\n[[faults]]\nat_s = 8.0\nkind = \"{kind}\"\ntarget = \"{target}\"\n"
-        );
+        let text = format!("{PAPER_TOML}\n[[faults]]\nat_s = 8.0\n{extra}\n");
         let (_, k, problem) = invalid(&text);
-        assert_eq!(k, key);
-        assert!(problem.to_string().contains(want), "{problem}");
+        assert_eq!(k, key, "{extra}");
+        assert!(problem.to_string().contains(want), "{extra}: {problem}");
     }
+    let unknown =
+        format!("{PAPER_TOML}\n[[faults]]\nat_s = 8.0\nkind = \"explode\"\ntarget = \"agent:1\"\n");
+    let e = Scenario::from_toml_str(&unknown, "f.toml").expect_err("unknown kind");
+    assert!(
+        e.to_string().contains("explode") && e.to_string().contains("restart"),
+        "{e}"
+    );
+    let clash = format!(
+        "{PAPER_TOML}\n[[faults]]\nat_s = 8.0\nkind = \"kill\"\ntarget = \"agent:1\"\n\
+         [[faults]]\nat_s = 8.0\nkind = \"stop\"\ntarget = \"agent:1\"\n"
+    );
+    let (_, k, problem) = invalid(&clash);
+    assert_eq!(k, "faults[1].at_s");
+    assert!(
+        problem.to_string().contains("already has a kill"),
+        "{problem}"
+    );
+}
+
+#[test]
+fn actuator_limits_and_supervisor_are_read() {
+    let text = PAPER_TOML.replace(
+        "[vehicle]",
+        "[supervisor]\nrestart = \"on-failure\"\nmax_restarts = 2\n\n[vehicle]\nthrust_limits = [0.0, 20.0]\nmoment_limit = 50.0",
+    );
+    let s = Scenario::from_toml_str(&text, "v.toml").expect("valid");
+    assert_eq!(s.vehicle.thrust_limits, Some([0.0, 20.0]));
+    assert_eq!(
+        s.supervisor.restart,
+        vtolflock_common::scenario::RestartPolicy::OnFailure
+    );
+    assert_eq!(s.supervisor.max_restarts, 2);
+    let bad = PAPER_TOML.replace("[vehicle]", "[vehicle]\nthrust_limits = [20.0, 1.0]");
+    let (_, key, _) = invalid(&bad);
+    assert_eq!(key, "vehicle.thrust_limits");
 }

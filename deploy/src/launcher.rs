@@ -10,7 +10,9 @@ use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use vtolflock_common::events::Signal;
+use vtolflock_common::messages::FaultRequestMsg;
 use vtolflock_common::run::{RunId, stale_runs};
+use vtolflock_common::scenario::FaultKind;
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::services::{self, port_err};
 use vtolflock_world::report::RunReport;
@@ -37,16 +39,45 @@ pub struct Launched {
     pub world_pid: u32,
     pub wall_time: Duration,
     pub run_id: RunId,
+    /// Processes the launcher started again, in order.
+    pub restarts: Vec<Restart>,
+}
+
+/// A child started again, by the restart policy or a scripted fault.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Restart {
+    pub role: String,
+    pub old_pid: u32,
+    pub new_pid: u32,
+    /// "policy" or "scripted".
+    pub reason: &'static str,
+    /// Wall time into the run, s.
+    pub at_wall_s: f64,
+}
+
+/// One child process and what it takes to start it again.
+struct ChildProc {
+    role: String,
+    args: Vec<String>,
+    child: Child,
+    /// Starts after the first, by the restart policy or a scripted restart.
+    restarts: u32,
+    /// SIGSTOPped by a scripted fault and not continued yet.
+    stopped: bool,
 }
 
 struct RunGuard {
     run: RunId,
-    children: Vec<(String, Child)>,
+    children: Vec<ChildProc>,
     child_args: Vec<String>,
 }
 
 impl RunGuard {
     fn spawn(&mut self, role: &str, args: &[String]) -> Result<u32> {
+        self.spawn_again(role, args, 0)
+    }
+
+    fn spawn_again(&mut self, role: &str, args: &[String], restarts: u32) -> Result<u32> {
         let exe = std::env::current_exe().context("locating the vtolflock executable")?;
         let mut cmd = Command::new(&exe);
         cmd.args(args).args(&self.child_args).stdin(Stdio::null());
@@ -64,41 +95,96 @@ impl RunGuard {
             .spawn()
             .with_context(|| format!("spawning {role} ({})", exe.display()))?;
         let pid = child.id();
-        self.children.push((role.to_string(), child));
+        self.children.push(ChildProc {
+            role: role.to_string(),
+            args: args.to_vec(),
+            child,
+            restarts,
+            stopped: false,
+        });
         Ok(pid)
     }
 
-    fn signal(&self, role: &str, sig: i32) {
-        for (r, c) in &self.children {
-            if r == role {
-                // SAFETY: a pid of our own unreaped child, so it cannot have been reused.
-                unsafe { libc::kill(c.id() as i32, sig) };
-            }
+    fn find(&mut self, role: &str) -> Option<&mut ChildProc> {
+        self.children.iter_mut().find(|c| c.role == role)
+    }
+
+    fn signal(&mut self, role: &str, sig: i32) -> Option<u32> {
+        let c = self.find(role)?;
+        // SAFETY: a pid of our own unreaped child, so it cannot have been reused.
+        unsafe { libc::kill(c.child.id() as i32, sig) };
+        match sig {
+            libc::SIGSTOP => c.stopped = true,
+            libc::SIGCONT | libc::SIGKILL => c.stopped = false,
+            _ => {}
+        }
+        Some(c.child.id())
+    }
+
+    /// Continues every stopped child, so that it can see the end of the run and exit.
+    fn continue_all(&mut self) {
+        for c in self.children.iter_mut().filter(|c| c.stopped) {
+            // SAFETY: as in `signal`.
+            unsafe { libc::kill(c.child.id() as i32, libc::SIGCONT) };
+            c.stopped = false;
         }
     }
 
-    /// Reaps exited children; returns (role, status) of those that ended now.
-    fn reap(&mut self) -> Vec<(String, u32, ExitStatus)> {
+    /// Kills `role` and waits for it, then starts it again with the same arguments (and
+    /// `extra`). Returns (old pid, new pid).
+    fn restart(&mut self, role: &str, extra: &[&str]) -> Result<Option<(u32, u32)>> {
+        let Some(at) = self.children.iter().position(|c| c.role == role) else {
+            return Ok(None);
+        };
+        let mut old = self.children.remove(at);
+        let _ = old.child.kill();
+        let _ = old.child.wait();
+        let mut args = old.args.clone();
+        for e in extra {
+            if !args.iter().any(|a| a == e) {
+                args.push((*e).to_string());
+            }
+        }
+        let new = self.spawn_again(role, &args, old.restarts + 1)?;
+        Ok(Some((old.child.id(), new)))
+    }
+
+    /// Reaps exited children; returns those that ended now.
+    fn reap(&mut self) -> Vec<Ended> {
         let mut ended = Vec::new();
-        self.children
-            .retain_mut(|(role, child)| match child.try_wait() {
-                Ok(Some(status)) => {
-                    ended.push((role.clone(), child.id(), status));
-                    false
-                }
-                _ => true,
-            });
+        self.children.retain_mut(|c| match c.child.try_wait() {
+            Ok(Some(status)) => {
+                ended.push(Ended {
+                    role: c.role.clone(),
+                    pid: c.child.id(),
+                    status,
+                    args: std::mem::take(&mut c.args),
+                    restarts: c.restarts,
+                });
+                false
+            }
+            _ => true,
+        });
         ended
     }
 }
 
+/// A child that has ended.
+struct Ended {
+    role: String,
+    pid: u32,
+    status: ExitStatus,
+    args: Vec<String>,
+    restarts: u32,
+}
+
 impl Drop for RunGuard {
     fn drop(&mut self) {
-        for (_, child) in &mut self.children {
-            if matches!(child.try_wait(), Ok(None)) {
-                let _ = child.kill();
+        for c in &mut self.children {
+            if matches!(c.child.try_wait(), Ok(None)) {
+                let _ = c.child.kill();
             }
-            let _ = child.wait();
+            let _ = c.child.wait();
         }
         let removed = self.run.remove_all();
         tracing::debug!(run = %self.run, files = removed.len(), "namespace removed");
@@ -194,8 +280,17 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         .subscriber_builder()
         .create()
         .map_err(|e| port_err("status")(&e))?;
+    let fault_requests = services::fault_request(&node)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err("fault")(&e))?;
+    let world_wake = services::world_wake(&node, services::Sizing::of(s))?
+        .notifier_builder()
+        .create()
+        .map_err(|e| port_err("world wake")(&e))?;
 
-    // One step of the launcher's loop: serve hellos, note the world's Ready.
+    // One step of the launcher's loop: serve hellos, note the world's Ready (and, in the
+    // run, its fault requests, which sit in their own queue).
     let serve = |timeout: Duration| -> Result<bool> {
         let mut world_ready = false;
         let mut hellos = 0;
@@ -221,8 +316,13 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     };
     let interrupted = || node.wait(Duration::ZERO).is_err();
     let fail_on_exit = |guard: &mut RunGuard| -> Result<()> {
-        if let Some((role, pid, status)) = guard.reap().into_iter().next() {
-            bail!("{role} (pid {pid}) exited during start-up: {status}");
+        if let Some(e) = guard.reap().into_iter().next() {
+            bail!(
+                "{} (pid {}) exited during start-up: {}",
+                e.role,
+                e.pid,
+                e.status
+            );
         }
         Ok(())
     };
@@ -265,8 +365,14 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let mut last_rss_sample = Instant::now();
     let mut world_status = None;
     let mut sent_term = false;
+    let mut restarts: Vec<Restart> = Vec::new();
+    // Policy restarts waiting out their backoff: (when, ended child).
+    let mut backoff: Vec<(Instant, Ended)> = Vec::new();
+    // A stopped world to continue: (when).
+    let mut continue_world: Option<Instant> = None;
+    let mut world_killed_at: Option<u64> = None;
     loop {
-        serve(Duration::from_millis(50))?;
+        serve(Duration::from_millis(20))?;
         while let Ok(Some(m)) = status.receive() {
             if draw {
                 let p = m.payload();
@@ -278,21 +384,91 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
                 );
             }
         }
-        for (role, pid, st) in guard.reap() {
-            if role == "world" {
-                world_status = Some(st);
-            } else if role == "planner" && !st.success() && world_status.is_none() {
-                // Without its planner a mission cannot go on; the world would only wait.
-                tracing::error!("{role} (pid {pid}) failed: {st}; stopping the run");
-                guard.signal("world", libc::SIGTERM);
-            } else if !st.success() {
+        while let Some(req) = fault_requests
+            .receive()
+            .map_err(|e| port_err("fault")(&e))?
+        {
+            let req = *req.payload();
+            let before = restarts.len();
+            let done = carry_out(&mut guard, &node, &req, started, &mut restarts)?;
+            for r in &restarts[before..] {
+                if let Some(at) = s
+                    .agents
+                    .iter()
+                    .position(|a| r.role == format!("agent {}", a.id))
+                {
+                    agent_pids[at] = r.new_pid;
+                }
+            }
+            if req.target == 1 && req.kind == FaultKind::Kill as u32 {
+                world_killed_at = Some(req.tick);
+            }
+            if req.target == 1 && req.kind == FaultKind::Stop as u32 && req.wall_ms > 0 {
+                continue_world = Some(Instant::now() + Duration::from_millis(req.wall_ms));
+            }
+            if done {
+                world_wake
+                    .notify_with_custom_event_id(Signal::FaultDone.id())
+                    .map_err(|e| port_err("world wake")(&e))?;
+            }
+        }
+        if continue_world.is_some_and(|t| Instant::now() >= t) {
+            continue_world = None;
+            guard.signal("world", libc::SIGCONT);
+        }
+        for e in guard.reap() {
+            if e.role == "world" {
+                world_status = Some(e.status);
+                continue;
+            }
+            let failed = !e.status.success();
+            if world_status.is_none() && s.supervisor.restarts(failed, e.restarts) {
+                let wait = s.supervisor.backoff(e.restarts);
+                tracing::warn!(
+                    "{} (pid {}) ended with {}; restarting it in {wait:?}",
+                    e.role,
+                    e.pid,
+                    e.status
+                );
+                backoff.push((Instant::now() + wait, e));
+            } else if failed {
                 // A lost agent is the world's to handle: it removes the vehicle and the
-                // neighbours drop the edge (reported as a fault in the summary).
-                tracing::warn!("{role} (pid {pid}) ended with {st}");
+                // neighbours drop the edge; a lost planner leaves the flock on its last
+                // reference. Both are reported in the summary.
+                tracing::warn!("{} (pid {}) ended with {}", e.role, e.pid, e.status);
             }
         }
         if world_status.is_some() {
             break;
+        }
+        let now = Instant::now();
+        let mut i = 0;
+        while i < backoff.len() {
+            if backoff[i].0 > now {
+                i += 1;
+                continue;
+            }
+            let (_, e) = backoff.remove(i);
+            let _ = node.try_cleanup_dead_nodes();
+            let mut args = e.args.clone();
+            if e.role == "planner" && !args.iter().any(|a| a == "--restarted") {
+                args.push("--restarted".into());
+            }
+            let new_pid = guard.spawn_again(&e.role, &args, e.restarts + 1)?;
+            if let Some(at) = s
+                .agents
+                .iter()
+                .position(|a| e.role == format!("agent {}", a.id))
+            {
+                agent_pids[at] = new_pid;
+            }
+            restarts.push(Restart {
+                role: e.role.clone(),
+                old_pid: e.pid,
+                new_pid,
+                reason: "policy",
+                at_wall_s: started.elapsed().as_secs_f64(),
+            });
         }
         if last_rss_sample.elapsed() >= Duration::from_millis(200) {
             last_rss_sample = Instant::now();
@@ -303,6 +479,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         }
         if interrupted() && !sent_term {
             tracing::warn!("interrupted: stopping the world and the agents");
+            guard.continue_all();
             guard.signal("world", libc::SIGTERM);
             sent_term = true;
         }
@@ -310,11 +487,13 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     if draw {
         eprintln!();
     }
+    // A stopped child would never see the end of the run.
+    guard.continue_all();
     let grace = Instant::now() + AGENT_EXIT_GRACE;
     while !guard.children.is_empty() && Instant::now() < grace {
-        for (role, pid, st) in guard.reap() {
-            if !st.success() {
-                tracing::warn!("{role} (pid {pid}) ended with {st}");
+        for e in guard.reap() {
+            if !e.status.success() {
+                tracing::warn!("{} (pid {}) ended with {}", e.role, e.pid, e.status);
             }
         }
         std::thread::sleep(Duration::from_millis(5));
@@ -324,9 +503,17 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let mut report: RunReport = match std::fs::read(&report_path) {
         Ok(bytes) => postcard::from_bytes(&bytes)
             .with_context(|| format!("decoding {}", report_path.display()))?,
-        Err(_) => bail!("the world (pid {world_pid}) ended with {world_status} and left no report"),
+        Err(_) => match world_killed_at {
+            Some(tick) => bail!(
+                "the world (pid {world_pid}) was killed by the scripted fault at t = {:.3} s (tick {tick}); every agent stopped, and there is no report",
+                vtolflock_common::math::tick_time(tick, s.rate_hz)
+            ),
+            None => {
+                bail!("the world (pid {world_pid}) ended with {world_status} and left no report")
+            }
+        },
     };
-    merge_agent_latency(&run, s, &mut report);
+    merge_agent_files(&run, s, &mut report);
     let wall_time = started.elapsed();
     Ok(Launched {
         report,
@@ -335,13 +522,16 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         world_pid,
         wall_time,
         run_id: run,
+        restarts,
     })
 }
 
-/// Adds the agents' sense and neighbour histograms (left in the run directory as they
-/// exited) to the world's report. An agent that died left none; its hops are simply missing.
-fn merge_agent_latency(run: &RunId, s: &Scenario, report: &mut RunReport) {
-    use vtolflock_common::latency::{AgentLatencyFile, HopRecorder};
+/// Adds what the agents left in the run directory as they exited (their sense and
+/// neighbour histograms and their counters) to the world's report. An agent that died left
+/// nothing; its hops and counts are simply missing.
+fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
+    use vtolflock_common::latency::{AgentExitFile, HopRecorder};
+    let mut counters = vtolflock_world::report::AgentCounters::default();
     let (Ok(mut sense), Ok(mut neighbour)) = (HopRecorder::new(), HopRecorder::new()) else {
         return;
     };
@@ -349,9 +539,15 @@ fn merge_agent_latency(run: &RunId, s: &Scenario, report: &mut RunReport) {
         let Ok(bytes) = std::fs::read(run.agent_latency_path(a.id)) else {
             continue;
         };
-        let Ok(file) = postcard::from_bytes::<AgentLatencyFile>(&bytes) else {
+        let Ok(file) = postcard::from_bytes::<AgentExitFile>(&bytes) else {
             continue;
         };
+        counters.dropped_non_finite += file.dropped_non_finite;
+        counters.ignored_strangers += file.ignored_strangers;
+        counters.link_dropped += file.link_dropped;
+        counters.link_delayed += file.link_delayed;
+        counters.rejoin_requests += file.rejoins;
+        counters.stale_neighbour_ticks += file.stale_ticks;
         if let (Ok(s1), Ok(n1)) = (
             HopRecorder::from_bytes(&file.sense),
             HopRecorder::from_bytes(&file.neighbour),
@@ -360,10 +556,79 @@ fn merge_agent_latency(run: &RunId, s: &Scenario, report: &mut RunReport) {
             neighbour.merge(&n1);
         }
     }
+    report.counters = Some(counters);
     if let Some(l) = &mut report.latency {
         l.sense = Some(sense.stats()).filter(|h| h.count > 0);
         l.neighbour = Some(neighbour.stats()).filter(|h| h.count > 0);
     }
+}
+
+/// Carries out one fault request of the world. Returns whether to acknowledge it (not for a
+/// killed or stopped world: it is not there to read it; a stopped one gets it when continued).
+fn carry_out(
+    guard: &mut RunGuard,
+    node: &iceoryx2::node::Node<services::Ipc>,
+    req: &FaultRequestMsg,
+    started: Instant,
+    restarts: &mut Vec<Restart>,
+) -> Result<bool> {
+    let role = match req.target {
+        0 => format!("agent {}", req.agent_id),
+        1 => "world".to_string(),
+        _ => "planner".to_string(),
+    };
+    let kind = [
+        FaultKind::Kill,
+        FaultKind::Stop,
+        FaultKind::Cont,
+        FaultKind::Restart,
+    ]
+    .into_iter()
+    .find(|k| *k as u32 == req.kind);
+    tracing::info!(
+        tick = req.tick,
+        ?kind,
+        role,
+        "carrying out a scripted fault"
+    );
+    match kind {
+        Some(FaultKind::Kill) => {
+            guard.signal(&role, libc::SIGKILL);
+        }
+        Some(FaultKind::Stop) => {
+            guard.signal(&role, libc::SIGSTOP);
+        }
+        Some(FaultKind::Cont) => {
+            guard.signal(&role, libc::SIGCONT);
+        }
+        Some(FaultKind::Restart) => {
+            // The old process is reaped here, so the policy never sees it end.
+            let extra: &[&str] = if role == "planner" {
+                &["--restarted"]
+            } else {
+                &[]
+            };
+            let old = guard.find(&role).map(|c| c.child.id());
+            if old.is_some() {
+                if let Some(c) = guard.find(&role) {
+                    let _ = c.child.kill();
+                    let _ = c.child.wait();
+                }
+                let _ = node.try_cleanup_dead_nodes();
+            }
+            if let Some((old_pid, new_pid)) = guard.restart(&role, extra)? {
+                restarts.push(Restart {
+                    role: role.clone(),
+                    old_pid,
+                    new_pid,
+                    reason: "scripted",
+                    at_wall_s: started.elapsed().as_secs_f64(),
+                });
+            }
+        }
+        _ => tracing::warn!(kind = req.kind, "unknown fault request ignored"),
+    }
+    Ok(req.target != 1 || !matches!(kind, Some(FaultKind::Kill)))
 }
 
 /// Resident set of process `pid`, KiB (0 if it is gone).

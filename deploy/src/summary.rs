@@ -3,7 +3,7 @@
 use serde::Serialize;
 use std::collections::BTreeMap;
 use vtolflock_common::scenario::Scenario;
-use vtolflock_world::report::{Outcome, RunReport};
+use vtolflock_world::report::{FaultCause, Outcome, RunReport};
 
 #[derive(Debug, Serialize)]
 pub struct FinalState {
@@ -49,14 +49,31 @@ pub struct Summary {
     /// With a `[mission]`: {goal_reached, time_to_goal_s, min_clearance_m, collisions,
     /// path_length_m, refused_steps}; null otherwise.
     pub mission: Option<vtolflock_world::mission::MissionSummary>,
-    /// Agents lost during the run: [{agent_id, tick, at_s, detection_ms, survivors,
-    /// connected, lambda2}]; the formation figures above are over the survivors.
+    /// Agents lost and taken back during the run: [{agent_id, cause (died, frozen,
+    /// restarted, rejoined), tick, at_s, detection_ms, detection_ticks, survivors, connected,
+    /// lambda2}]; the formation figures above are over the agents in the flock at the end.
     pub faults: Vec<vtolflock_world::report::FaultEvent>,
+    /// The planner lost and taken back: [{cause, tick, at_s, detection_ms}].
+    pub planner_faults: Vec<vtolflock_world::report::PlannerEvent>,
+    /// Processes the launcher started again: [{role, old_pid, new_pid, reason (policy,
+    /// scripted), at_wall_s}]; empty in-process.
+    pub restarts: Vec<crate::launcher::Restart>,
+    /// {dropped_non_finite, ignored_strangers, link_dropped, link_delayed,
+    /// rejoin_requests}, summed over the agents (processes: from the agents that exited
+    /// cleanly), and clamped_commands: commands the actuator limits clamped.
+    pub counters: CountersSummary,
     /// Per hop (`sense`, `neighbour`, `command`, `tick`): {count, p50_us, p90_us, p99_us,
     /// p999_us, max_us}; null in-process.
     pub latency: Option<vtolflock_world::report::LatencyReport>,
     /// Real-time runs: {misses (per agent id), total_misses, miss_rate, overruns}; else null.
     pub realtime: Option<RealtimeSummary>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct CountersSummary {
+    #[serde(flatten)]
+    pub agents: vtolflock_world::report::AgentCounters,
+    pub clamped_commands: u64,
 }
 
 #[derive(Debug, Serialize)]
@@ -76,6 +93,7 @@ pub struct RunContext {
     pub world_pid: u32,
     pub run_id: Option<String>,
     pub wall_time_s: f64,
+    pub restarts: Vec<crate::launcher::Restart>,
 }
 
 #[must_use]
@@ -132,6 +150,12 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
             .collect(),
         mission: r.mission.clone(),
         faults: r.faults.clone(),
+        planner_faults: r.planner_faults.clone(),
+        restarts: ctx.restarts,
+        counters: CountersSummary {
+            agents: r.counters.unwrap_or_default(),
+            clamped_commands: r.clamped_commands.iter().sum(),
+        },
         latency: r.latency.clone(),
         realtime: r.realtime.as_ref().map(|rt| {
             let total: u64 = rt.misses.iter().sum();
@@ -242,10 +266,43 @@ impl Summary {
             }
         }
         for f in &self.faults {
+            let what = match f.cause {
+                FaultCause::Died => "died",
+                FaultCause::Frozen => "froze",
+                FaultCause::Restarted => "restarted",
+                FaultCause::Rejoined => "rejoined",
+            };
             let _ = writeln!(
                 o,
-                "fault          agent {} lost at t = {:.3} s (tick {}), detected in {:.1} ms; survivors {:?}, connected {}, lambda2 = {:.4}",
+                "fault          agent {} {what} at t = {:.3} s (tick {}), detected in {:.1} ms; flock {:?}, connected {}, lambda2 = {:.4}",
                 f.agent_id, f.at_s, f.tick, f.detection_ms, f.survivors, f.connected, f.lambda2
+            );
+        }
+        for f in &self.planner_faults {
+            let _ = writeln!(
+                o,
+                "fault          planner {:?} at t = {:.3} s (tick {}), detected in {:.1} ms",
+                f.cause, f.at_s, f.tick, f.detection_ms
+            );
+        }
+        for r in &self.restarts {
+            let _ = writeln!(
+                o,
+                "restart        {} (pid {} -> {}, {}) at {:.2} s wall",
+                r.role, r.old_pid, r.new_pid, r.reason, r.at_wall_s
+            );
+        }
+        let c = &self.counters;
+        if c.agents != vtolflock_world::report::AgentCounters::default() || c.clamped_commands > 0 {
+            let _ = writeln!(
+                o,
+                "counters       {} non-finite dropped, {} from strangers, {} lost and {} delayed by link faults, {} clamped commands, {} rejoin requests",
+                c.agents.dropped_non_finite,
+                c.agents.ignored_strangers,
+                c.agents.link_dropped,
+                c.agents.link_delayed,
+                c.clamped_commands,
+                c.agents.rejoin_requests
             );
         }
         if let Some(m) = &self.mission {

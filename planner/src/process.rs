@@ -8,7 +8,7 @@ use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::map::{MapFileError, Pose2};
-use vtolflock_common::messages::{WaypointMsg, monotonic_ns};
+use vtolflock_common::messages::{SCAN_FLAG_RESYNC, WaypointMsg, monotonic_ns};
 use vtolflock_common::reference::Reference;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::{Mission, Scenario};
@@ -19,6 +19,9 @@ pub struct PlannerOptions {
     pub bootstrap_timeout: Duration,
     /// Between frames, how often to check that the world is still alive.
     pub watchdog: Duration,
+    /// A replacement for a planner that was lost mid-run: it starts planning from the
+    /// waypoint the flock flies to in its first frame, not from the mission's start.
+    pub restarted: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -94,7 +97,11 @@ pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerPro
     let Reference::Planner { start } = scenario.reference else {
         return Err(PlannerProcessError::NoMission);
     };
-    let mut planner = mission_planner(&scenario, &m, start)?;
+    let mut planner = if opts.restarted {
+        None
+    } else {
+        Some(mission_planner(&scenario, &m, start)?)
+    };
     let sizing = Sizing::of(&scenario);
     let world_pid = services::node_pid(&node, "world").ok_or(PlannerProcessError::NoWorld)?;
 
@@ -126,6 +133,7 @@ pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerPro
             .map(|_| ())
             .map_err(|e| port_err("world wake")(&e))
     };
+    let pid = std::process::id();
     // Ready sentinel: the world starts tick 0 only once it has this.
     publish(WaypointMsg {
         tick: u64::MAX,
@@ -133,9 +141,13 @@ pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerPro
         target: start,
         goal_reached: 0,
         refused_steps: 0,
+        pid,
+        _reserved: 0,
     })?;
+    let refused = |p: &Option<MissionPlanner>| p.as_ref().map_or(0, MissionPlanner::refused_steps);
 
     let mut frames = 0;
+    let mut synced = !opts.restarted;
     loop {
         services::wait_events(&wake, |_| {}, opts.watchdog, "planner wake")?;
         let mut worked = false;
@@ -145,37 +157,51 @@ pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerPro
             if f.tick == u64::MAX {
                 return Ok(PlannerExit {
                     frames,
-                    refused_steps: planner.refused_steps(),
+                    refused_steps: refused(&planner),
                     world_gone: false,
                 });
             }
             let n = (f.beam_count as usize).min(f.ranges.len());
             let ranges = &f.ranges[..n];
             let pose = Pose2::new(f.pose[0], f.pose[1], f.pose[2]);
-            let w = if ranges.iter().all(|r| r.is_finite()) && f.pose.iter().all(|v| v.is_finite())
-            {
-                planner.step(ranges, pose)
+            if !synced && f.flags & SCAN_FLAG_RESYNC == 0 {
+                // Sent before the world knew of this replacement: not ours to answer.
+                continue;
+            }
+            synced = true;
+            let sane = ranges.iter().all(|r| r.is_finite()) && f.pose.iter().all(|v| v.is_finite());
+            if planner.is_none() && sane {
+                planner = Some(mission_planner(&scenario, &m, f.waypoint)?);
+            }
+            let Some(p) = planner.as_mut() else {
+                continue;
+            };
+            let w = if sane {
+                p.step(ranges, pose)
             } else {
                 // A corrupt frame moves nothing: hold the last waypoint.
                 crate::mission::Waypoint {
-                    target: planner.waypoint(),
+                    target: p.waypoint(),
                     refused: true,
                     goal_reached: false,
                 }
             };
+            let refused_steps = p.refused_steps().min(u64::from(u32::MAX)) as u32;
             frames += 1;
             publish(WaypointMsg {
                 tick: f.tick,
                 send_ns: monotonic_ns(),
                 target: [w.target.x, w.target.y],
                 goal_reached: u32::from(w.goal_reached),
-                refused_steps: planner.refused_steps().min(u64::from(u32::MAX)) as u32,
+                refused_steps,
+                pid,
+                _reserved: 0,
             })?;
         }
         if !worked && (node.wait(Duration::ZERO).is_err() || !services::pid_alive(world_pid)) {
             return Ok(PlannerExit {
                 frames,
-                refused_steps: planner.refused_steps(),
+                refused_steps: refused(&planner),
                 world_gone: !services::pid_alive(world_pid),
             });
         }

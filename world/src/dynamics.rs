@@ -69,6 +69,8 @@ mod tests {
     const P: VehicleParams = VehicleParams {
         epsilon: 0.1,
         gravity: 9.81,
+        thrust_limits: None,
+        moment_limit: None,
     };
 
     #[test]

@@ -24,6 +24,8 @@ pub struct WorldEngine {
     offsets: Vec<[f64; 2]>,
     states: Vec<VehicleState>,
     alive: Vec<bool>,
+    /// Commands the actuator limits clamped, per agent.
+    clamped: Vec<u64>,
     tick: u64,
     metrics: MetricsLog,
     series: Series,
@@ -55,6 +57,7 @@ impl WorldEngine {
             offsets: s.agents.iter().map(|a| a.offset).collect(),
             states,
             alive: vec![true; n],
+            clamped: vec![0; n],
             tick: 0,
             metrics: MetricsLog::new(s.rate_hz),
             series: Series::new(
@@ -123,7 +126,9 @@ impl WorldEngine {
             if !u.is_finite() {
                 return Err(self.divergence(i, DivergenceCause::NonFiniteCommand));
             }
-            let next = rk4_step(&self.states[i], u, &self.vehicle, self.dt);
+            let (u, clamped) = self.vehicle.saturate(*u);
+            self.clamped[i] += u64::from(clamped);
+            let next = rk4_step(&self.states[i], &u, &self.vehicle, self.dt);
             if !next.is_finite() {
                 return Err(self.divergence(i, DivergenceCause::NonFiniteState));
             }
@@ -155,9 +160,24 @@ impl WorldEngine {
         }
     }
 
+    /// Takes agent `index` back (it rejoined): its vehicle goes on from where it was left.
+    pub fn readmit(&mut self, index: usize) {
+        if let Some(a) = self.alive.get_mut(index) {
+            *a = true;
+        }
+    }
+
     #[must_use]
     pub fn alive(&self) -> &[bool] {
         &self.alive
+    }
+
+    /// The mission's reference tracker state (`ReferenceTracker::to_array`), zeros without.
+    #[must_use]
+    pub fn tracker_state(&self) -> [f64; 6] {
+        self.tracker
+            .as_ref()
+            .map_or([0.0; 6], ReferenceTracker::to_array)
     }
 
     /// The divergence an agent reported itself (its law produced a non-finite value).
@@ -237,8 +257,52 @@ impl WorldEngine {
             series: self.series,
             mission: None,
             faults: Vec::new(),
+            planner_faults: Vec::new(),
+            clamped_commands: self.clamped,
+            counters: None,
             latency: None,
             realtime: None,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn actuator_limits_clamp_and_count_only_what_is_out_of_range() {
+        let text = vtolflock_common::scenario::PAPER_TOML.replace(
+            "[vehicle]",
+            "[vehicle]\nthrust_limits = [0.0, 12.0]\nmoment_limit = 5.0",
+        );
+        let s = Scenario::from_toml_str(&text, "limits.toml").expect("valid");
+        let mut limited = WorldEngine::new(&s, None);
+        let mut free = WorldEngine::new(&Scenario::paper().expect("paper"), None);
+        let within = Inputs {
+            thrust: 9.81,
+            moment: 1.0,
+        };
+        let beyond = Inputs {
+            thrust: 30.0,
+            moment: -40.0,
+        };
+        let clamped = Inputs {
+            thrust: 12.0,
+            moment: -5.0,
+        };
+        let n = s.agents.len();
+        let mut u = vec![within; n];
+        u[1] = beyond;
+        limited.step(&u).expect("step");
+        u[1] = clamped;
+        free.step(&u).expect("step");
+        assert_eq!(
+            limited.states(),
+            free.states(),
+            "a clamped command acts as the limit itself"
+        );
+        let r = limited.finish(Outcome::Completed);
+        assert_eq!(r.clamped_commands, [0, 1, 0, 0, 0]);
     }
 }

@@ -3,6 +3,7 @@
 pub mod dynamics;
 pub mod engine;
 pub mod laser;
+pub mod membership;
 pub mod metrics;
 pub mod mission;
 pub mod process;

@@ -5,18 +5,21 @@
 //! only serves the watchdog (termination signals and vanished agents).
 
 use crate::engine::WorldEngine;
+use crate::membership::Membership;
 use crate::mission::MissionMonitor;
-use crate::report::{FaultCause, FaultEvent, LatencyReport, Outcome, RealtimeReport, RunReport};
+use crate::report::{
+    FaultCause, FaultEvent, LatencyReport, Outcome, PlannerEvent, RealtimeReport, RunReport,
+};
 use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::latency::{HopRecorder, LatencyError};
 use vtolflock_common::messages::{
-    CommandStatus, MAX_BEAMS, REMOVED_WORDS, SENSE_FLAG_STOP, ScanMsg, SenseMsg, StatusMsg,
-    WaypointMsg, monotonic_ns,
+    CommandStatus, FaultRequestMsg, MAX_BEAMS, SCAN_FLAG_RESYNC, SENSE_FLAG_REMOVED,
+    SENSE_FLAG_STOP, SENSE_FLAG_WELCOME, ScanMsg, SenseMsg, StatusMsg, WaypointMsg, monotonic_ns,
 };
 use vtolflock_common::run::RunId;
-use vtolflock_common::scenario::Mode;
+use vtolflock_common::scenario::{Fault, FaultKind, FaultTarget, Mode, Scenario};
 use vtolflock_common::services::{self, Ipc, ServiceError, Sizing, port_err};
 use vtolflock_common::vehicle::Inputs;
 use vtolflock_common::wake::{WakePlan, pin_to_cpu};
@@ -65,6 +68,15 @@ pub enum WorldError {
     PlannerHung { tick: u64, timeout: Duration },
     #[error("cannot write the report to {path}: {detail}")]
     Report { path: String, detail: String },
+    #[error(
+        "tick {tick}: the launcher did not carry out the {kind} fault on {target} within {timeout:?}"
+    )]
+    FaultNotDone {
+        tick: u64,
+        kind: &'static str,
+        target: String,
+        timeout: Duration,
+    },
 }
 
 /// Runs the world of run `run` to the end and leaves the report in the run directory.
@@ -114,6 +126,10 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         .publisher_builder()
         .create()
         .map_err(|e| port_err("status")(&e))?;
+    let fault_requests = services::fault_request(&node)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_err("fault")(&e))?;
     let mut mission = match &scenario.mission {
         Some(m) => Some(MissionLink {
             monitor: MissionMonitor::new(m, n)?,
@@ -133,6 +149,14 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             goal: m.goal,
             stop_at_goal: m.stop_at_goal,
             planner_ready: false,
+            pid: 0,
+            lost: false,
+            expected_at: None,
+            events: Vec::new(),
+            liveness: Duration::from_millis(scenario.liveness_deadline_ms),
+            rate_hz: scenario.rate_hz,
+            resync: false,
+            alive_seen: false,
         }),
         None => None,
     };
@@ -159,7 +183,10 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                 .receive()
                 .map_err(|e| port_err("waypoint")(&e))?
             {
-                m.planner_ready |= w.payload().tick == u64::MAX;
+                if w.payload().tick == u64::MAX {
+                    m.planner_ready = true;
+                    m.pid = w.payload().pid as i32;
+                }
             }
         }
         if all_ready(&ready, &mission) {
@@ -197,7 +224,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let status_every = Duration::from_millis(100);
     let mut outcome = Outcome::Completed;
     let spin = scenario.transport.spin();
-    let mut removed = [0u64; REMOVED_WORDS];
+    let mut members = Membership::new(n, pids);
     let mut command_hop = HopRecorder::new()?;
     let period = Duration::from_secs_f64(scenario.dt());
     let mut rt = RealtimeReport {
@@ -205,17 +232,75 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         overruns: 0,
         ticks: 0,
     };
+    // Real time: the last tick at which anything came from each agent, late or not; an
+    // agent that is slow is not frozen, one that says nothing is.
+    let mut last_heard = vec![0u64; n];
     let mut tick_hop = HopRecorder::new()?;
     let freeze_deadline = Duration::from_millis(scenario.liveness_deadline_ms);
     let mut faults: Vec<FaultEvent> = Vec::new();
+    let mut fault_seq = 0u64;
     let loop_started = Instant::now();
     let loop_started_ns = monotonic_ns();
 
     'ticks: for k in 0..ticks {
+        for f in scenario.process_faults_at(k) {
+            fault_seq += 1;
+            tracing::info!(tick = k, kind = f.kind.as_str(), target = %f.target, "fault");
+            let request = FaultRequestMsg {
+                seq: fault_seq,
+                tick: k,
+                kind: f.kind as u32,
+                target: match f.target {
+                    FaultTarget::Agent(_) => 0,
+                    FaultTarget::World => 1,
+                    FaultTarget::Planner => 2,
+                },
+                agent_id: match f.target {
+                    FaultTarget::Agent(id) => id,
+                    _ => 0,
+                },
+                _reserved: 0,
+                wall_ms: f.wall_ms.unwrap_or(0),
+            };
+            fault_requests
+                .send_copy(request)
+                .map_err(|e| port_err("fault")(&e))?;
+            bootstrap.notify_launcher(Signal::Fault)?;
+            wait_fault_done(&listener, &node, f, opts.tick_timeout)?;
+            if let Some(event) = apply_fault(f, &scenario, &mut engine, &mut members, &mut mission)
+            {
+                faults.push(event);
+            }
+        }
+        // Expected rejoins (scripted restarts and continues) happen at their tick exactly:
+        // wait here for the newcomer's Ready, so the run stays the same every time.
+        for i in members.expected_due(k) {
+            let started = Instant::now();
+            while !members.has_join(i) {
+                drain_joins(&commands, &ids, &mut members, &engine)?;
+                if members.has_join(i) {
+                    break;
+                }
+                if started.elapsed() > opts.tick_timeout || node.wait(Duration::ZERO).is_err() {
+                    tracing::warn!(
+                        agent = ids[i],
+                        tick = k,
+                        "the restarted agent did not come back"
+                    );
+                    break;
+                }
+                services::wait_events(&listener, |_| {}, WATCHDOG, "world wake")?;
+            }
+        }
+        for (i, event) in members.admit(k, &scenario, &mut engine) {
+            tracing::info!(agent = ids[i], tick = k, "agent rejoined the flock");
+            last_heard[i] = k;
+            faults.push(event);
+        }
         if let Some(m) = &mut mission
             && k % m.period == 0
+            && let Some(target) = m.exchange(k, &engine, &listener, &node, opts.tick_timeout)?
         {
-            let target = m.exchange(k, &engine, &listener, &node, opts.tick_timeout)?;
             engine.set_waypoint(target);
         }
         // Chains on other CPUs first: their wake-up takes longest to land, and they can run
@@ -235,15 +320,18 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         };
         let tick_start_ns = monotonic_ns();
         let states = engine.states();
+        let tracker = engine.tracker_state();
         for chain in plan.chains().iter().rev() {
             for &i in chain.iter().filter(|&&i| engine.alive()[i]) {
+                let welcome = members.is_welcome(i);
                 let msg = SenseMsg {
                     tick: k,
                     send_ns: monotonic_ns(),
                     agent_id: ids[i],
-                    flags: 0,
+                    flags: if welcome { SENSE_FLAG_WELCOME } else { 0 },
                     state: states[i].to_array(),
-                    removed,
+                    removed: members.removed,
+                    reference: tracker,
                 };
                 sense[i]
                     .loan_uninit()
@@ -258,6 +346,9 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                     .map_err(|e| port_err("agent wake")(&e))?;
             }
         }
+        // Newcomers count for their neighbours from the next tick on, when their first
+        // message (of this tick) is there to be read.
+        members.welcomed();
         answered.iter_mut().for_each(|a| *a = false);
         let mut pending = engine.alive().iter().filter(|a| **a).count();
         let tick_started = Instant::now();
@@ -270,7 +361,12 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                 let Ok(i) = ids.binary_search(&c.agent_id) else {
                     continue;
                 };
-                if c.tick != k || answered[i] {
+                if c.tick == u64::MAX {
+                    members.request_join(i, c.pid as i32, engine.alive()[i]);
+                    continue;
+                }
+                last_heard[i] = k;
+                if c.tick != k || answered[i] || !engine.alive()[i] {
                     continue;
                 }
                 command_hop.record_since(c.send_ns, monotonic_ns());
@@ -310,22 +406,21 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                 tracing::debug!(tick = k, pending, "world idle");
                 // An agent whose process is gone will never answer, and one that has not
                 // answered within the liveness deadline is taken as frozen: remove either at
-                // this tick (the failsafe). A frozen agent that is continued later is not
-                // taken back: the world no longer reads it.
+                // this tick (the failsafe). A frozen agent is told so; if it is continued, it
+                // asks to rejoin.
                 let overdue = tick_started.elapsed() > freeze_deadline;
                 for i in 0..n {
-                    let dead = !services::pid_alive(pids[i]);
+                    let dead = !services::pid_alive(members.pids[i]);
                     if engine.alive()[i] && !answered[i] && (dead || overdue) {
-                        engine.remove(i);
-                        removed[i / 64] |= 1 << (i % 64);
-                        pending -= 1;
-                        let ms = tick_started.elapsed().as_secs_f64() * 1e3;
-                        let mut event = FaultEvent::new(&scenario, engine.alive(), i, k, ms);
-                        event.cause = if dead {
+                        let cause = if dead {
                             FaultCause::Died
                         } else {
                             FaultCause::Frozen
                         };
+                        let ms = tick_started.elapsed().as_secs_f64() * 1e3;
+                        let event = members.remove(i, k, cause, ms, &scenario, &mut engine);
+                        tell_removed(&sense[i], &wake[i], ids[i], k, &members);
+                        pending -= 1;
                         tracing::warn!(
                             agent = ids[i],
                             tick = k,
@@ -361,15 +456,25 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         }
         if realtime {
             // Missing commands: the last one is held (zero-order hold) and the miss counted;
-            // a dead process is removed.
+            // a dead process is removed, and so is one silent for the liveness deadline.
             for i in 0..n {
-                if engine.alive()[i] && !answered[i] {
-                    rt.misses[i] += 1;
-                    if !services::pid_alive(pids[i]) {
-                        engine.remove(i);
-                        removed[i / 64] |= 1 << (i % 64);
-                        faults.push(FaultEvent::new(&scenario, engine.alive(), i, k, 0.0));
-                    }
+                if !engine.alive()[i] || answered[i] {
+                    continue;
+                }
+                rt.misses[i] += 1;
+                let silent = k.saturating_sub(last_heard[i]);
+                let dead = !services::pid_alive(members.pids[i]);
+                if dead || silent >= scenario.liveness_deadline_ticks {
+                    let cause = if dead {
+                        FaultCause::Died
+                    } else {
+                        FaultCause::Frozen
+                    };
+                    let ms = silent as f64 * scenario.dt() * 1e3;
+                    let mut event = members.remove(i, k, cause, ms, &scenario, &mut engine);
+                    tell_removed(&sense[i], &wake[i], ids[i], k, &members);
+                    event.detection_ticks = silent;
+                    faults.push(event);
                 }
             }
         }
@@ -409,8 +514,9 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             send_ns: monotonic_ns(),
             time_s: engine.time(),
             pose: [0.0; 3],
+            waypoint: [0.0; 2],
             beam_count: 0,
-            _reserved: 0,
+            flags: 0,
             ranges: [0.0; MAX_BEAMS],
         };
         let _ = sample.write_payload(stop).send();
@@ -423,7 +529,8 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             agent_id: ids[i],
             flags: SENSE_FLAG_STOP,
             state: engine.states()[i].to_array(),
-            removed,
+            removed: members.removed,
+            reference: [0.0; 6],
         };
         if let Ok(s) = publisher.loan_uninit() {
             let _ = s.write_payload(msg).send();
@@ -440,6 +547,9 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let loop_wall = loop_started.elapsed();
     let mut report = engine.finish(outcome);
     report.tick_loop_wall_s = loop_wall.as_secs_f64();
+    if let Some(m) = &mut mission {
+        report.planner_faults = std::mem::take(&mut m.events);
+    }
     report.mission = mission.map(|m| m.monitor.summary());
     report.faults = faults;
     if realtime {
@@ -453,6 +563,125 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     });
     write_report(run, &report)?;
     Ok(report)
+}
+
+type SensePublisher = iceoryx2::port::publisher::Publisher<Ipc, SenseMsg, ()>;
+
+/// Tells a removed agent so (a frozen one reads it when continued and asks to rejoin).
+fn tell_removed(
+    sense: &SensePublisher,
+    wake: &iceoryx2::port::notifier::Notifier<Ipc>,
+    id: u32,
+    tick: u64,
+    members: &Membership,
+) {
+    let msg = SenseMsg {
+        tick,
+        send_ns: monotonic_ns(),
+        agent_id: id,
+        flags: SENSE_FLAG_REMOVED,
+        state: [0.0; 6],
+        removed: members.removed,
+        reference: [0.0; 6],
+    };
+    if let Ok(s) = sense.loan_uninit() {
+        let _ = s.write_payload(msg).send();
+    }
+    let _ = wake.notify_with_custom_event_id(Signal::Tick.id());
+}
+
+/// Waits for the launcher's FaultDone.
+fn wait_fault_done(
+    listener: &iceoryx2::port::listener::Listener<Ipc>,
+    node: &iceoryx2::node::Node<Ipc>,
+    f: &Fault,
+    timeout: Duration,
+) -> Result<(), WorldError> {
+    let started = Instant::now();
+    loop {
+        let mut done = false;
+        services::wait_events(
+            listener,
+            |e| done |= Signal::from(e.id) == Signal::FaultDone,
+            WATCHDOG,
+            "world wake",
+        )?;
+        if done {
+            return Ok(());
+        }
+        if started.elapsed() > timeout || node.wait(Duration::ZERO).is_err() {
+            return Err(WorldError::FaultNotDone {
+                tick: f.tick,
+                kind: f.kind.as_str(),
+                target: f.target.to_string(),
+                timeout,
+            });
+        }
+    }
+}
+
+/// What the world itself does about a fault the launcher has just carried out. Kills and
+/// stops it leaves to its watchdog, which is what it measures; a restart it knows of, and a
+/// continue brings a frozen process back.
+fn apply_fault(
+    f: &Fault,
+    s: &Scenario,
+    engine: &mut WorldEngine,
+    members: &mut Membership,
+    mission: &mut Option<MissionLink>,
+) -> Option<FaultEvent> {
+    match (f.kind, f.target) {
+        (FaultKind::Restart, FaultTarget::Agent(id)) => {
+            let i = s.index_of(id)?;
+            let event = engine.alive()[i]
+                .then(|| members.remove(i, f.tick, FaultCause::Restarted, 0.0, s, engine));
+            members.expect(i, f.tick + f.duration_ticks.unwrap_or(1));
+            event
+        }
+        (FaultKind::Cont, FaultTarget::Agent(id)) => {
+            let i = s.index_of(id)?;
+            if !engine.alive()[i] && members.is_frozen_out(i) {
+                members.expect(i, f.tick);
+            }
+            None
+        }
+        (FaultKind::Restart, FaultTarget::Planner) => {
+            if let Some(m) = mission {
+                m.lose(f.tick, FaultCause::Restarted, 0.0);
+                m.expected_at = Some(f.tick + f.duration_ticks.unwrap_or(1));
+            }
+            None
+        }
+        (FaultKind::Cont, FaultTarget::Planner) => {
+            if let Some(m) = mission.as_mut().filter(|m| m.lost) {
+                m.expected_at = Some(f.tick);
+            }
+            None
+        }
+        _ => None,
+    }
+}
+
+/// Between ticks: reads the command queue for Ready sentinels (join requests).
+fn drain_joins(
+    commands: &iceoryx2::port::subscriber::Subscriber<
+        Ipc,
+        vtolflock_common::messages::CommandMsg,
+        (),
+    >,
+    ids: &[u32],
+    members: &mut Membership,
+    engine: &WorldEngine,
+) -> Result<(), WorldError> {
+    while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
+        let c = *s.payload();
+        if c.tick == u64::MAX
+            && let Ok(i) = ids.binary_search(&c.agent_id)
+        {
+            members.request_join(i, c.pid as i32, engine.alive()[i]);
+        }
+    }
+    Ok(())
 }
 
 /// Written to a temporary name and renamed, so the launcher never reads half a report.
@@ -478,11 +707,81 @@ struct MissionLink {
     goal: [f64; 2],
     stop_at_goal: bool,
     planner_ready: bool,
+    /// The planner's process, from its Ready sentinel.
+    pid: i32,
+    /// The planner died or froze: the flock keeps its last reference, and frames go out
+    /// unanswered until a planner shows signs of life again.
+    lost: bool,
+    /// A scripted restart or continue: wait for the planner at the first frame from here.
+    expected_at: Option<u64>,
+    events: Vec<PlannerEvent>,
+    liveness: Duration,
+    rate_hz: f64,
+    /// The planner is back: flag the next frame, from which a replacement starts.
+    resync: bool,
+    /// Since it was lost, something came from a planner.
+    alive_seen: bool,
 }
 
 impl MissionLink {
+    fn lose(&mut self, tick: u64, cause: FaultCause, detection_ms: f64) {
+        if self.lost {
+            return;
+        }
+        self.lost = true;
+        self.alive_seen = false;
+        tracing::warn!(
+            tick,
+            ?cause,
+            detection_ms,
+            "planner lost; the flock keeps its last reference"
+        );
+        self.events.push(PlannerEvent {
+            cause,
+            tick,
+            at_s: vtolflock_common::math::tick_time(tick, self.rate_hz),
+            detection_ms,
+        });
+    }
+
+    /// Reads the waypoint queue; returns the target of the frame of tick `k` if it is in.
+    /// Anything from a planner (a Ready sentinel or any waypoint) is a sign of life, which
+    /// brings a lost one back: at once, or at its scripted tick.
+    fn drain(&mut self, k: u64) -> Result<Option<[f64; 2]>, WorldError> {
+        let mut answer = None;
+        while let Some(w) = self
+            .waypoints
+            .receive()
+            .map_err(|e| port_err("waypoint")(&e))?
+        {
+            let w = *w.payload();
+            if w.tick == u64::MAX {
+                self.pid = w.pid as i32;
+            }
+            self.alive_seen = true;
+            if w.tick == k && w.target.iter().all(|v| v.is_finite()) {
+                self.monitor.set_refused_steps(u64::from(w.refused_steps));
+                answer = Some(w.target);
+            }
+        }
+        if self.lost && self.alive_seen && self.expected_at.is_none_or(|t| t <= k) {
+            self.lost = false;
+            self.expected_at = None;
+            // A replacement plans from the next frame on, never from one it caught earlier.
+            self.resync = true;
+            tracing::info!(tick = k, "planner back");
+            self.events.push(PlannerEvent {
+                cause: FaultCause::Rejoined,
+                tick: k,
+                at_s: vtolflock_common::math::tick_time(k, self.rate_hz),
+                detection_ms: 0.0,
+            });
+        }
+        Ok(answer)
+    }
+
     /// Sends the frame of tick `k` and waits for the planner's waypoint for it (lockstep:
-    /// the agents apply it at this same tick).
+    /// the agents apply it at this same tick). `None`: no planner, keep the last reference.
     fn exchange(
         &mut self,
         k: u64,
@@ -490,7 +789,21 @@ impl MissionLink {
         listener: &iceoryx2::port::listener::Listener<Ipc>,
         node: &iceoryx2::node::Node<Ipc>,
         timeout: Duration,
-    ) -> Result<[f64; 2], WorldError> {
+    ) -> Result<Option<[f64; 2]>, WorldError> {
+        if self.lost {
+            let started = Instant::now();
+            self.drain(k)?;
+            // A scripted comeback lands at its frame: wait for the planner's sign of life.
+            while self.lost && self.expected_at.is_some_and(|t| t <= k) {
+                if started.elapsed() > timeout || node.wait(Duration::ZERO).is_err() {
+                    tracing::warn!(tick = k, "the planner did not come back");
+                    self.expected_at = None;
+                    break;
+                }
+                services::wait_events(listener, |_| {}, WATCHDOG, "world wake")?;
+                self.drain(k)?;
+            }
+        }
         let r = engine.reference_point();
         let c = crate::mission::centroid(engine.states(), engine.offsets());
         let heading = crate::mission::laser_heading([r.velocity.x, r.velocity.y], c, self.goal);
@@ -503,8 +816,16 @@ impl MissionLink {
             send_ns: monotonic_ns(),
             time_s: engine.time(),
             pose: [pose.position.x, pose.position.y, pose.heading_rad],
+            waypoint: {
+                let t = engine.tracker_state();
+                [t[4], t[5]]
+            },
             beam_count: ranges.len() as u32,
-            _reserved: 0,
+            flags: if std::mem::take(&mut self.resync) {
+                SCAN_FLAG_RESYNC
+            } else {
+                0
+            },
             ranges: [0.0; MAX_BEAMS],
         };
         msg.ranges[..ranges.len()].copy_from_slice(ranges);
@@ -512,25 +833,27 @@ impl MissionLink {
             .write_payload(msg)
             .send()
             .map_err(|e| port_err("scan")(&e))?;
-        self.planner
-            .notify_with_custom_event_id(Signal::Scan.id())
-            .map_err(|e| port_err("planner wake")(&e))?;
+        let _ = self.planner.notify_with_custom_event_id(Signal::Scan.id());
+        if self.lost {
+            return Ok(None);
+        }
         let started = Instant::now();
         loop {
-            while let Some(w) = self
-                .waypoints
-                .receive()
-                .map_err(|e| port_err("waypoint")(&e))?
-            {
-                let w = *w.payload();
-                if w.tick == k {
-                    self.monitor.set_refused_steps(u64::from(w.refused_steps));
-                    return Ok(w.target);
-                }
+            if let Some(target) = self.drain(k)? {
+                return Ok(Some(target));
             }
-            services::wait_events(listener, |_| {}, Duration::from_millis(100), "world wake")?;
-            if started.elapsed() > timeout || node.wait(Duration::ZERO).is_err() {
+            services::wait_events(listener, |_| {}, WATCHDOG, "world wake")?;
+            if node.wait(Duration::ZERO).is_err() {
                 return Err(WorldError::PlannerHung { tick: k, timeout });
+            }
+            let ms = started.elapsed().as_secs_f64() * 1e3;
+            if !services::pid_alive(self.pid) {
+                self.lose(k, FaultCause::Died, ms);
+                return Ok(None);
+            }
+            if started.elapsed() > self.liveness {
+                self.lose(k, FaultCause::Frozen, ms);
+                return Ok(None);
             }
         }
     }

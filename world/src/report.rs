@@ -118,9 +118,13 @@ pub enum FaultCause {
     Died,
     /// Alive but silent past the liveness deadline (SIGSTOP, a hang).
     Frozen,
+    /// Taken out by a scripted restart (the world asked for it).
+    Restarted,
+    /// Came back: a restarted process, or a frozen one that was continued.
+    Rejoined,
 }
 
-/// One detected agent failure.
+/// An agent lost, or taken back.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FaultEvent {
     pub agent_id: u32,
@@ -130,6 +134,9 @@ pub struct FaultEvent {
     pub at_s: f64,
     /// Wall time from the start of that tick to the detection, ms (0 in-process).
     pub detection_ms: f64,
+    /// Ticks from the fault to its detection (real time: the misses; 0 in lockstep, where
+    /// the world waits at the tick).
+    pub detection_ticks: u64,
     /// Ids of the agents still flying.
     pub survivors: Vec<u32>,
     /// Whether the survivors' graph is still connected, and its λ2.
@@ -155,11 +162,39 @@ impl FaultEvent {
             tick,
             at_s: vtolflock_common::math::tick_time(tick, s.rate_hz),
             detection_ms,
+            detection_ticks: 0,
             survivors: keep.iter().map(|&i| s.agents[i].id).collect(),
             connected: keep.len() <= 1 || lambda2 > 1e-9,
             lambda2,
         }
     }
+}
+
+/// The planner lost or taken back.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannerEvent {
+    pub cause: FaultCause,
+    pub tick: u64,
+    pub at_s: f64,
+    pub detection_ms: f64,
+}
+
+/// Summed over every agent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AgentCounters {
+    /// Received payloads with a NaN or an infinity, dropped before they reached any state.
+    pub dropped_non_finite: u64,
+    /// Messages whose sender was not the neighbour the service belongs to.
+    pub ignored_strangers: u64,
+    /// Neighbour messages lost to a scripted `drop`.
+    pub link_dropped: u64,
+    /// Neighbour messages held back by a scripted `delay`.
+    pub link_delayed: u64,
+    /// Times an agent taken out while frozen asked to rejoin.
+    pub rejoin_requests: u64,
+    /// Lockstep agent ticks that ran on a neighbour's older values, its previous message
+    /// refused or lost.
+    pub stale_neighbour_ticks: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -174,8 +209,15 @@ pub struct RunReport {
     pub final_states: Vec<(u32, VehicleState)>,
     /// With a mission: goal, collisions, clearance, path length.
     pub mission: Option<crate::mission::MissionSummary>,
-    /// Agents lost during the run, in order.
+    /// Agents lost and taken back during the run, in order.
     pub faults: Vec<FaultEvent>,
+    /// The planner lost and taken back, in order (missions only).
+    pub planner_faults: Vec<PlannerEvent>,
+    /// Commands the actuator limits clamped, per agent in id order.
+    pub clamped_commands: Vec<u64>,
+    /// Messages the agents refused or the link faults dropped (processes: from the agents'
+    /// exit files; in-process: from the cores).
+    pub counters: Option<AgentCounters>,
     /// Per-hop latency (processes only).
     pub latency: Option<LatencyReport>,
     /// Deadline accounting of a real-time run.

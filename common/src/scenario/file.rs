@@ -37,22 +37,62 @@ pub struct ScenarioFile {
     /// Default 2000.
     #[serde(default = "default_liveness_deadline_ms")]
     pub liveness_deadline_ms: u64,
+    /// Real time: consecutive missed ticks after which an agent is taken as frozen. Default 500.
+    #[serde(default = "default_liveness_deadline_ticks")]
+    pub liveness_deadline_ticks: u64,
+    #[serde(default)]
+    pub supervisor: SupervisorSection,
 }
 
 fn default_liveness_deadline_ms() -> u64 {
     2000
 }
+fn default_liveness_deadline_ticks() -> u64 {
+    500
+}
 
-/// One `[[faults]]` entry: something done to a process at a simulation time.
+/// One `[[faults]]` entry: something done to a process, or to what an agent receives, at a
+/// simulation time.
 #[derive(Debug, Clone, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct FaultEntry {
     /// Simulation time, s; the fault lands on tick round(at_s · rate).
     pub at_s: f64,
-    /// `kill` (SIGKILL). Other kinds are not implemented yet.
-    pub kind: String,
-    /// `agent:N`.
+    pub kind: super::FaultKind,
+    /// `agent:N`, `world` or `planner`.
     pub target: String,
+    /// How long it lasts, s: `stop` (then `cont`), `restart` (the outage), `drop` and `delay`
+    /// (the window; default to the end of the run). For a stopped world this is wall time:
+    /// simulated time stands still while the world is stopped.
+    pub duration_s: Option<f64>,
+    /// `drop`: the chance that each message is lost. Default 1.
+    pub probability: Option<f64>,
+    /// `delay`: ticks by which each message arrives late.
+    pub delay_ticks: Option<u64>,
+}
+
+/// `[supervisor]`: what the launcher does when a child process ends before the run does.
+#[derive(Debug, Clone, Copy, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorSection {
+    pub restart: super::RestartPolicy,
+    /// Restarts per process, at most. Default 3.
+    pub max_restarts: u32,
+    /// Wait before the first restart, ms; doubled for each further one. Default 100.
+    pub backoff_initial_ms: u64,
+    /// Longest wait between restarts, ms. Default 2000.
+    pub backoff_max_ms: u64,
+}
+
+impl Default for SupervisorSection {
+    fn default() -> Self {
+        Self {
+            restart: super::RestartPolicy::Never,
+            max_restarts: 3,
+            backoff_initial_ms: 100,
+            backoff_max_ms: 2000,
+        }
+    }
 }
 
 /// `[mission]`: fly the flock across a map to a goal, steered by the FCE planner process.

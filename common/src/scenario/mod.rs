@@ -4,10 +4,12 @@
 //! input with the file, line and dotted key. The launcher validates once and hands the
 //! [`Scenario`] to every child as postcard bytes, so all processes run the same numbers.
 
+mod faults;
 mod file;
 mod locate;
 mod validate;
 
+pub use faults::{Fault, FaultKind, FaultTarget, RestartPolicy, Supervisor, link_draw};
 pub use file::ScenarioFile;
 pub use validate::{Problem, ScenarioError};
 
@@ -52,6 +54,11 @@ pub struct VehicleParams {
     pub epsilon: f64,
     /// Gravity g, m/s². Default 9.81.
     pub gravity: f64,
+    /// Actuator limits on the thrust u, [min, max] in m/s² (thrust per unit mass). Off by
+    /// default; commands outside are clamped and counted.
+    pub thrust_limits: Option<[f64; 2]>,
+    /// Actuator limit on |τ|, the roll moment per unit inertia, rad/s². Off by default.
+    pub moment_limit: Option<f64>,
 }
 
 impl Default for VehicleParams {
@@ -59,7 +66,27 @@ impl Default for VehicleParams {
         Self {
             epsilon: 0.1,
             gravity: 9.81,
+            thrust_limits: None,
+            moment_limit: None,
         }
+    }
+}
+
+impl VehicleParams {
+    /// The inputs the actuators can deliver, and whether they had to be clamped.
+    #[must_use]
+    pub fn saturate(&self, u: crate::vehicle::Inputs) -> (crate::vehicle::Inputs, bool) {
+        let mut out = u;
+        if let Some([lo, hi]) = self.thrust_limits {
+            out.thrust = u.thrust.clamp(lo, hi);
+        }
+        if let Some(m) = self.moment_limit {
+            out.moment = u.moment.clamp(-m, m);
+        }
+        // NaN compares unequal: a non-finite command is not "clamped", it is refused later.
+        let clamped = out.thrust != u.thrust && !u.thrust.is_nan()
+            || out.moment != u.moment && !u.moment.is_nan();
+        (out, clamped)
     }
 }
 
@@ -134,24 +161,26 @@ pub struct Scenario {
     /// frozen and removed, ms. Wall time, so it is the one rule that is not deterministic:
     /// keep it well above any honest tick.
     pub liveness_deadline_ms: u64,
-}
-
-/// A validated fault: agent `agent_id` is SIGKILLed at the start of tick `tick`, before it
-/// publishes anything for that tick (it kills itself, so the tick is the same every run).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Fault {
-    pub tick: u64,
-    pub agent_id: u32,
+    /// Real time: this many consecutive missed ticks also make an agent frozen.
+    pub liveness_deadline_ticks: u64,
+    /// The launcher's restart policy.
+    pub supervisor: Supervisor,
 }
 
 impl Scenario {
-    /// The tick at which agent `id` is to be killed, if any.
-    #[must_use]
-    pub fn kill_tick(&self, id: u32) -> Option<u64> {
+    /// The process faults due at the start of tick `tick`.
+    pub fn process_faults_at(&self, tick: u64) -> impl Iterator<Item = &Fault> {
         self.faults
             .iter()
-            .find(|f| f.agent_id == id)
-            .map(|f| f.tick)
+            .filter(move |f| f.tick == tick && f.kind.is_process_fault())
+    }
+
+    /// The link faults aimed at agent `id`, with their index in [`Self::faults`] (their seed).
+    pub fn link_faults_of(&self, id: u32) -> impl Iterator<Item = (usize, &Fault)> {
+        self.faults
+            .iter()
+            .enumerate()
+            .filter(move |(_, f)| !f.kind.is_process_fault() && f.target == FaultTarget::Agent(id))
     }
 }
 

@@ -5,7 +5,9 @@ use super::file::{
     ReferenceSection, ScenarioFile, SwarmSection,
 };
 use super::locate::{Seg, dotted, line_at, line_of};
-use super::{AgentSpec, Fault, MAX_AGENTS_CEILING, Mission, Scenario};
+use super::{
+    AgentSpec, Fault, FaultKind, FaultTarget, MAX_AGENTS_CEILING, Mission, Scenario, Supervisor,
+};
 use crate::graph::Graph;
 use crate::reference::Reference;
 use rand::{Rng, SeedableRng};
@@ -71,10 +73,16 @@ pub enum Problem {
     BadMap { detail: String },
     #[error("({x}, {y}) is inside an obstacle or off the map")]
     Blocked { x: f64, y: f64 },
-    #[error("fault kind {kind:?} is not implemented yet (only \"kill\")")]
-    UnsupportedFault { kind: String },
-    #[error("target {target:?} is not of the form \"agent:N\"")]
+    #[error("a {kind} fault cannot target {target}: {why}")]
+    BadFaultTarget {
+        kind: &'static str,
+        target: String,
+        why: &'static str,
+    },
+    #[error("target {target:?} is not \"agent:N\", \"world\" or \"planner\"")]
     BadTarget { target: String },
+    #[error("{target} already has a {other} fault at this tick")]
+    FaultClash { target: String, other: &'static str },
     #[error(
         "faults need [transport] wake = \"broadcast\" (the default up to 16 agents): a wake-up chain cannot yet route around a dead agent"
     )]
@@ -197,6 +205,22 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
     let v = raw.vehicle;
     c.non_negative(&[Key("vehicle"), Key("epsilon")], v.epsilon)?;
     c.finite(&[Key("vehicle"), Key("gravity")], v.gravity)?;
+    if let Some(t) = v.thrust_limits {
+        let at = [Key("vehicle"), Key("thrust_limits")];
+        c.finite2(&at, t)?;
+        if t[0] >= t[1] {
+            return Err(c.err(
+                &at,
+                Problem::OutOfRange {
+                    rule: "[min, max] with min < max",
+                    value: t[1],
+                },
+            ));
+        }
+    }
+    if let Some(m) = v.moment_limit {
+        c.positive(&[Key("vehicle"), Key("moment_limit")], m)?;
+    }
     let k = raw.controller;
     let ctl = |name| [Key("controller"), Key(name)];
     for (name, pair) in [
@@ -259,6 +283,13 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         mission,
         faults,
         liveness_deadline_ms: raw.liveness_deadline_ms.max(1),
+        liveness_deadline_ticks: raw.liveness_deadline_ticks.max(1),
+        supervisor: Supervisor {
+            restart: raw.supervisor.restart,
+            max_restarts: raw.supervisor.max_restarts,
+            backoff_initial_ms: raw.supervisor.backoff_initial_ms,
+            backoff_max_ms: raw.supervisor.backoff_max_ms,
+        },
     })
 }
 
@@ -332,6 +363,7 @@ fn resolve_faults(
 ) -> Result<Vec<Fault>, ScenarioError> {
     use Seg::{Index, Key};
     let mut out: Vec<Fault> = Vec::with_capacity(raw.faults.len());
+    let ticks_of = |s: f64| (s * raw.rate_hz).round() as u64;
     for (i, f) in raw.faults.iter().enumerate() {
         let at = |k| [Key("faults"), Index(i), Key(k)];
         let at_s = c.non_negative(&at("at_s"), f.at_s)?;
@@ -344,42 +376,156 @@ fn resolve_faults(
                 },
             ));
         }
-        if f.kind != "kill" {
+        let target = FaultTarget::parse(&f.target).ok_or_else(|| {
+            c.err(
+                &at("target"),
+                Problem::BadTarget {
+                    target: f.target.clone(),
+                },
+            )
+        })?;
+        let bad_target = |why| {
+            c.err(
+                &at("target"),
+                Problem::BadFaultTarget {
+                    kind: f.kind.as_str(),
+                    target: f.target.clone(),
+                    why,
+                },
+            )
+        };
+        match target {
+            FaultTarget::Agent(id) if agents.binary_search_by_key(&id, |a| a.id).is_err() => {
+                return Err(c.err(&at("target"), Problem::UnknownAgent { id }));
+            }
+            FaultTarget::Planner if raw.mission.is_none() => {
+                return Err(bad_target("there is no planner without a [mission]"));
+            }
+            FaultTarget::World if f.kind == FaultKind::Restart => {
+                return Err(bad_target(
+                    "the world holds the simulation's state; it cannot be restarted",
+                ));
+            }
+            FaultTarget::World if f.kind == FaultKind::Cont => {
+                return Err(bad_target(
+                    "a stopped world cannot ask for its own continuation; give the stop a duration_s",
+                ));
+            }
+            FaultTarget::World | FaultTarget::Planner if !f.kind.is_process_fault() => {
+                return Err(bad_target(
+                    "drop and delay act on an agent's received messages",
+                ));
+            }
+            _ => {}
+        }
+        let not_applicable = |key, when| Err(c.err(&at(key), Problem::NotApplicable { when }));
+        let duration = match f.duration_s {
+            Some(d) => Some(c.non_negative(&at("duration_s"), d)?),
+            None => None,
+        };
+        if f.probability.is_some() && f.kind != FaultKind::Drop {
+            return not_applicable("probability", "kind is not \"drop\"");
+        }
+        if f.delay_ticks.is_some() && f.kind != FaultKind::Delay {
+            return not_applicable("delay_ticks", "kind is not \"delay\"");
+        }
+        if duration.is_some() && matches!(f.kind, FaultKind::Kill | FaultKind::Cont) {
+            return not_applicable("duration_s", "kind is \"kill\" or \"cont\"");
+        }
+        let probability = f.probability.unwrap_or(1.0);
+        if !(probability > 0.0 && probability <= 1.0) {
             return Err(c.err(
-                &at("kind"),
-                Problem::UnsupportedFault {
-                    kind: f.kind.clone(),
+                &at("probability"),
+                Problem::OutOfRange {
+                    rule: "inside (0, 1]",
+                    value: probability,
                 },
             ));
         }
-        let id = f
-            .target
-            .strip_prefix("agent:")
-            .and_then(|n| n.parse::<u32>().ok())
-            .ok_or_else(|| {
-                c.err(
-                    &at("target"),
-                    Problem::BadTarget {
-                        target: f.target.clone(),
+        let delay_ticks = match (f.kind, f.delay_ticks) {
+            (FaultKind::Delay, None) => {
+                return Err(c.err(
+                    &at("delay_ticks"),
+                    Problem::Missing {
+                        when: "kind = \"delay\"",
                     },
-                )
-            })?;
-        if agents.binary_search_by_key(&id, |a| a.id).is_err() {
-            return Err(c.err(&at("target"), Problem::UnknownAgent { id }));
+                ));
+            }
+            (_, Some(0)) => {
+                return Err(c.err(
+                    &at("delay_ticks"),
+                    Problem::OutOfRange {
+                        rule: ">= 1",
+                        value: 0.0,
+                    },
+                ));
+            }
+            (_, d) => d.unwrap_or(0),
+        };
+        if f.kind == FaultKind::Stop && target == FaultTarget::World && duration.is_none() {
+            return Err(c.err(
+                &at("duration_s"),
+                Problem::Missing {
+                    when: "a stop targets the world (it cannot be continued otherwise)",
+                },
+            ));
         }
-        if out.iter().any(|o| o.agent_id == id) {
-            return Err(c.err(&at("target"), Problem::DuplicateId { id }));
-        }
-        if raw.transport.wake == crate::wake::WakeStrategy::Chain
-            || (raw.transport.wake == crate::wake::WakeStrategy::Auto && agents.len() > 16)
+        if f.kind.is_process_fault()
+            && matches!(target, FaultTarget::Agent(_))
+            && (raw.transport.wake == crate::wake::WakeStrategy::Chain
+                || (raw.transport.wake == crate::wake::WakeStrategy::Auto && agents.len() > 16))
         {
             return Err(c.err(&at("kind"), Problem::FaultNeedsBroadcast));
         }
         // Tick 0 is the first the agent would run; at least one tick must happen.
-        let tick = ((at_s * raw.rate_hz).round() as u64).max(1);
-        out.push(Fault { tick, agent_id: id });
+        let tick = ticks_of(at_s).max(1);
+        let mut fault = Fault {
+            tick,
+            kind: f.kind,
+            target,
+            duration_ticks: None,
+            probability,
+            delay_ticks,
+            wall_ms: None,
+        };
+        let mut extra = None;
+        match (f.kind, target, duration) {
+            (FaultKind::Stop, FaultTarget::World, Some(d)) => {
+                fault.wall_ms = Some((d * 1e3).round() as u64);
+            }
+            (FaultKind::Stop, _, Some(d)) => {
+                extra = Some(Fault {
+                    tick: tick + ticks_of(d).max(1),
+                    kind: FaultKind::Cont,
+                    ..fault
+                });
+            }
+            (FaultKind::Restart, _, d) => {
+                fault.duration_ticks = Some(ticks_of(d.unwrap_or(0.0)).max(1));
+            }
+            (FaultKind::Drop | FaultKind::Delay, _, d) => {
+                fault.duration_ticks = d.map(|d| ticks_of(d).max(1));
+            }
+            _ => {}
+        }
+        for new in std::iter::once(fault).chain(extra) {
+            if let Some(o) = out
+                .iter()
+                .find(|o| o.tick == new.tick && o.target == new.target && o.kind.is_process_fault())
+                && new.kind.is_process_fault()
+            {
+                return Err(c.err(
+                    &at("at_s"),
+                    Problem::FaultClash {
+                        target: new.target.to_string(),
+                        other: o.kind.as_str(),
+                    },
+                ));
+            }
+            out.push(new);
+        }
     }
-    out.sort_by_key(|f| (f.tick, f.agent_id));
+    out.sort_by_key(|f| f.tick);
     Ok(out)
 }
 

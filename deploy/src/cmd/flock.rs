@@ -113,6 +113,7 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             world_pid: launched.world_pid,
             run_id: Some(launched.run_id.to_string()),
             wall_time_s: launched.wall_time.as_secs_f64(),
+            restarts: launched.restarts.clone(),
         },
     );
     finish(&s, &args, &launched.report, &summary, format)
@@ -135,6 +136,7 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
             world_pid: pid,
             run_id: None,
             wall_time_s: started.elapsed().as_secs_f64(),
+            restarts: Vec::new(),
         },
     );
     finish(&s, &args, &report, &summary, format)

@@ -40,6 +40,9 @@ pub struct AgentArgs {
     /// Test hook: sleep this long in every tick (provokes real-time deadline misses), µs.
     #[arg(long, default_value_t = 0, hide = true)]
     pub test_delay_us: u64,
+    /// Test hook: publish a NaN to the neighbours at this tick (a hostile sender).
+    #[arg(long, hide = true)]
+    pub test_nan_at_tick: Option<u64>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -49,6 +52,9 @@ pub struct PlannerArgs {
     /// Between frames, check this often that the world is still alive, ms.
     #[arg(long, default_value_t = 50)]
     pub watchdog_ms: u64,
+    /// Replaces a planner lost mid-run: plan on from the waypoint the flock flies to.
+    #[arg(long)]
+    pub restarted: bool,
 }
 
 pub fn planner(args: PlannerArgs) -> Result<()> {
@@ -56,6 +62,7 @@ pub fn planner(args: PlannerArgs) -> Result<()> {
     let opts = vtolflock_planner::process::PlannerOptions {
         bootstrap_timeout: Duration::from_secs(30),
         watchdog: Duration::from_millis(args.watchdog_ms),
+        restarted: args.restarted,
     };
     let exit = vtolflock_planner::process::run(&run, &opts)?;
     tracing::debug!(?exit, "planner done");
@@ -84,6 +91,7 @@ pub fn agent(args: AgentArgs) -> Result<()> {
         bootstrap_timeout: Duration::from_secs(30),
         watchdog: Duration::from_millis(args.watchdog_ms),
         test_delay: Duration::from_micros(args.test_delay_us),
+        test_nan_tick: args.test_nan_at_tick,
     };
     let (exit, counters) = vtolflock_agent::process::run(&run, &opts)?;
     tracing::debug!(?exit, ?counters, "agent {} done", args.id);
