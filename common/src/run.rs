@@ -235,13 +235,13 @@ fn pid_alive(pid: i32) -> bool {
     r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
-/// Runs whose launcher is gone but whose files remain (a crashed or SIGKILLed launcher).
-#[must_use]
-pub fn stale_runs() -> Vec<RunId> {
+/// Every run with files on this host (in `/dev/shm` or under the run base) that `pick`
+/// accepts.
+fn runs_on_disk(pick: impl Fn(&RunId) -> bool) -> Vec<RunId> {
     let mut ids: Vec<RunId> = Vec::new();
     let mut consider = |name: &str| {
         if let Ok(id) = RunId::parse(name)
-            && id.launcher_pid().is_some_and(|p| !pid_alive(p))
+            && pick(&id)
             && !ids.contains(&id)
         {
             ids.push(id);
@@ -267,6 +267,18 @@ pub fn stale_runs() -> Vec<RunId> {
         }
     }
     ids
+}
+
+/// Runs whose launcher is gone but whose files remain (a crashed or SIGKILLed launcher).
+#[must_use]
+pub fn stale_runs() -> Vec<RunId> {
+    runs_on_disk(|id| id.launcher_pid().is_some_and(|p| !pid_alive(p)))
+}
+
+/// Runs launched by process `pid` that still have files on this host.
+#[must_use]
+pub fn runs_launched_by(pid: u32) -> Vec<RunId> {
+    runs_on_disk(|id| id.launcher_pid() == i32::try_from(pid).ok())
 }
 
 /// Whether `path` is inside this run's namespace (for tests' leak checks).

@@ -64,6 +64,12 @@ enum Command {
     /// PNGs into --out; prints the paths written. JSON: ["<path>", ...], the files in figure order.
     #[command(display_order = 4)]
     Plot(cmd::plot::Args),
+    /// Seeded random fault trials: kill or freeze agents (sometimes the world or the planner)
+    /// at random times, each trial a real run watched for hangs and leftovers. Prints a table
+    /// and the totals; exit status 1 if any trial hung, leaked or failed.
+    /// JSON: {"totals": {...}, "trials": [{...}]} (see docs/reliability.md).
+    #[command(display_order = 5)]
+    Chaos(cmd::chaos::Args),
     /// Benchmarks that print figures (see docs/benchmarks.md).
     #[command(subcommand, display_order = 20)]
     Bench(cmd::bench::BenchCommand),
@@ -91,6 +97,7 @@ fn main() -> ExitCode {
                 mode: None,
                 summary_json: None,
                 plots: None,
+                resolved: None,
                 agent_args: Vec::new(),
             },
             cli.format,
@@ -103,6 +110,7 @@ fn main() -> ExitCode {
         Some(Command::FceLog(a)) => cmd::fce_log::execute(a).map(|()| 0),
         Some(Command::Plot(a)) => cmd::plot::execute(a, cli.format),
         Some(Command::Bench(c)) => cmd::bench::execute(c, cli.format),
+        Some(Command::Chaos(a)) => cmd::chaos::execute(a, cli.format),
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
         Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),

@@ -31,6 +31,9 @@ pub struct FlockArgs {
     /// Draw the paper's Figs 3-7 as PNGs into this directory.
     #[arg(long, value_name = "DIR")]
     pub plots: Option<PathBuf>,
+    /// A validated scenario as postcard bytes (how `chaos` hands its trials over).
+    #[arg(long, hide = true, value_name = "PATH", conflicts_with = "scenario")]
+    pub resolved: Option<PathBuf>,
     /// Extra argument for every agent process (repeatable; test hooks).
     #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
     pub agent_args: Vec<String>,
@@ -44,9 +47,14 @@ pub enum ModeArg {
 
 /// Loads the scenario named on the command line (or the embedded one) with overrides.
 pub fn load(args: &FlockArgs) -> Result<Scenario> {
-    let s = match &args.scenario {
-        Some(p) => Scenario::from_path(p)?,
-        None => Scenario::paper()?,
+    let s = match (&args.scenario, &args.resolved) {
+        (_, Some(p)) => {
+            let bytes = std::fs::read(p).with_context(|| format!("reading {}", p.display()))?;
+            Scenario::from_bytes(&bytes)
+                .with_context(|| format!("{}: not a scenario of this build", p.display()))?
+        }
+        (Some(p), None) => Scenario::from_path(p)?,
+        (None, None) => Scenario::paper()?,
     };
     let o = Overrides {
         duration_s: args.duration_s,
