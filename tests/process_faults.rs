@@ -102,7 +102,7 @@ fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
         .expect("spawn");
     let launcher = child.id();
     let agent = support::wait_for_children(launcher, 1, |a| support::is_agent(a, 3))[0];
-    std::thread::sleep(Duration::from_millis(100));
+    support::wait_until_ticking(agent, 3000);
     // SAFETY: our grandchild, found by parent pid and arguments above.
     unsafe { libc::kill(agent as i32, libc::SIGSTOP) };
     std::thread::sleep(Duration::from_millis(600));
@@ -213,8 +213,7 @@ fn the_restart_policy_brings_a_killed_agent_back() {
         .expect("spawn");
     let launcher = child.id();
     let agent = support::wait_for_children(launcher, 1, |a| support::is_agent(a, 2))[0];
-    // Long enough for the world to be ticking (start-up takes a few hundred ms).
-    std::thread::sleep(Duration::from_millis(900));
+    support::wait_until_ticking(agent, 3000);
     // SAFETY: our grandchild, found by parent pid and arguments above.
     unsafe { libc::kill(agent as i32, libc::SIGKILL) };
     let out = support::wait_with_timeout(child, Duration::from_secs(60));
@@ -296,4 +295,61 @@ fn a_scripted_world_kill_stops_every_agent_and_says_so() {
     );
     sb.assert_empty();
     assert!(support::children_of(launcher).is_empty());
+}
+
+/// Twenty agents woken by per-CPU chains: a kill, a restart and a freeze inside a chain are
+/// routed around (the world wakes whoever is next in line, the agents skip members out of the
+/// flock), and the run is still the simulator's bit for bit.
+#[test]
+fn faults_inside_wake_up_chains_are_routed_around() {
+    let sb = Sandbox::new("chain");
+    let root = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/swarm-20.toml");
+    let text = std::fs::read_to_string(root).expect("read").replace(
+        "duration_s = 10.0",
+        "duration_s = 8.0\nliveness_deadline_ms = 300",
+    );
+    let file = sb.files.join("chain.toml");
+    std::fs::write(
+        &file,
+        format!(
+            "{text}\n[transport]\nwake = \"chain\"\n\
+             [[faults]]\nat_s = 1.0\nkind = \"kill\"\ntarget = \"agent:7\"\n\
+             [[faults]]\nat_s = 2.0\nkind = \"restart\"\ntarget = \"agent:12\"\nduration_s = 0.5\n\
+             [[faults]]\nat_s = 3.0\nkind = \"stop\"\ntarget = \"agent:1\"\nduration_s = 1.0\n"
+        ),
+    )
+    .expect("write");
+    let path = file.to_str().expect("path");
+    let out = sb.run(&["run", path, "--format", "json"], Duration::from_secs(120));
+    assert!(
+        out.status.success(),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = json(&out);
+    let events: Vec<(u64, &str)> = s["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .map(|f| {
+            (
+                f["agent_id"].as_u64().expect("id"),
+                f["cause"].as_str().expect("cause"),
+            )
+        })
+        .collect();
+    assert_eq!(
+        events,
+        [
+            (7, "died"),
+            (12, "restarted"),
+            (12, "rejoined"),
+            (1, "frozen"),
+            (1, "rejoined")
+        ],
+        "only the frozen agent is frozen, not the ones waiting behind it in its chain"
+    );
+    assert_clean(&sb, &s);
+    let sim = json(&sb.run(&["sim", path, "--format", "json"], Duration::from_secs(60)));
+    assert_eq!(sim["final_state_hash"], s["final_state_hash"]);
 }

@@ -8,7 +8,7 @@ use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::latency::{AgentExitFile, HopRecorder, LatencyError};
 use vtolflock_common::messages::{
-    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
+    CommandMsg, CommandStatus, NeighbourMsg, REMOVED_WORDS, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
     SENSE_FLAG_WELCOME, WaypointMsg, is_removed, monotonic_ns,
 };
 use vtolflock_common::run::RunId;
@@ -136,27 +136,49 @@ pub fn run(
         .notifier_builder()
         .create()
         .map_err(|e| port_err("world wake")(&e))?;
-    let successor = match plan.next(index) {
-        Next::Agent(j) => Some(
+    // Notifiers of the chain members after this one, made when first needed: normally only
+    // the next; a later one once the members between are out of the flock.
+    let mut successors: Vec<(usize, iceoryx2::port::notifier::Notifier<services::Ipc>)> =
+        Vec::with_capacity(1);
+    if let Next::Agent(j) = plan.next(index) {
+        successors.push((
+            j,
             services::agent_wake(&node, sizing, scenario.agents[j].id)?
                 .notifier_builder()
                 .create()
                 .map_err(|e| port_err("agent wake")(&e))?,
-        ),
-        Next::World => None,
-    };
-    // Hands the tick on: to the next agent of this chain, or back to the world.
-    let pass_on = || -> Result<(), ServiceError> {
-        match &successor {
-            Some(n) => n
-                .notify_with_custom_event_id(Signal::Tick.id())
-                .map(|_| ())
-                .map_err(|e| port_err("agent wake")(&e)),
-            None => world
+        ));
+    }
+    // Hands the tick on: to the next agent of this chain still in the flock, or back to the
+    // world. A newcomer's first tick goes straight to the world: the chain went round it.
+    let mut pass_on = |mask: &[u64; REMOVED_WORDS], welcome: bool| -> Result<(), ServiceError> {
+        let next = if welcome {
+            Next::World
+        } else {
+            plan.next_present(index, |j| !is_removed(mask, j))
+        };
+        let Next::Agent(j) = next else {
+            return world
                 .notify_with_custom_event_id(Signal::Command.id())
                 .map(|_| ())
-                .map_err(|e| port_err("world wake")(&e)),
-        }
+                .map_err(|e| port_err("world wake")(&e));
+        };
+        let at = match successors.iter().position(|(a, _)| *a == j) {
+            Some(at) => at,
+            None => {
+                let n = services::agent_wake(&node, sizing, scenario.agents[j].id)?
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| port_err("agent wake")(&e))?;
+                successors.push((j, n));
+                successors.len() - 1
+            }
+        };
+        successors[at]
+            .1
+            .notify_with_custom_event_id(Signal::Tick.id())
+            .map(|_| ())
+            .map_err(|e| port_err("agent wake")(&e))
     };
 
     let send_command =
@@ -389,7 +411,7 @@ pub fn run(
                         out.inputs.thrust,
                         out.inputs.moment,
                     )?;
-                    pass_on()?;
+                    pass_on(&msg.removed, msg.flags & SENSE_FLAG_WELCOME != 0)?;
                     counters.ticks += 1;
                 }
                 Err(AgentCoreError::NonFinite { .. }) => {

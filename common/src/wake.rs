@@ -177,6 +177,21 @@ impl WakePlan {
         Next::World
     }
 
+    /// Whom agent `agent` hands the tick on to when only the agents `present` take part:
+    /// the next present member of its chain, or the world.
+    #[must_use]
+    pub fn next_present(&self, agent: usize, present: impl Fn(usize) -> bool) -> Next {
+        for chain in &self.chains {
+            if let Some(p) = chain.iter().position(|&a| a == agent) {
+                return chain[p + 1..]
+                    .iter()
+                    .find(|&&a| present(a))
+                    .map_or(Next::World, |&a| Next::Agent(a));
+            }
+        }
+        Next::World
+    }
+
     /// The CPU to pin this agent to, if pinning.
     #[must_use]
     pub fn cpu_of_agent(&self, agent: usize) -> Option<usize> {

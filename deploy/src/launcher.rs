@@ -372,7 +372,8 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let mut continue_world: Option<Instant> = None;
     let mut world_killed_at: Option<u64> = None;
     loop {
-        serve(Duration::from_millis(20))?;
+        // 5 ms: how soon a dead child is reaped and its node cleaned up (see below).
+        serve(Duration::from_millis(5))?;
         while let Ok(Some(m)) = status.receive() {
             if draw {
                 let p = m.payload();
@@ -416,7 +417,14 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             continue_world = None;
             guard.signal("world", libc::SIGCONT);
         }
-        for e in guard.reap() {
+        let ended = guard.reap();
+        if ended.iter().any(|e| e.role != "world") {
+            // iceoryx2's dead-node cleanup: it releases the dead process's ports and sends the
+            // world a NotifierDead event, so that it looks at once.
+            let cleaned = node.try_cleanup_dead_nodes();
+            tracing::debug!(?cleaned, "launcher: dead nodes cleaned");
+        }
+        for e in ended {
             if e.role == "world" {
                 world_status = Some(e.status);
                 continue;

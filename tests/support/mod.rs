@@ -220,3 +220,28 @@ pub fn is_agent(args: &[String], id: u32) -> bool {
             .windows(2)
             .any(|w| w[0] == "--id" && w[1] == id.to_string())
 }
+
+/// Waits until process `pid` has been scheduled `slices` times (the third field of
+/// `/proc/<pid>/schedstat`): an agent runs at least once per tick, so this means the run is
+/// ticking (start-up alone takes far fewer).
+pub fn wait_until_ticking(pid: u32, slices: u64) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    loop {
+        let n = std::fs::read_to_string(format!("/proc/{pid}/schedstat"))
+            .ok()
+            .and_then(|t| {
+                t.split_whitespace()
+                    .nth(2)
+                    .and_then(|v| v.parse::<u64>().ok())
+            })
+            .unwrap_or(0);
+        if n >= slices {
+            return;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "process {pid} did not start ticking ({n} time slices)"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+}

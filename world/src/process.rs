@@ -16,7 +16,8 @@ use vtolflock_common::events::Signal;
 use vtolflock_common::latency::{HopRecorder, LatencyError};
 use vtolflock_common::messages::{
     CommandStatus, FaultRequestMsg, MAX_BEAMS, SCAN_FLAG_RESYNC, SENSE_FLAG_REMOVED,
-    SENSE_FLAG_STOP, SENSE_FLAG_WELCOME, ScanMsg, SenseMsg, StatusMsg, WaypointMsg, monotonic_ns,
+    SENSE_FLAG_STOP, SENSE_FLAG_WELCOME, ScanMsg, SenseMsg, StatusMsg, WaypointMsg, is_removed,
+    monotonic_ns,
 };
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::{Fault, FaultKind, FaultTarget, Mode, Scenario};
@@ -340,12 +341,21 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                     .send()
                     .map_err(|e| port_err("sense")(&e))?;
             }
-            if let Some(&head) = chain.first().filter(|&&h| engine.alive()[h]) {
+            // The chain starts at its first member in the flock; a newcomer is woken on its
+            // own (the chain goes round it this tick, it answers the world directly).
+            let in_chain = |i: usize| engine.alive()[i] && !is_removed(&members.removed, i);
+            if let Some(&head) = chain.iter().find(|&&i| in_chain(i)) {
                 wake[head]
                     .notify_with_custom_event_id(Signal::Tick.id())
                     .map_err(|e| port_err("agent wake")(&e))?;
             }
+            for &i in chain.iter().filter(|&&i| members.is_welcome(i)) {
+                wake[i]
+                    .notify_with_custom_event_id(Signal::Tick.id())
+                    .map_err(|e| port_err("agent wake")(&e))?;
+            }
         }
+        let welcome_now: Vec<usize> = (0..n).filter(|&i| members.is_welcome(i)).collect();
         // Newcomers count for their neighbours from the next tick on, when their first
         // message (of this tick) is there to be read.
         members.welcomed();
@@ -401,17 +411,43 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                 services::spin_then_wait(&listener, |_| {}, left, Duration::ZERO, "world wake")?;
                 continue;
             }
-            let woke = services::spin_then_wait(&listener, |_| {}, spin, WATCHDOG, "world wake")?;
-            if woke == 0 {
+            // NotifierDead: iceoryx2's dead-node cleanup (run by the launcher as it reaps a
+            // child) found a notifier of a dead process: look at once, not at the watchdog.
+            let mut node_died = false;
+            let woke = services::spin_then_wait(
+                &listener,
+                |e| node_died |= Signal::from(e.id) == Signal::NotifierDead,
+                spin,
+                WATCHDOG,
+                "world wake",
+            )?;
+            if node_died {
+                tracing::debug!(tick = k, "world: a notifier died");
+            }
+            if woke == 0 || node_died {
                 tracing::debug!(tick = k, pending, "world idle");
                 // An agent whose process is gone will never answer, and one that has not
                 // answered within the liveness deadline is taken as frozen: remove either at
                 // this tick (the failsafe). A frozen agent is told so; if it is continued, it
                 // asks to rejoin.
                 let overdue = tick_started.elapsed() > freeze_deadline;
+                // In a chain only the first member still owing its command can be frozen;
+                // those after it are waiting for its hand-over.
+                let blockers: Vec<usize> = plan
+                    .chains()
+                    .iter()
+                    .filter_map(|c| {
+                        c.iter().copied().find(|&i| {
+                            engine.alive()[i] && !answered[i] && !welcome_now.contains(&i)
+                        })
+                    })
+                    .chain(welcome_now.iter().copied())
+                    .collect();
+                let mut removed_now = false;
                 for i in 0..n {
                     let dead = !services::pid_alive(members.pids[i]);
-                    if engine.alive()[i] && !answered[i] && (dead || overdue) {
+                    let frozen = overdue && blockers.contains(&i);
+                    if engine.alive()[i] && !answered[i] && (dead || frozen) {
                         let cause = if dead {
                             FaultCause::Died
                         } else {
@@ -433,6 +469,20 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                         faults.push(event);
                         let cleaned = node.try_cleanup_dead_nodes();
                         tracing::debug!(?cleaned, "dead nodes cleaned");
+                        removed_now = true;
+                    }
+                }
+                if removed_now {
+                    // A chain may have stopped at the lost agent: wake whoever is next in
+                    // line. A second wake-up of one already running is harmless: a token
+                    // without a sample is dropped, and the data of tick k+1 depends only on
+                    // tick k, which is complete before any sample of k+1 goes out.
+                    for chain in plan.chains().iter().filter(|c| c.len() > 1) {
+                        if let Some(&i) = chain.iter().find(|&&i| {
+                            engine.alive()[i] && !answered[i] && !welcome_now.contains(&i)
+                        }) {
+                            let _ = wake[i].notify_with_custom_event_id(Signal::Tick.id());
+                        }
                     }
                 }
                 if node.wait(Duration::ZERO).is_err() {

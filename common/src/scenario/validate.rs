@@ -83,10 +83,6 @@ pub enum Problem {
     BadTarget { target: String },
     #[error("{target} already has a {other} fault at this tick")]
     FaultClash { target: String, other: &'static str },
-    #[error(
-        "faults need [transport] wake = \"broadcast\" (the default up to 16 agents): a wake-up chain cannot yet route around a dead agent"
-    )]
-    FaultNeedsBroadcast,
 }
 
 struct Checker<'a> {
@@ -469,13 +465,6 @@ fn resolve_faults(
                     when: "a stop targets the world (it cannot be continued otherwise)",
                 },
             ));
-        }
-        if f.kind.is_process_fault()
-            && matches!(target, FaultTarget::Agent(_))
-            && (raw.transport.wake == crate::wake::WakeStrategy::Chain
-                || (raw.transport.wake == crate::wake::WakeStrategy::Auto && agents.len() > 16))
-        {
-            return Err(c.err(&at("kind"), Problem::FaultNeedsBroadcast));
         }
         // Tick 0 is the first the agent would run; at least one tick must happen.
         let tick = ticks_of(at_s).max(1);

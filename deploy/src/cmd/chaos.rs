@@ -11,7 +11,6 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use vtolflock_common::run::runs_launched_by;
 use vtolflock_common::scenario::{Fault, FaultKind, FaultTarget, Scenario};
-use vtolflock_common::wake::WakePlan;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -94,15 +93,6 @@ pub fn execute(a: Args, format: Format) -> Result<u8> {
         Some(p) => Scenario::from_path(p)?,
         None => Scenario::paper()?,
     };
-    let plan = WakePlan::new(
-        base.agents.len(),
-        &base.transport.resolved(base.agents.len()),
-    );
-    if plan.chains().iter().any(|c| c.len() > 1) {
-        bail!(
-            "chaos needs a scenario whose agents are woken by broadcast (up to 16 agents, or [transport] wake = \"broadcast\"): faults cannot yet route a wake-up chain around a lost agent"
-        );
-    }
     if !(a.timeout_s.is_finite() && a.timeout_s > 0.0) {
         bail!(
             "--timeout-s must be a positive number of seconds, got {}",
