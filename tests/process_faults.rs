@@ -11,16 +11,10 @@ use support::{Sandbox, assert_clean, json};
 fn agent_5_killed_at_8_s_leaves_four_in_formation() {
     let sb = Sandbox::new("kill5");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-kill5.toml");
-    let out = sb.run(
+    let s = support::success_json(sb.run(
         &["run", scenario, "--format", "json"],
         Duration::from_secs(180),
-    );
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&out);
+    ));
     assert_eq!(s["outcome"], "completed");
     let at20 = s["formation_error_at"]["20"]
         .as_f64()
@@ -108,20 +102,14 @@ fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
     std::thread::sleep(Duration::from_millis(600));
     // Continued after it was removed: it reads the world's notice and asks to rejoin.
     unsafe { libc::kill(agent as i32, libc::SIGCONT) };
-    let out = support::wait_with_timeout(child, Duration::from_secs(60));
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&out);
+    let s = support::success_json(support::wait_with_timeout(child, Duration::from_secs(60)));
     assert_eq!(s["outcome"], "completed");
     let faults = s["faults"].as_array().expect("faults");
-    let causes: Vec<&str> = faults
-        .iter()
-        .map(|f| f["cause"].as_str().expect("cause"))
-        .collect();
-    assert_eq!(causes, ["frozen", "rejoined"], "{faults:?}");
+    assert_eq!(
+        support::causes(&s["faults"]),
+        ["frozen", "rejoined"],
+        "{faults:?}"
+    );
     assert!(faults.iter().all(|f| f["agent_id"] == 3));
     assert!(faults[0]["detection_ms"].as_f64().expect("latency") >= 300.0);
     assert_eq!(faults[1]["survivors"], serde_json::json!([1, 2, 3, 4, 5]));
@@ -131,51 +119,23 @@ fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
     assert_clean(&sb, &s);
 }
 
-/// The paper scenario with a scripted restart, a stop and continue, a lossy link and a late
-/// link: everyone is back in formation at the end, and the run is the simulator's bit for bit.
+/// deploy/scenarios/paper-chaos.toml: a scripted restart, a stop and continue, a lossy link
+/// and a late link. Everyone is back in formation at the end, and the run is the simulator's
+/// bit for bit.
 #[test]
 fn scripted_restart_stop_drop_and_delay_rejoin_and_match_the_simulator() {
     let sb = Sandbox::new("script");
-    let faults = "\n[[faults]]\nat_s = 4.0\nkind = \"restart\"\ntarget = \"agent:3\"\nduration_s = 0.5\n\
-                  [[faults]]\nat_s = 6.0\nkind = \"stop\"\ntarget = \"agent:2\"\nduration_s = 1.0\n\
-                  [[faults]]\nat_s = 2.0\nkind = \"drop\"\ntarget = \"agent:1\"\nprobability = 0.3\nduration_s = 3.0\n\
-                  [[faults]]\nat_s = 9.0\nkind = \"delay\"\ntarget = \"agent:4\"\ndelay_ticks = 5\nduration_s = 1.0\n";
-    let file = support::paper_variant(
-        &sb,
-        "script",
-        "max_agents = 256",
-        "max_agents = 256\nliveness_deadline_ms = 300",
-    );
-    let mut text = std::fs::read_to_string(&file).expect("read");
-    text.push_str(faults);
-    std::fs::write(&file, text).expect("write");
-    let path = file.to_str().expect("path");
-    let out = sb.run(&["run", path, "--format", "json"], Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&out);
-    let events: Vec<(u64, &str, u64)> = s["faults"]
-        .as_array()
-        .expect("faults")
-        .iter()
-        .map(|f| {
-            (
-                f["agent_id"].as_u64().expect("id"),
-                f["cause"].as_str().expect("cause"),
-                f["tick"].as_u64().expect("tick"),
-            )
-        })
-        .collect();
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-chaos.toml");
+    let s =
+        support::success_json(sb.run(&["run", path, "--format", "json"], Duration::from_secs(120)));
+    let at = |id, cause: &str, tick| (id, cause.to_string(), tick);
     assert_eq!(
-        events,
+        support::fault_events(&s),
         [
-            (3, "restarted", 4000),
-            (3, "rejoined", 4500),
-            (2, "frozen", 6000),
-            (2, "rejoined", 7000)
+            at(3, "restarted", 4000),
+            at(3, "rejoined", 4500),
+            at(2, "frozen", 6000),
+            at(2, "rejoined", 7000)
         ]
     );
     assert_eq!(s["restarts"][0]["reason"], "scripted");
@@ -216,24 +176,12 @@ fn the_restart_policy_brings_a_killed_agent_back() {
     support::wait_until_ticking(agent, 3000);
     // SAFETY: our grandchild, found by parent pid and arguments above.
     unsafe { libc::kill(agent as i32, libc::SIGKILL) };
-    let out = support::wait_with_timeout(child, Duration::from_secs(60));
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&out);
+    let s = support::success_json(support::wait_with_timeout(child, Duration::from_secs(60)));
     let r = &s["restarts"][0];
     assert_eq!(r["role"], "agent 2");
     assert_eq!(r["reason"], "policy");
     assert_eq!(r["old_pid"], agent);
-    let causes: Vec<&str> = s["faults"]
-        .as_array()
-        .expect("faults")
-        .iter()
-        .map(|f| f["cause"].as_str().expect("cause"))
-        .collect();
-    assert_eq!(causes, ["died", "rejoined"], "{s}");
+    assert_eq!(support::causes(&s["faults"]), ["died", "rejoined"], "{s}");
     let end = s["formation_error_final"].as_f64().expect("error");
     assert!(end < 1e-3, "formation after the restart: {end}");
     assert_clean(&sb, &s);
@@ -243,7 +191,7 @@ fn the_restart_policy_brings_a_killed_agent_back() {
 fn a_nan_from_every_neighbour_is_dropped_and_never_integrated() {
     let sb = Sandbox::new("nan");
     // Every agent publishes a NaN at tick 3000: each of its neighbours must drop it.
-    let out = sb.run(
+    let s = support::success_json(sb.run(
         &[
             "run",
             "--format",
@@ -252,13 +200,7 @@ fn a_nan_from_every_neighbour_is_dropped_and_never_integrated() {
             "--agent-arg=3000",
         ],
         Duration::from_secs(120),
-    );
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&out);
+    ));
     // The paper graph has 6 edges: 12 directed messages carry the NaN.
     assert_eq!(s["counters"]["dropped_non_finite"], 12);
     assert_eq!(s["counters"]["stale_neighbour_ticks"], 5, "one per agent");
@@ -320,32 +262,21 @@ fn faults_inside_wake_up_chains_are_routed_around() {
     )
     .expect("write");
     let path = file.to_str().expect("path");
-    let out = sb.run(&["run", path, "--format", "json"], Duration::from_secs(120));
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&out);
-    let events: Vec<(u64, &str)> = s["faults"]
-        .as_array()
-        .expect("faults")
-        .iter()
-        .map(|f| {
-            (
-                f["agent_id"].as_u64().expect("id"),
-                f["cause"].as_str().expect("cause"),
-            )
-        })
+    let s =
+        support::success_json(sb.run(&["run", path, "--format", "json"], Duration::from_secs(120)));
+    let events: Vec<(u64, String)> = support::fault_events(&s)
+        .into_iter()
+        .map(|(id, cause, _)| (id, cause))
         .collect();
+    let at = |id, cause: &str| (id, cause.to_string());
     assert_eq!(
         events,
         [
-            (7, "died"),
-            (12, "restarted"),
-            (12, "rejoined"),
-            (1, "frozen"),
-            (1, "rejoined")
+            at(7, "died"),
+            at(12, "restarted"),
+            at(12, "rejoined"),
+            at(1, "frozen"),
+            at(1, "rejoined")
         ],
         "only the frozen agent is frozen, not the ones waiting behind it in its chain"
     );

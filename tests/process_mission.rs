@@ -10,16 +10,10 @@ use support::{Sandbox, assert_clean, json};
 fn room_mission_reaches_the_goal_without_collisions_and_matches_the_simulator() {
     let sb = Sandbox::new("mission");
     let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/room-mission.toml");
-    let out = sb.run(
+    let s = support::success_json(sb.run(
         &["run", scenario, "--format", "json"],
         Duration::from_secs(300),
-    );
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&out);
+    ));
     let m = &s["mission"];
     assert_eq!(m["goal_reached"], true, "{m}");
     assert_eq!(m["collisions"], 0, "{m}");
@@ -55,13 +49,8 @@ fn a_planner_killed_mid_run_leaves_the_flock_on_its_last_reference() {
     let sb = Sandbox::new("pkill");
     let file = mission_variant(&sb, "pkill", "kind = \"kill\"\ntarget = \"planner\"");
     let path = file.to_str().expect("path");
-    let out = sb.run(&["run", path, "--format", "json"], Duration::from_secs(300));
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&out);
+    let s =
+        support::success_json(sb.run(&["run", path, "--format", "json"], Duration::from_secs(300)));
     let p = &s["planner_faults"];
     assert_eq!(p[0]["cause"], "died", "{p}");
     assert_eq!(p[0]["tick"], 5000);
@@ -88,20 +77,12 @@ fn a_restarted_planner_picks_up_where_the_flock_is_and_reaches_the_goal() {
         "kind = \"restart\"\ntarget = \"planner\"\nduration_s = 1.0",
     );
     let path = file.to_str().expect("path");
-    let out = sb.run(&["run", path, "--format", "json"], Duration::from_secs(300));
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
+    let s =
+        support::success_json(sb.run(&["run", path, "--format", "json"], Duration::from_secs(300)));
+    assert_eq!(
+        support::causes(&s["planner_faults"]),
+        ["restarted", "rejoined"]
     );
-    let s = json(&out);
-    let causes: Vec<&str> = s["planner_faults"]
-        .as_array()
-        .expect("events")
-        .iter()
-        .map(|e| e["cause"].as_str().expect("cause"))
-        .collect();
-    assert_eq!(causes, ["restarted", "rejoined"]);
     assert_eq!(s["planner_faults"][1]["tick"], 6000);
     assert_eq!(s["mission"]["goal_reached"], true, "{}", s["mission"]);
     assert_eq!(s["mission"]["collisions"], 0);

@@ -109,6 +109,43 @@ pub fn is_our_process(pid: u32) -> bool {
     exe.is_ok_and(|p| p == Path::new(BIN) || p.file_name() == Path::new(BIN).file_name()) && !zombie
 }
 
+/// The summary of a child that must have succeeded (its stderr shown if it did not).
+pub fn success_json(out: Output) -> serde_json::Value {
+    assert!(
+        out.status.success(),
+        "exit {:?}; stderr:\n{}",
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    json(&out)
+}
+
+/// The causes of a summary's `faults` (or `planner_faults`), in order.
+pub fn causes(events: &serde_json::Value) -> Vec<String> {
+    events
+        .as_array()
+        .expect("an array of events")
+        .iter()
+        .map(|e| e["cause"].as_str().expect("cause").to_string())
+        .collect()
+}
+
+/// A summary's `faults` as (agent id, cause, tick), in order.
+pub fn fault_events(summary: &serde_json::Value) -> Vec<(u64, String, u64)> {
+    summary["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .map(|f| {
+            (
+                f["agent_id"].as_u64().expect("id"),
+                f["cause"].as_str().expect("cause").to_string(),
+                f["tick"].as_u64().expect("tick"),
+            )
+        })
+        .collect()
+}
+
 pub fn json(out: &Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
         panic!(
