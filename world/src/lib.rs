@@ -6,5 +6,6 @@ pub mod laser;
 pub mod membership;
 pub mod metrics;
 pub mod mission;
+mod planner_link;
 pub mod process;
 pub mod report;
