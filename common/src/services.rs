@@ -90,7 +90,12 @@ use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
 /// # Errors
 /// [`ServiceError::Node`] or [`ServiceError::Namespace`].
 pub fn node(run: &RunId, role: &str) -> Result<Node<Ipc>, ServiceError> {
-    let cfg = run.iceoryx_config()?;
+    let mut cfg = run.iceoryx_config()?;
+    if let Some(slots) = expired_connection_slots(role) {
+        cfg.defaults
+            .publish_subscribe
+            .subscriber_expired_connection_buffer = slots;
+    }
     let node_name: NodeName = role.try_into().map_err(|e| ServiceError::Node {
         node: role.to_string(),
         detail: format!("{e:?}"),
@@ -103,6 +108,22 @@ pub fn node(run: &RunId, role: &str) -> Result<Node<Ipc>, ServiceError> {
             node: role.to_string(),
             detail: format!("{e:?}"),
         })
+}
+
+/// How many connections to publishers that have gone (with samples still unread) each
+/// subscriber of a node of `role` keeps; `None` keeps iceoryx2's default of 128.
+///
+/// Every subscriber allocates one slot per possible connection (≈ 3.6 KiB each: the
+/// connection's channel and data-segment views) for its service's live publishers plus this
+/// many expired ones, and writes them all at creation, so the default costs ≈ 470 KiB of
+/// resident heap per subscriber: 1.9 MiB in an agent with three neighbours. An agent (sense,
+/// neighbours, waypoint) and the planner (scan) subscribe only to services with one publisher
+/// plus [`SPARE`] restarts, so no more than `1 + SPARE` of theirs can have gone at once; this
+/// is also at least iceoryx2's floor, the service's `subscriber_max_borrowed_samples` (2).
+/// The world subscribes to the command service of all N agents and the launcher does not
+/// know N when it creates its node, so both keep the default.
+fn expired_connection_slots(role: &str) -> Option<usize> {
+    (role.starts_with("agent-") || role == "planner").then_some(1 + SPARE)
 }
 
 fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
