@@ -8,6 +8,13 @@ use serde::{Deserialize, Serialize};
 /// Highest latency tracked, ns (10 s); above it values saturate.
 const MAX_NS: u64 = 10_000_000_000;
 
+/// Significant decimal digits kept: a recorded value is exact to within 1 % (HDR's
+/// guarantee; here at most 1/128 ≈ 0.8 %: 7.8 µs ± 0.06 µs, 3 ms ± 24 µs). Three digits
+/// (0.1 %) need 25 600 counters instead of 3 584 (200 KiB instead of 28 KiB per histogram,
+/// and a 230 KiB buffer to serialise each one when the process exits), for a precision the
+/// microsecond jitter of the hops never uses.
+const SIGNIFICANT_DIGITS: u8 = 2;
+
 #[derive(Debug, thiserror::Error)]
 pub enum LatencyError {
     #[error("histogram bounds: {0}")]
@@ -26,7 +33,7 @@ impl HopRecorder {
     /// # Errors
     /// Never for these fixed bounds; kept typed for symmetry.
     pub fn new() -> Result<Self, LatencyError> {
-        Histogram::new_with_bounds(1, MAX_NS, 3)
+        Histogram::new_with_bounds(1, MAX_NS, SIGNIFICANT_DIGITS)
             .map(|hist| Self { hist })
             .map_err(|e| LatencyError::Create(format!("{e:?}")))
     }
@@ -105,7 +112,8 @@ mod tests {
         }
         let s = r.stats();
         assert_eq!(s.count, 1000);
-        assert!((s.p50_us - 500.0).abs() < 1.0, "{s:?}");
+        // Within the histogram's resolution (1 %, see SIGNIFICANT_DIGITS).
+        assert!((s.p50_us - 500.0).abs() <= 5.0, "{s:?}");
         assert!(
             s.p50_us <= s.p90_us
                 && s.p90_us <= s.p99_us
