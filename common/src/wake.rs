@@ -29,10 +29,12 @@ pub struct TransportParams {
     pub wake: WakeStrategy,
     /// Number of chains; 0 picks by N (see [`WakePlan::auto_chains`]). Default 0.
     pub chains: usize,
-    /// Pin chain c (and its agents) to CPU c mod #CPUs, the world to CPU 0. Default true.
+    /// Pin chain c (and its agents) to CPU c mod #CPUs, the world to CPU 0, counted inside
+    /// the processes' CPU set (see [`pin_to_cpu`]). Default true.
     pub pin_cpus: bool,
-    /// CPUs to plan for; 0 = the launcher's count. Resolved once by the launcher, so that
-    /// every process (pinned or not) computes the same plan.
+    /// CPUs to plan for; 0 = the launcher's count (`run --rt-cpus`: the size of that set).
+    /// Resolved once by the launcher, so that every process (pinned or not) computes the same
+    /// plan.
     pub cpus: usize,
     /// Before blocking on a wake-up, poll for it this long (yielding between polls), µs.
     /// Default: 50 up to 64 agents, 0 above (spinning processes crowd out the working ones).
@@ -201,21 +203,18 @@ pub fn available_cpus() -> usize {
         .unwrap_or(1)
 }
 
-/// Pins the calling process to `cpu`.
+/// Pins the calling process to the wake plan's CPU `index`: the `index`-th (modulo their
+/// count) of the CPUs the process may run on now. On an unrestricted machine that is CPU
+/// `index`; a process started inside a CPU set (`run --rt-cpus`, a cpuset cgroup) stays in it,
+/// chain c going to the set's c-th CPU.
 ///
 /// # Errors
 /// The OS error, for example when a cgroup excludes that CPU; the caller warns and goes on.
-pub fn pin_to_cpu(cpu: usize) -> std::io::Result<()> {
-    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET and sched_setaffinity only
-    // touch the set we own and this process's own affinity.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut set);
-        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-    }
-    Ok(())
+pub fn pin_to_cpu(index: usize) -> std::io::Result<()> {
+    let allowed = crate::rt::allowed_cpus()?;
+    let cpu = crate::rt::nth_cpu(&allowed, index)
+        .ok_or_else(|| std::io::Error::from_raw_os_error(libc::EINVAL))?;
+    crate::rt::set_affinity(&[cpu])
 }
 
 #[cfg(test)]
