@@ -92,6 +92,7 @@ fn main() -> ExitCode {
                 summary_json: None,
                 plots: None,
                 agent_args: Vec::new(),
+                rt: cmd::roles::RtArgs::default(),
             },
             cli.format,
         ),

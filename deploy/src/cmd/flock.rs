@@ -1,5 +1,6 @@
 //! `run` and `sim`: the same flags, the same summary; processes or one process.
 
+use crate::cmd::roles::RtArgs;
 use crate::launcher::{LaunchOptions, launch};
 use crate::summary::{self, RunContext, Summary};
 use crate::{Format, plot, sim};
@@ -34,6 +35,9 @@ pub struct FlockArgs {
     /// Extra argument for every agent process (repeatable; test hooks).
     #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
     pub agent_args: Vec<String>,
+    /// Real-time scheduling of the spawned processes (`run` only; `sim` ignores it).
+    #[command(flatten)]
+    pub rt: RtArgs,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -94,14 +98,55 @@ fn finish(
     Ok(exit_code(report))
 }
 
+/// The child arguments for `--rt`/`--rt-cpus`, after probing once here what the system
+/// allows: a refused part gets one warning and is left out, so the children neither fail nor
+/// each warn again. With a CPU set, the wake plan is made for that many CPUs.
+fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
+    let Some(mut req) = rt.request() else {
+        return Vec::new();
+    };
+    for problem in vtolflock_common::rt::probe(&req) {
+        match problem {
+            vtolflock_common::rt::RtError::PriorityRange { .. }
+            | vtolflock_common::rt::RtError::Scheduler { .. } => {
+                tracing::warn!("--rt: {problem}; running on the normal scheduler");
+                req.fifo_priority = None;
+            }
+            _ => {
+                tracing::warn!("--rt-cpus: {problem}; leaving the CPUs unrestricted");
+                req.cpus = None;
+            }
+        }
+    }
+    if let Some(cpus) = &req.cpus
+        && s.transport.cpus == 0
+    {
+        s.transport.cpus = cpus.len();
+    }
+    if req.fifo_priority.is_some() || req.cpus.is_some() {
+        tracing::info!(
+            "world, agents and planner on {}, CPUs {}",
+            req.fifo_priority
+                .map_or("the normal scheduler".to_string(), |p| format!(
+                    "SCHED_FIFO priority {p}"
+                )),
+            req.cpus
+                .as_deref()
+                .map_or("all".to_string(), vtolflock_common::rt::format_cpu_list)
+        );
+    }
+    RtArgs::to_child_args(&req)
+}
+
 pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
-    let s = load(&args)?;
+    let mut s = load(&args)?;
+    let child_args = rt_child_args(&args.rt, &mut s);
     let launched = launch(
         &s,
         &LaunchOptions {
             progress: true,
             agent_args: args.agent_args.clone(),
-            child_args: Vec::new(),
+            child_args,
         },
     )?;
     let summary = summary::build(
@@ -120,6 +165,9 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
 
 pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
     let s = load(&args)?;
+    if args.rt.request().is_some() {
+        tracing::warn!("`sim` runs in this one process; --rt and --rt-cpus apply to `run` only");
+    }
     if s.mode == Mode::Realtime {
         anyhow::bail!("`sim` runs in lockstep only; use `run` for mode = \"realtime\"");
     }
