@@ -1,4 +1,5 @@
-//! `bench lockstep`: real-time factor and tick rate of multi-process lockstep runs by N.
+//! `bench lockstep`: real-time factor and tick rate of multi-process lockstep runs by N;
+//! `bench scale`: the scaling curves; `bench latency` lives in `bench_latency`.
 
 use crate::Format;
 use crate::launcher::{LaunchOptions, launch};
@@ -20,6 +21,30 @@ pub enum BenchCommand {
     /// PNGs into --out. JSON: [{"agents", "lockstep_real_time_factor", "lockstep_ticks_per_s",
     /// "realtime_miss_rate_100hz", "realtime_miss_rate_1khz", "agent_rss_mib"}].
     Scale(ScaleArgs),
+    /// Per-hop latency of the framework beside raw two-process baselines, measured in one run.
+    ///
+    /// The framework: a lockstep run (1 kHz, hovering ring flock) for each N of --agents, its
+    /// sense, neighbour and command hops and the whole tick. The baselines, between this
+    /// process and a peer of the same executable:
+    /// iceoryx2 publish + event (blocking listener), iceoryx2 busy-poll (spin on receive(),
+    /// yielding), and a Unix datagram socket; each unpinned, both on one CPU, and across two
+    /// CPUs. One-way figures are timestamp-based (receiver's CLOCK_MONOTONIC minus the
+    /// sender's stamp), as the framework's hops; RTT/2 is shown beside them. The ratio
+    /// columns divide the framework's neighbour-hop p50 by each baseline's one-way p50.
+    /// Prints one markdown table; a progress bar on stderr when it is a terminal.
+    ///
+    /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "ticks", "samples", "warmup",
+    /// "one_way", "framework": [{"agents", "wake", "chains", "pinned", "spin_us", "ticks",
+    /// "hops": {"sense", "neighbour", "command", "tick"}}], "baselines": [{"transport",
+    /// "placement", "cpus", "one_way", "rtt_half", "neighbour_ratio": {"<N>": x}}]}, where each
+    /// hop, "one_way" and "rtt_half" is {"count", "p50_us", "p90_us", "p99_us", "p999_us",
+    /// "max_us"} (a hop is null where it has no samples, e.g. N = 1 has no neighbours),
+    /// "transport" is "iceoryx2-event" | "iceoryx2-poll" | "unix-datagram", "placement" is
+    /// "unpinned" | "same-cpu" | "across-cpus" and "cpus" is [this process, peer] or null.
+    Latency(super::bench_latency::LatencyArgs),
+    /// [internal] The peer process of a `bench latency` baseline.
+    #[command(hide = true)]
+    LatencyPeer(super::bench_latency::PeerArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -49,7 +74,8 @@ struct ScaleRow {
     agent_rss_mib: f64,
 }
 
-fn flock(n: usize, mode: &str, rate_hz: f64, duration_s: f64) -> Result<Scenario> {
+/// A generated flock of `n` on a circle and a ring graph, hovering at (0, 10) m.
+pub(crate) fn flock(n: usize, mode: &str, rate_hz: f64, duration_s: f64) -> Result<Scenario> {
     let text = format!(
         "name = \"scale-{n}\"\nmode = \"{mode}\"\nrate_hz = {rate_hz}\nduration_s = {duration_s}\nseed = 1\nmax_agents = {n}\n\
          [reference]\nkind = \"hover\"\nposition = [0.0, 10.0]\n[graph]\nkind = \"ring\"\n\
@@ -214,6 +240,8 @@ pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
     let args = match cmd {
         BenchCommand::Lockstep(a) => a,
         BenchCommand::Scale(a) => return scale(a, format),
+        BenchCommand::Latency(a) => return super::bench_latency::execute(a, format),
+        BenchCommand::LatencyPeer(a) => return super::bench_latency::peer(a),
     };
     let smallest = args.agents.iter().copied().min().unwrap_or(1).max(1);
     let mut rows = Vec::new();
