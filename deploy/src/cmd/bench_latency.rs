@@ -568,14 +568,14 @@ impl IoxPorts {
     fn send(&self, msg: Ping, notify: bool) -> Result<()> {
         self.publisher
             .loan_uninit()
-            .map_err(|e| port_err(PING_SERVICE)(&e))?
+            .map_err(|e| port_err("bench publisher")(&e))?
             .write_payload(msg)
             .send()
-            .map_err(|e| port_err(PING_SERVICE)(&e))?;
+            .map_err(|e| port_err("bench publisher")(&e))?;
         if notify {
             self.notifier
                 .notify()
-                .map_err(|e| port_err(PING_WAKE)(&e))?;
+                .map_err(|e| port_err("bench notifier")(&e))?;
         }
         Ok(())
     }
@@ -589,7 +589,7 @@ impl IoxPorts {
             if let Some(s) = self
                 .subscriber
                 .receive()
-                .map_err(|e| port_err(PONG_SERVICE)(&e))?
+                .map_err(|e| port_err("bench subscriber")(&e))?
             {
                 return Ok(*s.payload());
             }
@@ -598,7 +598,7 @@ impl IoxPorts {
                     &self.listener,
                     |_| {},
                     Duration::from_millis(200),
-                    PONG_WAKE,
+                    "bench listener",
                 )?;
             } else {
                 // SAFETY: sched_yield has no preconditions.
