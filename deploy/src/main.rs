@@ -99,6 +99,7 @@ fn main() -> ExitCode {
                 plots: None,
                 resolved: None,
                 agent_args: Vec::new(),
+                rt: cmd::roles::RtArgs::default(),
             },
             cli.format,
         ),
