@@ -74,15 +74,14 @@ fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
     );
 }
 
-#[test]
-fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
-    let sb = Sandbox::new("freeze");
-    let file = support::paper_variant(
-        &sb,
-        "freeze",
-        "max_agents = 256",
-        "max_agents = 256\nliveness_deadline_ms = 300",
-    );
+/// Starts a 60 s run of `file` and sends `signal` to agent `id` once the run is ticking;
+/// returns the launcher and the agent's pid.
+fn signal_agent_once_ticking(
+    sb: &Sandbox,
+    file: &std::path::Path,
+    id: u32,
+    signal: i32,
+) -> (std::process::Child, u32) {
     let child = sb
         .command(&[
             "run",
@@ -94,11 +93,23 @@ fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
         ])
         .spawn()
         .expect("spawn");
-    let launcher = child.id();
-    let agent = support::wait_for_children(launcher, 1, |a| support::is_agent(a, 3))[0];
+    let agent = support::wait_for_children(child.id(), 1, |a| support::is_agent(a, id))[0];
     support::wait_until_ticking(agent, 3000);
     // SAFETY: our grandchild, found by parent pid and arguments above.
-    unsafe { libc::kill(agent as i32, libc::SIGSTOP) };
+    unsafe { libc::kill(agent as i32, signal) };
+    (child, agent)
+}
+
+#[test]
+fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
+    let sb = Sandbox::new("freeze");
+    let file = support::paper_variant(
+        &sb,
+        "freeze",
+        "max_agents = 256",
+        "max_agents = 256\nliveness_deadline_ms = 300",
+    );
+    let (child, agent) = signal_agent_once_ticking(&sb, &file, 3, libc::SIGSTOP);
     std::thread::sleep(Duration::from_millis(600));
     // Continued after it was removed: it reads the world's notice and asks to rejoin.
     unsafe { libc::kill(agent as i32, libc::SIGCONT) };
@@ -160,22 +171,7 @@ fn the_restart_policy_brings_a_killed_agent_back() {
         "max_agents = 256",
         "max_agents = 256\n\n[supervisor]\nrestart = \"on-failure\"\nbackoff_initial_ms = 50\n",
     );
-    let child = sb
-        .command(&[
-            "run",
-            file.to_str().expect("path"),
-            "--duration-s",
-            "60",
-            "--format",
-            "json",
-        ])
-        .spawn()
-        .expect("spawn");
-    let launcher = child.id();
-    let agent = support::wait_for_children(launcher, 1, |a| support::is_agent(a, 2))[0];
-    support::wait_until_ticking(agent, 3000);
-    // SAFETY: our grandchild, found by parent pid and arguments above.
-    unsafe { libc::kill(agent as i32, libc::SIGKILL) };
+    let (child, agent) = signal_agent_once_ticking(&sb, &file, 2, libc::SIGKILL);
     let s = support::success_json(support::wait_with_timeout(child, Duration::from_secs(60)));
     let r = &s["restarts"][0];
     assert_eq!(r["role"], "agent 2");
