@@ -6,7 +6,7 @@ use crate::metrics::{MetricsLog, snapshot};
 use crate::report::{Divergence, DivergenceCause, Outcome, RunReport, Series};
 use vtolflock_common::math::tick_time;
 use vtolflock_common::reference::{Reference, ReferencePoint, ReferenceTracker};
-use vtolflock_common::scenario::{Scenario, VehicleParams};
+use vtolflock_common::scenario::{Failsafe, Scenario, VehicleParams};
 use vtolflock_common::vehicle::{Inputs, VehicleState};
 
 /// Samples kept for the figures, at most; the recording interval follows from it.
@@ -24,6 +24,7 @@ pub struct WorldEngine {
     offsets: Vec<[f64; 2]>,
     states: Vec<VehicleState>,
     alive: Vec<bool>,
+    failsafe: Failsafe,
     /// Commands the actuator limits clamped, per agent.
     clamped: Vec<u64>,
     tick: u64,
@@ -57,6 +58,7 @@ impl WorldEngine {
             offsets: s.agents.iter().map(|a| a.offset).collect(),
             states,
             alive: vec![true; n],
+            failsafe: s.failsafe,
             clamped: vec![0; n],
             tick: 0,
             metrics: MetricsLog::new(s.rate_hz),
@@ -121,6 +123,15 @@ impl WorldEngine {
         let centre = self.reference_centre(next_tick);
         for (i, u) in inputs.iter().enumerate().take(self.states.len()) {
             if !self.alive[i] {
+                if self.failsafe == Failsafe::Hover {
+                    let s = &self.states[i];
+                    let (u, _) = self.vehicle.saturate(hover_failsafe(s, &self.vehicle));
+                    let next = rk4_step(s, &u, &self.vehicle, self.dt);
+                    // Out of the flock: neither measured nor a reason to stop the run.
+                    if next.is_finite() {
+                        self.states[i] = next;
+                    }
+                }
                 continue;
             }
             if !u.is_finite() {
@@ -266,6 +277,17 @@ impl WorldEngine {
     }
 }
 
+/// The onboard fallback of a lost agent's vehicle: level the attitude (a PD moment, 5 rad/s
+/// critically damped) and carry its weight (u = g / cos θ, with cos θ kept ≥ 0.2).
+fn hover_failsafe(s: &VehicleState, v: &VehicleParams) -> Inputs {
+    const KP: f64 = 25.0;
+    const KD: f64 = 10.0;
+    Inputs {
+        thrust: v.gravity / s.theta.cos().max(0.2),
+        moment: -KP * vtolflock_common::math::wrap_angle(s.theta) - KD * s.omega,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -304,5 +326,40 @@ mod tests {
         );
         let r = limited.finish(Outcome::Completed);
         assert_eq!(r.clamped_commands, [0, 1, 0, 0, 0]);
+    }
+
+    #[test]
+    fn a_lost_vehicle_is_parked_or_levelled_by_the_failsafe() {
+        let mut s = Scenario::paper().expect("paper");
+        let hover = |s: &Scenario| {
+            let mut e = WorldEngine::new(s, None);
+            e.states[0].theta = 0.4;
+            e.states[0].omega = -1.0;
+            e.states[0].vx = 0.5;
+            e.remove(0);
+            let start = e.states[0];
+            let u = vec![Inputs::default(); s.agents.len()];
+            let mut at = Vec::new();
+            for k in 1..=4000 {
+                e.step(&u).expect("step");
+                if k % 2000 == 0 {
+                    at.push(e.states[0]);
+                }
+            }
+            (start, at[0], at[1])
+        };
+        let (start, _, parked) = hover(&s);
+        assert_eq!(start, parked, "removed: not integrated");
+        s.failsafe = Failsafe::Hover;
+        let (_, at2, at4) = hover(&s);
+        assert!(
+            at4.theta.abs() < 1e-3 && at4.omega.abs() < 1e-3,
+            "levelled: {at4:?}"
+        );
+        assert!(at4.vy.abs() < 0.05, "carries its weight: {at4:?}");
+        assert!(
+            (at4.vx - at2.vx).abs() < 1e-3 && (at4.x - at2.x - 2.0 * at2.vx).abs() < 1e-2,
+            "then drifts at a constant velocity: {at2:?} {at4:?}"
+        );
     }
 }

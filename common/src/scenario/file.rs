@@ -40,6 +40,9 @@ pub struct ScenarioFile {
     /// Real time: consecutive missed ticks after which an agent is taken as frozen. Default 500.
     #[serde(default = "default_liveness_deadline_ticks")]
     pub liveness_deadline_ticks: u64,
+    /// What happens to the vehicle of an agent that is lost. Default `remove`.
+    #[serde(default)]
+    pub failsafe: super::Failsafe,
     #[serde(default)]
     pub supervisor: SupervisorSection,
 }

@@ -25,6 +25,20 @@ pub const PAPER_TOML: &str = include_str!("paper.toml");
 /// (about 15 per agent) outgrow common limits.
 pub const MAX_AGENTS_CEILING: usize = 1024;
 
+/// What the world does with the vehicle of an agent that is lost (dead, frozen or restarting),
+/// until it rejoins.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Failsafe {
+    /// Taken out of the simulation: no longer integrated or measured; a rejoining agent finds
+    /// it where it was lost.
+    #[default]
+    Remove,
+    /// An onboard fallback holds it level: thrust g/cos θ (clamped to the actuator limits)
+    /// and a PD moment on the attitude; it drifts with the velocity it had. Not measured.
+    Hover,
+}
+
 /// How the world advances time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -163,6 +177,8 @@ pub struct Scenario {
     pub liveness_deadline_ms: u64,
     /// Real time: this many consecutive missed ticks also make an agent frozen.
     pub liveness_deadline_ticks: u64,
+    /// What the world does with the vehicle of a lost agent.
+    pub failsafe: Failsafe,
     /// The launcher's restart policy.
     pub supervisor: Supervisor,
 }

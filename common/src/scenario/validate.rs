@@ -280,6 +280,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         faults,
         liveness_deadline_ms: raw.liveness_deadline_ms.max(1),
         liveness_deadline_ticks: raw.liveness_deadline_ticks.max(1),
+        failsafe: raw.failsafe,
         supervisor: Supervisor {
             restart: raw.supervisor.restart,
             max_restarts: raw.supervisor.max_restarts,
