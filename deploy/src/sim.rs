@@ -157,18 +157,18 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
             if !world.alive()[i] {
                 continue;
             }
-            let graph: Vec<u32> = agent.graph_neighbour_ids().to_vec();
-            for (slot, nid) in graph.into_iter().enumerate() {
+            for (slot, held) in early[i].iter_mut().enumerate() {
+                let nid = agent.graph_neighbour_ids()[slot];
                 let present = s.index_of(nid).is_some_and(|j| !is_removed(&mask, j));
                 if present {
                     if agent.add_neighbour(nid)
-                        && let Some((t, terms)) = early[i][slot].take()
+                        && let Some((t, terms)) = held.take()
                     {
                         agent.accept(nid, t, terms)?;
                     }
                 } else {
                     agent.remove_neighbour(nid);
-                    early[i][slot] = None;
+                    *held = None;
                 }
             }
             match agent.tick(k, &world.states()[i]) {
@@ -189,15 +189,15 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
             if !world.alive()[i] {
                 continue;
             }
-            let graph: Vec<u32> = agent.graph_neighbour_ids().to_vec();
-            for (slot, from) in graph.into_iter().enumerate() {
+            for (slot, held) in early[i].iter_mut().enumerate() {
+                let from = agent.graph_neighbour_ids()[slot];
                 let Some(terms) = s.index_of(from).and_then(|j| published[j]) else {
                     continue;
                 };
                 if agent.neighbour_ids().binary_search(&from).is_ok() {
                     agent.accept(from, k, terms)?;
                 } else {
-                    early[i][slot] = Some((k, terms));
+                    *held = Some((k, terms));
                 }
             }
         }
