@@ -2,6 +2,7 @@
 
 pub mod dynamics;
 pub mod engine;
+mod fault_link;
 pub mod laser;
 pub mod membership;
 pub mod metrics;
