@@ -211,13 +211,33 @@ pub struct LockstepArgs {
     pub json: Option<PathBuf>,
 }
 
+/// How a benchmark run's processes were woken, as the tables and the JSON report it.
+#[derive(Debug, Clone, Serialize)]
+pub(crate) struct TransportInfo {
+    pub wake: String,
+    pub chains: usize,
+    pub pinned: bool,
+    pub spin_us: u64,
+}
+
+impl TransportInfo {
+    /// The resolved transport `t` of a flock of `n`.
+    pub(crate) fn of(t: &vtolflock_common::wake::TransportParams, n: usize) -> Self {
+        let chain = t.wake == WakeStrategy::Chain;
+        Self {
+            wake: format!("{:?}", t.wake).to_lowercase(),
+            chains: if chain { t.chains.min(n) } else { n },
+            pinned: chain && t.pin_cpus,
+            spin_us: t.spin_us.unwrap_or(0),
+        }
+    }
+}
+
 #[derive(Debug, Serialize)]
 struct Row {
     agents: usize,
-    wake: String,
-    chains: usize,
-    pinned: bool,
-    spin_us: u64,
+    #[serde(flatten)]
+    transport: TransportInfo,
     ticks: u64,
     loop_wall_s: f64,
     real_time_factor: f64,
@@ -290,14 +310,7 @@ pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
             let wall = median_wall;
             let row = Row {
                 agents: n,
-                wake: format!("{:?}", t.wake).to_lowercase(),
-                chains: if t.wake == WakeStrategy::Chain {
-                    t.chains
-                } else {
-                    n
-                },
-                pinned: t.wake == WakeStrategy::Chain && t.pin_cpus,
-                spin_us: t.spin_us.unwrap_or(0),
+                transport: TransportInfo::of(&t, n),
                 ticks: r.ticks,
                 loop_wall_s: wall,
                 real_time_factor: r.sim_time_s / wall,
@@ -322,10 +335,10 @@ pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
                 println!(
                     "| {} | {} | {} | {} | {} | {} | {:.3} | {:.2} | {:.0} |",
                     r.agents,
-                    r.wake,
-                    r.chains,
-                    r.pinned,
-                    r.spin_us,
+                    r.transport.wake,
+                    r.transport.chains,
+                    r.transport.pinned,
+                    r.transport.spin_us,
                     r.ticks,
                     r.loop_wall_s,
                     r.real_time_factor,

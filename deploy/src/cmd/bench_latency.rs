@@ -21,6 +21,7 @@
 //! Every baseline gets its own run namespace (`RunId::fresh`); a guard kills the peer (by pid)
 //! if it is still there, reaps it and removes the namespace, on success and on error alike.
 
+use super::bench::TransportInfo;
 use crate::Format;
 use crate::launcher::{LaunchOptions, launch};
 use anyhow::{Context, Result, anyhow, bail};
@@ -39,7 +40,6 @@ use vtolflock_common::messages::monotonic_ns;
 use vtolflock_common::rt;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, Ipc, port_err};
-use vtolflock_common::wake::WakeStrategy;
 
 /// Arguments of `bench latency`.
 #[derive(Debug, clap::Args)]
@@ -185,10 +185,8 @@ struct Hops {
 #[derive(Debug, Serialize)]
 struct FrameworkRow {
     agents: usize,
-    wake: String,
-    chains: usize,
-    pinned: bool,
-    spin_us: u64,
+    #[serde(flatten)]
+    transport: TransportInfo,
     ticks: u64,
     hops: Hops,
 }
@@ -364,14 +362,7 @@ fn framework_run(n: usize, ticks: u64) -> Result<FrameworkRow> {
         .ok_or_else(|| anyhow!("the run reported no latency"))?;
     Ok(FrameworkRow {
         agents: n,
-        wake: format!("{:?}", t.wake).to_lowercase(),
-        chains: if t.wake == WakeStrategy::Chain {
-            t.chains.min(n)
-        } else {
-            n
-        },
-        pinned: t.wake == WakeStrategy::Chain && t.pin_cpus,
-        spin_us: t.spin_us.unwrap_or(0),
+        transport: TransportInfo::of(&t, n),
         ticks: run.report.ticks,
         hops: Hops {
             sense: l.sense,
@@ -853,15 +844,16 @@ fn table(doc: &LatencyDoc) -> String {
     let _ = writeln!(out, "{header}\n{rule}");
     let none = |k: usize| vec!["—".to_string(); k];
     for f in &doc.framework {
-        let placement = if f.wake == "chain" {
+        let t = &f.transport;
+        let placement = if t.wake == "chain" {
             format!(
                 "{} chain(s), {}, spin {} µs",
-                f.chains,
-                if f.pinned { "pinned" } else { "unpinned" },
-                f.spin_us
+                t.chains,
+                if t.pinned { "pinned" } else { "unpinned" },
+                t.spin_us
             )
         } else {
-            format!("broadcast, unpinned, spin {} µs", f.spin_us)
+            format!("broadcast, unpinned, spin {} µs", t.spin_us)
         };
         for (hop, stats) in [
             ("sense (world → agent)", f.hops.sense),
@@ -968,10 +960,12 @@ mod tests {
             one_way: "timestamp",
             framework: vec![FrameworkRow {
                 agents: 5,
-                wake: "broadcast".into(),
-                chains: 5,
-                pinned: false,
-                spin_us: 50,
+                transport: TransportInfo {
+                    wake: "broadcast".into(),
+                    chains: 5,
+                    pinned: false,
+                    spin_us: 50,
+                },
                 ticks: 1,
                 hops: Hops {
                     sense: Some(s),
