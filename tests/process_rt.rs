@@ -56,8 +56,15 @@ fn warnings(stderr: &[u8]) -> Vec<String> {
         .collect()
 }
 
+/// The two real-time runs of this file, one at a time: the other run's processes on the same
+/// two CPUs would be load the formation check below does not allow for.
+static ONE_RUN_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
 #[test]
 fn rt_children_run_sched_fifo_on_their_cpus_and_keep_the_formation() {
+    let _alone = ONE_RUN_AT_A_TIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let sb = Sandbox::new("rt");
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     // The last CPU: a set that differs from the default affinity on any multi-CPU machine.
