@@ -112,15 +112,12 @@ fn paper_attitude_gains_are_reported_as_diverged_not_hung() {
 #[test]
 fn interrupt_stops_every_process_and_cleans_up() {
     let sb = Sandbox::new("sigint");
-    let child = sb
-        .command(&["run", "--format", "json", "--duration-s", "600"])
-        .spawn()
-        .expect("spawn");
-    let pid = child.id() as i32;
-    std::thread::sleep(Duration::from_millis(1500));
+    let mut run = sb.start(&["run", "--format", "json", "--duration-s", "600"]);
+    // Once ticking, however loaded the machine: an interrupt during start-up is another case.
+    run.wait_for(support::TICKING, Duration::from_secs(60));
     // SAFETY: the pid of our own child, not yet reaped.
-    unsafe { libc::kill(pid, libc::SIGINT) };
-    let out = support::wait_with_timeout(child, Duration::from_secs(30));
+    unsafe { libc::kill(run.pid() as i32, libc::SIGINT) };
+    let out = run.finish(Duration::from_secs(30));
     assert_eq!(
         out.status.code(),
         Some(130),
@@ -133,32 +130,23 @@ fn interrupt_stops_every_process_and_cleans_up() {
     assert_clean(&sb, &s);
 }
 
+/// Issue 14: the kill must land once the world is ticking (the launcher says so), not a
+/// guessed 150 ms after the agent appears, which on a loaded machine is still start-up.
 #[test]
-fn an_agent_killed_from_outside_is_removed_and_the_run_goes_on() {
+fn an_agent_killed_once_the_run_is_ticking_is_removed_and_the_run_goes_on() {
     let sb = Sandbox::new("kill");
-    let child = sb
-        .command(&["run", "--duration-s", "8", "--format", "json"])
-        .spawn()
-        .expect("spawn");
-    let launcher = child.id();
-    let agent = support::wait_for_children(launcher, 1, |a| support::is_role(a, "agent"))[0];
-    std::thread::sleep(Duration::from_millis(150));
+    let mut run = sb.start(&["run", "--duration-s", "8", "--format", "json"]);
+    let agent = support::wait_for_children(run.pid(), 1, |a| support::is_agent(a, 3))[0];
+    run.wait_for(support::TICKING, Duration::from_secs(60));
     // SAFETY: a process this test's child spawned; checked by parent pid above.
     unsafe { libc::kill(agent as i32, libc::SIGKILL) };
-    let out = support::wait_with_timeout(child, Duration::from_secs(60));
-    assert!(
-        out.status.success(),
-        "stderr:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&out);
+    let s = support::success_json(run.finish(Duration::from_secs(60)));
     assert_eq!(s["outcome"], "completed");
     let faults = s["faults"].as_array().expect("faults");
     assert_eq!(faults.len(), 1, "{faults:?}");
-    assert_eq!(
-        faults[0]["survivors"].as_array().expect("survivors").len(),
-        4
-    );
+    assert_eq!(faults[0]["agent_id"], 3);
+    assert_eq!(faults[0]["cause"], "died");
+    assert_eq!(faults[0]["survivors"], serde_json::json!([1, 2, 4, 5]));
     assert!(faults[0]["detection_ms"].as_f64().expect("latency") < 1000.0);
     assert!(
         s["agent_pids"]
@@ -167,5 +155,84 @@ fn an_agent_killed_from_outside_is_removed_and_the_run_goes_on() {
             .iter()
             .any(|p| p.as_u64() == Some(u64::from(agent)))
     );
+    assert_clean(&sb, &s);
+}
+
+/// Issue 14: an agent that died before it reported ready used to hang the run for the world's
+/// 60 s ready timeout. Every agent here waits 4 s before it reports ready, so the kill lands
+/// in start-up whatever the machine's load.
+#[test]
+fn an_agent_killed_before_it_is_ready_fails_the_run_at_once_naming_it_and_its_signal() {
+    let sb = Sandbox::new("killstart");
+    let mut run = sb.start(&[
+        "run",
+        "--duration-s",
+        "5",
+        "--format",
+        "json",
+        "--agent-arg=--test-startup-delay-ms=4000",
+    ]);
+    let launcher = run.pid();
+    let agent = support::wait_for_children(launcher, 1, |a| support::is_agent(a, 2))[0];
+    let all = support::wait_for_children(launcher, 6, |a| {
+        support::is_role(a, "agent") || support::is_role(a, "world")
+    });
+    // SAFETY: a process this test's child spawned; checked by parent pid above.
+    unsafe { libc::kill(agent as i32, libc::SIGKILL) };
+    // Reported at once: the launcher reaps its children every 5 ms.
+    run.wait_for("during start-up", Duration::from_secs(5));
+    let out = run.finish(Duration::from_secs(30));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(1), "stderr:\n{stderr}");
+    let s = json(&out);
+    assert_eq!(s["outcome"], "failed");
+    let failure = s["failure"].as_str().expect("a failure");
+    assert!(
+        failure.contains(&format!("agent 2 (pid {agent})")) && failure.contains("SIGKILL"),
+        "{failure}"
+    );
+    assert!(stderr.contains(&format!("error: {failure}")), "{stderr}");
+    assert_eq!(s["ticks"], 0);
+    assert!(s["final_state_hash"].is_null());
+    for pid in all {
+        assert!(!support::is_our_process(pid), "process {pid} is still running");
+    }
+    assert!(support::shm_leftovers(s["run_id"].as_str().expect("id")).is_empty());
+    sb.assert_empty();
+}
+
+/// With `[supervisor] restart = "on-failure"` the same death is a restart, and the run starts
+/// with the replacement.
+#[test]
+fn with_a_restart_policy_an_agent_killed_before_it_is_ready_is_started_again() {
+    let sb = Sandbox::new("restartstart");
+    let file = support::paper_variant(
+        &sb,
+        "restart",
+        "max_agents = 256",
+        "max_agents = 256\n\n[supervisor]\nrestart = \"on-failure\"\nbackoff_initial_ms = 50\n",
+    );
+    let mut run = sb.start(&[
+        "run",
+        file.to_str().expect("path"),
+        "--duration-s",
+        "2",
+        "--format",
+        "json",
+        "--agent-arg=--test-startup-delay-ms=2000",
+    ]);
+    let agent = support::wait_for_children(run.pid(), 1, |a| support::is_agent(a, 2))[0];
+    // SAFETY: a process this test's child spawned; checked by parent pid above.
+    unsafe { libc::kill(agent as i32, libc::SIGKILL) };
+    let s = support::success_json(run.finish(Duration::from_secs(60)));
+    assert_eq!(s["outcome"], "completed");
+    let restarts = s["restarts"].as_array().expect("restarts");
+    assert_eq!(restarts.len(), 1, "{restarts:?}");
+    assert_eq!(restarts[0]["role"], "agent 2");
+    assert_eq!(restarts[0]["old_pid"], agent);
+    assert_eq!(restarts[0]["reason"], "policy");
+    // It never flew before it was replaced: nothing was lost in flight.
+    assert_eq!(s["faults"], serde_json::json!([]));
+    assert_eq!(s["ticks"], 2000);
     assert_clean(&sb, &s);
 }

@@ -27,6 +27,8 @@ pub struct AgentOptions {
     pub test_delay: Duration,
     /// Test hook: publish NaN error terms to the neighbours at this tick (a hostile sender).
     pub test_nan_tick: Option<u64>,
+    /// Test hook: wait this long before reporting ready (a slow start-up).
+    pub test_startup_delay: Duration,
 }
 
 /// How an agent process ended without error.
@@ -207,6 +209,7 @@ pub fn run(
             .map(|_| ())
             .map_err(|e| port_err("world wake")(&e))
     };
+    std::thread::sleep(opts.test_startup_delay);
     // Ready: all ports exist, so every neighbour's tick-0 message will reach us.
     send_command(u64::MAX, CommandStatus::Ok, 0.0, 0.0)?;
     alert_world(Signal::Ready)?;

@@ -106,7 +106,9 @@ pub struct CommandMsg {
     pub moment: f64,
 }
 
-/// World → launcher, a few times a second: how far the run is.
+/// World → launcher, a few times a second: how far the run is. The launcher needs the
+/// phase to tell a death during start-up (the run cannot start) from one during the run (the
+/// world removes the agent), and keeps the last figures for a summary if the world is lost.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("vtolflock::StatusMsg")]
 #[repr(C)]
@@ -114,6 +116,39 @@ pub struct StatusMsg {
     pub tick: u64,
     pub ticks_total: u64,
     pub sim_time_s: f64,
+    /// A [`RunPhase`] as `u32`.
+    pub phase: u32,
+    /// Start-up: agents (and planner) that have reported ready, of `expected`.
+    pub ready: u32,
+    pub expected: u32,
+    pub _reserved: u32,
+    /// Formation error at `tick` (NaN before the first tick), m.
+    pub formation_error_m: f64,
+}
+
+/// Where a run is, as the world reports it to the launcher. Phases only move forward.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+#[repr(u32)]
+pub enum RunPhase {
+    /// Waiting for every agent (and the planner) to report ready.
+    StartingUp = 0,
+    /// Every process is ready and tick 0 has begun.
+    Ticking = 1,
+    /// The tick loop is over; the world is writing its report.
+    Finished = 2,
+}
+
+impl TryFrom<u32> for RunPhase {
+    type Error = u32;
+
+    fn try_from(v: u32) -> Result<Self, u32> {
+        match v {
+            0 => Ok(Self::StartingUp),
+            1 => Ok(Self::Ticking),
+            2 => Ok(Self::Finished),
+            other => Err(other),
+        }
+    }
 }
 
 /// CLOCK_MONOTONIC now, ns: comparable across the processes of one host.

@@ -114,6 +114,14 @@ impl RunId {
         self.dir().join(format!("latency-agent-{id}.postcard"))
     }
 
+    /// Where the world appends each fault event as it happens (postcard records, each
+    /// behind its length as a little-endian `u32`): what the launcher can still report if
+    /// the world dies before it writes its report.
+    #[must_use]
+    pub fn events_path(&self) -> PathBuf {
+        self.dir().join("events.postcard")
+    }
+
     /// Where the world leaves its report for the launcher.
     #[must_use]
     pub fn report_path(&self) -> PathBuf {

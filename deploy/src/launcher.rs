@@ -10,12 +10,13 @@ use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use vtolflock_common::events::Signal;
-use vtolflock_common::messages::FaultRequestMsg;
+use vtolflock_common::messages::{FaultRequestMsg, RunPhase, StatusMsg};
 use vtolflock_common::run::{RunId, stale_runs};
 use vtolflock_common::scenario::FaultKind;
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::services::{self, port_err};
-use vtolflock_world::report::RunReport;
+use vtolflock_world::event_log::{LoggedEvent, read_events};
+use vtolflock_world::report::{Outcome, RunReport};
 
 /// How long each start-up phase may take before the run is abandoned.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
@@ -41,6 +42,24 @@ pub struct Launched {
     pub run_id: RunId,
     /// Processes the launcher started again, in order.
     pub restarts: Vec<Restart>,
+    /// Process faults the launcher carried out, in order: what happened, not what was planned
+    /// (a fault planned after the world's death never happens).
+    pub injected: Vec<Injected>,
+    /// Wall time from the launch to the world's tick 0, s (None if it never got there).
+    pub startup_s: Option<f64>,
+}
+
+/// A scripted process fault as the launcher carried it out.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Injected {
+    pub tick: u64,
+    pub at_s: f64,
+    /// kill, stop, cont or restart.
+    pub kind: &'static str,
+    /// agent:N, world or planner.
+    pub target: String,
+    /// The process signalled (for a restart: the one replaced).
+    pub pid: Option<u32>,
 }
 
 /// A child started again, by the restart policy or a scripted fault.
@@ -361,6 +380,13 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     }
 
     let draw = opts.progress && std::io::stderr().is_terminal();
+    let mut progress = StartupProgress::new(started, draw);
+    let mut phase = RunPhase::StartingUp;
+    let mut last_status: Option<StatusMsg> = None;
+    let mut startup_s = None;
+    let mut injected: Vec<Injected> = Vec::new();
+    // Why the run cannot go on, as the launcher saw it (the world is then stopped).
+    let mut failure: Option<String> = None;
     let mut max_agent_rss_kib = 0;
     let mut last_rss_sample = Instant::now();
     let mut world_status = None;
@@ -375,8 +401,21 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         // 5 ms: how soon a dead child is reaped and its node cleaned up (see below).
         serve(Duration::from_millis(5))?;
         while let Ok(Some(m)) = status.receive() {
-            if draw {
-                let p = m.payload();
+            let p = *m.payload();
+            let now = RunPhase::try_from(p.phase).unwrap_or(RunPhase::Finished);
+            if now >= RunPhase::Ticking && phase == RunPhase::StartingUp {
+                let took = started.elapsed().as_secs_f64();
+                startup_s = Some(took);
+                progress.done();
+                tracing::info!(
+                    "start-up done in {took:.2} s: {} processes ready; ticking",
+                    p.expected
+                );
+            }
+            phase = phase.max(now);
+            if phase == RunPhase::StartingUp {
+                progress.waiting(p.ready, p.expected);
+            } else if draw {
                 eprint!(
                     "\r  t = {:8.3} s of {:.1} s  ({:3.0} %)  ",
                     p.sim_time_s,
@@ -384,6 +423,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
                     100.0 * p.tick as f64 / p.ticks_total.max(1) as f64
                 );
             }
+            last_status = Some(p);
         }
         while let Some(req) = fault_requests
             .receive()
@@ -391,6 +431,13 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         {
             let req = *req.payload();
             let before = restarts.len();
+            injected.push(Injected {
+                tick: req.tick,
+                at_s: vtolflock_common::math::tick_time(req.tick, s.rate_hz),
+                kind: fault_kind(req.kind).map_or("unknown", FaultKind::as_str),
+                target: target_role(&req).replace(' ', ":"),
+                pid: guard.find(&target_role(&req)).map(|c| c.child.id()),
+            });
             let done = carry_out(&mut guard, &node, &req, started, &mut restarts)?;
             for r in &restarts[before..] {
                 if let Some(at) = s
@@ -430,7 +477,24 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
                 continue;
             }
             let failed = !e.status.success();
-            if world_status.is_none() && s.supervisor.restarts(failed, e.restarts) {
+            let restart = world_status.is_none() && s.supervisor.restarts(failed, e.restarts);
+            if phase == RunPhase::StartingUp && !restart && failure.is_none() {
+                // The world waits for every agent's Ready; one that is gone will never send
+                // it. Without a restart the run cannot start: say so now, not at the world's
+                // ready timeout.
+                let cause = format!(
+                    "{} (pid {}) {} during start-up, before it reported ready; the run cannot start without it",
+                    e.role,
+                    e.pid,
+                    describe_exit(e.status)
+                );
+                tracing::error!("{cause}");
+                failure = Some(cause);
+                guard.continue_all();
+                guard.signal("world", libc::SIGTERM);
+                continue;
+            }
+            if restart {
                 let wait = s.supervisor.backoff(e.restarts);
                 tracing::warn!(
                     "{} (pid {}) ended with {}; restarting it in {wait:?}",
@@ -508,20 +572,39 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     }
     let report_path = run.report_path();
     let world_status = world_status.ok_or_else(|| anyhow!("world status lost"))?;
-    let mut report: RunReport = match std::fs::read(&report_path) {
-        Ok(bytes) => postcard::from_bytes(&bytes)
+    let report_file = std::fs::read(&report_path);
+    let mut report: RunReport = match (report_file, failure) {
+        (Ok(bytes), None) => postcard::from_bytes(&bytes)
             .with_context(|| format!("decoding {}", report_path.display()))?,
-        Err(_) => match world_killed_at {
-            Some(tick) => bail!(
-                "the world (pid {world_pid}) was killed by the scripted fault at t = {:.3} s (tick {tick}); every agent stopped, and there is no report",
-                vtolflock_common::math::tick_time(tick, s.rate_hz)
-            ),
-            None => {
-                bail!("the world (pid {world_pid}) ended with {world_status} and left no report")
+        (_, failure) => {
+            // No report: say what is known. The world's last status gives how far it got,
+            // its event file what it had seen happen.
+            let reached = last_status.map_or(0, |p| p.tick);
+            let cause = failure.unwrap_or_else(|| match world_killed_at {
+                Some(tick) => format!(
+                    "the world (pid {world_pid}) was killed by the scripted fault at t = {:.3} s (tick {tick}); every agent stopped",
+                    vtolflock_common::math::tick_time(tick, s.rate_hz)
+                ),
+                None => format!(
+                    "the world (pid {world_pid}) {} at about t = {:.3} s (tick {reached}) and left no report; every agent stopped",
+                    describe_exit(world_status),
+                    vtolflock_common::math::tick_time(reached, s.rate_hz)
+                ),
+            });
+            let (mut faults, mut planner_faults) = (Vec::new(), Vec::new());
+            for e in read_events(&run.events_path()) {
+                match e {
+                    LoggedEvent::Agent(f) => faults.push(f),
+                    LoggedEvent::Planner(p) => planner_faults.push(p),
+                }
             }
-        },
+            let error = last_status.map_or(f64::NAN, |p| p.formation_error_m);
+            RunReport::lost(s, cause, reached, error, faults, planner_faults)
+        }
     };
-    merge_agent_files(&run, s, &mut report);
+    if !matches!(report.outcome, Outcome::Failed(_)) {
+        merge_agent_files(&run, s, &mut report);
+    }
     let wall_time = started.elapsed();
     Ok(Launched {
         report,
@@ -531,7 +614,105 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         wall_time,
         run_id: run,
         restarts,
+        injected,
+        startup_s,
     })
+}
+
+impl Injected {
+    /// The scenario's process faults, as the in-process simulator carries them out (at
+    /// their ticks exactly; no pids).
+    #[must_use]
+    pub fn scripted(s: &Scenario) -> Vec<Self> {
+        s.faults
+            .iter()
+            .filter(|f| {
+                matches!(
+                    f.kind,
+                    FaultKind::Kill | FaultKind::Stop | FaultKind::Cont | FaultKind::Restart
+                )
+            })
+            .map(|f| Self {
+                tick: f.tick,
+                at_s: vtolflock_common::math::tick_time(f.tick, s.rate_hz),
+                kind: f.kind.as_str(),
+                target: f.target.to_string(),
+                pid: None,
+            })
+            .collect()
+    }
+}
+
+/// "was killed by SIGKILL (signal 9)", "exited with status 2", ...
+fn describe_exit(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    if let Some(sig) = status.signal() {
+        format!("was killed by {} (signal {sig})", signal_name(sig))
+    } else {
+        match status.code() {
+            Some(0) => "exited (status 0)".to_string(),
+            Some(c) => format!("exited with status {c}"),
+            None => format!("ended ({status})"),
+        }
+    }
+}
+
+fn signal_name(sig: i32) -> &'static str {
+    match sig {
+        libc::SIGKILL => "SIGKILL",
+        libc::SIGTERM => "SIGTERM",
+        libc::SIGINT => "SIGINT",
+        libc::SIGSEGV => "SIGSEGV",
+        libc::SIGABRT => "SIGABRT",
+        libc::SIGBUS => "SIGBUS",
+        libc::SIGHUP => "SIGHUP",
+        libc::SIGPIPE => "SIGPIPE",
+        libc::SIGILL => "SIGILL",
+        libc::SIGFPE => "SIGFPE",
+        _ => "a signal",
+    }
+}
+
+/// Start-up progress: a line on a terminal, otherwise a log line every few seconds, so that
+/// a large flock's start-up (tens of seconds on a loaded machine) never looks hung.
+struct StartupProgress {
+    started: Instant,
+    draw: bool,
+    last_log: Instant,
+    drawn: bool,
+}
+
+impl StartupProgress {
+    const LOG_EVERY: Duration = Duration::from_secs(5);
+
+    fn new(started: Instant, draw: bool) -> Self {
+        Self {
+            started,
+            draw,
+            last_log: started,
+            drawn: false,
+        }
+    }
+
+    fn waiting(&mut self, ready: u32, expected: u32) {
+        let waited = self.started.elapsed().as_secs_f64();
+        if self.draw {
+            eprint!("\r  starting: {ready} of {expected} processes ready ({waited:.1} s)  ");
+            self.drawn = true;
+        } else if self.last_log.elapsed() >= Self::LOG_EVERY {
+            self.last_log = Instant::now();
+            tracing::info!(
+                "start-up: {ready} of {expected} processes ready after {waited:.1} s; waiting for the rest"
+            );
+        }
+    }
+
+    fn done(&mut self) {
+        if self.drawn {
+            eprintln!();
+            self.drawn = false;
+        }
+    }
 }
 
 /// Adds what the agents left in the run directory as they exited (their sense and
@@ -580,22 +761,11 @@ fn carry_out(
     started: Instant,
     restarts: &mut Vec<Restart>,
 ) -> Result<bool> {
-    let role = match req.target {
-        0 => format!("agent {}", req.agent_id),
-        1 => "world".to_string(),
-        _ => "planner".to_string(),
-    };
-    let kind = [
-        FaultKind::Kill,
-        FaultKind::Stop,
-        FaultKind::Cont,
-        FaultKind::Restart,
-    ]
-    .into_iter()
-    .find(|k| *k as u32 == req.kind);
+    let role = target_role(req);
+    let kind = fault_kind(req.kind);
     tracing::info!(
         tick = req.tick,
-        ?kind,
+        kind = kind.map_or("unknown", FaultKind::as_str),
         role,
         "carrying out a scripted fault"
     );
@@ -637,6 +807,26 @@ fn carry_out(
         _ => tracing::warn!(kind = req.kind, "unknown fault request ignored"),
     }
     Ok(req.target != 1 || !matches!(kind, Some(FaultKind::Kill)))
+}
+
+/// The launcher's name of the process a fault request targets.
+fn target_role(req: &FaultRequestMsg) -> String {
+    match req.target {
+        0 => format!("agent {}", req.agent_id),
+        1 => "world".to_string(),
+        _ => "planner".to_string(),
+    }
+}
+
+fn fault_kind(code: u32) -> Option<FaultKind> {
+    [
+        FaultKind::Kill,
+        FaultKind::Stop,
+        FaultKind::Cont,
+        FaultKind::Restart,
+    ]
+    .into_iter()
+    .find(|k| *k as u32 == code)
 }
 
 /// Resident set of process `pid`, KiB (0 if it is gone).

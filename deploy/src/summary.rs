@@ -32,9 +32,16 @@ pub struct Summary {
     pub ticks: u64,
     pub sim_time_s: f64,
     pub wall_time_s: f64,
+    /// Wall time from the launch to the world's tick 0, s (null in-process, or if the run
+    /// never got there).
+    pub startup_wall_s: Option<f64>,
     pub lambda2: f64,
-    /// `completed`, `diverged` or `interrupted`.
+    /// `completed`, `diverged`, `interrupted` or `failed`.
     pub outcome: &'static str,
+    /// Why a `failed` run could not go on (a process lost during start-up, the world
+    /// killed); null otherwise. The figures of a failed run are what the launcher knew:
+    /// ticks reached, the events the world had logged, the last formation error.
+    pub failure: Option<String>,
     pub diverged_at_s: Option<f64>,
     pub divergence: Option<String>,
     pub formation_error_final: f64,
@@ -44,7 +51,8 @@ pub struct Summary {
     pub velocity_disagreement_final: f64,
     /// Keys "0.05" and "0.01" (metres): seconds, or null if never for good.
     pub time_to_formation: BTreeMap<String, Option<f64>>,
-    pub final_state_hash: String,
+    /// Null for a failed run (no final states).
+    pub final_state_hash: Option<String>,
     pub final_states: Vec<FinalState>,
     /// With a `[mission]`: {goal_reached, time_to_goal_s, min_clearance_m, collisions,
     /// path_length_m, refused_steps}; null otherwise.
@@ -58,6 +66,10 @@ pub struct Summary {
     /// Processes the launcher started again: [{role, old_pid, new_pid, reason (policy,
     /// scripted), at_wall_s}]; empty in-process.
     pub restarts: Vec<crate::launcher::Restart>,
+    /// Scripted process faults carried out: [{tick, at_s, kind, target, pid}], in order;
+    /// a fault planned after the world was killed is not here (in-process: every scripted
+    /// process fault, pid null).
+    pub injected_faults: Vec<crate::launcher::Injected>,
     /// {dropped_non_finite, ignored_strangers, link_dropped, link_delayed,
     /// rejoin_requests}, summed over the agents (processes: from the agents that exited
     /// cleanly), and clamped_commands: commands the actuator limits clamped.
@@ -93,7 +105,9 @@ pub struct RunContext {
     pub world_pid: u32,
     pub run_id: Option<String>,
     pub wall_time_s: f64,
+    pub startup_wall_s: Option<f64>,
     pub restarts: Vec<crate::launcher::Restart>,
+    pub injected: Vec<crate::launcher::Injected>,
 }
 
 #[must_use]
@@ -102,6 +116,11 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         Outcome::Completed => ("completed", None, None),
         Outcome::Interrupted => ("interrupted", None, None),
         Outcome::Diverged(d) => ("diverged", Some(d.at_s), Some(d.to_string())),
+        Outcome::Failed(_) => ("failed", None, None),
+    };
+    let failure = match &r.outcome {
+        Outcome::Failed(cause) => Some(cause.clone()),
+        _ => None,
     };
     Summary {
         scenario: s.name.clone(),
@@ -115,8 +134,10 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         ticks: r.ticks,
         sim_time_s: r.sim_time_s,
         wall_time_s: ctx.wall_time_s,
+        startup_wall_s: ctx.startup_wall_s,
         lambda2: s.graph.algebraic_connectivity(),
         outcome,
+        failure,
         diverged_at_s,
         divergence,
         formation_error_final: r.metrics.formation_error_final,
@@ -134,7 +155,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
             .iter()
             .map(|(thr, t)| (format!("{thr}"), *t))
             .collect(),
-        final_state_hash: r.final_state_hash(),
+        final_state_hash: (!r.final_states.is_empty()).then(|| r.final_state_hash()),
         final_states: r
             .final_states
             .iter()
@@ -152,6 +173,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         faults: r.faults.clone(),
         planner_faults: r.planner_faults.clone(),
         restarts: ctx.restarts,
+        injected_faults: ctx.injected,
         counters: CountersSummary {
             agents: r.counters.unwrap_or_default(),
             clamped_commands: r.clamped_commands.iter().sum(),
@@ -194,6 +216,7 @@ impl Summary {
             self.outcome,
             self.divergence
                 .as_ref()
+                .or(self.failure.as_ref())
                 .map(|d| format!(": {d}"))
                 .unwrap_or_default()
         );
@@ -208,11 +231,15 @@ impl Summary {
             self.sim_time_s, self.wall_time_s, self.ticks
         );
         let _ = writeln!(o, "graph          lambda2 = {:.4}", self.lambda2);
-        let _ = writeln!(
-            o,
-            "formation      error {:.3e} m at the end",
-            self.formation_error_final
-        );
+        if self.formation_error_final.is_finite() {
+            let _ = writeln!(
+                o,
+                "formation      error {:.3e} m at the end",
+                self.formation_error_final
+            );
+        } else {
+            let _ = writeln!(o, "formation      error unknown (the run was lost)");
+        }
         let mut at: Vec<(&String, &f64)> = self.formation_error_at.iter().collect();
         at.sort_by(|a, b| {
             a.0.parse::<f64>()
@@ -235,11 +262,13 @@ impl Summary {
             self.centroid_error_final
                 .map_or("n/a (no reference)".into(), |e| format!("{e:.3e} m"))
         );
-        let _ = writeln!(
-            o,
-            "velocities     disagreement {:.3e} m/s",
-            self.velocity_disagreement_final
-        );
+        if self.velocity_disagreement_final.is_finite() {
+            let _ = writeln!(
+                o,
+                "velocities     disagreement {:.3e} m/s",
+                self.velocity_disagreement_final
+            );
+        }
         if let Some(rt) = &self.realtime {
             let _ = writeln!(
                 o,
@@ -285,6 +314,17 @@ impl Summary {
                 f.cause, f.at_s, f.tick, f.detection_ms
             );
         }
+        for f in &self.injected_faults {
+            let _ = writeln!(
+                o,
+                "injected       {} {} at t = {:.3} s (tick {}){}",
+                f.kind,
+                f.target,
+                f.at_s,
+                f.tick,
+                f.pid.map_or(String::new(), |p| format!(", pid {p}"))
+            );
+        }
         for r in &self.restarts {
             let _ = writeln!(
                 o,
@@ -327,7 +367,13 @@ impl Summary {
             "processes      world pid {}, agent pids {:?}",
             self.world_pid, self.agent_pids
         );
-        let _ = writeln!(o, "final state    hash {}", self.final_state_hash);
+        let _ = writeln!(
+            o,
+            "final state    {}",
+            self.final_state_hash
+                .as_ref()
+                .map_or("unknown (the run was lost)".to_string(), |h| format!("hash {h}"))
+        );
         o
     }
 }

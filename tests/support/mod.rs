@@ -282,3 +282,105 @@ pub fn wait_until_ticking(pid: u32, slices: u64) {
         std::thread::sleep(std::time::Duration::from_millis(2));
     }
 }
+
+/// A run in progress whose stderr is read as it comes, so that a test can act at a point of
+/// the run the launcher logs ("start-up done ... ticking") instead of after a guessed sleep.
+pub struct LiveRun {
+    pub child: Child,
+    stderr: std::sync::Arc<std::sync::Mutex<String>>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Sandbox {
+    /// Starts `vtolflock args` with info logs (the launcher's progress lines) on stderr.
+    pub fn start(&self, args: &[&str]) -> LiveRun {
+        let mut child = self
+            .command(args)
+            .env("RUST_LOG", "info")
+            .env("NO_COLOR", "1")
+            .spawn()
+            .expect("spawn vtolflock");
+        let pipe = child.stderr.take().expect("stderr piped");
+        let stderr = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+        let sink = stderr.clone();
+        let reader = std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(pipe).lines().map_while(Result::ok) {
+                let mut s = sink.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+                s.push_str(&line);
+                s.push('\n');
+            }
+        });
+        LiveRun {
+            child,
+            stderr,
+            reader: Some(reader),
+        }
+    }
+}
+
+/// What the launcher logs once every process is ready and tick 0 has begun.
+pub const TICKING: &str = "ticking";
+
+impl LiveRun {
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    pub fn stderr(&self) -> String {
+        self.stderr
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone()
+    }
+
+    /// Waits until stderr contains `text` (fails the test after `timeout`, or if the run ends
+    /// first).
+    pub fn wait_for(&mut self, text: &str, timeout: Duration) {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if self.stderr().contains(text) {
+                return;
+            }
+            let ended = self.child.try_wait().expect("try_wait").is_some();
+            assert!(
+                !ended && Instant::now() < deadline,
+                "{text:?} never appeared on stderr (run ended: {ended}); stderr:\n{}",
+                self.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// Waits for the end (killing the run after `timeout` and failing the test); stdout and
+    /// the whole stderr.
+    pub fn finish(mut self, timeout: Duration) -> Output {
+        let deadline = Instant::now() + timeout;
+        let timed_out = loop {
+            if self.child.try_wait().expect("try_wait").is_some() {
+                break false;
+            }
+            if Instant::now() > deadline {
+                let _ = self.child.kill();
+                break true;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let mut out = self.child.wait_with_output().expect("output");
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+        out.stderr = self
+            .stderr
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone()
+            .into_bytes();
+        assert!(
+            !timed_out,
+            "vtolflock did not finish within {timeout:?}; stderr:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out
+    }
+}

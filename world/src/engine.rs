@@ -244,6 +244,12 @@ impl WorldEngine {
         }
     }
 
+    /// Formation error at the current tick (over the agents in the flock), m.
+    #[must_use]
+    pub fn formation_error(&self) -> f64 {
+        self.metrics.last().formation_error
+    }
+
     /// Ends the run and hands over everything measured.
     #[must_use]
     pub fn finish(mut self, outcome: Outcome) -> RunReport {

@@ -2,6 +2,7 @@
 
 pub mod dynamics;
 pub mod engine;
+pub mod event_log;
 mod fault_link;
 pub mod laser;
 pub mod membership;

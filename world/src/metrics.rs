@@ -107,6 +107,12 @@ impl MetricsLog {
         self.last = snap;
     }
 
+    /// The latest snapshot recorded.
+    #[must_use]
+    pub fn last(&self) -> Snapshot {
+        self.last
+    }
+
     #[must_use]
     pub fn summary(&self) -> MetricsSummary {
         MetricsSummary {

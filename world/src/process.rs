@@ -5,18 +5,19 @@
 //! only serves the watchdog (termination signals and vanished agents).
 
 use crate::engine::WorldEngine;
+use crate::event_log::EventLog;
 use crate::fault_link::{apply_fault, drain_joins, tell_removed, wait_fault_done};
 use crate::membership::Membership;
 use crate::mission::MissionMonitor;
 use crate::planner_link::MissionLink;
-use crate::report::{FaultCause, FaultEvent, LatencyReport, Outcome, RealtimeReport, RunReport};
+use crate::report::{FaultCause, LatencyReport, Outcome, RealtimeReport, RunReport};
 use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::latency::{HopRecorder, LatencyError};
 use vtolflock_common::messages::{
-    CommandStatus, FaultRequestMsg, MAX_BEAMS, SENSE_FLAG_STOP, SENSE_FLAG_WELCOME, ScanMsg,
-    SenseMsg, StatusMsg, is_removed, monotonic_ns,
+    CommandStatus, FaultRequestMsg, MAX_BEAMS, RunPhase, SENSE_FLAG_STOP, SENSE_FLAG_WELCOME,
+    ScanMsg, SenseMsg, StatusMsg, is_removed, monotonic_ns,
 };
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::{FaultTarget, Mode};
@@ -170,7 +171,34 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let all_ready = |ready: &[bool], mission: &Option<MissionLink>| {
         ready.iter().all(|r| *r) && mission.as_ref().is_none_or(|m| m.planner_ready)
     };
+    let ticks = scenario.ticks();
+    let expected = n + usize::from(mission.is_some());
+    let report_status = |phase: RunPhase, tick: u64, time_s: f64, ready: usize, error_m: f64| {
+        let _ = status.send_copy(StatusMsg {
+            tick,
+            ticks_total: ticks,
+            sim_time_s: time_s,
+            phase: phase as u32,
+            ready: ready as u32,
+            expected: expected as u32,
+            _reserved: 0,
+            formation_error_m: error_m,
+        });
+    };
+    let count_ready = |ready: &[bool], mission: &Option<MissionLink>| {
+        ready.iter().filter(|r| **r).count()
+            + usize::from(mission.as_ref().is_some_and(|m| m.planner_ready))
+    };
+    let mut last_progress: Option<(Instant, usize)> = None;
     while !all_ready(&ready, &mission) {
+        // Start-up progress for the launcher: on every change, and at least every 250 ms.
+        let now_ready = count_ready(&ready, &mission);
+        if last_progress.is_none_or(|(at, count)| {
+            count != now_ready || at.elapsed() >= Duration::from_millis(250)
+        }) {
+            report_status(RunPhase::StartingUp, 0, 0.0, now_ready, f64::NAN);
+            last_progress = Some((Instant::now(), now_ready));
+        }
         while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
             if let Ok(i) = ids.binary_search(&s.payload().agent_id) {
                 ready[i] = true;
@@ -217,7 +245,8 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     }
 
     let mut engine = WorldEngine::new(&scenario, scenario.reference_tracker());
-    let ticks = scenario.ticks();
+    // Before tick 0: from here on a lost agent is removed, not a failed start-up.
+    report_status(RunPhase::Ticking, 0, 0.0, expected, f64::NAN);
     let mut inputs = vec![Inputs::default(); n];
     let mut answered = vec![false; n];
     let mut last_status = Instant::now();
@@ -237,7 +266,8 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let mut last_heard = vec![0u64; n];
     let mut tick_hop = HopRecorder::new()?;
     let freeze_deadline = Duration::from_millis(scenario.liveness_deadline_ms);
-    let mut faults: Vec<FaultEvent> = Vec::new();
+    let mut faults = EventLog::new(Some(&run.events_path()));
+    let mut planner_events_logged = 0;
     let mut fault_seq = 0u64;
     let loop_started = Instant::now();
     let loop_started_ns = monotonic_ns();
@@ -302,6 +332,12 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             && let Some(target) = m.exchange(k, &engine, &listener, &node, opts.tick_timeout)?
         {
             engine.set_waypoint(target);
+        }
+        if let Some(m) = &mission {
+            for e in &m.events[planner_events_logged..] {
+                faults.note_planner(e);
+            }
+            planner_events_logged = m.events.len();
         }
         // Chains on other CPUs first: their wake-up takes longest to land, and they can run
         // while this CPU serves its own chain. Each chain's samples precede its Tick.
@@ -541,12 +577,13 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         }
         if k % 256 == 0 && last_status.elapsed() >= status_every {
             last_status = Instant::now();
-            let m = StatusMsg {
-                tick: k + 1,
-                ticks_total: ticks,
-                sim_time_s: engine.time(),
-            };
-            let _ = status.send_copy(m);
+            report_status(
+                RunPhase::Ticking,
+                k + 1,
+                engine.time(),
+                expected,
+                engine.formation_error(),
+            );
             if node.wait(Duration::ZERO).is_err() {
                 outcome = Outcome::Interrupted;
                 break;
@@ -588,11 +625,13 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     for w in &wake {
         let _ = w.notify_with_custom_event_id(Signal::Tick.id());
     }
-    let _ = status.send_copy(StatusMsg {
-        tick: engine.tick(),
-        ticks_total: ticks,
-        sim_time_s: engine.time(),
-    });
+    report_status(
+        RunPhase::Finished,
+        engine.tick(),
+        engine.time(),
+        expected,
+        engine.formation_error(),
+    );
     let loop_wall = loop_started.elapsed();
     let mut report = engine.finish(outcome);
     report.tick_loop_wall_s = loop_wall.as_secs_f64();
@@ -600,7 +639,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         report.planner_faults = std::mem::take(&mut m.events);
     }
     report.mission = mission.map(|m| m.monitor.summary());
-    report.faults = faults;
+    report.faults = faults.into_events();
     if realtime {
         rt.ticks = report.ticks;
         report.realtime = Some(rt);

@@ -46,6 +46,9 @@ pub enum Outcome {
     Diverged(Divergence),
     /// Stopped early on request (Ctrl-C), at the tick reached.
     Interrupted,
+    /// The run could not go on (a process died during start-up, the world died): the
+    /// launcher's account of what happened. Only the launcher produces it.
+    Failed(String),
 }
 
 /// Decimated history for the figures.
@@ -226,6 +229,45 @@ pub struct RunReport {
 }
 
 impl RunReport {
+    /// What the launcher knows of a run whose world left no report: how far it got (from the
+    /// world's last status), the events the world had logged, and why it ended. Metrics it
+    /// cannot know are NaN (null in JSON).
+    #[must_use]
+    pub fn lost(
+        s: &vtolflock_common::scenario::Scenario,
+        cause: String,
+        ticks: u64,
+        formation_error: f64,
+        faults: Vec<FaultEvent>,
+        planner_faults: Vec<PlannerEvent>,
+    ) -> Self {
+        Self {
+            ticks,
+            tick_loop_wall_s: f64::NAN,
+            sim_time_s: vtolflock_common::math::tick_time(ticks, s.rate_hz),
+            outcome: Outcome::Failed(cause),
+            metrics: MetricsSummary {
+                formation_error_final: formation_error,
+                formation_error_at: Vec::new(),
+                centroid_error_final: None,
+                velocity_disagreement_final: f64::NAN,
+                time_to_formation: crate::metrics::FORMATION_THRESHOLDS_M
+                    .iter()
+                    .map(|t| (*t, None))
+                    .collect(),
+            },
+            final_states: Vec::new(),
+            mission: None,
+            faults,
+            planner_faults,
+            clamped_commands: Vec::new(),
+            counters: None,
+            latency: None,
+            realtime: None,
+            series: Series::new(s.agents.iter().map(|a| a.id).collect(), 0),
+        }
+    }
+
     /// FNV-1a 64 over the bit patterns of (id, x, y, θ, vx, vy, ω) of every final state, in id
     /// order: equal hashes mean bit-identical final states.
     #[must_use]

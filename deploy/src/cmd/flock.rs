@@ -72,12 +72,13 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
     Ok(s.with_overrides(&o)?)
 }
 
-/// Exit status of a finished run: 0 completed, 3 diverged, 130 interrupted.
+/// Exit status of a finished run: 0 completed, 1 failed, 3 diverged, 130 interrupted.
 pub fn exit_code(r: &RunReport) -> u8 {
     match r.outcome {
         Outcome::Completed => 0,
         Outcome::Diverged(_) => 3,
         Outcome::Interrupted => 130,
+        Outcome::Failed(_) => 1,
     }
 }
 
@@ -100,8 +101,10 @@ fn finish(
         Format::Json => println!("{json}"),
         Format::Text => print!("{}", summary.to_text()),
     }
-    if let Outcome::Diverged(d) = &report.outcome {
-        eprintln!("error: {d}");
+    match &report.outcome {
+        Outcome::Diverged(d) => eprintln!("error: {d}"),
+        Outcome::Failed(cause) => eprintln!("error: {cause}"),
+        _ => {}
     }
     Ok(exit_code(report))
 }
@@ -166,7 +169,9 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             world_pid: launched.world_pid,
             run_id: Some(launched.run_id.to_string()),
             wall_time_s: launched.wall_time.as_secs_f64(),
+            startup_wall_s: launched.startup_s,
             restarts: launched.restarts.clone(),
+            injected: launched.injected.clone(),
         },
     );
     finish(&s, &args, &launched.report, &summary, format)
@@ -192,7 +197,9 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
             world_pid: pid,
             run_id: None,
             wall_time_s: started.elapsed().as_secs_f64(),
+            startup_wall_s: None,
             restarts: Vec::new(),
+            injected: crate::launcher::Injected::scripted(&s),
         },
     );
     finish(&s, &args, &report, &summary, format)
