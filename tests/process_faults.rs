@@ -34,21 +34,22 @@ fn agent_5_killed_at_8_s_leaves_four_in_formation() {
     assert_eq!(sim["final_state_hash"], s["final_state_hash"]);
 }
 
+/// Issue 14: a killed world used to leave stdout empty even with `--format json`. The
+/// launcher now prints what it knows: outcome failed, the cause, the ticks reached, the pids.
 #[test]
-fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
+fn a_killed_world_makes_every_agent_exit_leaves_nothing_and_still_gets_a_summary() {
     let sb = Sandbox::new("world");
-    let child = sb
-        .command(&["run", "--duration-s", "600"])
-        .spawn()
-        .expect("spawn");
-    let launcher = child.id();
+    let mut run = sb.start(&["run", "--duration-s", "600", "--format", "json"]);
+    let launcher = run.pid();
     let world = support::wait_for_children(launcher, 1, |a| support::is_role(a, "world"))[0];
     let agents = support::wait_for_children(launcher, 5, |a| support::is_role(a, "agent"));
-    std::thread::sleep(Duration::from_millis(300));
+    run.wait_for(support::TICKING, Duration::from_secs(60));
+    // Some ticks in, so that the summary has progress to report.
+    std::thread::sleep(Duration::from_millis(400));
     // SAFETY: the world is this test's grandchild, found by parent pid above.
     unsafe { libc::kill(world as i32, libc::SIGKILL) };
     let killed = std::time::Instant::now();
-    // Every agent notices within its watchdog (50 ms) plus scheduling; allow a generous bound.
+    // Every agent notices within its watchdog (20 ms) plus scheduling; allow a generous bound.
     while agents.iter().any(|&a| support::is_our_process(a)) {
         assert!(
             killed.elapsed() < Duration::from_secs(5),
@@ -56,22 +57,31 @@ fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
         );
         std::thread::sleep(Duration::from_millis(5));
     }
-    let out = support::wait_with_timeout(child, Duration::from_secs(30));
+    let out = run.finish(Duration::from_secs(30));
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
+    let s = json(&out);
+    assert_eq!(s["outcome"], "failed");
+    let failure = s["failure"].as_str().expect("failure");
     assert!(
-        stderr.contains("is gone") && stderr.contains("left no report"),
-        "{stderr}"
+        failure.contains(&format!("the world (pid {world}) was killed by SIGKILL"))
+            && failure.contains("left no report"),
+        "{failure}"
     );
-    sb.assert_empty();
-    assert!(support::children_of(launcher).is_empty());
-    let prefix = format!("vtf_p{launcher}t");
-    assert!(
-        std::fs::read_dir("/dev/shm")
-            .expect("shm")
-            .flatten()
-            .all(|e| !e.file_name().to_string_lossy().starts_with(&prefix))
-    );
+    assert!(stderr.contains(&format!("error: {failure}")), "{stderr}");
+    assert!(s["ticks"].as_u64().expect("ticks") > 0, "{s}");
+    assert_eq!(s["world_pid"], world);
+    let mut pids: Vec<u64> = agents.iter().map(|&p| u64::from(p)).collect();
+    pids.sort_unstable();
+    let mut reported: Vec<u64> = s["agent_pids"]
+        .as_array()
+        .expect("pids")
+        .iter()
+        .map(|p| p.as_u64().expect("pid"))
+        .collect();
+    reported.sort_unstable();
+    assert_eq!(reported, pids);
+    assert_clean(&sb, &s);
 }
 
 /// Starts a 60 s run of `file` and sends `signal` to agent `id` once the run is ticking;
@@ -211,19 +221,26 @@ fn a_nan_from_every_neighbour_is_dropped_and_never_integrated() {
     assert_clean(&sb, &s);
 }
 
+/// A scripted world kill at 5 s: every agent stops, and the summary (issue 14) says what
+/// happened: the faults carried out up to the world's death, not the one planned after it.
 #[test]
 fn a_scripted_world_kill_stops_every_agent_and_says_so() {
     let sb = Sandbox::new("wkill");
     let file = support::paper_variant(&sb, "wkill", "max_agents = 256", "max_agents = 256");
     let mut text = std::fs::read_to_string(&file).expect("read");
-    text.push_str("\n[[faults]]\nat_s = 5.0\nkind = \"kill\"\ntarget = \"world\"\n");
+    text.push_str(
+        "\n[[faults]]\nat_s = 2.0\nkind = \"kill\"\ntarget = \"agent:4\"\n\
+         \n[[faults]]\nat_s = 5.0\nkind = \"kill\"\ntarget = \"world\"\n\
+         \n[[faults]]\nat_s = 6.0\nkind = \"kill\"\ntarget = \"agent:2\"\n",
+    );
     std::fs::write(&file, text).expect("write");
-    let child = sb
-        .command(&["run", file.to_str().expect("path")])
-        .spawn()
-        .expect("spawn");
-    let launcher = child.id();
-    let out = support::wait_with_timeout(child, Duration::from_secs(60));
+    let mut run = sb.start(&["run", file.to_str().expect("path"), "--format", "json"]);
+    let launcher = run.pid();
+    let started = support::wait_for_children(launcher, 6, |a| {
+        support::is_role(a, "agent") || support::is_role(a, "world")
+    });
+    run.wait_for(support::TICKING, Duration::from_secs(60));
+    let out = run.finish(Duration::from_secs(60));
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -231,8 +248,38 @@ fn a_scripted_world_kill_stops_every_agent_and_says_so() {
             && stderr.contains("is gone"),
         "{stderr}"
     );
+    let s = json(&out);
+    assert_eq!(s["outcome"], "failed");
+    assert_eq!(s["ticks"], 5000);
+    let injected: Vec<(String, String, u64)> = s["injected_faults"]
+        .as_array()
+        .expect("injected")
+        .iter()
+        .map(|f| {
+            (
+                f["kind"].as_str().expect("kind").to_string(),
+                f["target"].as_str().expect("target").to_string(),
+                f["tick"].as_u64().expect("tick"),
+            )
+        })
+        .collect();
+    assert_eq!(
+        injected,
+        [
+            ("kill".into(), "agent:4".into(), 2000),
+            ("kill".into(), "world".into(), 5000)
+        ]
+    );
+    // The world logged agent 4's loss before it died.
+    assert_eq!(support::fault_events(&s), [(4, "died".to_string(), 2000)]);
+    assert_eq!(s["faults"][0]["survivors"], serde_json::json!([1, 2, 3, 5]));
     sb.assert_empty();
-    assert!(support::children_of(launcher).is_empty());
+    for pid in started {
+        assert!(
+            !support::is_our_process(pid),
+            "process {pid} is still running"
+        );
+    }
 }
 
 /// Twenty agents woken by per-CPU chains: a kill, a restart and a freeze inside a chain are

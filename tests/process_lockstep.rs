@@ -195,7 +195,10 @@ fn an_agent_killed_before_it_is_ready_fails_the_run_at_once_naming_it_and_its_si
     assert_eq!(s["ticks"], 0);
     assert!(s["final_state_hash"].is_null());
     for pid in all {
-        assert!(!support::is_our_process(pid), "process {pid} is still running");
+        assert!(
+            !support::is_our_process(pid),
+            "process {pid} is still running"
+        );
     }
     assert!(support::shm_leftovers(s["run_id"].as_str().expect("id")).is_empty());
     sb.assert_empty();

@@ -38,6 +38,8 @@ pub struct Launched {
     pub max_agent_rss_kib: u64,
     pub agent_pids: Vec<u32>,
     pub world_pid: u32,
+    /// The first planner process (missions only); replacements are in `restarts`.
+    pub planner_pid: Option<u32>,
     pub wall_time: Duration,
     pub run_id: RunId,
     /// Processes the launcher started again, in order.
@@ -360,12 +362,14 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             bail!("the world did not come up within {STARTUP_TIMEOUT:?}");
         }
     }
-    if s.mission.is_some() {
-        guard.spawn(
+    let planner_pid = if s.mission.is_some() {
+        Some(guard.spawn(
             "planner",
             &["planner".into(), "--run-id".into(), run.to_string()],
-        )?;
-    }
+        )?)
+    } else {
+        None
+    };
     let mut agent_pids = Vec::with_capacity(s.agents.len());
     for a in &s.agents {
         let mut args = vec![
@@ -579,7 +583,9 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         (_, failure) => {
             // No report: say what is known. The world's last status gives how far it got,
             // its event file what it had seen happen.
-            let reached = last_status.map_or(0, |p| p.tick);
+            // A scripted kill lands at its tick exactly; otherwise the last status is the best
+            // the launcher knows (at most ~100 ms of wall time behind).
+            let reached = world_killed_at.unwrap_or_else(|| last_status.map_or(0, |p| p.tick));
             let cause = failure.unwrap_or_else(|| match world_killed_at {
                 Some(tick) => format!(
                     "the world (pid {world_pid}) was killed by the scripted fault at t = {:.3} s (tick {tick}); every agent stopped",
@@ -611,6 +617,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         max_agent_rss_kib,
         agent_pids,
         world_pid,
+        planner_pid,
         wall_time,
         run_id: run,
         restarts,

@@ -26,6 +26,8 @@ pub struct Summary {
     /// One per agent, ascending id; in-process runs repeat the simulator's own pid.
     pub agent_pids: Vec<u32>,
     pub world_pid: u32,
+    /// The first planner process (missions run as processes); null otherwise.
+    pub planner_pid: Option<u32>,
     /// The run's iceoryx2 namespace id (`vtf_<run_id>_` in /dev/shm); null in-process.
     pub run_id: Option<String>,
     pub rate_hz: f64,
@@ -103,6 +105,7 @@ pub struct RunContext {
     pub runner: &'static str,
     pub agent_pids: Vec<u32>,
     pub world_pid: u32,
+    pub planner_pid: Option<u32>,
     pub run_id: Option<String>,
     pub wall_time_s: f64,
     pub startup_wall_s: Option<f64>,
@@ -129,6 +132,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         agents: s.agents.len(),
         agent_pids: ctx.agent_pids,
         world_pid: ctx.world_pid,
+        planner_pid: ctx.planner_pid,
         run_id: ctx.run_id,
         rate_hz: s.rate_hz,
         ticks: r.ticks,
@@ -372,7 +376,9 @@ impl Summary {
             "final state    {}",
             self.final_state_hash
                 .as_ref()
-                .map_or("unknown (the run was lost)".to_string(), |h| format!("hash {h}"))
+                .map_or("unknown (the run was lost)".to_string(), |h| format!(
+                    "hash {h}"
+                ))
         );
         o
     }

@@ -36,13 +36,17 @@ pub struct Args {
     pub json: Option<PathBuf>,
 }
 
-/// One trial's result.
+/// One trial's result: what happened, from the trial's own summary.
 #[derive(Debug, Serialize)]
 struct Trial {
     trial: u32,
+    /// The faults carried out (a fault planned after the world's death never happens).
     faults: Vec<String>,
-    /// `completed`, `diverged`, `world-killed` (expected: the trial killed the world),
-    /// `failed` (the run ended with an unexpected error) or `hang`.
+    /// The faults the trial planned.
+    planned: Vec<String>,
+    /// `completed`, `world-killed` (expected: the trial killed the world), `diverged`,
+    /// `failed` (the run ended with an unexpected error) or `hang`. Diverged and failed
+    /// trials count as failures.
     outcome: String,
     exit_code: Option<i32>,
     /// Detection latencies of the agents that died (SIGKILL), ms.
@@ -50,7 +54,7 @@ struct Trial {
     /// Detection latencies of the agents that froze (SIGSTOP; includes the liveness
     /// deadline), ms.
     frozen_ms: Vec<f64>,
-    /// The flock at the end (ids).
+    /// The flock at the end (ids); for a world-killed trial, when the world died.
     survivors: Vec<u32>,
     connected: bool,
     formation_error_final: Option<f64>,
@@ -60,6 +64,9 @@ struct Trial {
     /// Files of the trial's run left in /dev/shm or the run directory once it had ended
     /// (after a hang, what its killed launcher left; removed by chaos).
     leftover_files: usize,
+    /// Processes the trial started (world, agents, planner, replacements) still alive once
+    /// it had ended (killed by chaos, by pid).
+    leftover_processes: Vec<u32>,
     wall_s: f64,
     error: Option<String>,
 }
@@ -71,6 +78,9 @@ struct Totals {
     hangs: usize,
     /// Trials that ended by themselves and left files behind.
     leaks: usize,
+    /// Trials that left a process running.
+    process_leaks: usize,
+    /// Trials that diverged or ended with an unexpected error.
     failed: usize,
     /// Over agents lost by dying (SIGKILL): p50, p99, max, ms.
     died_detection_ms: Option<[f64; 3]>,
@@ -112,18 +122,17 @@ pub fn execute(a: Args, format: Format) -> Result<u8> {
         Format::Json => println!("{}", serde_json::to_string_pretty(&report)?),
         Format::Text => print_totals(&report.totals),
     }
-    Ok(u8::from(
-        report.totals.hangs + report.totals.leaks + report.totals.failed > 0,
-    ))
+    let t = &report.totals;
+    Ok(u8::from(t.hangs + t.leaks + t.process_leaks + t.failed > 0))
 }
 
 fn run_trials(a: &Args, base: &Scenario, work: &Path, format: Format) -> Result<Report> {
     let mut trials = Vec::with_capacity(a.trials as usize);
     if format == Format::Text {
         println!(
-            "| trial | faults | outcome | detection ms | survivors | connected | formation error | hang | leftovers |"
+            "| trial | faults carried out | outcome | detection ms | survivors | connected | formation error | hang | files left | processes left |"
         );
-        println!("|---|---|---|---|---|---|---|---|---|");
+        println!("|---|---|---|---|---|---|---|---|---|---|");
     }
     for t in 0..a.trials {
         let mut s = base.clone();
@@ -132,7 +141,7 @@ fn run_trials(a: &Args, base: &Scenario, work: &Path, format: Format) -> Result<
         let trial = run_one(t, &s, a, work)?;
         if format == Format::Text {
             println!(
-                "| {} | {} | {} | {} | {:?} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {:?} | {} | {} | {} | {} | {} |",
                 trial.trial,
                 trial.faults.join(", "),
                 trial.outcome,
@@ -149,7 +158,8 @@ fn run_trials(a: &Args, base: &Scenario, work: &Path, format: Format) -> Result<
                     .formation_error_final
                     .map_or("-".into(), |e| format!("{e:.2e}")),
                 trial.hang,
-                trial.leftover_files
+                trial.leftover_files,
+                trial.leftover_processes.len()
             );
         }
         trials.push(trial);
@@ -244,7 +254,20 @@ fn run_one(t: u32, s: &Scenario, a: &Args, work: &Path) -> Result<Trial> {
     });
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let mut hang = false;
+    // Every process the trial's launcher starts, seen while it runs (the summary adds those
+    // it names, in case one lived too briefly to be seen).
+    let mut started_pids: Vec<u32> = Vec::new();
+    let mut polls = 0u32;
     let status = loop {
+        // Every 100 ms: the children live for seconds, and a scan of /proc is not free.
+        if polls.is_multiple_of(10) {
+            for p in children_of(pid) {
+                if !started_pids.contains(&p) {
+                    started_pids.push(p);
+                }
+            }
+        }
+        polls += 1;
         if let Some(st) = child.try_wait()? {
             break Some(st);
         }
@@ -268,14 +291,20 @@ fn run_one(t: u32, s: &Scenario, a: &Args, work: &Path) -> Result<Trial> {
         let _ = run.remove_all();
     }
     let _ = std::fs::remove_file(&file);
-    let faults: Vec<String> = s.faults.iter().map(|f| describe(f, s.rate_hz)).collect();
-    let world_killed = s
-        .faults
-        .iter()
-        .any(|f| f.kind == FaultKind::Kill && f.target == FaultTarget::World);
+    let planned: Vec<String> = s.faults.iter().map(|f| describe(f, s.rate_hz)).collect();
+    let summary = serde_json::from_str::<serde_json::Value>(&stdout).ok();
+    if let Some(sum) = &summary {
+        for p in summary_pids(sum) {
+            if !started_pids.contains(&p) {
+                started_pids.push(p);
+            }
+        }
+    }
+    let leftover_processes = reap_leftovers(&started_pids);
     let mut trial = Trial {
         trial: t,
-        faults,
+        faults: Vec::new(),
+        planned,
         outcome: "hang".into(),
         exit_code: status.and_then(|st| st.code()),
         died_ms: Vec::new(),
@@ -286,6 +315,7 @@ fn run_one(t: u32, s: &Scenario, a: &Args, work: &Path) -> Result<Trial> {
         converged: None,
         hang,
         leftover_files,
+        leftover_processes,
         wall_s,
         error: None,
     };
@@ -297,45 +327,131 @@ fn run_one(t: u32, s: &Scenario, a: &Args, work: &Path) -> Result<Trial> {
         .rev()
         .find(|l| l.starts_with("error:"))
         .map(str::to_string);
-    match serde_json::from_str::<serde_json::Value>(&stdout) {
-        Ok(summary) => {
-            trial.outcome = summary["outcome"].as_str().unwrap_or("failed").to_string();
-            for f in summary["faults"].as_array().into_iter().flatten() {
-                match f["cause"].as_str() {
-                    Some("died") => trial.died_ms.extend(f["detection_ms"].as_f64()),
-                    Some("frozen") => trial.frozen_ms.extend(f["detection_ms"].as_f64()),
-                    _ => {}
-                }
-                trial.survivors = f["survivors"]
-                    .as_array()
-                    .map(|v| {
-                        v.iter()
-                            .filter_map(|x| x.as_u64())
-                            .map(|x| x as u32)
-                            .collect()
-                    })
-                    .unwrap_or_default();
-                trial.connected = f["connected"].as_bool().unwrap_or(false);
-            }
-            trial.formation_error_final = summary["formation_error_final"].as_f64();
-            if trial.connected && trial.outcome == "completed" {
-                trial.converged = trial.formation_error_final.map(|e| e < a.converged_m);
-            }
+    let Some(summary) = summary else {
+        trial.outcome = "failed".into();
+        trial.error = last_error.or_else(|| Some("the run printed no summary".into()));
+        return Ok(trial);
+    };
+    trial.faults = summary["injected_faults"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|f| {
+            format!(
+                "{} {} @{:.2}s",
+                f["kind"].as_str().unwrap_or("?"),
+                f["target"].as_str().unwrap_or("?"),
+                f["at_s"].as_f64().unwrap_or(f64::NAN)
+            )
+        })
+        .collect();
+    let outcome = summary["outcome"].as_str().unwrap_or("failed");
+    let failure = summary["failure"].as_str().unwrap_or_default();
+    let world_killed = trial.faults.iter().any(|f| f.starts_with("kill world"));
+    trial.outcome = if outcome == "failed"
+        && world_killed
+        && failure.contains("killed by the scripted fault")
+    {
+        "world-killed".into()
+    } else {
+        outcome.to_string()
+    };
+    if matches!(trial.outcome.as_str(), "failed" | "diverged") {
+        trial.error = Some(
+            summary["failure"]
+                .as_str()
+                .or(summary["divergence"].as_str())
+                .map(str::to_string)
+                .or(last_error)
+                .unwrap_or_else(|| format!("outcome {outcome}")),
+        );
+    }
+    // The flock after the last agent event the world logged (before its death, if it died).
+    for f in summary["faults"].as_array().into_iter().flatten() {
+        match f["cause"].as_str() {
+            Some("died") => trial.died_ms.extend(f["detection_ms"].as_f64()),
+            Some("frozen") => trial.frozen_ms.extend(f["detection_ms"].as_f64()),
+            _ => {}
         }
-        Err(_)
-            if world_killed
-                && last_error
-                    .as_deref()
-                    .is_some_and(|e| e.contains("killed by the scripted fault")) =>
-        {
-            trial.outcome = "world-killed".into();
-        }
-        Err(_) => {
-            trial.outcome = "failed".into();
-            trial.error = last_error.or_else(|| Some("the run printed no summary".into()));
-        }
+        trial.survivors = f["survivors"]
+            .as_array()
+            .map(|v| {
+                v.iter()
+                    .filter_map(|x| x.as_u64())
+                    .map(|x| x as u32)
+                    .collect()
+            })
+            .unwrap_or_default();
+        trial.connected = f["connected"].as_bool().unwrap_or(false);
+    }
+    trial.formation_error_final = summary["formation_error_final"].as_f64();
+    if trial.connected && trial.outcome == "completed" {
+        trial.converged = trial.formation_error_final.map(|e| e < a.converged_m);
     }
     Ok(trial)
+}
+
+/// Every pid a trial's summary names: world, agents, planner, replaced processes.
+fn summary_pids(s: &serde_json::Value) -> Vec<u32> {
+    let pid = |v: &serde_json::Value| v.as_u64().map(|p| p as u32);
+    let mut out: Vec<u32> = s["agent_pids"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(pid)
+        .collect();
+    out.extend(pid(&s["world_pid"]));
+    out.extend(pid(&s["planner_pid"]));
+    for r in s["restarts"].as_array().into_iter().flatten() {
+        out.extend(pid(&r["old_pid"]));
+        out.extend(pid(&r["new_pid"]));
+    }
+    out
+}
+
+/// The pids of `pids` still running this executable (not zombies); each is killed, so that
+/// one trial's leftover never becomes the next one's load.
+fn reap_leftovers(pids: &[u32]) -> Vec<u32> {
+    let exe = std::env::current_exe().ok();
+    let alive: Vec<u32> = pids
+        .iter()
+        .copied()
+        .filter(|&p| {
+            let ours = std::fs::read_link(format!("/proc/{p}/exe")).ok() == exe;
+            let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).unwrap_or_default();
+            let zombie = stat
+                .rsplit(')')
+                .next()
+                .is_some_and(|rest| rest.trim_start().starts_with('Z'));
+            ours && !zombie
+        })
+        .collect();
+    for &p in &alive {
+        // SAFETY: a pid this trial started and that still runs our executable.
+        unsafe { libc::kill(p as i32, libc::SIGKILL) };
+    }
+    alive
+}
+
+/// Live (non-zombie) children of `parent`, from /proc.
+fn children_of(parent: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+        let Some(rest) = stat.rsplit(')').next() else {
+            continue;
+        };
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        if fields.get(1).and_then(|p| p.parse::<u32>().ok()) == Some(parent)
+            && fields.first() != Some(&"Z")
+        {
+            out.push(pid);
+        }
+    }
+    out
 }
 
 fn percentiles(mut v: Vec<f64>) -> Option<[f64; 3]> {
@@ -359,7 +475,14 @@ fn totals(a: &Args, trials: &[Trial]) -> Totals {
             .iter()
             .filter(|t| !t.hang && t.leftover_files > 0)
             .count(),
-        failed: trials.iter().filter(|t| t.outcome == "failed").count(),
+        process_leaks: trials
+            .iter()
+            .filter(|t| !t.leftover_processes.is_empty())
+            .count(),
+        failed: trials
+            .iter()
+            .filter(|t| matches!(t.outcome.as_str(), "failed" | "diverged"))
+            .count(),
         died_detection_ms: percentiles(died),
         frozen_detection_ms: percentiles(frozen),
         connected_trials: connected.len(),
@@ -378,8 +501,8 @@ fn print_totals(t: &Totals) {
     };
     println!();
     println!(
-        "{} trials (seed {}): {} hangs, {} leaks, {} failed",
-        t.trials, t.seed, t.hangs, t.leaks, t.failed
+        "{} trials (seed {}): {} hangs, {} leaks, {} left processes, {} failed",
+        t.trials, t.seed, t.hangs, t.leaks, t.process_leaks, t.failed
     );
     println!("detection of dead agents:   {}", fmt(t.died_detection_ms));
     println!("detection of frozen agents: {}", fmt(t.frozen_detection_ms));
