@@ -215,7 +215,7 @@ fn with_a_restart_policy_an_agent_killed_before_it_is_ready_is_started_again() {
         "max_agents = 256",
         "max_agents = 256\n\n[supervisor]\nrestart = \"on-failure\"\nbackoff_initial_ms = 50\n",
     );
-    let mut run = sb.start(&[
+    let run = sb.start(&[
         "run",
         file.to_str().expect("path"),
         "--duration-s",
