@@ -239,3 +239,57 @@ fn with_a_restart_policy_an_agent_killed_before_it_is_ready_is_started_again() {
     assert_eq!(s["ticks"], 2000);
     assert_clean(&sb, &s);
 }
+
+/// Issue 14: iceoryx2 made the run's node counter in /dev/shm world-writable (0666). Every
+/// file of a live run, in /dev/shm and in the run directory, is this user's alone.
+#[test]
+fn every_file_of_a_live_run_is_private_to_its_user() {
+    use std::os::unix::fs::PermissionsExt;
+    let sb = Sandbox::new("modes");
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-realtime.toml");
+    let mut run = sb.start(&["run", scenario, "--duration-s", "3", "--format", "json"]);
+    run.wait_for(support::TICKING, Duration::from_secs(60));
+    let dirs: Vec<_> = std::fs::read_dir(&sb.base)
+        .expect("base")
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    let run_id = dirs[0]
+        .file_name()
+        .expect("name")
+        .to_string_lossy()
+        .to_string();
+    let mode = |p: &std::path::Path| {
+        std::fs::symlink_metadata(p)
+            .map(|m| m.permissions().mode() & 0o777)
+            .unwrap_or(0)
+    };
+    let shm = support::shm_leftovers(&run_id);
+    assert!(shm.len() > 10, "a live run has its segments: {shm:?}");
+    let mut open: Vec<String> = shm
+        .iter()
+        .filter(|p| mode(p) & 0o077 != 0)
+        .map(|p| format!("{:o} {}", mode(p), p.display()))
+        .collect();
+    assert_eq!(mode(&dirs[0]), 0o700, "the run directory");
+    // Inside the 0700 run directory nothing may be open to other users either.
+    let mut stack = vec![dirs[0].clone()];
+    let mut files = 0;
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            files += 1;
+            if mode(&p) & 0o007 != 0 {
+                open.push(format!("{:o} {}", mode(&p), p.display()));
+            }
+            if p.is_dir() {
+                stack.push(p);
+            }
+        }
+    }
+    assert!(files > 10, "the run directory holds iceoryx2's files");
+    assert!(open.is_empty(), "files open to others: {open:#?}");
+    let s = support::success_json(run.finish(Duration::from_secs(60)));
+    assert_clean(&sb, &s);
+}

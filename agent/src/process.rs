@@ -463,10 +463,6 @@ fn write_exit_file(
         file.neighbour = n;
     }
     if let Ok(bytes) = postcard::to_allocvec(&file) {
-        let path = run.agent_latency_path(id);
-        let tmp = path.with_extension("tmp");
-        if std::fs::write(&tmp, bytes).is_ok() {
-            let _ = std::fs::rename(&tmp, &path);
-        }
+        let _ = vtolflock_common::run::write_private(&run.agent_latency_path(id), &bytes);
     }
 }

@@ -165,6 +165,31 @@ impl RunId {
         Ok(cfg)
     }
 
+    /// Takes group and other permissions off every `/dev/shm` file of this run; returns the
+    /// files changed. iceoryx2 creates its node-counter segment (`…node.<version>.global_mgmt`)
+    /// with global access (0666) by design, for domains shared between users; a run is one
+    /// user's, so the launcher calls this right after the run's first node exists, before any
+    /// child starts.
+    ///
+    /// # Errors
+    /// The file and the OS error of a `chmod` that failed.
+    pub fn restrict_shm_permissions(&self) -> Result<Vec<PathBuf>, (PathBuf, std::io::Error)> {
+        use std::os::unix::fs::PermissionsExt;
+        let mut changed = Vec::new();
+        for f in shm_files_with_prefix(&self.shm_prefix()) {
+            let Ok(meta) = std::fs::metadata(&f) else {
+                continue;
+            };
+            let mode = meta.permissions().mode();
+            if mode & 0o077 != 0 {
+                std::fs::set_permissions(&f, std::fs::Permissions::from_mode(mode & 0o700))
+                    .map_err(|e| (f.clone(), e))?;
+                changed.push(f);
+            }
+        }
+        Ok(changed)
+    }
+
     /// Everything of this run still on disk: its `/dev/shm` files and its directory.
     #[must_use]
     pub fn leftovers(&self) -> Vec<PathBuf> {
@@ -197,6 +222,26 @@ impl std::fmt::Display for RunId {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
     }
+}
+
+/// Writes `bytes` to `path` readable by this user only (0600), through a temporary name
+/// and a rename, so that a reader never sees half a file.
+///
+/// # Errors
+/// The OS error of the write or the rename.
+pub fn write_private(path: &StdPath, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let tmp = path.with_extension("tmp");
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(&tmp)?;
+    f.write_all(bytes)?;
+    drop(f);
+    std::fs::rename(&tmp, path)
 }
 
 /// Event sockets are `<root>/<prefix><u128 in decimal>.event`, and sun_path holds 107 bytes.

@@ -272,6 +272,13 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     };
     let node = services::node(&run, "launcher")?;
     let _ = node.wait(Duration::ZERO);
+    // The run's first node has just made iceoryx2's world-writable node counter.
+    run.restrict_shm_permissions().map_err(|(file, e)| {
+        anyhow!(
+            "cannot make {} private to this user (chmod 0600): {e}",
+            file.display()
+        )
+    })?;
     let children = s.agents.len() + 2;
     let (config, hello, ready) = services::bootstrap_create(&node, children)?;
     // Resolved here once, so every child computes the same wake plan.

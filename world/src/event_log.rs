@@ -26,9 +26,11 @@ impl EventLog {
     #[must_use]
     pub fn new(path: Option<&Path>) -> Self {
         let file = path.and_then(|p| {
+            use std::os::unix::fs::OpenOptionsExt;
             std::fs::OpenOptions::new()
                 .create(true)
                 .append(true)
+                .mode(0o600)
                 .open(p)
                 .map_err(|e| tracing::warn!("cannot keep fault events in {}: {e}", p.display()))
                 .ok()

@@ -661,9 +661,7 @@ fn write_report(run: &RunId, report: &RunReport) -> Result<(), WorldError> {
         detail,
     };
     let bytes = postcard::to_allocvec(report).map_err(|e| err(e.to_string()))?;
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(|e| err(e.to_string()))?;
-    std::fs::rename(&tmp, &path).map_err(|e| err(e.to_string()))
+    vtolflock_common::run::write_private(&path, &bytes).map_err(|e| err(e.to_string()))
 }
 
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (absolute; returns at once if past).
