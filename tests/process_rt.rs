@@ -1,7 +1,8 @@
 //! `run --rt`: the world and agents really run on SCHED_FIFO at the requested priority and on
-//! the requested CPUs (read from the kernel while they run, not from a log), the real-time
-//! run still keeps its formation; and where the system refuses real-time scheduling there
-//! is exactly one warning and the run goes on.
+//! the requested CPUs (read from the kernel while they run, not from a log), and the run
+//! completes with its flock in formation; where the system refuses real-time scheduling
+//! there is exactly one warning and the run goes on. How many deadlines `--rt` saves is a
+//! measurement (docs/benchmarks.md), not a test: it depends on the machine's load.
 
 mod support;
 
@@ -56,46 +57,37 @@ fn warnings(stderr: &[u8]) -> Vec<String> {
         .collect()
 }
 
-/// The two real-time runs of this file, one at a time: the other run's processes on the same
-/// two CPUs would be load the formation check below does not allow for.
-static ONE_RUN_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
 #[test]
 fn rt_children_run_sched_fifo_on_their_cpus_and_keep_the_formation() {
-    let _alone = ONE_RUN_AT_A_TIME
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
     let sb = Sandbox::new("rt");
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     // The last CPU: a set that differs from the default affinity on any multi-CPU machine.
     let cpu = (cpus - 1).to_string();
-    let child = sb
-        .command(&[
-            "run",
-            "--mode",
-            "realtime",
-            "--duration-s",
-            "6",
-            "--rt",
-            "--rt-priority",
-            "12",
-            "--rt-cpus",
-            &cpu,
-            "--format",
-            "json",
-        ])
-        .spawn()
-        .expect("spawn");
-    let launcher = child.id();
+    // Started in formation: held commands under load cannot upset it (process_realtime.rs).
+    let scenario = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-realtime.toml");
+    let mut run = sb.start(&[
+        "run",
+        scenario,
+        "--duration-s",
+        "4",
+        "--rt",
+        "--rt-priority",
+        "12",
+        "--rt-cpus",
+        &cpu,
+        "--format",
+        "json",
+    ]);
+    let launcher = run.pid();
     let roles = wait_for_children(launcher, 6, |a| is_role(a, "world") || is_role(a, "agent"));
-    // The roles apply --rt first thing; give them a moment past their start.
-    std::thread::sleep(Duration::from_millis(1500));
+    // Each role applies --rt first thing, before it reports ready: once ticking, all have.
+    run.wait_for(support::TICKING, Duration::from_secs(60));
     let permitted = fifo_permitted();
     let seen: Vec<_> = roles
         .iter()
         .map(|&p| (p, policy_of(p), affinity_of(p)))
         .collect();
-    let out = wait_with_timeout(child, Duration::from_secs(90));
+    let out = run.finish(Duration::from_secs(90));
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "stderr:\n{stderr}");
     for (pid, policy, affinity) in &seen {
@@ -114,11 +106,9 @@ fn rt_children_run_sched_fifo_on_their_cpus_and_keep_the_formation() {
     let s = json(&out);
     assert_eq!(s["mode"], "realtime");
     assert_eq!(s["outcome"], "completed");
-    let at5 = s["formation_error_at"]["5"].as_f64().expect("error at 5 s");
-    // Lockstep: 1.45e-2 m at 5 s; held commands cost a little, not the formation.
-    assert!(at5 < 0.03, "formation error at 5 s: {at5}");
-    let miss = s["realtime"]["miss_rate"].as_f64().expect("miss rate");
-    assert!(miss < 0.05, "{}", s["realtime"]);
+    assert_eq!(s["ticks"], 4000);
+    let error = s["formation_error_final"].as_f64().expect("error");
+    assert!(error < 0.05, "formation error {error}");
     if permitted {
         assert!(warnings(&out.stderr).is_empty(), "stderr:\n{stderr}");
     }

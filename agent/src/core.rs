@@ -44,6 +44,9 @@ pub struct AgentCore {
     link: FaultyLink,
     /// Lockstep ticks run with some neighbour's older values, its k−1 message missing.
     stale_ticks: u64,
+    /// The last tick the law ran for: in real time an agent that falls behind skips to the
+    /// newest sample, and its filter and tracker must then cover every tick skipped.
+    last_tick: Option<u64>,
 }
 
 impl AgentCore {
@@ -73,6 +76,7 @@ impl AgentCore {
             first_tick: 0,
             link: FaultyLink::new(s, id),
             stale_ticks: 0,
+            last_tick: None,
         })
     }
 
@@ -92,6 +96,7 @@ impl AgentCore {
             *t = ReferenceTracker::from_array(reference, t.params());
         }
         self.first_tick = tick;
+        self.last_tick = None;
     }
 
     /// Every neighbour the graph gives this agent, present or not.
@@ -211,8 +216,11 @@ impl AgentCore {
                 None => self.reference.at(tick_time(tick, self.rate_hz)),
             },
             tracking: self.reference.is_tracking(),
-            dt: 1.0 / self.rate_hz,
+            // One tick in lockstep; in real time every tick since the last one run, so that a
+            // late agent's command filter and tracker keep up with the clock.
+            dt: self.last_tick.filter(|&l| tick > l).map_or(1, |l| tick - l) as f64 / self.rate_hz,
         };
+        self.last_tick = Some(tick);
         let out = step(sensed, exchange, &law, &mut self.filter);
         if let Some(t) = &mut self.tracker {
             t.advance(law.dt);

@@ -247,7 +247,15 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     let mut engine = WorldEngine::new(&scenario, scenario.reference_tracker());
     // Before tick 0: from here on a lost agent is removed, not a failed start-up.
     report_status(RunPhase::Ticking, 0, 0.0, expected, f64::NAN);
-    let mut inputs = vec![Inputs::default(); n];
+    // Real time holds each agent's newest command. Before its first one: hover thrust, not a
+    // free fall (lockstep never reads this: every command of a tick is in before the step).
+    let hover = Inputs {
+        thrust: scenario.vehicle.gravity,
+        moment: 0.0,
+    };
+    let mut inputs = vec![if realtime { hover } else { Inputs::default() }; n];
+    // Real time: the tick of the command each agent's held input came from.
+    let mut held_tick: Vec<Option<u64>> = vec![None; n];
     let mut answered = vec![false; n];
     let mut last_status = Instant::now();
     let status_every = Duration::from_millis(100);
@@ -411,9 +419,25 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                     continue;
                 }
                 last_heard[i] = k;
+                if realtime
+                    && c.tick < k
+                    && engine.alive()[i]
+                    && held_tick[i].is_none_or(|t| c.tick > t)
+                    && CommandStatus::from_u32(c.status) == Some(CommandStatus::Ok)
+                {
+                    // Late for its own tick, but the newest this agent has sent: hold it from
+                    // now on instead of an older one (still a miss for tick k).
+                    inputs[i] = Inputs {
+                        thrust: c.thrust,
+                        moment: c.moment,
+                    };
+                    held_tick[i] = Some(c.tick);
+                    continue;
+                }
                 if c.tick != k || answered[i] || !engine.alive()[i] {
                     continue;
                 }
+                held_tick[i] = Some(k);
                 command_hop.record_since(c.send_ns, monotonic_ns());
                 match CommandStatus::from_u32(c.status) {
                     Some(CommandStatus::Ok) => {

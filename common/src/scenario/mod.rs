@@ -300,6 +300,21 @@ impl Scenario {
         (self.duration_s * self.rate_hz).round() as u64
     }
 
+    /// Formation error of the start, max over i, j of |(x_i − x_j) − (p_i − p_j)|, m: how
+    /// far the flock starts from its shape (paper: 12.3 m), the size of the transient to come.
+    #[must_use]
+    pub fn initial_formation_error(&self) -> f64 {
+        let mut worst = 0.0_f64;
+        for (i, a) in self.agents.iter().enumerate() {
+            for b in &self.agents[i + 1..] {
+                let dx = (a.position[0] - b.position[0]) - (a.offset[0] - b.offset[0]);
+                let dy = (a.position[1] - b.position[1]) - (a.offset[1] - b.offset[1]);
+                worst = worst.max(dx.hypot(dy));
+            }
+        }
+        worst
+    }
+
     /// Index of the agent with this id.
     #[must_use]
     pub fn index_of(&self, id: u32) -> Option<usize> {

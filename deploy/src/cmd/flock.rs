@@ -102,7 +102,17 @@ fn finish(
         Format::Text => print!("{}", summary.to_text()),
     }
     match &report.outcome {
-        Outcome::Diverged(d) => eprintln!("error: {d}"),
+        Outcome::Diverged(d) => match &report.realtime {
+            Some(rt) if rt.misses.iter().sum::<u64>() > 0 => {
+                let missed: u64 = rt.misses.iter().sum();
+                let of = rt.ticks.max(1) * rt.misses.len().max(1) as u64;
+                eprintln!(
+                    "error: {d}; before it, {missed} of {of} commands ({:.2} %) missed their deadline and the world held the previous one: this scenario's transient needs fresher commands than the machine gave (docs/architecture.md, \"Real-time mode\")",
+                    100.0 * missed as f64 / of as f64
+                );
+            }
+            _ => eprintln!("error: {d}"),
+        },
         Outcome::Failed(cause) => eprintln!("error: {cause}"),
         _ => {}
     }
@@ -149,8 +159,20 @@ fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
     RtArgs::to_child_args(&req)
 }
 
+/// Beyond this initial formation error (m), a real-time run gets a warning: the paper's
+/// start (12.3 m) makes agents loop with thrust peaks of thousands of m/s², and a command held
+/// for a tick or two under load can tip that over, while a flock that starts near its shape
+/// rides out held commands (deploy/scenarios/paper-realtime.toml holds at 20 Hz sampling).
+const REALTIME_TRANSIENT_WARN_M: f64 = 1.0;
+
 pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
     let mut s = load(&args)?;
+    let start_error = s.initial_formation_error();
+    if s.mode == Mode::Realtime && start_error > REALTIME_TRANSIENT_WARN_M {
+        tracing::warn!(
+            "real time: the flock starts {start_error:.1} m from its formation; the transient to come needs every command on time, and on a loaded machine held commands can make it diverge (deploy/scenarios/paper-realtime.toml starts in formation)"
+        );
+    }
     let child_args = rt_child_args(&args.rt, &mut s);
     let launched = launch(
         &s,
