@@ -209,6 +209,29 @@ pub struct WaypointMsg {
     pub _reserved: u32,
 }
 
+/// [`FaultRequestMsg::target`] on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum FaultTargetCode {
+    /// The agent named by `agent_id`.
+    Agent = 0,
+    World = 1,
+    Planner = 2,
+}
+
+impl TryFrom<u32> for FaultTargetCode {
+    type Error = u32;
+
+    fn try_from(v: u32) -> Result<Self, u32> {
+        match v {
+            0 => Ok(Self::Agent),
+            1 => Ok(Self::World),
+            2 => Ok(Self::Planner),
+            other => Err(other),
+        }
+    }
+}
+
 /// World → launcher: carry out a process fault now (the world waits for `FaultDone`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[type_name("vtolflock::FaultRequestMsg")]

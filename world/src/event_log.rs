@@ -14,15 +14,14 @@ pub enum LoggedEvent {
     Planner(PlannerEvent),
 }
 
-/// The agent events of a run, mirrored to a file when there is one.
+/// The run's event file, appended to as events happen.
 #[derive(Debug, Default)]
 pub struct EventLog {
-    events: Vec<FaultEvent>,
     file: Option<std::fs::File>,
 }
 
 impl EventLog {
-    /// Appends to `path` (created); without a path (in-process), memory only.
+    /// Appends to `path` (created, 0600); without a path, a log that keeps nothing.
     #[must_use]
     pub fn new(path: Option<&Path>) -> Self {
         let file = path.and_then(|p| {
@@ -35,23 +34,11 @@ impl EventLog {
                 .map_err(|e| tracing::warn!("cannot keep fault events in {}: {e}", p.display()))
                 .ok()
         });
-        Self {
-            events: Vec::new(),
-            file,
-        }
+        Self { file }
     }
 
-    pub fn push(&mut self, event: FaultEvent) {
-        self.append(&LoggedEvent::Agent(event.clone()));
-        self.events.push(event);
-    }
-
-    /// Mirrors a planner event to the file (the planner link keeps its own list).
-    pub fn note_planner(&mut self, event: &PlannerEvent) {
-        self.append(&LoggedEvent::Planner(event.clone()));
-    }
-
-    fn append(&mut self, event: &LoggedEvent) {
+    /// Appends one record; a failure costs only the crash account, never the run.
+    pub fn append(&mut self, event: &LoggedEvent) {
         let Some(f) = &mut self.file else { return };
         let Ok(bytes) = postcard::to_allocvec(event) else {
             return;
@@ -65,11 +52,6 @@ impl EventLog {
             tracing::warn!("cannot append a fault event: {e}");
             self.file = None;
         }
-    }
-
-    #[must_use]
-    pub fn into_events(self) -> Vec<FaultEvent> {
-        self.events
     }
 }
 
@@ -121,15 +103,15 @@ mod tests {
         let path = dir.join("events.postcard");
         let _ = std::fs::remove_file(&path);
         let mut log = EventLog::new(Some(&path));
-        log.push(event(3));
         let planner = PlannerEvent {
             cause: FaultCause::Died,
             tick: 7,
             at_s: 0.007,
             detection_ms: 50.0,
         };
-        log.note_planner(&planner);
-        log.push(event(4));
+        log.append(&LoggedEvent::Agent(event(3)));
+        log.append(&LoggedEvent::Planner(planner.clone()));
+        log.append(&LoggedEvent::Agent(event(4)));
         let read = read_events(&path);
         assert_eq!(
             read,
@@ -143,7 +125,6 @@ mod tests {
         let bytes = std::fs::read(&path).expect("read");
         std::fs::write(&path, &bytes[..bytes.len() - 3]).expect("cut");
         assert_eq!(read_events(&path).len(), 2);
-        assert_eq!(log.into_events(), vec![event(3), event(4)]);
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

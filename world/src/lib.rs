@@ -3,11 +3,10 @@
 pub mod dynamics;
 pub mod engine;
 pub mod event_log;
-mod fault_link;
 pub mod laser;
 pub mod membership;
 pub mod metrics;
 pub mod mission;
-mod planner_link;
 pub mod process;
+pub mod protocol;
 pub mod report;

@@ -127,6 +127,19 @@ pub enum FaultCause {
     Rejoined,
 }
 
+impl FaultCause {
+    /// The summary's name of the cause (`died`, `frozen`, `restarted`, `rejoined`).
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Died => "died",
+            Self::Frozen => "frozen",
+            Self::Restarted => "restarted",
+            Self::Rejoined => "rejoined",
+        }
+    }
+}
+
 /// An agent lost, or taken back.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FaultEvent {

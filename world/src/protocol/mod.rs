@@ -1,0 +1,1137 @@
+//! The world's side of the tick protocol as a state machine without I/O (sans-IO).
+//!
+//! [`WorldMachine`] owns every decision of a run: when tick k starts, which sense samples and
+//! wake-ups go out, which command answers which tick, when an agent is lost or let back in,
+//! when the planner is waited for, when the run ends. It makes no IPC call and reads no
+//! clock: a driver hands it inputs ([`WorldInput`]) with the time, carries out the actions it
+//! returns ([`WorldAction`]) and waits as [`WorldMachine::wait`] says. The world process
+//! (`crate::process`) drives it over iceoryx2; `vtolflock sim` drives it, with the agents' and
+//! the planner's machines, over in-memory queues; tests drive it with scripted inputs.
+//!
+//! Lockstep tick k:
+//! 1. the process faults scripted for tick k, one at a time, each carried out by the
+//!    launcher (a [`WorldAction::FaultRequest`], answered by [`WorldInput::FaultDone`]);
+//! 2. scripted rejoins due at k: wait for the newcomer's Ready; then let in every newcomer;
+//! 3. with a mission, on a frame tick: the laser frame, and (unless the planner is lost) the
+//!    wait for its waypoint of tick k;
+//! 4. real time only: sleep until t0 + k·dt;
+//! 5. every agent's sense sample, and a Tick to each chain's first member still in the flock;
+//! 6. collect one command per agent of the flock (lockstep: all of them; a lost one is
+//!    removed at its watchdog; real time: until 0.8·dt, the rest held and counted);
+//! 7. step the vehicles, measure, report progress.
+
+pub mod faults;
+pub mod planner;
+
+use crate::engine::WorldEngine;
+use crate::event_log::LoggedEvent;
+use crate::membership::Membership;
+use crate::mission::MissionMonitor;
+use crate::report::{FaultCause, FaultEvent, LatencyReport, Outcome, RealtimeReport, RunReport};
+use planner::PlannerLink;
+use vtolflock_common::latency::{HopRecorder, LatencyError};
+use vtolflock_common::messages::{
+    CommandMsg, CommandStatus, FaultRequestMsg, RunPhase, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
+    SENSE_FLAG_WELCOME, ScanMsg, SenseMsg, StatusMsg, WaypointMsg, is_removed,
+};
+use vtolflock_common::scenario::{Mode, Scenario};
+use vtolflock_common::vehicle::Inputs;
+use vtolflock_common::wake::WakePlan;
+
+/// Real time: share of the period by which a tick's commands must be in.
+const COMMAND_BUDGET: f64 = 0.8;
+/// Progress reports at most this often, ns.
+const STATUS_EVERY_NS: u64 = 100_000_000;
+/// Start-up progress at least this often, ns.
+const STARTUP_PROGRESS_NS: u64 = 250_000_000;
+const MS: f64 = 1e6;
+
+/// How long the world waits for what, ns (wall time).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WorldTimeouts {
+    /// For every agent's (and the planner's) Ready.
+    pub ready_ns: u64,
+    /// A tick whose commands (or waypoint, or fault) take longer fails the run as hung.
+    pub tick_ns: u64,
+    /// How long the world blocks before it checks on missing agents.
+    pub watchdog_ns: u64,
+}
+
+impl Default for WorldTimeouts {
+    fn default() -> Self {
+        Self {
+            ready_ns: 60_000_000_000,
+            tick_ns: 10_000_000_000,
+            watchdog_ns: 20_000_000,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    #[error("agents {missing:?} did not report ready within {timeout_s} s")]
+    NotReady { missing: Vec<u32>, timeout_s: f64 },
+    #[error("the planner did not report ready within {timeout_s} s")]
+    PlannerNotReady { timeout_s: f64 },
+    #[error(
+        "stopped by a termination signal during start-up ({ready} of {expected} processes ready)"
+    )]
+    TerminatedDuringStartup { ready: usize, expected: usize },
+    #[error("tick {tick}: no command from agents {missing:?} within {timeout_s} s")]
+    Hung {
+        tick: u64,
+        missing: Vec<u32>,
+        timeout_s: f64,
+    },
+    #[error("agent {id} failed at tick {tick} (see its log)")]
+    AgentFailed { id: u32, tick: u64 },
+    #[error(
+        "tick {tick}: the launcher did not carry out the {kind} fault on {target} within {timeout_s} s"
+    )]
+    FaultNotDone {
+        tick: u64,
+        kind: &'static str,
+        target: String,
+        timeout_s: f64,
+    },
+    #[error(transparent)]
+    Latency(#[from] LatencyError),
+    #[error("mission map: {0}")]
+    Map(#[from] vtolflock_common::map::MapFileError),
+}
+
+/// What happened, as the driver tells it.
+#[derive(Debug, Clone, Copy)]
+pub enum WorldInput<'a> {
+    /// A sample from the command service: an agent's command, or a Ready sentinel (tick
+    /// `u64::MAX`: a new process for that agent, or one asking to rejoin).
+    Command(&'a CommandMsg),
+    /// A sample from the waypoint service (tick `u64::MAX`: the planner's Ready).
+    Waypoint(&'a WaypointMsg),
+    /// The launcher carried out the outstanding fault request.
+    FaultDone,
+    /// The wait ended with nothing more to hand over, or there is a reason to look now
+    /// (iceoryx2 reported a notifier of a dead process). `gone`: the processes of
+    /// [`WorldMachine::watched_pids`] that no longer exist. The machine checks its own
+    /// deadlines, so an early one is harmless.
+    Timeout { gone: &'a [i32] },
+    /// SIGINT or SIGTERM.
+    Terminate,
+}
+
+/// What the driver must do, in order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum WorldAction {
+    /// Publish `msg` on agent `index`'s sense service.
+    Sense { index: usize, msg: SenseMsg },
+    /// Notify agent `index`'s wake event with Tick.
+    WakeAgent { index: usize },
+    /// Publish [`WorldMachine::scan`] on the scan service.
+    Scan,
+    /// Notify the planner's wake event with Scan.
+    WakePlanner,
+    /// Publish on the fault service and wake the launcher with Fault.
+    FaultRequest(FaultRequestMsg),
+    /// Publish on the status service.
+    Status(StatusMsg),
+    /// Run iceoryx2's dead-node cleanup (an agent was found dead).
+    CleanupDeadNodes,
+    /// Keep this event where the launcher finds it if the world dies.
+    Log(LoggedEvent),
+}
+
+/// How the driver waits for the next input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wait {
+    /// Block for input until `until_ns` (then [`WorldInput::Timeout`]), polling the first
+    /// `spin_ns` before blocking.
+    Events { until_ns: u64, spin_ns: u64 },
+    /// Poll for input until `until_ns`, never blocking past it (a real-time budget).
+    Poll { until_ns: u64 },
+    /// Sleep until `until_ns` without reading input (the start of a real-time tick).
+    Sleep { until_ns: u64 },
+    /// The run is over: take the report.
+    Finished,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+enum Stage {
+    StartingUp {
+        deadline_ns: u64,
+    },
+    /// Waiting for the launcher to carry out process fault `index` of tick k's list.
+    Fault {
+        index: usize,
+        since_ns: u64,
+    },
+    /// A scripted rejoin of agent `i` is due at tick k: waiting for its Ready.
+    Rejoin {
+        i: usize,
+        since_ns: u64,
+    },
+    /// A scripted comeback of the planner is due at this frame.
+    PlannerBack {
+        since_ns: u64,
+    },
+    /// Waiting for the planner's waypoint of tick k.
+    Waypoint {
+        since_ns: u64,
+    },
+    /// The frame of tick k is settled (answered, or the planner is lost): the sense samples
+    /// go out next.
+    FrameSettled,
+    /// Real time: tick k starts at `until_ns`.
+    Sleep {
+        until_ns: u64,
+    },
+    Collect,
+    Done,
+}
+
+/// Real-time deadline accounting.
+#[derive(Debug, Clone)]
+struct Deadlines {
+    period_ns: u64,
+    report: RealtimeReport,
+    /// The last tick anything came from each agent, late or not: a slow agent is not a
+    /// frozen one, a silent one is.
+    last_heard: Vec<u64>,
+    /// The tick of the command each agent's held input came from.
+    held_tick: Vec<Option<u64>>,
+    /// The end of tick k's command budget.
+    collect_until_ns: u64,
+}
+
+pub struct WorldMachine {
+    s: Scenario,
+    ids: Vec<u32>,
+    plan: WakePlan,
+    engine: WorldEngine,
+    members: Membership,
+    planner: Option<PlannerLink>,
+    scan: Box<ScanMsg>,
+    timeouts: WorldTimeouts,
+    freeze_ns: u64,
+    spin_ns: u64,
+    realtime: Option<Deadlines>,
+    stage: Stage,
+    k: u64,
+    ticks: u64,
+    inputs: Vec<Inputs>,
+    answered: Vec<bool>,
+    ready: Vec<bool>,
+    /// Newcomers let in at tick k (woken on their own, the chain going round them).
+    welcome_now: Vec<usize>,
+    pending: usize,
+    tick_started_ns: u64,
+    loop_started_ns: u64,
+    last_status_ns: u64,
+    last_progress: Option<(u64, usize)>,
+    fault_seq: u64,
+    faults: Vec<FaultEvent>,
+    planner_events_logged: usize,
+    outcome: Option<Outcome>,
+    command_hop: HopRecorder,
+    tick_hop: HopRecorder,
+}
+
+impl WorldMachine {
+    /// A machine for scenario `s` (with its transport resolved, as every process has it),
+    /// starting up at `now_ns`.
+    ///
+    /// # Errors
+    /// The mission map, or a histogram that cannot be made.
+    pub fn new(s: &Scenario, timeouts: WorldTimeouts, now_ns: u64) -> Result<Self, WorldError> {
+        let n = s.agents.len();
+        let realtime = (s.mode == Mode::Realtime).then(|| Deadlines {
+            period_ns: (1e9 / s.rate_hz).round() as u64,
+            report: RealtimeReport {
+                misses: vec![0; n],
+                overruns: 0,
+                ticks: 0,
+            },
+            last_heard: vec![0; n],
+            held_tick: vec![None; n],
+            collect_until_ns: 0,
+        });
+        let planner = match &s.mission {
+            Some(m) => Some(PlannerLink::new(MissionMonitor::new(m, n)?, m, s.rate_hz)),
+            None => None,
+        };
+        // Real time holds each agent's newest command; before its first one, hover thrust
+        // rather than a free fall. Lockstep never reads these: every command of a tick is in
+        // before the step.
+        let hover = Inputs {
+            thrust: s.vehicle.gravity,
+            moment: 0.0,
+        };
+        let inputs = vec![
+            if realtime.is_some() {
+                hover
+            } else {
+                Inputs::default()
+            };
+            n
+        ];
+        Ok(Self {
+            ids: s.agents.iter().map(|a| a.id).collect(),
+            plan: WakePlan::new(n, &s.transport),
+            engine: WorldEngine::new(s, s.reference_tracker()),
+            members: Membership::new(n, vec![0; n]),
+            planner,
+            scan: Box::new(PlannerLink::stop_frame(0.0)),
+            timeouts,
+            freeze_ns: s.liveness_deadline_ms.saturating_mul(1_000_000),
+            spin_ns: s.transport.spin().as_nanos() as u64,
+            realtime,
+            stage: Stage::StartingUp {
+                deadline_ns: now_ns + timeouts.ready_ns,
+            },
+            k: 0,
+            ticks: s.ticks(),
+            inputs,
+            answered: vec![false; n],
+            ready: vec![false; n],
+            welcome_now: Vec::with_capacity(n),
+            pending: 0,
+            tick_started_ns: now_ns,
+            loop_started_ns: now_ns,
+            last_status_ns: now_ns,
+            last_progress: None,
+            fault_seq: 0,
+            faults: Vec::new(),
+            planner_events_logged: 0,
+            outcome: None,
+            command_hop: HopRecorder::new()?,
+            tick_hop: HopRecorder::new()?,
+            s: s.clone(),
+        })
+    }
+
+    /// The first actions: start-up progress.
+    pub fn start(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) {
+        self.startup_progress(now_ns, out);
+    }
+
+    /// The wake plan every process of the run computes alike.
+    #[must_use]
+    pub fn plan(&self) -> &WakePlan {
+        &self.plan
+    }
+
+    /// The laser frame a [`WorldAction::Scan`] publishes.
+    #[must_use]
+    pub fn scan(&self) -> &ScanMsg {
+        &self.scan
+    }
+
+    #[must_use]
+    pub fn engine(&self) -> &WorldEngine {
+        &self.engine
+    }
+
+    /// The tick the machine is at.
+    #[must_use]
+    pub fn tick(&self) -> u64 {
+        self.k
+    }
+
+    /// The processes whose end the machine would act on now: the agents of the flock that
+    /// owe this tick's command, and the planner while a waypoint is awaited.
+    pub fn watched_pids(&self) -> impl Iterator<Item = i32> + '_ {
+        let agents = (0..self.ids.len())
+            .filter(|&i| {
+                matches!(self.stage, Stage::Collect) && self.engine.alive()[i] && !self.answered[i]
+            })
+            .map(|i| self.members.pids[i]);
+        let planner = self
+            .planner
+            .as_ref()
+            .filter(|_| matches!(self.stage, Stage::Waypoint { .. }))
+            .map(|p| p.pid);
+        agents.chain(planner).filter(|&p| p > 0)
+    }
+
+    /// How to wait for the next input.
+    #[must_use]
+    pub fn wait(&self, now_ns: u64) -> Wait {
+        let watchdog = now_ns + self.timeouts.watchdog_ns;
+        match &self.stage {
+            Stage::Done => Wait::Finished,
+            Stage::Sleep { until_ns } => Wait::Sleep {
+                until_ns: *until_ns,
+            },
+            Stage::Collect => match &self.realtime {
+                Some(d) => Wait::Poll {
+                    until_ns: d.collect_until_ns,
+                },
+                None => Wait::Events {
+                    until_ns: watchdog,
+                    spin_ns: self.spin_ns,
+                },
+            },
+            Stage::StartingUp { deadline_ns } => Wait::Events {
+                // At least every 100 ms, for the start-up progress.
+                until_ns: (*deadline_ns).min(now_ns + 100_000_000),
+                spin_ns: 0,
+            },
+            _ => Wait::Events {
+                until_ns: watchdog,
+                spin_ns: 0,
+            },
+        }
+    }
+
+    /// Hands over one input at `now_ns`; the actions it causes are appended to `out`.
+    ///
+    /// # Errors
+    /// [`WorldError`]: a start-up that does not complete, a hung tick, an agent that failed,
+    /// a fault the launcher did not carry out.
+    pub fn handle(
+        &mut self,
+        input: WorldInput<'_>,
+        now_ns: u64,
+        out: &mut Vec<WorldAction>,
+    ) -> Result<(), WorldError> {
+        match input {
+            WorldInput::Command(c) => self.on_command(c, now_ns, out)?,
+            WorldInput::Waypoint(w) => self.on_waypoint(w),
+            WorldInput::FaultDone => {
+                if let Stage::Fault { index, .. } = self.stage {
+                    self.fault_done(index, now_ns, out);
+                }
+            }
+            WorldInput::Timeout { gone } => self.on_timeout(gone, now_ns, out)?,
+            WorldInput::Terminate => self.on_terminate(now_ns, out)?,
+        }
+        self.advance(now_ns, out)
+    }
+
+    /// The run's report, once [`Wait::Finished`].
+    #[must_use]
+    pub fn into_report(self, tick_loop_wall_ns: u64) -> RunReport {
+        let outcome = self.outcome.unwrap_or(Outcome::Completed);
+        let mut report = self.engine.finish(outcome);
+        report.tick_loop_wall_s = tick_loop_wall_ns as f64 / 1e9;
+        if let Some(p) = self.planner {
+            let (monitor, events) = p.into_parts();
+            report.planner_faults = events;
+            report.mission = Some(monitor.summary());
+        }
+        report.faults = self.faults;
+        if let Some(mut d) = self.realtime {
+            d.report.ticks = report.ticks;
+            report.realtime = Some(d.report);
+        }
+        report.latency = Some(LatencyReport {
+            command: Some(self.command_hop.stats()),
+            tick: Some(self.tick_hop.stats()),
+            ..LatencyReport::default()
+        });
+        report
+    }
+
+    /// When tick 0 began (the driver's clock), ns.
+    #[must_use]
+    pub fn loop_started_ns(&self) -> u64 {
+        self.loop_started_ns
+    }
+
+    fn on_command(
+        &mut self,
+        c: &CommandMsg,
+        now_ns: u64,
+        out: &mut Vec<WorldAction>,
+    ) -> Result<(), WorldError> {
+        let Ok(i) = self.ids.binary_search(&c.agent_id) else {
+            return Ok(());
+        };
+        if c.tick == u64::MAX {
+            if let Stage::StartingUp { .. } = self.stage {
+                self.ready[i] = true;
+                self.members.pids[i] = c.pid as i32;
+            } else {
+                self.members
+                    .request_join(i, c.pid as i32, self.engine.alive()[i]);
+            }
+            return Ok(());
+        }
+        let k = self.k;
+        if matches!(self.stage, Stage::StartingUp { .. } | Stage::Done) {
+            return Ok(());
+        }
+        if let Some(d) = &mut self.realtime {
+            d.last_heard[i] = k;
+            if c.tick < k
+                && self.engine.alive()[i]
+                && d.held_tick[i].is_none_or(|t| c.tick > t)
+                && CommandStatus::from_u32(c.status) == Some(CommandStatus::Ok)
+            {
+                // Late for its own tick but the newest this agent has sent: hold it from
+                // now on instead of an older one (still a miss for tick k).
+                self.inputs[i] = Inputs {
+                    thrust: c.thrust,
+                    moment: c.moment,
+                };
+                d.held_tick[i] = Some(c.tick);
+                return Ok(());
+            }
+        }
+        if c.tick != k
+            || self.stage != Stage::Collect
+            || self.answered[i]
+            || !self.engine.alive()[i]
+        {
+            return Ok(());
+        }
+        if let Some(d) = &mut self.realtime {
+            d.held_tick[i] = Some(k);
+        }
+        self.command_hop.record_since(c.send_ns, now_ns);
+        match CommandStatus::from_u32(c.status) {
+            Some(CommandStatus::Ok) => {
+                self.inputs[i] = Inputs {
+                    thrust: c.thrust,
+                    moment: c.moment,
+                };
+                self.answered[i] = true;
+                self.pending -= 1;
+            }
+            Some(CommandStatus::Diverged) => {
+                let d = self.engine.agent_diverged(i);
+                self.finish(Outcome::Diverged(d), now_ns, out);
+            }
+            Some(CommandStatus::Failed) | None => {
+                return Err(WorldError::AgentFailed {
+                    id: c.agent_id,
+                    tick: k,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn on_waypoint(&mut self, w: &WaypointMsg) {
+        let frame = matches!(self.stage, Stage::Waypoint { .. }).then_some(self.k);
+        let Some(p) = &mut self.planner else { return };
+        if let Some(target) = p.receive(w, frame) {
+            self.engine.set_waypoint(target);
+            self.stage = Stage::FrameSettled;
+        }
+    }
+
+    fn on_timeout(
+        &mut self,
+        gone: &[i32],
+        now_ns: u64,
+        out: &mut Vec<WorldAction>,
+    ) -> Result<(), WorldError> {
+        match self.stage.clone() {
+            Stage::StartingUp { deadline_ns } => {
+                self.startup_progress(now_ns, out);
+                if now_ns >= deadline_ns {
+                    return Err(self.not_ready());
+                }
+            }
+            Stage::Fault { index, since_ns } => {
+                if now_ns.saturating_sub(since_ns) > self.timeouts.tick_ns {
+                    let f = self.faults_at_k()[index];
+                    return Err(WorldError::FaultNotDone {
+                        tick: f.tick,
+                        kind: f.kind.as_str(),
+                        target: f.target.to_string(),
+                        timeout_s: self.timeouts.tick_ns as f64 / 1e9,
+                    });
+                }
+            }
+            Stage::Rejoin { i, since_ns } => {
+                if now_ns.saturating_sub(since_ns) > self.timeouts.tick_ns {
+                    tracing::warn!(
+                        agent = self.ids[i],
+                        tick = self.k,
+                        "the restarted agent did not come back"
+                    );
+                    self.next_rejoin_from(i + 1, now_ns, out);
+                }
+            }
+            Stage::PlannerBack { since_ns } => {
+                if now_ns.saturating_sub(since_ns) > self.timeouts.tick_ns {
+                    tracing::warn!(tick = self.k, "the planner did not come back");
+                    if let Some(p) = &mut self.planner {
+                        p.expected_at = None;
+                    }
+                }
+            }
+            Stage::Waypoint { since_ns } => {
+                let waited = now_ns.saturating_sub(since_ns);
+                let ms = waited as f64 / MS;
+                let k = self.k;
+                let freeze_ns = self.freeze_ns;
+                if let Some(p) = &mut self.planner {
+                    if gone.contains(&p.pid) {
+                        p.lose(k, FaultCause::Died, ms);
+                        self.stage = Stage::FrameSettled;
+                    } else if waited > freeze_ns {
+                        p.lose(k, FaultCause::Frozen, ms);
+                        self.stage = Stage::FrameSettled;
+                    }
+                }
+            }
+            Stage::Sleep { until_ns } => {
+                if now_ns >= until_ns {
+                    self.begin_collect(until_ns, now_ns, out);
+                }
+            }
+            Stage::Collect => match &self.realtime {
+                Some(d) if now_ns >= d.collect_until_ns => self.close_collect(gone, now_ns, out),
+                Some(_) => {}
+                None => {
+                    self.check_missing(gone, now_ns, out);
+                    if self.stage == Stage::Collect
+                        && now_ns.saturating_sub(self.tick_started_ns) > self.timeouts.tick_ns
+                        && self.pending > 0
+                    {
+                        let missing = (0..self.ids.len())
+                            .filter(|&i| self.engine.alive()[i] && !self.answered[i])
+                            .map(|i| self.ids[i])
+                            .collect();
+                        return Err(WorldError::Hung {
+                            tick: self.k,
+                            missing,
+                            timeout_s: self.timeouts.tick_ns as f64 / 1e9,
+                        });
+                    }
+                }
+            },
+            Stage::FrameSettled | Stage::Done => {}
+        }
+        Ok(())
+    }
+
+    fn on_terminate(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) -> Result<(), WorldError> {
+        match self.stage {
+            Stage::StartingUp { .. } => Err(WorldError::TerminatedDuringStartup {
+                ready: self.count_ready(),
+                expected: self.expected(),
+            }),
+            Stage::Done => Ok(()),
+            _ => {
+                self.finish(Outcome::Interrupted, now_ns, out);
+                Ok(())
+            }
+        }
+    }
+
+    fn not_ready(&self) -> WorldError {
+        let timeout_s = self.timeouts.ready_ns as f64 / 1e9;
+        let missing: Vec<u32> = (0..self.ids.len())
+            .filter(|&i| !self.ready[i])
+            .map(|i| self.ids[i])
+            .collect();
+        if missing.is_empty() {
+            WorldError::PlannerNotReady { timeout_s }
+        } else {
+            WorldError::NotReady { missing, timeout_s }
+        }
+    }
+
+    fn count_ready(&self) -> usize {
+        self.ready.iter().filter(|r| **r).count()
+            + usize::from(self.planner.as_ref().is_some_and(|p| p.ready))
+    }
+
+    fn expected(&self) -> usize {
+        self.ids.len() + usize::from(self.planner.is_some())
+    }
+
+    fn status(&self, phase: RunPhase, tick: u64, ready: usize, error_m: f64) -> WorldAction {
+        WorldAction::Status(StatusMsg {
+            tick,
+            ticks_total: self.ticks,
+            sim_time_s: vtolflock_common::math::tick_time(tick, self.s.rate_hz),
+            phase: phase as u32,
+            ready: ready as u32,
+            expected: self.expected() as u32,
+            _reserved: 0,
+            formation_error_m: error_m,
+        })
+    }
+
+    /// Start-up progress for the launcher: on every change, and at least every 250 ms.
+    fn startup_progress(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) {
+        let ready = self.count_ready();
+        if self.last_progress.is_none_or(|(at, count)| {
+            count != ready || now_ns.saturating_sub(at) >= STARTUP_PROGRESS_NS
+        }) {
+            out.push(self.status(RunPhase::StartingUp, 0, ready, f64::NAN));
+            self.last_progress = Some((now_ns, ready));
+        }
+    }
+
+    /// Moves on as far as the inputs so far allow.
+    fn advance(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) -> Result<(), WorldError> {
+        loop {
+            match self.stage.clone() {
+                Stage::StartingUp { .. } => {
+                    let all = self.ready.iter().all(|r| *r)
+                        && self.planner.as_ref().is_none_or(|p| p.ready);
+                    if !all {
+                        self.startup_progress(now_ns, out);
+                        return Ok(());
+                    }
+                    if let Some(p) = &mut self.planner {
+                        tracing::debug!(pid = p.pid, "planner ready");
+                    }
+                    // The pids from the Ready sentinels: the world watches these.
+                    out.push(self.status(RunPhase::Ticking, 0, self.expected(), f64::NAN));
+                    self.loop_started_ns = now_ns;
+                    self.last_status_ns = now_ns;
+                    if self.ticks == 0 {
+                        self.finish(Outcome::Completed, now_ns, out);
+                        continue;
+                    }
+                    self.begin_tick(now_ns, out);
+                }
+                Stage::Fault { .. } | Stage::Waypoint { .. } | Stage::Sleep { .. } => {
+                    return Ok(());
+                }
+                Stage::Rejoin { i, .. } => {
+                    if !self.members.has_join(i) {
+                        return Ok(());
+                    }
+                    self.next_rejoin_from(i + 1, now_ns, out);
+                }
+                Stage::FrameSettled => self.after_frame(now_ns, out),
+                Stage::PlannerBack { .. } => {
+                    let k = self.k;
+                    let waiting = self.planner.as_mut().is_some_and(|p| {
+                        p.maybe_back(k);
+                        p.awaits_comeback(k)
+                    });
+                    if waiting {
+                        return Ok(());
+                    }
+                    self.send_frame(now_ns, out);
+                }
+                Stage::Collect => {
+                    if self.pending > 0 {
+                        return Ok(());
+                    }
+                    self.close_collect(&[], now_ns, out);
+                }
+                Stage::Done => return Ok(()),
+            }
+        }
+    }
+
+    fn faults_at_k(&self) -> Vec<&vtolflock_common::scenario::Fault> {
+        self.s.process_faults_at(self.k).collect()
+    }
+
+    /// Tick k begins: its scripted process faults first.
+    fn begin_tick(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) {
+        self.request_fault(0, now_ns, out);
+    }
+
+    fn request_fault(&mut self, index: usize, now_ns: u64, out: &mut Vec<WorldAction>) {
+        let Some(f) = self.s.process_faults_at(self.k).nth(index).copied() else {
+            self.start_rejoins(now_ns, out);
+            return;
+        };
+        self.fault_seq += 1;
+        tracing::info!(
+            tick = self.k,
+            kind = f.kind.as_str(),
+            target = %f.target,
+            "fault"
+        );
+        out.push(WorldAction::FaultRequest(faults::request(
+            &f,
+            self.fault_seq,
+        )));
+        self.stage = Stage::Fault {
+            index,
+            since_ns: now_ns,
+        };
+    }
+
+    fn fault_done(&mut self, index: usize, now_ns: u64, out: &mut Vec<WorldAction>) {
+        let Some(f) = self.s.process_faults_at(self.k).nth(index).copied() else {
+            return;
+        };
+        if let Some(event) = faults::apply(
+            &f,
+            &self.s,
+            &mut self.engine,
+            &mut self.members,
+            self.planner.as_mut(),
+        ) {
+            self.log_agent_event(event, out);
+        }
+        self.request_fault(index + 1, now_ns, out);
+    }
+
+    /// Expected rejoins (scripted restarts and continues) happen at their tick exactly: wait
+    /// for each newcomer's Ready, so the run is the same every time.
+    fn start_rejoins(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) {
+        self.next_rejoin_from(0, now_ns, out);
+    }
+
+    /// Waits for the first agent from index `from` on whose scripted rejoin is due now and
+    /// whose Ready is not in yet; with none left, lets the newcomers in.
+    fn next_rejoin_from(&mut self, from: usize, now_ns: u64, out: &mut Vec<WorldAction>) {
+        let mut due = self.members.expected_due(self.k);
+        due.sort_unstable();
+        if let Some(&i) = due
+            .iter()
+            .find(|&&i| i >= from && !self.members.has_join(i))
+        {
+            self.stage = Stage::Rejoin {
+                i,
+                since_ns: now_ns,
+            };
+            return;
+        }
+        self.admit(out);
+        self.mission_frame(now_ns, out);
+    }
+
+    fn admit(&mut self, out: &mut Vec<WorldAction>) {
+        for (i, event) in self.members.admit(self.k, &self.s, &mut self.engine) {
+            tracing::info!(
+                agent = self.ids[i],
+                tick = self.k,
+                "agent rejoined the flock"
+            );
+            if let Some(d) = &mut self.realtime {
+                d.last_heard[i] = self.k;
+            }
+            self.log_agent_event(event, out);
+        }
+    }
+
+    fn mission_frame(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) {
+        let k = self.k;
+        let Some(p) = self.planner.as_mut().filter(|p| p.frame_due(k)) else {
+            self.after_frame(now_ns, out);
+            return;
+        };
+        if p.lost {
+            p.maybe_back(k);
+            if p.awaits_comeback(k) {
+                self.stage = Stage::PlannerBack { since_ns: now_ns };
+                return;
+            }
+        }
+        self.send_frame(now_ns, out);
+    }
+
+    fn send_frame(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) {
+        let k = self.k;
+        let Some(p) = &mut self.planner else {
+            self.after_frame(now_ns, out);
+            return;
+        };
+        *self.scan = p.frame(k, &self.engine);
+        out.push(WorldAction::Scan);
+        out.push(WorldAction::WakePlanner);
+        if p.lost {
+            self.log_planner_events(out);
+            self.after_frame(now_ns, out);
+        } else {
+            self.stage = Stage::Waypoint { since_ns: now_ns };
+        }
+    }
+
+    fn after_frame(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) {
+        self.log_planner_events(out);
+        match &self.realtime {
+            Some(d) => {
+                // Tick k starts at t0 + k·dt (absolute, so lateness never drifts).
+                let start = self.loop_started_ns + d.period_ns.saturating_mul(self.k);
+                if now_ns < start {
+                    self.stage = Stage::Sleep { until_ns: start };
+                } else {
+                    self.begin_collect(start, now_ns, out);
+                }
+            }
+            None => self.begin_collect(now_ns, now_ns, out),
+        }
+    }
+
+    /// Tick k's sense samples and wake-ups.
+    fn begin_collect(&mut self, start_ns: u64, now_ns: u64, out: &mut Vec<WorldAction>) {
+        let k = self.k;
+        if let Some(d) = &mut self.realtime {
+            if now_ns > start_ns + d.period_ns {
+                d.report.overruns += 1;
+            }
+            d.collect_until_ns = start_ns + (d.period_ns as f64 * COMMAND_BUDGET) as u64;
+        }
+        self.tick_started_ns = now_ns;
+        let tracker = self.engine.tracker_state();
+        // Chains on other CPUs first: their wake-up takes longest to land, and they can run
+        // while this CPU serves its own chain. Each chain's samples precede its Tick.
+        for c in (0..self.plan.chains().len()).rev() {
+            let chain = &self.plan.chains()[c];
+            for &i in chain.iter().filter(|&&i| self.engine.alive()[i]) {
+                let welcome = self.members.is_welcome(i);
+                out.push(WorldAction::Sense {
+                    index: i,
+                    msg: SenseMsg {
+                        tick: k,
+                        send_ns: 0,
+                        agent_id: self.ids[i],
+                        flags: if welcome { SENSE_FLAG_WELCOME } else { 0 },
+                        state: self.engine.states()[i].to_array(),
+                        removed: self.members.removed,
+                        reference: tracker,
+                    },
+                });
+            }
+            // The chain starts at its first member in the flock; a newcomer is woken on its
+            // own (the chain goes round it this tick, it answers the world directly).
+            let alive = self.engine.alive();
+            let removed = &self.members.removed;
+            if let Some(&head) = chain.iter().find(|&&i| alive[i] && !is_removed(removed, i)) {
+                out.push(WorldAction::WakeAgent { index: head });
+            }
+            for &i in chain.iter().filter(|&&i| self.members.is_welcome(i)) {
+                out.push(WorldAction::WakeAgent { index: i });
+            }
+        }
+        self.welcome_now.clear();
+        self.welcome_now
+            .extend((0..self.ids.len()).filter(|&i| self.members.is_welcome(i)));
+        // Newcomers count for their neighbours from the next tick on, when their first
+        // message (of this tick) is there to be read.
+        self.members.welcomed();
+        self.answered.iter_mut().for_each(|a| *a = false);
+        self.pending = self.engine.alive().iter().filter(|a| **a).count();
+        self.stage = Stage::Collect;
+    }
+
+    /// Lockstep, at the watchdog or a dead-node notice: an agent whose process is gone will
+    /// never answer, and one that has not answered within the liveness deadline is taken as
+    /// frozen; either is removed at this tick (the failsafe). A frozen agent is told so; if
+    /// it is continued, it asks to rejoin.
+    fn check_missing(&mut self, gone: &[i32], now_ns: u64, out: &mut Vec<WorldAction>) {
+        let waited = now_ns.saturating_sub(self.tick_started_ns);
+        let overdue = waited > self.freeze_ns;
+        if gone.is_empty() && !overdue {
+            return;
+        }
+        let k = self.k;
+        let n = self.ids.len();
+        // In a chain only the first member still owing its command can be frozen; those
+        // after it are waiting for its hand-over.
+        let mut blockers: Vec<usize> = Vec::new();
+        if overdue {
+            for chain in self.plan.chains() {
+                if let Some(&i) = chain.iter().find(|&&i| {
+                    self.engine.alive()[i] && !self.answered[i] && !self.welcome_now.contains(&i)
+                }) {
+                    blockers.push(i);
+                }
+            }
+            blockers.extend(self.welcome_now.iter().copied());
+        }
+        let mut removed_now = false;
+        for i in 0..n {
+            let dead = gone.contains(&self.members.pids[i]);
+            let frozen = overdue && blockers.contains(&i);
+            if !(self.engine.alive()[i] && !self.answered[i] && (dead || frozen)) {
+                continue;
+            }
+            let cause = if dead {
+                FaultCause::Died
+            } else {
+                FaultCause::Frozen
+            };
+            let ms = waited as f64 / MS;
+            let event = self
+                .members
+                .remove(i, k, cause, ms, &self.s, &mut self.engine);
+            self.tell_removed(i, out);
+            self.pending -= 1;
+            tracing::warn!(
+                agent = self.ids[i],
+                tick = k,
+                detection_ms = ms,
+                connected = event.connected,
+                lambda2 = event.lambda2,
+                cause = cause.as_str(),
+                "agent lost; removed from the flock"
+            );
+            self.log_agent_event(event, out);
+            out.push(WorldAction::CleanupDeadNodes);
+            removed_now = true;
+        }
+        if removed_now {
+            // A chain may have stopped at the lost agent: wake whoever is next in line. A
+            // second wake-up of one already running is harmless: a token without a sample
+            // is dropped, and the data of tick k+1 depends only on tick k, which is complete
+            // before any sample of k+1 goes out.
+            for chain in self.plan.chains().iter().filter(|c| c.len() > 1) {
+                if let Some(&i) = chain.iter().find(|&&i| {
+                    self.engine.alive()[i] && !self.answered[i] && !self.welcome_now.contains(&i)
+                }) {
+                    out.push(WorldAction::WakeAgent { index: i });
+                }
+            }
+        }
+    }
+
+    /// The removed agent gets one more sample, flagged REMOVED, and a wake-up.
+    fn tell_removed(&self, i: usize, out: &mut Vec<WorldAction>) {
+        out.push(WorldAction::Sense {
+            index: i,
+            msg: SenseMsg {
+                tick: self.k,
+                send_ns: 0,
+                agent_id: self.ids[i],
+                flags: SENSE_FLAG_REMOVED,
+                state: [0.0; 6],
+                removed: self.members.removed,
+                reference: [0.0; 6],
+            },
+        });
+        out.push(WorldAction::WakeAgent { index: i });
+    }
+
+    /// The end of tick k's collection: every command in, or (real time) the budget spent.
+    fn close_collect(&mut self, gone: &[i32], now_ns: u64, out: &mut Vec<WorldAction>) {
+        self.account_misses(gone, out);
+        self.end_tick(now_ns, out);
+    }
+
+    /// Real time, at the end of tick k's budget: missing commands are held and counted; a
+    /// dead process is removed, and so is one silent for the liveness deadline in ticks.
+    fn account_misses(&mut self, gone: &[i32], out: &mut Vec<WorldAction>) {
+        let k = self.k;
+        let Some(d) = &mut self.realtime else { return };
+        let mut lost: Vec<(usize, FaultCause, u64)> = Vec::new();
+        for i in 0..self.ids.len() {
+            if !self.engine.alive()[i] || self.answered[i] {
+                continue;
+            }
+            d.report.misses[i] += 1;
+            let silent = k.saturating_sub(d.last_heard[i]);
+            let dead = gone.contains(&self.members.pids[i]);
+            if dead || silent >= self.s.liveness_deadline_ticks {
+                let cause = if dead {
+                    FaultCause::Died
+                } else {
+                    FaultCause::Frozen
+                };
+                lost.push((i, cause, silent));
+            }
+        }
+        let period_ms = self.s.dt() * 1e3;
+        for (i, cause, silent) in lost {
+            let mut event = self.members.remove(
+                i,
+                k,
+                cause,
+                silent as f64 * period_ms,
+                &self.s,
+                &mut self.engine,
+            );
+            event.detection_ticks = silent;
+            self.tell_removed(i, out);
+            self.log_agent_event(event, out);
+        }
+        self.pending = 0;
+    }
+
+    /// The commands of tick k are in (or held): step, measure, report, next tick.
+    fn end_tick(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) {
+        if self.stage != Stage::Collect {
+            return;
+        }
+        self.tick_hop.record_since(self.tick_started_ns, now_ns);
+        if let Err(d) = self.engine.step(&self.inputs) {
+            self.finish(Outcome::Diverged(d), now_ns, out);
+            return;
+        }
+        if let Some(p) = &mut self.planner
+            && p.monitor.observe(
+                self.engine.time(),
+                self.engine.states(),
+                self.engine.offsets(),
+            )
+            && p.stop_at_goal
+        {
+            self.finish(Outcome::Completed, now_ns, out);
+            return;
+        }
+        let k = self.k;
+        if k.is_multiple_of(256) && now_ns.saturating_sub(self.last_status_ns) >= STATUS_EVERY_NS {
+            self.last_status_ns = now_ns;
+            out.push(self.status(
+                RunPhase::Ticking,
+                k + 1,
+                self.expected(),
+                self.engine.formation_error(),
+            ));
+        }
+        self.k += 1;
+        if self.k >= self.ticks {
+            self.finish(Outcome::Completed, now_ns, out);
+        } else {
+            self.begin_tick(now_ns, out);
+        }
+    }
+
+    /// Stops the planner (a frame of tick `u64::MAX`) and the agents (a sense sample
+    /// flagged STOP, and a wake-up each).
+    fn finish(&mut self, outcome: Outcome, _now_ns: u64, out: &mut Vec<WorldAction>) {
+        if self.stage == Stage::Done {
+            return;
+        }
+        self.outcome = Some(outcome);
+        self.log_planner_events(out);
+        if self.planner.is_some() {
+            *self.scan = PlannerLink::stop_frame(self.engine.time());
+            out.push(WorldAction::Scan);
+            out.push(WorldAction::WakePlanner);
+        }
+        for i in 0..self.ids.len() {
+            out.push(WorldAction::Sense {
+                index: i,
+                msg: SenseMsg {
+                    tick: self.engine.tick(),
+                    send_ns: 0,
+                    agent_id: self.ids[i],
+                    flags: SENSE_FLAG_STOP,
+                    state: self.engine.states()[i].to_array(),
+                    removed: self.members.removed,
+                    reference: [0.0; 6],
+                },
+            });
+        }
+        for i in 0..self.ids.len() {
+            out.push(WorldAction::WakeAgent { index: i });
+        }
+        out.push(self.status(
+            RunPhase::Finished,
+            self.engine.tick(),
+            self.expected(),
+            self.engine.formation_error(),
+        ));
+        self.stage = Stage::Done;
+    }
+
+    fn log_agent_event(&mut self, event: FaultEvent, out: &mut Vec<WorldAction>) {
+        out.push(WorldAction::Log(LoggedEvent::Agent(event.clone())));
+        self.faults.push(event);
+    }
+
+    fn log_planner_events(&mut self, out: &mut Vec<WorldAction>) {
+        let Some(p) = &self.planner else { return };
+        for e in &p.events()[self.planner_events_logged..] {
+            out.push(WorldAction::Log(LoggedEvent::Planner(e.clone())));
+        }
+        self.planner_events_logged = p.events().len();
+    }
+}
