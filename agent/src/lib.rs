@@ -5,3 +5,4 @@ pub mod core;
 pub mod exchange;
 pub mod link;
 pub mod process;
+pub mod protocol;

@@ -1,20 +1,16 @@
-//! The agent process: sense in, neighbour errors out and in, command out, once per tick.
-//! All numbers come from [`crate::core::AgentCore`]; this module only moves them.
+//! The agent process: moves bytes between iceoryx2 and the [`AgentMachine`], which makes
+//! every decision of the agent's side of the tick protocol.
 
-use crate::control::ErrorTerms;
-use crate::core::{AgentCore, AgentCoreError};
+use crate::core::AgentCoreError;
+use crate::protocol::{AgentAction, AgentCounters, AgentInput, AgentMachine};
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::latency::{AgentExitFile, HopRecorder, LatencyError};
-use vtolflock_common::messages::{
-    CommandMsg, CommandStatus, NeighbourMsg, REMOVED_WORDS, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
-    SENSE_FLAG_WELCOME, WaypointMsg, is_removed, monotonic_ns,
-};
+use vtolflock_common::messages::{CommandMsg, NeighbourMsg, monotonic_ns};
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
-use vtolflock_common::vehicle::VehicleState;
-use vtolflock_common::wake::{Next, WakePlan, pin_to_cpu};
+use vtolflock_common::wake::pin_to_cpu;
 
 #[derive(Debug, Clone)]
 pub struct AgentOptions {
@@ -56,18 +52,6 @@ pub enum AgentProcessError {
     NoWorld { id: u32 },
 }
 
-/// Counters reported at exit, never logged per tick.
-#[derive(Debug, Default, Clone, Copy)]
-pub struct AgentCounters {
-    pub ticks: u64,
-    pub dropped_non_finite: u64,
-    pub ignored_strangers: u64,
-    /// Real time: sense samples passed over because a newer one was waiting.
-    pub skipped_ticks: u64,
-    /// Times the world took this agent out and it asked to rejoin.
-    pub rejoins: u64,
-}
-
 /// Runs agent `opts.id` of run `run` until the world stops it.
 ///
 /// # Errors
@@ -81,13 +65,13 @@ pub fn run(
     // Installs iceoryx2's SIGINT/SIGTERM handler before anything can block.
     let _ = node.wait(Duration::ZERO);
     let (scenario, _bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
-    let mut core = AgentCore::new(&scenario, id)?;
+    let mut machine = AgentMachine::new(&scenario, id, std::process::id())?;
     let sizing = Sizing::of(&scenario);
     let world_pid = services::node_pid(&node, "world").ok_or(AgentProcessError::NoWorld { id })?;
     let index = scenario
         .index_of(id)
         .ok_or(AgentCoreError::UnknownId { id })?;
-    let plan = WakePlan::new(scenario.agents.len(), &scenario.transport);
+    let plan = vtolflock_common::wake::WakePlan::new(scenario.agents.len(), &scenario.transport);
     if let Some(cpu) = plan.cpu_of_agent(index)
         && let Err(e) = pin_to_cpu(cpu)
     {
@@ -108,15 +92,14 @@ pub fn run(
         .map_err(|e| port_err("neighbour")(&e))?;
     // One subscriber per graph neighbour for the whole run: a neighbour that leaves and
     // rejoins (a new process, a new publisher) reaches the same subscriber again.
-    let mut inbox = Vec::with_capacity(core.graph_neighbour_ids().len());
-    for &j in core.graph_neighbour_ids() {
-        inbox.push((
-            j,
+    let mut inbox = Vec::with_capacity(machine.graph_neighbour_ids().len());
+    for &j in machine.graph_neighbour_ids() {
+        inbox.push(
             services::neighbour(&node, sizing, j)?
                 .subscriber_builder()
                 .create()
                 .map_err(|e| port_err("neighbour")(&e))?,
-        ));
+        );
     }
     let waypoints = match scenario.mission {
         Some(_) => Some(
@@ -127,9 +110,6 @@ pub fn run(
         ),
         None => None,
     };
-    let mut early: Vec<Option<(u64, ErrorTerms)>> = vec![None; inbox.len()];
-    let mut lookahead: Option<vtolflock_common::messages::SenseMsg> = None;
-    let mut pending_waypoint: Option<WaypointMsg> = None;
     let command = services::command(&node, sizing)?
         .publisher_builder()
         .create()
@@ -142,89 +122,94 @@ pub fn run(
     // the next; a later one once the members between are out of the flock.
     let mut successors: Vec<(usize, iceoryx2::port::notifier::Notifier<services::Ipc>)> =
         Vec::with_capacity(1);
-    if let Next::Agent(j) = plan.next(index) {
-        successors.push((
-            j,
-            services::agent_wake(&node, sizing, scenario.agents[j].id)?
-                .notifier_builder()
-                .create()
-                .map_err(|e| port_err("agent wake")(&e))?,
-        ));
-    }
-    // Hands the tick on: to the next agent of this chain still in the flock, or back to the
-    // world. A newcomer's first tick goes straight to the world: the chain went round it.
-    let mut pass_on = |mask: &[u64; REMOVED_WORDS], welcome: bool| -> Result<(), ServiceError> {
-        let next = if welcome {
-            Next::World
-        } else {
-            plan.next_present(index, |j| !is_removed(mask, j))
-        };
-        let Next::Agent(j) = next else {
-            return world
-                .notify_with_custom_event_id(Signal::Command.id())
-                .map(|_| ())
-                .map_err(|e| port_err("world wake")(&e));
-        };
-        let at = match successors.iter().position(|(a, _)| *a == j) {
-            Some(at) => at,
-            None => {
-                let n = services::agent_wake(&node, sizing, scenario.agents[j].id)?
-                    .notifier_builder()
-                    .create()
-                    .map_err(|e| port_err("agent wake")(&e))?;
-                successors.push((j, n));
-                successors.len() - 1
-            }
-        };
-        successors[at]
-            .1
-            .notify_with_custom_event_id(Signal::Tick.id())
-            .map(|_| ())
-            .map_err(|e| port_err("agent wake")(&e))
-    };
-
-    let send_command =
-        |tick: u64, status: CommandStatus, thrust: f64, moment: f64| -> Result<(), ServiceError> {
-            let msg = CommandMsg {
-                tick,
+    let publish_command = |msg: CommandMsg| -> Result<(), ServiceError> {
+        command
+            .loan_uninit()
+            .map_err(|e| port_err("command")(&e))?
+            .write_payload(CommandMsg {
                 send_ns: monotonic_ns(),
-                agent_id: id,
-                status: status as u32,
-                pid: std::process::id(),
-                _reserved: 0,
-                thrust,
-                moment,
-            };
-            let sample = command.loan_uninit().map_err(|e| port_err("command")(&e))?;
-            sample
-                .write_payload(msg)
-                .send()
-                .map_err(|e| port_err("command")(&e))?;
-            Ok(())
-        };
-    // Anything but a normal command goes straight to the world, whatever the chain.
-    let alert_world = |signal: Signal| {
-        world
-            .notify_with_custom_event_id(signal.id())
-            .map(|_| ())
-            .map_err(|e| port_err("world wake")(&e))
+                ..msg
+            })
+            .send()
+            .map_err(|e| port_err("command")(&e))?;
+        Ok(())
     };
-    std::thread::sleep(opts.test_startup_delay);
-    // Ready: all ports exist, so every neighbour's tick-0 message will reach us.
-    send_command(u64::MAX, CommandStatus::Ok, 0.0, 0.0)?;
-    alert_world(Signal::Ready)?;
 
-    let mut counters = AgentCounters::default();
-    let mut last_tick = 0;
-    let mut tokens: u64 = 0;
+    std::thread::sleep(opts.test_startup_delay);
+    let mut out: Vec<AgentAction> = Vec::with_capacity(8);
+    machine.ready(&mut out);
     let spin = scenario.transport.spin();
-    let realtime = scenario.mode == vtolflock_common::scenario::Mode::Realtime;
     let mut sense_hop = HopRecorder::new()?;
     let mut neighbour_hop = HopRecorder::new()?;
+    // A protocol error ends the agent, after the Failed command the machine sent for it.
+    let mut failure: Option<AgentCoreError> = None;
     loop {
-        // One Tick token per tick: in a chain a sense sample may already be waiting before
-        // the predecessor has finished that tick, and using it early would hand the tick on
-        // twice. The token, not the sample's presence, says when it is this agent's turn.
+        for action in out.drain(..) {
+            match action {
+                AgentAction::Neighbour(n) => {
+                    let mut n = NeighbourMsg {
+                        send_ns: monotonic_ns(),
+                        ..n
+                    };
+                    if opts.test_nan_tick == Some(n.tick) {
+                        n.position_error[0] = f64::NAN;
+                    }
+                    own_out
+                        .loan_uninit()
+                        .map_err(|e| port_err("neighbour")(&e))?
+                        .write_payload(n)
+                        .send()
+                        .map_err(|e| port_err("neighbour")(&e))?;
+                }
+                AgentAction::Command(c) => {
+                    if c.tick != u64::MAX && !opts.test_delay.is_zero() {
+                        std::thread::sleep(opts.test_delay);
+                    }
+                    publish_command(c)?;
+                }
+                AgentAction::WakeAgent { index: j } => {
+                    let at = match successors.iter().position(|(a, _)| *a == j) {
+                        Some(at) => at,
+                        None => {
+                            let n = services::agent_wake(&node, sizing, scenario.agents[j].id)?
+                                .notifier_builder()
+                                .create()
+                                .map_err(|e| port_err("agent wake")(&e))?;
+                            successors.push((j, n));
+                            successors.len() - 1
+                        }
+                    };
+                    successors[at]
+                        .1
+                        .notify_with_custom_event_id(Signal::Tick.id())
+                        .map_err(|e| port_err("agent wake")(&e))?;
+                }
+                AgentAction::WakeWorld(signal) => {
+                    world
+                        .notify_with_custom_event_id(signal.id())
+                        .map_err(|e| port_err("world wake")(&e))?;
+                }
+                AgentAction::Stop => {
+                    let c = machine.counters();
+                    let link = machine.core().link_counters();
+                    let file = AgentExitFile {
+                        dropped_non_finite: c.dropped_non_finite,
+                        ignored_strangers: c.ignored_strangers,
+                        link_dropped: link.dropped,
+                        link_delayed: link.delayed,
+                        rejoins: c.rejoins,
+                        stale_ticks: machine.core().stale_ticks(),
+                        ..AgentExitFile::default()
+                    };
+                    write_exit_file(run, id, file, &sense_hop, &neighbour_hop);
+                    return Ok((AgentExit::Stopped { ticks: c.ticks }, c));
+                }
+            }
+        }
+        if let Some(e) = failure {
+            return Err(e.into());
+        }
+        let mut tokens = 0;
         services::spin_then_wait(
             &wake,
             |e| {
@@ -236,215 +221,44 @@ pub fn run(
             opts.watchdog,
             "agent wake",
         )?;
-        let mut worked = false;
-        while tokens > 0 {
-            let next = match lookahead.take() {
-                Some(m) => Some(m),
-                None => sense
-                    .receive()
-                    .map_err(|e| port_err("sense")(&e))?
-                    .map(|s| *s.payload()),
-            };
-            let Some(mut msg) = next else {
-                tokens = 0;
-                break;
-            };
-            tokens -= 1;
-            // One sample of lookahead: behind a tick this process was frozen in may wait the
-            // world's notice that it was taken out; the stale tick is then not run. A
-            // sample of the next tick waits for its own token.
-            if let Some(peek) = sense
-                .receive()
-                .map_err(|e| port_err("sense")(&e))?
-                .map(|s| *s.payload())
-            {
-                if peek.flags & (SENSE_FLAG_REMOVED | SENSE_FLAG_STOP) != 0 {
-                    msg = peek;
-                    tokens = tokens.saturating_sub(1);
-                } else {
-                    lookahead = Some(peek);
-                }
-            }
-            if realtime {
-                // Behind the wall clock: only the newest tick matters.
-                if let Some(newer) = lookahead.take() {
-                    msg = newer;
-                    tokens = tokens.saturating_sub(1);
-                    counters.skipped_ticks += 1;
-                }
-                while let Some(newer) = sense.receive().map_err(|e| port_err("sense")(&e))? {
-                    msg = *newer.payload();
-                    tokens = tokens.saturating_sub(1);
-                    counters.skipped_ticks += 1;
-                }
-            }
-            worked = true;
-            sense_hop.record_since(msg.send_ns, monotonic_ns());
-            if msg.flags & SENSE_FLAG_STOP != 0 {
-                let link = core.link_counters();
-                let file = AgentExitFile {
-                    dropped_non_finite: counters.dropped_non_finite,
-                    ignored_strangers: counters.ignored_strangers,
-                    link_dropped: link.dropped,
-                    link_delayed: link.delayed,
-                    rejoins: counters.rejoins,
-                    stale_ticks: core.stale_ticks(),
-                    ..AgentExitFile::default()
+        while let Some(s) = sense.receive().map_err(|e| port_err("sense")(&e))? {
+            sense_hop.record_since(s.payload().send_ns, monotonic_ns());
+            machine.handle(AgentInput::Sense(s.payload()), &mut out)?;
+        }
+        for (slot, sub) in inbox.iter().enumerate() {
+            while let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))? {
+                neighbour_hop.record_since(s.payload().send_ns, monotonic_ns());
+                let input = AgentInput::Neighbour {
+                    slot,
+                    msg: s.payload(),
                 };
-                write_exit_file(run, id, file, &sense_hop, &neighbour_hop);
-                return Ok((
-                    AgentExit::Stopped {
-                        ticks: counters.ticks,
-                    },
-                    counters,
-                ));
-            }
-            if msg.flags & SENSE_FLAG_REMOVED != 0 {
-                // Taken out while frozen: ask to rejoin, and wait for the welcome.
-                counters.rejoins += 1;
-                tracing::warn!(
-                    id,
-                    tick = msg.tick,
-                    "taken out of the flock; asking to rejoin"
-                );
-                send_command(u64::MAX, CommandStatus::Ok, 0.0, 0.0)?;
-                alert_world(Signal::Ready)?;
-                continue;
-            }
-            let present = |nid: u32| {
-                scenario
-                    .index_of(nid)
-                    .is_some_and(|j| !is_removed(&msg.removed, j))
-            };
-            if msg.flags & SENSE_FLAG_WELCOME != 0 {
-                core.rejoin(msg.tick, present, msg.reference);
-                tracing::info!(id, tick = msg.tick, "joined the flock");
-            }
-            // Neighbours the world removed drop out, and those it took back come in again,
-            // with whatever they already sent for their first tick back.
-            for (slot, &(nid, _)) in inbox.iter().enumerate() {
-                if present(nid) {
-                    if core.add_neighbour(nid)
-                        && let Some((t, terms)) = early[slot].take()
-                    {
-                        core.accept(nid, t, terms)?;
-                    }
-                } else {
-                    core.remove_neighbour(nid);
-                    early[slot] = None;
-                }
-            }
-            let state = VehicleState::from_array(msg.state);
-            if !state.is_finite() {
-                counters.dropped_non_finite += 1;
-                continue;
-            }
-            for (slot, (nid, sub)) in inbox.iter().enumerate() {
-                while let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))? {
-                    let m = *s.payload();
-                    if !m.is_finite() {
-                        counters.dropped_non_finite += 1;
-                        continue;
-                    }
-                    if m.sender_id != *nid {
-                        counters.ignored_strangers += 1;
-                        continue;
-                    }
-                    let terms = ErrorTerms {
-                        position_error: m.position_error,
-                        velocity_error: m.velocity_error,
-                        virtual_velocity_error: m.virtual_velocity_error,
-                    };
-                    neighbour_hop.record_since(m.send_ns, monotonic_ns());
-                    if core.neighbour_ids().binary_search(nid).is_err() {
-                        // From a neighbour not (yet) back: one of its first tick back counts
-                        // once it is; anything older is from before it left.
-                        if m.tick >= msg.tick && m.tick != u64::MAX {
-                            early[slot] = Some((m.tick, terms));
-                        }
-                        continue;
-                    }
-                    core.accept(m.sender_id, m.tick, terms)?;
-                }
-            }
-            let tick = msg.tick;
-            if let Some(sub) = &waypoints {
-                // The world waits for the planner's waypoint of tick k before it publishes
-                // sense k, so it is here now; one of a later tick waits for its tick.
-                while let Some(w) = sub.receive().map_err(|e| port_err("waypoint")(&e))? {
-                    let w = *w.payload();
-                    if w.tick != u64::MAX && w.target.iter().all(|v| v.is_finite()) {
-                        pending_waypoint = Some(w);
-                    }
-                }
-                if let Some(w) = pending_waypoint.filter(|w| w.tick <= tick) {
-                    core.set_waypoint(w.target);
-                    pending_waypoint = None;
-                }
-            }
-            last_tick = tick;
-            let result = core.tick(tick, &state);
-            if !opts.test_delay.is_zero() {
-                std::thread::sleep(opts.test_delay);
-            }
-            match result {
-                Ok(out) => {
-                    let mut p = out.published;
-                    if opts.test_nan_tick == Some(tick) {
-                        p.position_error[0] = f64::NAN;
-                    }
-                    let n = NeighbourMsg {
-                        tick,
-                        send_ns: monotonic_ns(),
-                        sender_id: id,
-                        _reserved: 0,
-                        position_error: p.position_error,
-                        velocity_error: p.velocity_error,
-                        virtual_velocity_error: p.virtual_velocity_error,
-                    };
-                    own_out
-                        .loan_uninit()
-                        .map_err(|e| port_err("neighbour")(&e))?
-                        .write_payload(n)
-                        .send()
-                        .map_err(|e| port_err("neighbour")(&e))?;
-                    send_command(
-                        tick,
-                        CommandStatus::Ok,
-                        out.inputs.thrust,
-                        out.inputs.moment,
-                    )?;
-                    pass_on(&msg.removed, msg.flags & SENSE_FLAG_WELCOME != 0)?;
-                    counters.ticks += 1;
-                }
-                Err(AgentCoreError::NonFinite { .. }) => {
-                    send_command(tick, CommandStatus::Diverged, f64::NAN, f64::NAN)?;
-                    alert_world(Signal::Command)?;
-                }
-                Err(e) => {
-                    send_command(tick, CommandStatus::Failed, f64::NAN, f64::NAN)?;
-                    alert_world(Signal::Command)?;
-                    return Err(e.into());
+                if let Err(e) = machine.handle(input, &mut out) {
+                    failure = Some(e);
                 }
             }
         }
-        if !worked {
-            tracing::debug!(id, last_tick, "agent idle");
-            if node.wait(Duration::ZERO).is_err() {
-                return Ok((
-                    AgentExit::Terminated {
-                        ticks: counters.ticks,
-                    },
-                    counters,
-                ));
+        if let Some(sub) = &waypoints {
+            while let Some(w) = sub.receive().map_err(|e| port_err("waypoint")(&e))? {
+                machine.handle(AgentInput::Waypoint(w.payload()), &mut out)?;
             }
-            if !services::pid_alive(world_pid) {
-                return Err(AgentProcessError::WorldGone {
-                    id,
-                    pid: world_pid,
-                    tick: last_tick,
-                });
+        }
+        if tokens > 0 {
+            if let Err(e) = machine.handle(AgentInput::Tick { count: tokens }, &mut out) {
+                failure = Some(e);
             }
+            continue;
+        }
+        tracing::debug!(id, last_tick = machine.last_tick(), "agent idle");
+        if node.wait(Duration::ZERO).is_err() {
+            let c = machine.counters();
+            return Ok((AgentExit::Terminated { ticks: c.ticks }, c));
+        }
+        if !services::pid_alive(world_pid) {
+            return Err(AgentProcessError::WorldGone {
+                id,
+                pid: world_pid,
+                tick: machine.last_tick(),
+            });
         }
     }
 }
