@@ -1,349 +1,423 @@
-//! The in-process reference simulator: the same agent and world libraries, no IPC.
-//! A lockstep multi-process run must end bit-identical to this, scripted faults included:
-//! every fault here lands where the world process makes it land (see `world::membership`).
+//! The in-process simulator: the world's, every agent's and the planner's protocol machines,
+//! driven over in-memory queues in one thread. It keeps no protocol logic of its own: it
+//! routes each machine's actions to the others as the services would (a sense sample to
+//! its agent, an agent's terms to every graph neighbour, ...), carries out the launcher's
+//! part of scripted faults on its own process table (kill, stop, continue, restart), and
+//! runs on virtual time: when nothing can move, the clock jumps to the world's next
+//! deadline, so watchdogs and liveness deadlines fire as they would, in no wall time.
+//!
+//! A lockstep multi-process run ends bit-identical to this, scripted faults included.
 //! Restart policies are not simulated: when a process restarts after an unscripted failure
 //! depends on wall time.
 
 use std::collections::VecDeque;
-use vtolflock_agent::control::ErrorTerms;
-use vtolflock_agent::core::{AgentCore, AgentCoreError};
-use vtolflock_common::map::Pose2;
-use vtolflock_common::messages::is_removed;
-use vtolflock_common::reference::Reference;
-use vtolflock_common::scenario::{FaultKind, FaultTarget, Mission, Scenario};
-use vtolflock_common::vehicle::Inputs;
-use vtolflock_planner::mission::MissionPlanner;
-use vtolflock_planner::process::mission_planner;
-use vtolflock_world::engine::WorldEngine;
-use vtolflock_world::membership::Membership;
-use vtolflock_world::mission::{MissionMonitor, centroid, laser_heading};
-use vtolflock_world::report::{
-    AgentCounters, FaultCause, FaultEvent, Outcome, PlannerEvent, RunReport,
+use vtolflock_agent::protocol::{AgentAction, AgentInput, AgentMachine};
+use vtolflock_common::messages::{
+    CommandMsg, FaultRequestMsg, FaultTargetCode, ScanMsg, WaypointMsg,
 };
+use vtolflock_common::scenario::{FaultKind, Scenario};
+use vtolflock_planner::protocol::{PlannerMachine, PlannerStep};
+use vtolflock_world::protocol::{Wait, WorldAction, WorldInput, WorldMachine, WorldTimeouts};
+use vtolflock_world::report::{AgentCounters, RunReport};
+
+/// Depth of the planner's scan subscriber (`common::services::scan`).
+const SCAN_DEPTH: usize = 2;
+/// Pids of the simulated processes start here (any number the world can tell apart).
+const FIRST_PID: i32 = 1000;
+
+/// A simulated process: its machine, whether it runs, and the wake-ups waiting for it.
+struct Proc<M> {
+    machine: Option<M>,
+    pid: i32,
+    frozen: bool,
+    /// Tick notifications not yet seen.
+    tokens: u64,
+}
+
+impl<M> Proc<M> {
+    fn runnable(&self) -> bool {
+        self.machine.is_some() && !self.frozen && self.tokens > 0
+    }
+}
+
+struct Planner {
+    proc: Proc<PlannerMachine>,
+    frames: VecDeque<ScanMsg>,
+}
+
+struct Sim<'a> {
+    s: &'a Scenario,
+    world: WorldMachine,
+    agents: Vec<Proc<AgentMachine>>,
+    planner: Option<Planner>,
+    /// For each agent: (listening agent, its slot for this one), from the graph.
+    listeners: Vec<Vec<(usize, usize)>>,
+    commands: VecDeque<CommandMsg>,
+    waypoints: VecDeque<WaypointMsg>,
+    fault_done: bool,
+    next_pid: i32,
+    now_ns: u64,
+    counters: AgentCounters,
+    world_out: Vec<WorldAction>,
+    agent_out: Vec<AgentAction>,
+}
 
 /// Runs the scenario to the end (or to divergence) in this process.
 ///
 /// `progress` is called now and then with the tick reached.
 ///
 /// # Errors
-/// Protocol errors that cannot happen in-process (kept for symmetry with IPC), and a
-/// scripted fault on the world, which ends a run without a report.
+/// A protocol error (which would be a bug here), and a scripted fault on the world, which
+/// ends a run without a report.
 pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<RunReport> {
-    let mut world = WorldEngine::new(s, s.reference_tracker());
-    let mut agents: Vec<AgentCore> = s
-        .agents
-        .iter()
-        .map(|a| AgentCore::new(s, a.id))
-        .collect::<Result<_, _>>()?;
-    let n = agents.len();
-    let mut inputs = vec![Inputs::default(); n];
-    // Indexed by agent; `None` for an agent that did not run this tick.
-    let mut published: Vec<Option<ErrorTerms>> = vec![None; n];
-    // Per agent and graph neighbour: a message of a newcomer's first tick, held for the
-    // next tick as the agent process holds it.
-    let mut early: Vec<Vec<Option<(u64, ErrorTerms)>>> = agents
-        .iter()
-        .map(|a| vec![None; a.graph_neighbour_ids().len()])
-        .collect();
-    let mut members = Membership::new(n, vec![0; n]);
-    let mut faults: Vec<FaultEvent> = Vec::new();
-    let mut mission = match (&s.mission, &s.reference) {
-        (Some(m), Reference::Planner { start }) => Some(SimMission {
-            monitor: MissionMonitor::new(m, n)?,
-            planner: PlannerSim::new(mission_planner(s, m, *start)?, m),
-            period: m.scan_period_ticks(s.rate_hz),
-            goal: m.goal,
-            stop_at_goal: m.stop_at_goal,
-        }),
-        _ => None,
-    };
-    let ticks = s.ticks();
     let started = std::time::Instant::now();
-    let done = |world: WorldEngine,
-                outcome,
-                mission: Option<SimMission>,
-                faults: Vec<FaultEvent>,
-                agents: &[AgentCore]| {
-        let mut r = world.finish(outcome);
-        r.tick_loop_wall_s = started.elapsed().as_secs_f64();
-        if let Some(m) = mission {
-            r.planner_faults = m.planner.events;
-            r.mission = Some(m.monitor.summary());
+    let mut report = Sim::new(s)?.run(&mut progress)?;
+    report.tick_loop_wall_s = started.elapsed().as_secs_f64();
+    // In-process there are no hops to time.
+    report.latency = None;
+    Ok(report)
+}
+
+impl<'a> Sim<'a> {
+    fn new(s: &'a Scenario) -> anyhow::Result<Self> {
+        let world = WorldMachine::new(s, WorldTimeouts::default(), 0)?;
+        let mut next_pid = FIRST_PID;
+        let mut agents = Vec::with_capacity(s.agents.len());
+        for a in &s.agents {
+            agents.push(Proc {
+                machine: Some(AgentMachine::new(s, a.id, next_pid as u32)?),
+                pid: next_pid,
+                frozen: false,
+                tokens: 0,
+            });
+            next_pid += 1;
         }
-        r.faults = faults;
-        let mut c = AgentCounters::default();
-        for a in agents {
-            c.link_dropped += a.link_counters().dropped;
-            c.link_delayed += a.link_counters().delayed;
-            c.stale_neighbour_ticks += a.stale_ticks();
-        }
-        r.counters = Some(c);
-        r
-    };
-    for k in 0..ticks {
-        // Faults the world process learns of at once (restarts, continues), as it does.
-        let mut lost_now = Vec::new();
-        for f in s.process_faults_at(k) {
-            let index = match f.target {
-                FaultTarget::Agent(id) => s.index_of(id),
-                FaultTarget::World => {
-                    anyhow::bail!(
-                        "the scripted {} fault on the world at tick {} ends the run without a report",
-                        f.kind.as_str(),
-                        f.tick
-                    )
-                }
-                FaultTarget::Planner => {
-                    if let Some(m) = &mut mission {
-                        m.planner
-                            .fault(f.kind, k, f.duration_ticks.unwrap_or(1), s.rate_hz);
-                    }
-                    continue;
-                }
-            };
-            let Some(i) = index else { continue };
-            match f.kind {
-                FaultKind::Restart if world.alive()[i] => {
-                    faults.push(members.remove(i, k, FaultCause::Restarted, 0.0, s, &mut world));
-                    members.expect(i, k + f.duration_ticks.unwrap_or(1));
-                    members.request_join(i, 1, false);
-                }
-                FaultKind::Cont if !world.alive()[i] && members.is_frozen_out(i) => {
-                    members.expect(i, k);
-                    members.request_join(i, 1, false);
-                }
-                // Found by the world's watchdog during this tick: its neighbours learn of it
-                // from the next tick's mask.
-                FaultKind::Kill if world.alive()[i] => lost_now.push((i, FaultCause::Died)),
-                FaultKind::Stop if world.alive()[i] => lost_now.push((i, FaultCause::Frozen)),
-                _ => {}
-            }
-        }
-        for (i, event) in members.admit(k, s, &mut world) {
-            let mask = members.removed;
-            let present = |id: u32| s.index_of(id).is_some_and(|j| !is_removed(&mask, j));
-            agents[i] = AgentCore::new(s, s.agents[i].id)?;
-            agents[i].rejoin(k, present, world.tracker_state());
-            early[i].iter_mut().for_each(|e| *e = None);
-            faults.push(event);
-        }
-        // As over IPC: the frame of tick k is planned before any agent runs tick k.
-        if let Some(m) = &mut mission
-            && k % m.period == 0
-        {
-            let r = world.reference_point();
-            let c = centroid(world.states(), world.offsets());
-            let heading = laser_heading([r.velocity.x, r.velocity.y], c, m.goal);
-            let (pose, ranges) = m.monitor.scan(world.states(), world.offsets(), heading);
-            let t = world.tracker_state();
-            if let Some((target, refused)) = m.planner.frame(k, ranges, pose, [t[4], t[5]], s)? {
-                m.monitor.set_refused_steps(refused);
-                world.set_waypoint(target);
-                for (i, agent) in agents.iter_mut().enumerate() {
-                    if world.alive()[i] {
-                        agent.set_waypoint(target);
+        let mut listeners = vec![Vec::new(); s.agents.len()];
+        for (i, a) in agents.iter().enumerate() {
+            if let Some(m) = &a.machine {
+                for (slot, &nid) in m.graph_neighbour_ids().iter().enumerate() {
+                    if let Some(j) = s.index_of(nid) {
+                        listeners[j].push((i, slot));
                     }
                 }
             }
         }
-        // The mask of tick k's sense samples: what each agent's membership follows.
-        let mask = members.removed;
-        members.welcomed();
-        for (i, event_cause) in lost_now {
-            faults.push(members.remove(i, k, event_cause, 0.0, s, &mut world));
-        }
-        published.iter_mut().for_each(|p| *p = None);
-        for (i, agent) in agents.iter_mut().enumerate() {
-            if !world.alive()[i] {
-                continue;
+        let planner = match &s.mission {
+            Some(_) => {
+                let pid = next_pid;
+                next_pid += 1;
+                Some(Planner {
+                    proc: Proc {
+                        machine: Some(PlannerMachine::new(s, pid as u32, false)?),
+                        pid,
+                        frozen: false,
+                        tokens: 0,
+                    },
+                    frames: VecDeque::with_capacity(SCAN_DEPTH + 1),
+                })
             }
-            for (slot, held) in early[i].iter_mut().enumerate() {
-                let nid = agent.graph_neighbour_ids()[slot];
-                let present = s.index_of(nid).is_some_and(|j| !is_removed(&mask, j));
-                if present {
-                    if agent.add_neighbour(nid)
-                        && let Some((t, terms)) = held.take()
-                    {
-                        agent.accept(nid, t, terms)?;
-                    }
-                } else {
-                    agent.remove_neighbour(nid);
-                    *held = None;
-                }
-            }
-            match agent.tick(k, &world.states()[i]) {
-                Ok(out) => {
-                    inputs[i] = out.inputs;
-                    published[i] = Some(out.published);
-                }
-                Err(AgentCoreError::NonFinite { .. }) => {
-                    let d = world.agent_diverged(i);
-                    return Ok(done(world, Outcome::Diverged(d), mission, faults, &agents));
-                }
-                Err(e) => return Err(e.into()),
-            }
-        }
-        // Delivered after every agent has run tick k, exactly as over IPC, where they are
-        // read at tick k+1; a newcomer's first message waits until it counts.
-        for (i, agent) in agents.iter_mut().enumerate() {
-            if !world.alive()[i] {
-                continue;
-            }
-            for (slot, held) in early[i].iter_mut().enumerate() {
-                let from = agent.graph_neighbour_ids()[slot];
-                let Some(terms) = s.index_of(from).and_then(|j| published[j]) else {
-                    continue;
-                };
-                if agent.neighbour_ids().binary_search(&from).is_ok() {
-                    agent.accept(from, k, terms)?;
-                } else {
-                    *held = Some((k, terms));
-                }
-            }
-        }
-        if let Err(d) = world.step(&inputs) {
-            return Ok(done(world, Outcome::Diverged(d), mission, faults, &agents));
-        }
-        if let Some(m) = &mut mission
-            && m.monitor
-                .observe(world.time(), world.states(), world.offsets())
-            && m.stop_at_goal
-        {
-            break;
-        }
-        if k % 1000 == 0 {
-            progress(k);
-        }
-    }
-    Ok(done(world, Outcome::Completed, mission, faults, &agents))
-}
-
-struct SimMission {
-    monitor: MissionMonitor,
-    planner: PlannerSim,
-    period: u64,
-    goal: [f64; 2],
-    stop_at_goal: bool,
-}
-
-/// The planner process's state as the world sees it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum PlannerProc {
-    Running,
-    Dead,
-    Frozen,
-}
-
-/// The planner process, with its faults, as the world process experiences it.
-struct PlannerSim {
-    /// `None`: a replacement that plans from its first frame.
-    planner: Option<MissionPlanner>,
-    mission: Mission,
-    proc: PlannerProc,
-    lost: bool,
-    expected_at: Option<u64>,
-    /// Frames a frozen planner has queued (its subscriber keeps the last two).
-    backlog: VecDeque<(Vec<f32>, Pose2)>,
-    events: Vec<PlannerEvent>,
-}
-
-impl PlannerSim {
-    fn new(planner: MissionPlanner, m: &Mission) -> Self {
-        Self {
-            planner: Some(planner),
-            mission: m.clone(),
-            proc: PlannerProc::Running,
-            lost: false,
-            expected_at: None,
-            backlog: VecDeque::new(),
-            events: Vec::new(),
-        }
-    }
-
-    fn event(&mut self, cause: FaultCause, tick: u64, rate_hz: f64) {
-        self.events.push(PlannerEvent {
-            cause,
-            tick,
-            at_s: vtolflock_common::math::tick_time(tick, rate_hz),
-            detection_ms: 0.0,
-        });
-    }
-
-    fn fault(&mut self, kind: FaultKind, tick: u64, duration: u64, rate_hz: f64) {
-        match kind {
-            FaultKind::Kill => self.proc = PlannerProc::Dead,
-            FaultKind::Stop => self.proc = PlannerProc::Frozen,
-            FaultKind::Cont if self.proc == PlannerProc::Frozen => {
-                self.proc = PlannerProc::Running;
-                if self.lost {
-                    self.expected_at = Some(tick);
-                }
-            }
-            FaultKind::Restart => {
-                if !self.lost {
-                    self.lost = true;
-                    self.event(FaultCause::Restarted, tick, rate_hz);
-                }
-                self.proc = PlannerProc::Running;
-                self.planner = None;
-                self.backlog.clear();
-                self.expected_at = Some(tick + duration);
-            }
-            _ => {}
-        }
-    }
-
-    /// The frame of tick `k`; returns the waypoint and refused-step count if answered.
-    fn frame(
-        &mut self,
-        k: u64,
-        ranges: &[f32],
-        pose: Pose2,
-        waypoint: [f64; 2],
-        s: &Scenario,
-    ) -> anyhow::Result<Option<([f64; 2], u64)>> {
-        if self.lost
-            && self.proc == PlannerProc::Running
-            && self.expected_at.is_some_and(|t| t <= k)
-        {
-            self.lost = false;
-            self.expected_at = None;
-            self.event(FaultCause::Rejoined, k, s.rate_hz);
-            // A continued planner first works through the frames it had queued.
-            while let Some((r, p)) = self.backlog.pop_front() {
-                if let Some(pl) = &mut self.planner {
-                    pl.step(&r, p);
-                }
-            }
-        }
-        if self.proc != PlannerProc::Running {
-            if !self.lost {
-                let cause = if self.proc == PlannerProc::Dead {
-                    FaultCause::Died
-                } else {
-                    FaultCause::Frozen
-                };
-                self.lost = true;
-                self.event(cause, k, s.rate_hz);
-            }
-            if self.proc == PlannerProc::Frozen {
-                if self.backlog.len() == 2 {
-                    self.backlog.pop_front();
-                }
-                self.backlog.push_back((ranges.to_vec(), pose));
-            }
-            return Ok(None);
-        }
-        if self.lost {
-            return Ok(None);
-        }
-        let planner = match &mut self.planner {
-            Some(p) => p,
-            None => self
-                .planner
-                .insert(mission_planner(s, &self.mission, waypoint)?),
+            None => None,
         };
-        let w = planner.step(ranges, pose);
-        Ok(Some(([w.target.x, w.target.y], planner.refused_steps())))
+        let n = s.agents.len();
+        Ok(Self {
+            s,
+            world,
+            agents,
+            planner,
+            listeners,
+            commands: VecDeque::with_capacity(4 * n),
+            waypoints: VecDeque::new(),
+            fault_done: false,
+            next_pid,
+            now_ns: 0,
+            counters: AgentCounters::default(),
+            world_out: Vec::with_capacity(4 * n + 16),
+            agent_out: Vec::with_capacity(8),
+        })
+    }
+
+    fn run(mut self, progress: &mut impl FnMut(u64)) -> anyhow::Result<RunReport> {
+        // Every process reports ready, as at start-up.
+        for i in 0..self.agents.len() {
+            self.agent_ready(i);
+        }
+        if let Some(p) = &self.planner
+            && let Some(m) = &p.proc.machine
+        {
+            self.waypoints.push_back(m.ready());
+        }
+        self.world.start(self.now_ns, &mut self.world_out);
+        loop {
+            self.route_world_actions(progress)?;
+            let moved = self.run_processes()?;
+            let fed = self.feed_world()?;
+            if moved || fed || !self.world_out.is_empty() {
+                continue;
+            }
+            // Nothing can move: the world's next deadline.
+            match self.world.wait(self.now_ns) {
+                Wait::Finished => break,
+                Wait::Events { until_ns, .. }
+                | Wait::Poll { until_ns }
+                | Wait::Sleep { until_ns } => {
+                    self.now_ns = self.now_ns.max(until_ns);
+                    let gone: Vec<i32> = self
+                        .world
+                        .watched_pids()
+                        .filter(|&p| !self.is_alive(p))
+                        .collect();
+                    self.world.handle(
+                        WorldInput::Timeout { gone: &gone },
+                        self.now_ns,
+                        &mut self.world_out,
+                    )?;
+                }
+            }
+        }
+        let looped = self.now_ns.saturating_sub(self.world.loop_started_ns());
+        let mut report = self.world.into_report(looped);
+        report.counters = Some(self.counters);
+        Ok(report)
+    }
+
+    fn is_alive(&self, pid: i32) -> bool {
+        self.agents
+            .iter()
+            .any(|a| a.pid == pid && a.machine.is_some())
+            || self
+                .planner
+                .as_ref()
+                .is_some_and(|p| p.proc.pid == pid && p.proc.machine.is_some())
+    }
+
+    fn agent_ready(&mut self, i: usize) {
+        let Some(m) = &self.agents[i].machine else {
+            return;
+        };
+        m.ready(&mut self.agent_out);
+        self.route_agent_actions(i);
+    }
+
+    fn route_world_actions(&mut self, progress: &mut impl FnMut(u64)) -> anyhow::Result<()> {
+        let mut actions = std::mem::take(&mut self.world_out);
+        for action in actions.drain(..) {
+            match action {
+                WorldAction::Sense { index, msg } => {
+                    if let Some(m) = &mut self.agents[index].machine {
+                        m.handle(AgentInput::Sense(&msg), &mut self.agent_out)?;
+                    }
+                }
+                WorldAction::WakeAgent { index } => {
+                    if self.agents[index].machine.is_some() {
+                        self.agents[index].tokens += 1;
+                    }
+                }
+                WorldAction::Scan => {
+                    let frame = *self.world.scan();
+                    if let Some(p) = self.planner.as_mut().filter(|p| p.proc.machine.is_some()) {
+                        if p.frames.len() >= SCAN_DEPTH {
+                            p.frames.pop_front();
+                        }
+                        p.frames.push_back(frame);
+                    }
+                }
+                WorldAction::WakePlanner => {
+                    if let Some(p) = self.planner.as_mut().filter(|p| p.proc.machine.is_some()) {
+                        p.proc.tokens += 1;
+                    }
+                }
+                WorldAction::FaultRequest(req) => {
+                    self.carry_out(&req)?;
+                    self.fault_done = true;
+                }
+                WorldAction::Status(m) => progress(m.tick),
+                WorldAction::CleanupDeadNodes | WorldAction::Log(_) => {}
+            }
+        }
+        // Nothing above makes world actions; keep the buffer's capacity.
+        self.world_out = actions;
+        Ok(())
+    }
+
+    /// The launcher's part of a scripted process fault, on the simulated processes.
+    fn carry_out(&mut self, req: &FaultRequestMsg) -> anyhow::Result<()> {
+        let kind = [
+            FaultKind::Kill,
+            FaultKind::Stop,
+            FaultKind::Cont,
+            FaultKind::Restart,
+        ]
+        .into_iter()
+        .find(|k| *k as u32 == req.kind);
+        match FaultTargetCode::try_from(req.target) {
+            Ok(FaultTargetCode::World) => anyhow::bail!(
+                "the scripted {} fault on the world at tick {} ends the run without a report",
+                kind.map_or("unknown", FaultKind::as_str),
+                req.tick
+            ),
+            Ok(FaultTargetCode::Agent) => {
+                let Some(i) = self.s.index_of(req.agent_id) else {
+                    return Ok(());
+                };
+                match kind {
+                    Some(FaultKind::Kill) => self.agents[i].machine = None,
+                    Some(FaultKind::Stop) => self.agents[i].frozen = true,
+                    Some(FaultKind::Cont) => self.agents[i].frozen = false,
+                    Some(FaultKind::Restart) => {
+                        let pid = self.fresh_pid();
+                        self.agents[i] = Proc {
+                            machine: Some(AgentMachine::new(self.s, req.agent_id, pid as u32)?),
+                            pid,
+                            frozen: false,
+                            tokens: 0,
+                        };
+                        self.agent_ready(i);
+                    }
+                    _ => {}
+                }
+            }
+            Ok(FaultTargetCode::Planner) => {
+                let fresh = matches!(kind, Some(FaultKind::Restart)).then(|| self.fresh_pid());
+                let Some(p) = &mut self.planner else {
+                    return Ok(());
+                };
+                match kind {
+                    Some(FaultKind::Kill) => p.proc.machine = None,
+                    Some(FaultKind::Stop) => p.proc.frozen = true,
+                    Some(FaultKind::Cont) => {
+                        p.proc.frozen = false;
+                        // Its wake-ups arrived while it was stopped.
+                        if !p.frames.is_empty() {
+                            p.proc.tokens += 1;
+                        }
+                    }
+                    Some(FaultKind::Restart) => {
+                        let pid = fresh.unwrap_or(0);
+                        let m = PlannerMachine::new(self.s, pid as u32, true)?;
+                        self.waypoints.push_back(m.ready());
+                        p.proc = Proc {
+                            machine: Some(m),
+                            pid,
+                            frozen: false,
+                            tokens: 0,
+                        };
+                        p.frames.clear();
+                    }
+                    _ => {}
+                }
+            }
+            Err(code) => anyhow::bail!("fault request with unknown target code {code}"),
+        }
+        Ok(())
+    }
+
+    fn fresh_pid(&mut self) -> i32 {
+        self.next_pid += 1;
+        self.next_pid - 1
+    }
+
+    /// Runs every process that has been woken, in index order, until none is; returns
+    /// whether any ran.
+    fn run_processes(&mut self) -> anyhow::Result<bool> {
+        let mut moved = false;
+        loop {
+            let mut ran = false;
+            for i in 0..self.agents.len() {
+                if !self.agents[i].runnable() {
+                    continue;
+                }
+                let count = std::mem::take(&mut self.agents[i].tokens);
+                if let Some(m) = &mut self.agents[i].machine {
+                    m.handle(AgentInput::Tick { count }, &mut self.agent_out)?;
+                }
+                self.route_agent_actions(i);
+                ran = true;
+            }
+            if let Some(p) = &mut self.planner
+                && p.proc.runnable()
+            {
+                p.proc.tokens = 0;
+                while let Some(frame) = p.frames.pop_front() {
+                    let Some(m) = &mut p.proc.machine else { break };
+                    match m.frame(&frame)? {
+                        PlannerStep::Answer(w) => {
+                            self.waypoints.push_back(w);
+                            for a in &mut self.agents {
+                                if let Some(am) = &mut a.machine {
+                                    am.handle(AgentInput::Waypoint(&w), &mut self.agent_out)?;
+                                }
+                            }
+                        }
+                        PlannerStep::Stop => p.proc.machine = None,
+                        PlannerStep::Ignore => {}
+                    }
+                }
+                ran = true;
+            }
+            if !ran {
+                return Ok(moved);
+            }
+            moved = true;
+        }
+    }
+
+    fn route_agent_actions(&mut self, from: usize) {
+        let mut actions = std::mem::take(&mut self.agent_out);
+        for action in actions.drain(..) {
+            match action {
+                AgentAction::Neighbour(msg) => {
+                    for &(to, slot) in &self.listeners[from] {
+                        if let Some(m) = &mut self.agents[to].machine {
+                            // A neighbour message is only queued: it causes no action.
+                            let _ = m.handle(
+                                AgentInput::Neighbour { slot, msg: &msg },
+                                &mut self.agent_out,
+                            );
+                        }
+                    }
+                }
+                AgentAction::Command(c) => self.commands.push_back(c),
+                AgentAction::WakeAgent { index } => {
+                    if self.agents[index].machine.is_some() {
+                        self.agents[index].tokens += 1;
+                    }
+                }
+                AgentAction::WakeWorld(_) => {}
+                AgentAction::Stop => {
+                    if let Some(m) = self.agents[from].machine.take() {
+                        let c = m.counters();
+                        let link = m.core().link_counters();
+                        self.counters.dropped_non_finite += c.dropped_non_finite;
+                        self.counters.ignored_strangers += c.ignored_strangers;
+                        self.counters.rejoin_requests += c.rejoins;
+                        self.counters.link_dropped += link.dropped;
+                        self.counters.link_delayed += link.delayed;
+                        self.counters.stale_neighbour_ticks += m.core().stale_ticks();
+                    }
+                }
+            }
+        }
+        self.agent_out = actions;
+    }
+
+    /// Hands the world what arrived for it; returns whether there was anything.
+    fn feed_world(&mut self) -> anyhow::Result<bool> {
+        let mut fed = false;
+        if std::mem::take(&mut self.fault_done) {
+            self.world
+                .handle(WorldInput::FaultDone, self.now_ns, &mut self.world_out)?;
+            fed = true;
+        }
+        while let Some(c) = self.commands.pop_front() {
+            self.world
+                .handle(WorldInput::Command(&c), self.now_ns, &mut self.world_out)?;
+            fed = true;
+        }
+        while let Some(w) = self.waypoints.pop_front() {
+            self.world
+                .handle(WorldInput::Waypoint(&w), self.now_ns, &mut self.world_out)?;
+            fed = true;
+        }
+        Ok(fed)
     }
 }

@@ -27,3 +27,4 @@ pub mod rrt;
 pub use checker::{CheckerParams, CollisionChecker};
 pub use problem::{Plan, PlanError, Planner, PlannerKind, Problem};
 pub mod process;
+pub mod protocol;

@@ -1,18 +1,15 @@
-//! The planner process: laser frames in, FCE waypoints out, one per frame. The numbers come
-//! from [`crate::mission::MissionPlanner`]; this module only moves them.
+//! The planner process: moves laser frames from iceoryx2 into the [`PlannerMachine`] and its
+//! waypoints back out.
 
-use crate::fce::{Centring, FceParams};
-use crate::mission::{MissionError, MissionParams, MissionPlanner};
-use nalgebra::Point2;
+use crate::protocol::{PlannerMachine, PlannerMachineError, PlannerStep};
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
-use vtolflock_common::map::{MapFileError, Pose2};
-use vtolflock_common::messages::{SCAN_FLAG_RESYNC, WaypointMsg, monotonic_ns};
-use vtolflock_common::reference::Reference;
+use vtolflock_common::messages::{WaypointMsg, monotonic_ns};
 use vtolflock_common::run::RunId;
-use vtolflock_common::scenario::{Mission, Scenario};
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+
+pub use crate::protocol::mission_planner;
 
 #[derive(Debug, Clone)]
 pub struct PlannerOptions {
@@ -30,12 +27,8 @@ pub enum PlannerProcessError {
     Bootstrap(#[from] BootstrapError),
     #[error(transparent)]
     Service(#[from] ServiceError),
-    #[error("the scenario has no [mission]; the planner has nothing to plan")]
-    NoMission,
-    #[error("mission map: {0}")]
-    Map(#[from] MapFileError),
     #[error(transparent)]
-    Mission(#[from] MissionError),
+    Machine(#[from] PlannerMachineError),
     #[error("no world node in this run")]
     NoWorld,
 }
@@ -49,39 +42,6 @@ pub struct PlannerExit {
     pub world_gone: bool,
 }
 
-/// The planner a mission scenario runs, built the same way in the process and in-process.
-///
-/// # Errors
-/// The map file's or the planner's error.
-pub fn mission_planner(
-    s: &Scenario,
-    m: &Mission,
-    start: [f64; 2],
-) -> Result<MissionPlanner, PlannerProcessError> {
-    let params = MissionParams {
-        fce: FceParams {
-            centring: if m.centred {
-                Centring::MeanCentred
-            } else {
-                Centring::Uncentred
-            },
-            ..FceParams::default()
-        },
-        laser: m.laser(),
-        goal: Point2::new(m.goal[0], m.goal[1]),
-        goal_radius_m: m.goal_radius_m,
-        speed_m_s: m.speed_m_s,
-        scan_period_s: m.scan_period_ticks(s.rate_hz) as f64 / s.rate_hz,
-        goal_bias: m.goal_bias,
-        clearance_m: m.clearance_m,
-    };
-    Ok(MissionPlanner::new(
-        m.load_map()?,
-        Point2::new(start[0], start[1]),
-        params,
-    )?)
-}
-
 /// Runs the planner of run `run` until the world ends the run.
 ///
 /// # Errors
@@ -90,18 +50,7 @@ pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerPro
     let node = services::node(run, "planner")?;
     let _ = node.wait(Duration::ZERO);
     let (scenario, _bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
-    let m = scenario
-        .mission
-        .clone()
-        .ok_or(PlannerProcessError::NoMission)?;
-    let Reference::Planner { start } = scenario.reference else {
-        return Err(PlannerProcessError::NoMission);
-    };
-    let mut planner = if opts.restarted {
-        None
-    } else {
-        Some(mission_planner(&scenario, &m, start)?)
-    };
+    let mut machine = PlannerMachine::new(&scenario, std::process::id(), opts.restarted)?;
     let sizing = Sizing::of(&scenario);
     let world_pid = services::node_pid(&node, "world").ok_or(PlannerProcessError::NoWorld)?;
 
@@ -125,7 +74,10 @@ pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerPro
         waypoints
             .loan_uninit()
             .map_err(|e| port_err("waypoint")(&e))?
-            .write_payload(msg)
+            .write_payload(WaypointMsg {
+                send_ns: monotonic_ns(),
+                ..msg
+            })
             .send()
             .map_err(|e| port_err("waypoint")(&e))?;
         world
@@ -133,77 +85,25 @@ pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerPro
             .map(|_| ())
             .map_err(|e| port_err("world wake")(&e))
     };
-    let pid = std::process::id();
-    // Ready sentinel: the world starts tick 0 only once it has this.
-    publish(WaypointMsg {
-        tick: u64::MAX,
-        send_ns: monotonic_ns(),
-        target: start,
-        goal_reached: 0,
-        refused_steps: 0,
-        pid,
-        _reserved: 0,
-    })?;
-    let refused = |p: &Option<MissionPlanner>| p.as_ref().map_or(0, MissionPlanner::refused_steps);
-
-    let mut frames = 0;
-    let mut synced = !opts.restarted;
+    publish(machine.ready())?;
+    let exit = |machine: &PlannerMachine, world_gone| PlannerExit {
+        frames: machine.frames(),
+        refused_steps: machine.refused_steps(),
+        world_gone,
+    };
     loop {
         services::wait_events(&wake, |_| {}, opts.watchdog, "planner wake")?;
         let mut worked = false;
         while let Some(sample) = scans.receive().map_err(|e| port_err("scan")(&e))? {
             worked = true;
-            let f = sample.payload();
-            if f.tick == u64::MAX {
-                return Ok(PlannerExit {
-                    frames,
-                    refused_steps: refused(&planner),
-                    world_gone: false,
-                });
+            match machine.frame(sample.payload())? {
+                PlannerStep::Answer(w) => publish(w)?,
+                PlannerStep::Stop => return Ok(exit(&machine, false)),
+                PlannerStep::Ignore => {}
             }
-            let n = (f.beam_count as usize).min(f.ranges.len());
-            let ranges = &f.ranges[..n];
-            let pose = Pose2::new(f.pose[0], f.pose[1], f.pose[2]);
-            if !synced && f.flags & SCAN_FLAG_RESYNC == 0 {
-                // Sent before the world knew of this replacement: not ours to answer.
-                continue;
-            }
-            synced = true;
-            let sane = ranges.iter().all(|r| r.is_finite()) && f.pose.iter().all(|v| v.is_finite());
-            if planner.is_none() && sane {
-                planner = Some(mission_planner(&scenario, &m, f.waypoint)?);
-            }
-            let Some(p) = planner.as_mut() else {
-                continue;
-            };
-            let w = if sane {
-                p.step(ranges, pose)
-            } else {
-                // A corrupt frame moves nothing: hold the last waypoint.
-                crate::mission::Waypoint {
-                    target: p.waypoint(),
-                    refused: true,
-                    goal_reached: false,
-                }
-            };
-            let refused_steps = p.refused_steps().min(u64::from(u32::MAX)) as u32;
-            frames += 1;
-            publish(WaypointMsg {
-                tick: f.tick,
-                send_ns: monotonic_ns(),
-                target: [w.target.x, w.target.y],
-                goal_reached: u32::from(w.goal_reached),
-                refused_steps,
-                pid,
-                _reserved: 0,
-            })?;
         }
         if !worked && (node.wait(Duration::ZERO).is_err() || !services::pid_alive(world_pid)) {
-            return Ok(PlannerExit {
-                frames,
-                refused_steps: refused(&planner),
-                world_gone: !services::pid_alive(world_pid),
-            });
+            return Ok(exit(&machine, !services::pid_alive(world_pid)));
         }
     }
 }
