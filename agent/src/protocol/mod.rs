@@ -416,3 +416,6 @@ fn push_bounded<T>(q: &mut VecDeque<T>, v: T, depth: usize) {
     }
     q.push_back(v);
 }
+
+#[cfg(test)]
+mod tests;
