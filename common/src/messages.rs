@@ -249,3 +249,23 @@ pub struct FaultRequestMsg {
     /// A stopped world: continue it after this long, ms (0: not at all).
     pub wall_ms: u64,
 }
+
+impl FaultRequestMsg {
+    /// What the request asks for: the fault's kind and target, or the code this build does
+    /// not know.
+    ///
+    /// # Errors
+    /// The unknown kind or target code.
+    pub fn decode(
+        &self,
+    ) -> Result<(crate::scenario::FaultKind, crate::scenario::FaultTarget), u32> {
+        use crate::scenario::{FaultKind, FaultTarget};
+        let kind = FaultKind::try_from(self.kind)?;
+        let target = match FaultTargetCode::try_from(self.target)? {
+            FaultTargetCode::Agent => FaultTarget::Agent(self.agent_id),
+            FaultTargetCode::World => FaultTarget::World,
+            FaultTargetCode::Planner => FaultTarget::Planner,
+        };
+        Ok((kind, target))
+    }
+}

@@ -10,10 +10,10 @@ use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use vtolflock_common::events::Signal;
-use vtolflock_common::messages::{FaultRequestMsg, RunPhase, StatusMsg};
+use vtolflock_common::messages::{RunPhase, StatusMsg};
 use vtolflock_common::run::{RunId, stale_runs};
-use vtolflock_common::scenario::FaultKind;
 use vtolflock_common::scenario::Scenario;
+use vtolflock_common::scenario::{FaultKind, FaultTarget};
 use vtolflock_common::services::{self, port_err};
 use vtolflock_world::event_log::{LoggedEvent, read_events};
 use vtolflock_world::report::{Outcome, RunReport};
@@ -441,15 +441,30 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             .map_err(|e| port_err("fault")(&e))?
         {
             let req = *req.payload();
+            let Ok((kind, target)) = req.decode() else {
+                bail!(
+                    "the world asked for a fault this launcher does not know (kind {}, target {})",
+                    req.kind,
+                    req.target
+                );
+            };
             let before = restarts.len();
             injected.push(Injected {
                 tick: req.tick,
                 at_s: vtolflock_common::math::tick_time(req.tick, s.rate_hz),
-                kind: fault_kind(req.kind).map_or("unknown", FaultKind::as_str),
-                target: target_role(&req).replace(' ', ":"),
-                pid: guard.find(&target_role(&req)).map(|c| c.child.id()),
+                kind: kind.as_str(),
+                target: target.to_string(),
+                pid: guard.find(&target_role(target)).map(|c| c.child.id()),
             });
-            let done = carry_out(&mut guard, &node, &req, started, &mut restarts)?;
+            let done = carry_out(
+                &mut guard,
+                &node,
+                kind,
+                target,
+                req.tick,
+                started,
+                &mut restarts,
+            )?;
             for r in &restarts[before..] {
                 if let Some(at) = s
                     .agents
@@ -459,10 +474,10 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
                     agent_pids[at] = r.new_pid;
                 }
             }
-            if req.target == 1 && req.kind == FaultKind::Kill as u32 {
+            if target == FaultTarget::World && kind == FaultKind::Kill {
                 world_killed_at = Some(req.tick);
             }
-            if req.target == 1 && req.kind == FaultKind::Stop as u32 && req.wall_ms > 0 {
+            if target == FaultTarget::World && kind == FaultKind::Stop && req.wall_ms > 0 {
                 continue_world = Some(Instant::now() + Duration::from_millis(req.wall_ms));
             }
             if done {
@@ -771,29 +786,30 @@ fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
 fn carry_out(
     guard: &mut RunGuard,
     node: &iceoryx2::node::Node<services::Ipc>,
-    req: &FaultRequestMsg,
+    kind: FaultKind,
+    target: FaultTarget,
+    tick: u64,
     started: Instant,
     restarts: &mut Vec<Restart>,
 ) -> Result<bool> {
-    let role = target_role(req);
-    let kind = fault_kind(req.kind);
+    let role = target_role(target);
     tracing::info!(
-        tick = req.tick,
-        kind = kind.map_or("unknown", FaultKind::as_str),
+        tick,
+        kind = kind.as_str(),
         role,
         "carrying out a scripted fault"
     );
     match kind {
-        Some(FaultKind::Kill) => {
+        FaultKind::Kill => {
             guard.signal(&role, libc::SIGKILL);
         }
-        Some(FaultKind::Stop) => {
+        FaultKind::Stop => {
             guard.signal(&role, libc::SIGSTOP);
         }
-        Some(FaultKind::Cont) => {
+        FaultKind::Cont => {
             guard.signal(&role, libc::SIGCONT);
         }
-        Some(FaultKind::Restart) => {
+        FaultKind::Restart => {
             // The old process is reaped here, so the policy never sees it end.
             let extra: &[&str] = if role == "planner" {
                 &["--restarted"]
@@ -818,29 +834,23 @@ fn carry_out(
                 });
             }
         }
-        _ => tracing::warn!(kind = req.kind, "unknown fault request ignored"),
+        FaultKind::Drop | FaultKind::Delay => {
+            tracing::warn!(
+                kind = kind.as_str(),
+                "a link fault is no process fault; ignored"
+            );
+        }
     }
-    Ok(req.target != 1 || !matches!(kind, Some(FaultKind::Kill)))
+    Ok(!(target == FaultTarget::World && kind == FaultKind::Kill))
 }
 
-/// The launcher's name of the process a fault request targets.
-fn target_role(req: &FaultRequestMsg) -> String {
-    match req.target {
-        0 => format!("agent {}", req.agent_id),
-        1 => "world".to_string(),
-        _ => "planner".to_string(),
+/// The launcher's name of the process a fault targets.
+fn target_role(target: FaultTarget) -> String {
+    match target {
+        FaultTarget::Agent(id) => format!("agent {id}"),
+        FaultTarget::World => "world".to_string(),
+        FaultTarget::Planner => "planner".to_string(),
     }
-}
-
-fn fault_kind(code: u32) -> Option<FaultKind> {
-    [
-        FaultKind::Kill,
-        FaultKind::Stop,
-        FaultKind::Cont,
-        FaultKind::Restart,
-    ]
-    .into_iter()
-    .find(|k| *k as u32 == code)
 }
 
 /// Resident set of process `pid`, KiB (0 if it is gone).

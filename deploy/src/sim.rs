@@ -12,10 +12,8 @@
 
 use std::collections::VecDeque;
 use vtolflock_agent::protocol::{AgentAction, AgentInput, AgentMachine};
-use vtolflock_common::messages::{
-    CommandMsg, FaultRequestMsg, FaultTargetCode, ScanMsg, WaypointMsg,
-};
-use vtolflock_common::scenario::{FaultKind, Scenario};
+use vtolflock_common::messages::{CommandMsg, FaultRequestMsg, ScanMsg, WaypointMsg};
+use vtolflock_common::scenario::{FaultKind, FaultTarget, Scenario};
 use vtolflock_planner::protocol::{PlannerMachine, PlannerStep};
 use vtolflock_world::protocol::{Wait, WorldAction, WorldInput, WorldMachine, WorldTimeouts};
 use vtolflock_world::report::{AgentCounters, RunReport};
@@ -241,57 +239,52 @@ impl<'a> Sim<'a> {
 
     /// The launcher's part of a scripted process fault, on the simulated processes.
     fn carry_out(&mut self, req: &FaultRequestMsg) -> anyhow::Result<()> {
-        let kind = [
-            FaultKind::Kill,
-            FaultKind::Stop,
-            FaultKind::Cont,
-            FaultKind::Restart,
-        ]
-        .into_iter()
-        .find(|k| *k as u32 == req.kind);
-        match FaultTargetCode::try_from(req.target) {
-            Ok(FaultTargetCode::World) => anyhow::bail!(
+        let (kind, target) = req.decode().map_err(|code| {
+            anyhow::anyhow!("the world asked for a fault this build does not know (code {code})")
+        })?;
+        match target {
+            FaultTarget::World => anyhow::bail!(
                 "the scripted {} fault on the world at tick {} ends the run without a report",
-                kind.map_or("unknown", FaultKind::as_str),
+                kind.as_str(),
                 req.tick
             ),
-            Ok(FaultTargetCode::Agent) => {
-                let Some(i) = self.s.index_of(req.agent_id) else {
+            FaultTarget::Agent(id) => {
+                let Some(i) = self.s.index_of(id) else {
                     return Ok(());
                 };
                 match kind {
-                    Some(FaultKind::Kill) => self.agents[i].machine = None,
-                    Some(FaultKind::Stop) => self.agents[i].frozen = true,
-                    Some(FaultKind::Cont) => self.agents[i].frozen = false,
-                    Some(FaultKind::Restart) => {
+                    FaultKind::Kill => self.agents[i].machine = None,
+                    FaultKind::Stop => self.agents[i].frozen = true,
+                    FaultKind::Cont => self.agents[i].frozen = false,
+                    FaultKind::Restart => {
                         let pid = self.fresh_pid();
                         self.agents[i] = Proc {
-                            machine: Some(AgentMachine::new(self.s, req.agent_id, pid as u32)?),
+                            machine: Some(AgentMachine::new(self.s, id, pid as u32)?),
                             pid,
                             frozen: false,
                             tokens: 0,
                         };
                         self.agent_ready(i);
                     }
-                    _ => {}
+                    FaultKind::Drop | FaultKind::Delay => {}
                 }
             }
-            Ok(FaultTargetCode::Planner) => {
-                let fresh = matches!(kind, Some(FaultKind::Restart)).then(|| self.fresh_pid());
+            FaultTarget::Planner => {
+                let fresh = (kind == FaultKind::Restart).then(|| self.fresh_pid());
                 let Some(p) = &mut self.planner else {
                     return Ok(());
                 };
                 match kind {
-                    Some(FaultKind::Kill) => p.proc.machine = None,
-                    Some(FaultKind::Stop) => p.proc.frozen = true,
-                    Some(FaultKind::Cont) => {
+                    FaultKind::Kill => p.proc.machine = None,
+                    FaultKind::Stop => p.proc.frozen = true,
+                    FaultKind::Cont => {
                         p.proc.frozen = false;
                         // Its wake-ups arrived while it was stopped.
                         if !p.frames.is_empty() {
                             p.proc.tokens += 1;
                         }
                     }
-                    Some(FaultKind::Restart) => {
+                    FaultKind::Restart => {
                         let pid = fresh.unwrap_or(0);
                         let m = PlannerMachine::new(self.s, pid as u32, true)?;
                         self.waypoints.push_back(m.ready());
@@ -303,10 +296,9 @@ impl<'a> Sim<'a> {
                         };
                         p.frames.clear();
                     }
-                    _ => {}
+                    FaultKind::Drop | FaultKind::Delay => {}
                 }
             }
-            Err(code) => anyhow::bail!("fault request with unknown target code {code}"),
         }
         Ok(())
     }

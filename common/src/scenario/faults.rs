@@ -7,22 +7,42 @@
 
 use serde::{Deserialize, Serialize};
 
-/// What a `[[faults]]` entry does.
+/// What a `[[faults]]` entry does. The discriminants are the codes of
+/// `FaultRequestMsg::kind` on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[repr(u32)]
 pub enum FaultKind {
     /// SIGKILL.
-    Kill,
+    Kill = 0,
     /// SIGSTOP (frozen); with `duration_s`, continued after it.
-    Stop,
+    Stop = 1,
     /// SIGCONT.
-    Cont,
+    Cont = 2,
     /// SIGKILL, then a fresh process that rejoins after `duration_s` (default: the next tick).
-    Restart,
+    Restart = 3,
     /// The target agent loses each received neighbour message with `probability`.
-    Drop,
+    Drop = 4,
     /// The target agent receives each neighbour message `delay_ticks` late.
-    Delay,
+    Delay = 5,
+}
+
+impl TryFrom<u32> for FaultKind {
+    type Error = u32;
+
+    fn try_from(v: u32) -> Result<Self, u32> {
+        [
+            Self::Kill,
+            Self::Stop,
+            Self::Cont,
+            Self::Restart,
+            Self::Drop,
+            Self::Delay,
+        ]
+        .into_iter()
+        .find(|k| *k as u32 == v)
+        .ok_or(v)
+    }
 }
 
 impl FaultKind {
