@@ -327,3 +327,68 @@ fn actuator_limits_and_supervisor_are_read() {
     let (_, key, _) = invalid(&bad);
     assert_eq!(key, "vehicle.thrust_limits");
 }
+
+/// Issue 14, item 7: a value the range rules refuse names its line too (it had none).
+#[test]
+fn a_value_out_of_range_names_its_line() {
+    for (from, to, key) in [
+        ("rate_hz = 1000.0", "rate_hz = -100.0", "rate_hz"),
+        ("duration_s = 20.0", "duration_s = -1.0", "duration_s"),
+    ] {
+        let text = paper_with(from, to);
+        let (line, k, problem) = invalid(&text);
+        assert_eq!(k, key);
+        assert!(matches!(problem, Problem::OutOfRange { .. }), "{problem:?}");
+        assert_eq!(line, Some(line_of(&text, to)), "{key}");
+        let msg = Scenario::from_toml_str(&text, "test.toml")
+            .expect_err("invalid")
+            .to_string();
+        assert!(
+            msg.starts_with(&format!(
+                "test.toml:{}: `{key}`: must be inside",
+                line_of(&text, to)
+            )),
+            "{msg}"
+        );
+    }
+}
+
+/// Issue 14, item 7: a value of the wrong type names its dotted key, beside the line.
+#[test]
+fn a_wrong_type_names_the_key() {
+    for (from, to, key) in [
+        ("rate_hz = 1000.0", "rate_hz = \"fast\"", "rate_hz"),
+        ("epsilon = 0.1", "epsilon = \"small\"", "vehicle.epsilon"),
+        (
+            "position = [0.0, 4.0]",
+            "position = [0.0, \"up\"]",
+            "agents[3].position[1]",
+        ),
+        ("omega = 1.0", "omega = [1.0]", "reference.omega"),
+    ] {
+        let text = paper_with(from, to);
+        let msg = Scenario::from_toml_str(&text, "test.toml")
+            .expect_err("wrong type")
+            .to_string();
+        let line = line_of(&text, to);
+        assert!(
+            msg.starts_with(&format!("test.toml:{line}: `{key}`: invalid type")),
+            "{to}: {msg}"
+        );
+    }
+}
+
+/// Issue 14, item 7: the agent limit names the key that sets it.
+#[test]
+fn the_agent_limit_names_max_agents() {
+    let text = paper_with("max_agents = 256", "max_agents = 4");
+    let msg = Scenario::from_toml_str(&text, "test.toml")
+        .expect_err("too many")
+        .to_string();
+    assert!(msg.contains("max_agents = 4"), "{msg}");
+    let swarm = "name = \"big\"\nmax_agents = 10\n[reference]\nkind = \"hover\"\nposition = [0.0, 0.0]\n[graph]\nkind = \"ring\"\n[swarm]\ncount = 11\n";
+    let msg = Scenario::from_toml_str(swarm, "s.toml")
+        .expect_err("too many")
+        .to_string();
+    assert!(msg.contains("max_agents = 10"), "{msg}");
+}

@@ -53,6 +53,59 @@ pub fn line_of(text: &str, path: &[Seg]) -> Option<usize> {
     best.map(|offset| line_at(text, offset))
 }
 
+/// The dotted key of the innermost value (or key) whose span holds byte `offset`, e.g. the
+/// value a TOML type error points at; `None` outside every key and value.
+#[must_use]
+pub fn key_at(text: &str, offset: usize) -> Option<String> {
+    let root = DeTable::parse(text).ok()?;
+    let mut best: Option<(usize, String)> = None;
+    visit_table(root.get_ref(), "", offset, &mut best);
+    best.map(|(_, key)| key)
+}
+
+/// Records in `best` the narrowest span around `offset` (ties: the deeper, later key).
+fn consider(
+    span: std::ops::Range<usize>,
+    key: &str,
+    offset: usize,
+    best: &mut Option<(usize, String)>,
+) {
+    let holds = span.start <= offset && offset < span.end.max(span.start + 1);
+    if holds && best.as_ref().is_none_or(|(len, _)| span.len() <= *len) {
+        *best = Some((span.len(), key.to_string()));
+    }
+}
+
+fn visit_table(t: &DeTable<'_>, prefix: &str, offset: usize, best: &mut Option<(usize, String)>) {
+    for (k, v) in t {
+        let key = if prefix.is_empty() {
+            k.get_ref().to_string()
+        } else {
+            format!("{prefix}.{}", k.get_ref())
+        };
+        consider(k.span(), &key, offset, best);
+        visit_value(v, &key, offset, best);
+    }
+}
+
+fn visit_value(
+    v: &toml::Spanned<DeValue<'_>>,
+    key: &str,
+    offset: usize,
+    best: &mut Option<(usize, String)>,
+) {
+    consider(v.span(), key, offset, best);
+    match v.get_ref() {
+        DeValue::Table(t) => visit_table(t, key, offset, best),
+        DeValue::Array(a) => {
+            for (i, item) in a.iter().enumerate() {
+                visit_value(item, &format!("{key}[{i}]"), offset, best);
+            }
+        }
+        _ => {}
+    }
+}
+
 /// 1-based line of a byte offset.
 #[must_use]
 pub fn line_at(text: &str, offset: usize) -> usize {
@@ -100,6 +153,10 @@ mod tests {
             ),
             parent
         );
+        let at = |needle: &str| text.find(needle).expect("needle");
+        assert_eq!(key_at(text, at("\"edges\"")), Some("graph.kind".into()));
+        assert_eq!(key_at(text, at("nan")), Some("agents[1].offset[1]".into()));
+        assert_eq!(key_at(text, at("id = 2")), Some("agents[1].id".into()));
         assert_eq!(
             dotted(&[
                 Seg::Key("agents"),

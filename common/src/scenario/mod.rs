@@ -323,7 +323,19 @@ impl Scenario {
         if let Some(v) = o.seed {
             self.seed = v;
         }
-        validate::check_runtime(&self, "<command line>")?;
+        // The file passed these rules, so a broken one is an override's: name its flag.
+        validate::check_runtime(&self).map_err(|(key, problem)| {
+            let flag = [validate::RATE_HZ, validate::DURATION_S]
+                .into_iter()
+                .find(|k| k.key == key)
+                .map_or(key, |k| k.flag);
+            ScenarioError::Invalid {
+                file: "command line".to_string(),
+                line: None,
+                key: flag.to_string(),
+                problem,
+            }
+        })?;
         Ok(self)
     }
 

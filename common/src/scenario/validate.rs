@@ -4,7 +4,7 @@ use super::file::{
     AgentEntry, FormationShape, GraphKind, GraphSection, MissionSection, ReferenceKind,
     ReferenceSection, ScenarioFile, SwarmSection,
 };
-use super::locate::{Seg, dotted, line_at, line_of};
+use super::locate::{Seg, dotted, key_at, line_at, line_of};
 use super::{
     AgentSpec, Fault, FaultKind, FaultTarget, MAX_AGENTS_CEILING, Mission, Scenario, Supervisor,
 };
@@ -21,11 +21,13 @@ pub enum ScenarioError {
         file: String,
         source: std::io::Error,
     },
-    /// TOML syntax, a wrong type, a missing key or an unknown key, as the TOML parser saw it.
-    #[error("{file}:{line}: {message}")]
+    /// TOML syntax, a wrong type, a missing key or an unknown key, as the TOML parser saw it;
+    /// `key` is the dotted key of the value (or table) it points at, where there is one.
+    #[error("{file}:{line}: {}{message}", key.as_ref().map(|k| format!("`{k}`: ")).unwrap_or_default())]
     Syntax {
         file: String,
         line: usize,
+        key: Option<String>,
         message: String,
     },
     /// The file parsed but breaks a rule.
@@ -55,7 +57,7 @@ pub enum Problem {
         "the graph is disconnected: {components} components, λ2 = {lambda2:.3e}; every agent needs a path to every other"
     )]
     Disconnected { components: usize, lambda2: f64 },
-    #[error("{count} agents exceed the maximum of {max}")]
+    #[error("{count} agents exceed max_agents = {max}")]
     TooManyAgents { count: usize, max: usize },
     #[error("is required when {when}")]
     Missing { when: &'static str },
@@ -147,25 +149,38 @@ pub(super) fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, Scenar
     let raw: ScenarioFile = toml::from_str(text).map_err(|e| ScenarioError::Syntax {
         file: origin.to_string(),
         line: e.span().map(|s| line_at(text, s.start)).unwrap_or(1),
+        key: e.span().and_then(|s| key_at(text, s.start)),
         message: e.message().trim_end().to_string(),
     })?;
     let c = Checker { text, file: origin };
     let scenario = resolve(&c, raw)?;
-    check_runtime(&scenario, origin)?;
+    check_runtime(&scenario).map_err(|(key, problem)| c.err(&[Seg::Key(key)], problem))?;
     Ok(scenario)
 }
 
-/// Rules on the resolved scenario that overrides can break again.
-pub(super) fn check_runtime(s: &Scenario, origin: &str) -> Result<(), ScenarioError> {
-    let err = |key: &str, problem| ScenarioError::Invalid {
-        file: origin.to_string(),
-        line: None,
-        key: key.to_string(),
-        problem,
-    };
+/// A top-level key the rules of [`check_runtime`] cover, as written in the file and as the
+/// command-line flag that overrides it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) struct RuntimeKey {
+    pub key: &'static str,
+    pub flag: &'static str,
+}
+
+pub(super) const RATE_HZ: RuntimeKey = RuntimeKey {
+    key: "rate_hz",
+    flag: "--rate-hz",
+};
+pub(super) const DURATION_S: RuntimeKey = RuntimeKey {
+    key: "duration_s",
+    flag: "--duration-s",
+};
+
+/// Rules on the resolved scenario that overrides can break again: the key that breaks one,
+/// and how.
+pub(super) fn check_runtime(s: &Scenario) -> Result<(), (&'static str, Problem)> {
     if !(s.rate_hz.is_finite() && s.rate_hz >= 1.0 && s.rate_hz <= 100_000.0) {
-        return Err(err(
-            "rate_hz",
+        return Err((
+            RATE_HZ.key,
             Problem::OutOfRange {
                 rule: "inside [1, 100000] Hz",
                 value: s.rate_hz,
@@ -173,8 +188,8 @@ pub(super) fn check_runtime(s: &Scenario, origin: &str) -> Result<(), ScenarioEr
         ));
     }
     if !(s.duration_s.is_finite() && s.duration_s > 0.0 && s.duration_s <= 86_400.0) {
-        return Err(err(
-            "duration_s",
+        return Err((
+            DURATION_S.key,
             Problem::OutOfRange {
                 rule: "inside (0, 86400] s",
                 value: s.duration_s,
