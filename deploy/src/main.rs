@@ -43,10 +43,12 @@ enum Command {
     /// Fly a scenario: the world and every agent as separate processes (default: the paper's).
     /// JSON: the summary document (see README, "What the summary means").
     #[command(display_order = 1)]
+    #[command(mut_args = cmd::negative_numbers)]
     Run(cmd::flock::FlockArgs),
     /// The same scenario in one process, no IPC: the reference the processes must match bit for bit.
     /// JSON: the summary document.
     #[command(display_order = 2)]
+    #[command(mut_args = cmd::negative_numbers)]
     Sim(cmd::flock::FlockArgs),
     /// Show the embedded scenario or check a scenario file.
     #[command(subcommand, display_order = 3)]
@@ -63,12 +65,14 @@ enum Command {
     /// Simulate a scenario in-process (default: the paper's) and draw the paper's Figs 3-7 as
     /// PNGs into --out; prints the paths written. JSON: ["<path>", ...], the files in figure order.
     #[command(display_order = 4)]
+    #[command(mut_args = cmd::negative_numbers)]
     Plot(cmd::plot::Args),
     /// Seeded random fault trials: kill or freeze agents (sometimes the world or the planner)
     /// at random times, each trial a real run watched for hangs and leftovers. Prints a table
     /// and the totals; exit status 1 if any trial hung, leaked or failed.
     /// JSON: {"totals": {...}, "trials": [{...}]} (see docs/reliability.md).
     #[command(display_order = 5)]
+    #[command(mut_args = cmd::negative_numbers)]
     Chaos(cmd::chaos::Args),
     /// Benchmarks that print figures (see docs/benchmarks.md).
     #[command(subcommand, display_order = 20)]
@@ -91,9 +95,7 @@ fn main() -> ExitCode {
         None => cmd::flock::run(
             cmd::flock::FlockArgs {
                 scenario: None,
-                duration_s: None,
-                rate_hz: None,
-                seed: None,
+                overrides: cmd::flock::OverrideArgs::default(),
                 mode: None,
                 summary_json: None,
                 plots: None,
@@ -152,6 +154,179 @@ mod tests {
             Cli::try_parse_from(["vtolflock", "scenario", "check"]).is_err(),
             "check needs a file"
         );
+    }
+
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("vtolflock").chain(args.iter().copied()))
+    }
+
+    /// Issue 14, item 7: a list flag takes the form its help shows (`[default: 5 20 100
+    /// 256]`, space-separated) as well as commas.
+    #[test]
+    fn list_flags_take_spaces_and_commas() {
+        let lockstep = |args: &[&str]| match parse(args).map(|c| c.command) {
+            Ok(Some(Command::Bench(cmd::bench::BenchCommand::Lockstep(a)))) => {
+                (a.agents, a.wake, a.spin_us)
+            }
+            other => panic!("{args:?}: {other:?}"),
+        };
+        let want = (
+            vec![5, 20],
+            vec!["chain".to_string(), "broadcast".into()],
+            vec![0, 50],
+        );
+        assert_eq!(
+            lockstep(&[
+                "bench",
+                "lockstep",
+                "--agents",
+                "5",
+                "20",
+                "--wake",
+                "chain",
+                "broadcast",
+                "--spin-us",
+                "0",
+                "50"
+            ]),
+            want
+        );
+        assert_eq!(
+            lockstep(&[
+                "bench",
+                "lockstep",
+                "--agents",
+                "5,20",
+                "--wake",
+                "chain,broadcast",
+                "--spin-us",
+                "0,50"
+            ]),
+            want
+        );
+        assert_eq!(
+            lockstep(&["bench", "lockstep", "--agents", "5", "20,100"]).0,
+            [5, 20, 100]
+        );
+        match parse(&["bench", "scale", "--agents", "1", "5", "--ticks", "500"]).map(|c| c.command)
+        {
+            Ok(Some(Command::Bench(cmd::bench::BenchCommand::Scale(a)))) => {
+                assert_eq!((a.agents, a.ticks), (vec![1, 5], 500));
+            }
+            other => panic!("{other:?}"),
+        }
+        match parse(&["bench", "latency", "--agents", "1", "5"]).map(|c| c.command) {
+            Ok(Some(Command::Bench(cmd::bench::BenchCommand::Latency(a)))) => {
+                assert_eq!(a.agents, [1, 5]);
+            }
+            other => panic!("{other:?}"),
+        }
+        let help = Cli::command()
+            .find_subcommand_mut("bench")
+            .and_then(|b| b.find_subcommand_mut("lockstep"))
+            .map(|c| c.render_help().to_string())
+            .unwrap_or_default();
+        assert!(help.contains("[default: 5 20 100 256]"), "{help}");
+    }
+
+    /// Issue 14, item 7: `--duration-s -1` is a value, refused by the scenario's rule with
+    /// the flag's name (it was taken for an unknown flag `-1`).
+    #[test]
+    fn negative_numbers_are_values_refused_by_their_rules() {
+        for name in ["run", "sim"] {
+            let Ok(Some(Command::Run(a) | Command::Sim(a))) =
+                parse(&[name, "--duration-s", "-1"]).map(|c| c.command)
+            else {
+                panic!("{name} --duration-s -1 does not parse");
+            };
+            assert_eq!(a.overrides.duration_s, Some(-1.0));
+            let err = cmd::flock::load(&a).expect_err("refused").to_string();
+            assert_eq!(
+                err,
+                "command line: `--duration-s`: must be inside (0, 86400] s, got -1"
+            );
+        }
+        let Ok(Some(Command::Run(a))) = parse(&["run", "--rate-hz", "-100"]).map(|c| c.command)
+        else {
+            panic!("--rate-hz -100 does not parse");
+        };
+        let err = cmd::flock::load(&a).expect_err("refused").to_string();
+        assert!(
+            err.contains("`--rate-hz`: must be inside [1, 100000] Hz, got -100"),
+            "{err}"
+        );
+        // Flags with a type or a range of their own refuse it there, by name.
+        for args in [
+            &["run", "--seed", "-1"][..],
+            &["bench", "scale", "--realtime-s", "-1"],
+            &["bench", "lockstep", "--ticks", "-5"],
+            &["bench", "lockstep", "--agents", "-5"],
+            &["chaos", "--trials", "-1"],
+            &["run", "--rt", "--rt-priority", "-5"],
+        ] {
+            let err = parse(args).expect_err("refused").to_string();
+            assert!(
+                err.contains("invalid value '-") && !err.contains("unexpected argument"),
+                "{args:?}: {err}"
+            );
+        }
+        assert!(
+            parse(&["chaos", "--timeout-s", "-1"]).is_ok(),
+            "read as a value"
+        );
+    }
+
+    /// Issue 14, item 7: `plot` takes the overrides `run` takes (but not `--mode`: its run
+    /// is in-process lockstep).
+    #[test]
+    fn plot_takes_the_run_overrides() {
+        let Ok(Some(Command::Plot(a))) = parse(&[
+            "plot",
+            "--duration-s",
+            "2",
+            "--rate-hz",
+            "500",
+            "--seed",
+            "3",
+            "--out",
+            "f",
+        ])
+        .map(|c| c.command) else {
+            panic!("plot overrides do not parse");
+        };
+        assert_eq!(
+            (
+                a.overrides.duration_s,
+                a.overrides.rate_hz,
+                a.overrides.seed
+            ),
+            (Some(2.0), Some(500.0), Some(3))
+        );
+        assert!(parse(&["plot", "--mode", "realtime"]).is_err());
+    }
+
+    /// Issue 14, item 7: every flag of every command says what it is for (`bench scale
+    /// --json` said nothing).
+    #[test]
+    fn every_flag_has_help() {
+        fn walk(cmd: &clap::Command, path: &str, missing: &mut Vec<String>) {
+            for a in cmd.get_arguments() {
+                let builtin = matches!(a.get_id().as_str(), "help" | "version");
+                if !a.is_hide_set() && !builtin && a.get_help().is_none() {
+                    missing.push(format!("{path} {}", a.get_id()));
+                }
+            }
+            for sub in cmd.get_subcommands() {
+                if !sub.is_hide_set() {
+                    walk(sub, &format!("{path} {}", sub.get_name()), missing);
+                }
+            }
+        }
+        let mut cmd = Cli::command();
+        cmd.build();
+        let mut missing = Vec::new();
+        walk(&cmd, "vtolflock", &mut missing);
+        assert!(missing.is_empty(), "flags without help: {missing:?}");
     }
 
     #[test]

@@ -15,11 +15,13 @@ pub enum BenchCommand {
     /// flock on a ring graph at 1 kHz, every agent its own process; the median of `--repeat`
     /// runs, tick loop only (start-up excluded). Prints a markdown table.
     /// JSON: [{"agents", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s", "real_time_factor", "ticks_per_s"}].
+    #[command(mut_args = super::negative_numbers)]
     Lockstep(LockstepArgs),
     /// Scaling curves by N: the lockstep real-time factor at 1 kHz, the real-time miss rate at
     /// 100 Hz and 1 kHz, and the largest agent resident set; prints a markdown table and draws
     /// PNGs into --out. JSON: [{"agents", "lockstep_real_time_factor", "lockstep_ticks_per_s",
     /// "realtime_miss_rate_100hz", "realtime_miss_rate_1khz", "agent_rss_mib"}].
+    #[command(mut_args = super::negative_numbers)]
     Scale(ScaleArgs),
     /// Per-hop latency of the framework beside raw two-process baselines, measured in one run.
     ///
@@ -41,6 +43,7 @@ pub enum BenchCommand {
     /// "max_us"} (a hop is null where it has no samples, e.g. N = 1 has no neighbours),
     /// "transport" is "iceoryx2-event" | "iceoryx2-poll" | "unix-datagram", "placement" is
     /// "unpinned" | "same-cpu" | "across-cpus" and "cpus" is [this process, peer] or null.
+    #[command(mut_args = super::negative_numbers, mut_arg("agents", |a| a.num_args(1..)))]
     Latency(super::bench_latency::LatencyArgs),
     /// [internal] The peer process of a `bench latency` baseline.
     #[command(hide = true)]
@@ -49,17 +52,19 @@ pub enum BenchCommand {
 
 #[derive(Debug, clap::Args)]
 pub struct ScaleArgs {
-    #[arg(long, value_delimiter = ',', default_values_t = [1, 5, 20, 50, 100, 256])]
+    /// Flock sizes, each one point of every curve (`5 20` or `5,20`).
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [1, 5, 20, 50, 100, 256])]
     pub agents: Vec<usize>,
     /// Simulated seconds of each real-time run (also its wall time).
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = super::positive_seconds)]
     pub realtime_s: f64,
     /// Lockstep ticks at N = 1; larger N run proportionally fewer (at least 500).
     #[arg(long, default_value_t = 10_000)]
     pub ticks: u64,
-    /// Directory for the PNG curves.
-    #[arg(long, default_value = "bench-scale")]
+    /// Directory for the PNG curves (created if missing).
+    #[arg(long, value_name = "DIR", default_value = "bench-scale")]
     pub out: PathBuf,
+    /// Also write the rows as JSON to this file (the shape in the command's help).
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
 }
@@ -191,17 +196,17 @@ fn scale(args: ScaleArgs, format: Format) -> Result<u8> {
 
 #[derive(Debug, clap::Args)]
 pub struct LockstepArgs {
-    /// Flock sizes to run.
-    #[arg(long, value_delimiter = ',', default_values_t = [5, 20, 100, 256])]
+    /// Flock sizes to run (`5 20` or `5,20`).
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [5, 20, 100, 256])]
     pub agents: Vec<usize>,
-    /// Wake-up strategies to compare, side by side in this one run.
-    #[arg(long, value_delimiter = ',', default_values_t = [String::from("auto")])]
+    /// Wake-up strategies to compare, side by side in this one run: auto, chain, broadcast.
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [String::from("auto")])]
     pub wake: Vec<String>,
     /// Ticks per run at the smallest N; larger N run proportionally fewer (at least 500).
     #[arg(long, default_value_t = 10_000)]
     pub ticks: u64,
     /// Spin-before-block budgets to compare, µs (0: block at once); default: the automatic one.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, num_args = 1.., value_delimiter = ',')]
     pub spin_us: Vec<u64>,
     /// Runs per configuration; the row reports the median loop time.
     #[arg(long, default_value_t = 3)]

@@ -10,19 +10,43 @@ use std::time::Instant;
 use vtolflock_common::scenario::{Mode, Overrides, Scenario};
 use vtolflock_world::report::{Outcome, RunReport};
 
-#[derive(Debug, clap::Args)]
-pub struct FlockArgs {
-    /// Scenario file (TOML). Without one, the embedded paper scenario runs.
-    pub scenario: Option<PathBuf>,
+/// The scenario fields a command line may override (`run`, `sim`, `plot`); re-checked by the
+/// scenario's rules, so `--duration-s -1` is read as a value and then refused by name.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct OverrideArgs {
     /// Override `duration_s`, s.
     #[arg(long)]
     pub duration_s: Option<f64>,
     /// Override `rate_hz`, Hz.
     #[arg(long)]
     pub rate_hz: Option<f64>,
-    /// Override `seed`.
+    /// Override `seed` (it places a [swarm]).
     #[arg(long)]
     pub seed: Option<u64>,
+}
+
+impl OverrideArgs {
+    /// `s` with these overrides (and `mode`), re-checked.
+    ///
+    /// # Errors
+    /// The scenario rule an override breaks, naming its flag.
+    pub fn apply(&self, s: Scenario, mode: Option<Mode>) -> Result<Scenario> {
+        let o = Overrides {
+            duration_s: self.duration_s,
+            rate_hz: self.rate_hz,
+            seed: self.seed,
+            mode,
+        };
+        Ok(s.with_overrides(&o)?)
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct FlockArgs {
+    /// Scenario file (TOML). Without one, the embedded paper scenario runs.
+    pub scenario: Option<PathBuf>,
+    #[command(flatten)]
+    pub overrides: OverrideArgs,
     /// Override `mode`.
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
@@ -60,16 +84,11 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
         (Some(p), None) => Scenario::from_path(p)?,
         (None, None) => Scenario::paper()?,
     };
-    let o = Overrides {
-        duration_s: args.duration_s,
-        rate_hz: args.rate_hz,
-        seed: args.seed,
-        mode: args.mode.map(|m| match m {
-            ModeArg::Lockstep => Mode::Lockstep,
-            ModeArg::Realtime => Mode::Realtime,
-        }),
-    };
-    Ok(s.with_overrides(&o)?)
+    let mode = args.mode.map(|m| match m {
+        ModeArg::Lockstep => Mode::Lockstep,
+        ModeArg::Realtime => Mode::Realtime,
+    });
+    args.overrides.apply(s, mode)
 }
 
 /// Exit status of a finished run: 0 completed, 3 diverged, 130 interrupted.

@@ -13,6 +13,10 @@ pub struct Args {
     /// Directory the PNGs are written to (created if missing).
     #[arg(long, value_name = "DIR", default_value = "plots")]
     pub out: PathBuf,
+    /// The same overrides as `run` and `sim` (no `--mode`: the figures come from an
+    /// in-process lockstep run).
+    #[command(flatten)]
+    pub overrides: crate::cmd::flock::OverrideArgs,
 }
 
 /// Runs the in-process simulator, draws the figures and prints the paths written.
@@ -24,6 +28,7 @@ pub fn execute(args: Args, format: Format) -> Result<u8> {
         Some(p) => Scenario::from_path(p)?,
         None => Scenario::paper()?,
     };
+    let s = args.overrides.apply(s, None)?;
     let report =
         sim::simulate(&s, |_| {}).with_context(|| format!("simulating scenario {:?}", s.name))?;
     let files = plot::flock_figures(&s, &report.series, &args.out)

@@ -11,7 +11,10 @@ pub enum ScenarioCommand {
     Show,
     /// Validate a scenario file and print its agent count and the graph's λ2.
     /// JSON: {"file", "name", "agents", "edges", "lambda2", "incidence_norm", "ticks"}.
-    Check { file: PathBuf },
+    Check {
+        /// The scenario file (TOML) to check.
+        file: PathBuf,
+    },
 }
 
 pub fn execute(cmd: ScenarioCommand, format: Format) -> Result<u8> {
