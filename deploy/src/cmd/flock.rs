@@ -126,11 +126,18 @@ fn finish(
 }
 
 /// The child arguments for `--rt`/`--rt-cpus`, after probing once here what the system
-/// allows: a refused part gets one warning and is left out, so the children neither fail nor
-/// each warn again. With a CPU set, the wake plan is made for that many CPUs.
-fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
+/// allows. A refused SCHED_FIFO gets one warning and is left out, so the children neither
+/// fail nor each warn again: whether it is allowed depends on the machine's rights, not on
+/// what the user wrote. A CPU list the process cannot have (a CPU it is not allowed, or
+/// that does not exist) is an error before anything starts. With a CPU set, the wake plan is
+/// made for that many CPUs.
+///
+/// # Errors
+/// `--rt-cpus` naming a CPU outside this process's allowed set, or an affinity the kernel
+/// refuses.
+fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Result<Vec<String>> {
     let Some(mut req) = rt.request() else {
-        return Vec::new();
+        return Ok(Vec::new());
     };
     for problem in vtolflock_common::rt::probe(&req) {
         match problem {
@@ -139,9 +146,13 @@ fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
                 tracing::warn!("--rt: {problem}; running on the normal scheduler");
                 req.fifo_priority = None;
             }
-            _ => {
-                tracing::warn!("--rt-cpus: {problem}; leaving the CPUs unrestricted");
-                req.cpus = None;
+            vtolflock_common::rt::RtError::CpuUnavailable { .. }
+            | vtolflock_common::rt::RtError::Affinity { .. } => {
+                let list = req
+                    .cpus
+                    .as_deref()
+                    .map_or(String::new(), vtolflock_common::rt::format_cpu_list);
+                anyhow::bail!("--rt-cpus {list}: {problem}");
             }
         }
     }
@@ -162,12 +173,12 @@ fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
                 .map_or("all".to_string(), vtolflock_common::rt::format_cpu_list)
         );
     }
-    RtArgs::to_child_args(&req)
+    Ok(RtArgs::to_child_args(&req))
 }
 
 pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
     let mut s = load(&args)?;
-    let child_args = rt_child_args(&args.rt, &mut s);
+    let child_args = rt_child_args(&args.rt, &mut s)?;
     let launched = launch(
         &s,
         &LaunchOptions {

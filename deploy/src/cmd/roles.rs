@@ -20,7 +20,8 @@ pub struct RtArgs {
     pub rt_priority: i32,
     /// Keep the world, agents and planner on these CPUs, e.g. `1` or `0-1` (as `taskset -c`).
     /// The wake plan's per-chain pinning then counts inside this set: chain c on its c-th CPU.
-    /// Also allowed without --rt (pinning only). Default: all CPUs.
+    /// Also allowed without --rt (pinning only). A CPU this process may not use is an error.
+    /// Default: all CPUs.
     #[arg(long, value_name = "LIST", value_parser = parse_cpus)]
     pub rt_cpus: Option<CpuList>,
 }
