@@ -1,9 +1,13 @@
 //! Issue 14: user traps of the command line, seen from outside, with the real binary.
 //!
+//! - An output path that cannot be written (`--summary-json`, `--plots`, `--json`, `--out`)
+//!   was found only after the run, and the results were lost; now every command refuses it at
+//!   once, exit 1, before anything starts.
 //! - `--rt-cpus` naming a CPU the machine does not give this process only warned.
 
 mod support;
 
+use std::path::Path;
 use std::process::Output;
 use std::time::{Duration, Instant};
 use support::Sandbox;
@@ -28,6 +32,132 @@ fn run_within(sb: &Sandbox, args: &[&str], limit: Duration) -> Option<Output> {
         std::thread::sleep(Duration::from_millis(20));
     }
     Some(child.wait_with_output().expect("output"))
+}
+
+/// Every output flag of every command, each given a path it cannot write, with work behind
+/// it that would take minutes: each must fail within seconds, exit 1, naming the flag and the
+/// path, with nothing on stdout and no run started.
+#[test]
+fn an_output_path_that_cannot_be_written_fails_before_anything_starts() {
+    let sb = Sandbox::new("outputs");
+    let a_file = sb.files.join("a-file");
+    std::fs::write(&a_file, "x").expect("write");
+    // 86 400 s at 1 kHz: hours as processes, minutes in-process.
+    let long = sb.files.join("long.toml");
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../common/src/scenario/paper.toml"
+    ))
+    .expect("paper.toml")
+    .replacen("duration_s = 20.0", "duration_s = 86400.0", 1);
+    std::fs::write(&long, text).expect("write");
+    let long = long.to_str().expect("path");
+    let dir = sb.files.to_str().expect("path");
+    let under_file = a_file.join("sub");
+    let under_file = under_file.to_str().expect("path");
+    let a_file = a_file.to_str().expect("path");
+    let cases: &[(&[&str], &str, &str)] = &[
+        (
+            &["run", long, "--summary-json", "/nonexistent/x.json"],
+            "--summary-json",
+            "/nonexistent/x.json",
+        ),
+        (&["run", long, "--summary-json", dir], "--summary-json", dir),
+        (&["run", long, "--plots", a_file], "--plots", a_file),
+        (&["sim", long, "--plots", under_file], "--plots", under_file),
+        (
+            &["sim", long, "--summary-json", "/nonexistent/x.json"],
+            "--summary-json",
+            "/nonexistent/x.json",
+        ),
+        (&["plot", long, "--out", a_file], "--out", a_file),
+        (
+            &[
+                "bench",
+                "lockstep",
+                "--agents",
+                "5",
+                "--ticks",
+                "50000000",
+                "--repeat",
+                "1",
+                "--json",
+                "/nonexistent/x.json",
+            ],
+            "--json",
+            "/nonexistent/x.json",
+        ),
+        (
+            &[
+                "bench", "scale", "--agents", "1", "--ticks", "50000000", "--out", a_file,
+            ],
+            "--out",
+            a_file,
+        ),
+        (
+            &[
+                "bench", "scale", "--agents", "1", "--ticks", "50000000", "--out", dir, "--json",
+                dir,
+            ],
+            "--json",
+            dir,
+        ),
+        (
+            &[
+                "bench",
+                "latency",
+                "--agents",
+                "1",
+                "--ticks",
+                "50000000",
+                "--json",
+                "/nonexistent/x.json",
+            ],
+            "--json",
+            "/nonexistent/x.json",
+        ),
+        (
+            &[
+                "chaos",
+                long,
+                "--trials",
+                "1000",
+                "--json",
+                "/nonexistent/x.json",
+            ],
+            "--json",
+            "/nonexistent/x.json",
+        ),
+    ];
+    let mut wrong = Vec::new();
+    for (args, flag, path) in cases {
+        let started = Instant::now();
+        let Some(out) = run_within(&sb, args, Duration::from_secs(15)) else {
+            wrong.push(format!("{args:?}: still running after 15 s"));
+            // What the killed launcher left, so that the next case starts clean.
+            for e in std::fs::read_dir(&sb.base).expect("run base").flatten() {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+            continue;
+        };
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        let named = format!("error: {flag} {path}: ");
+        if out.status.code() != Some(1) || !stderr.contains(&named) || !out.stdout.is_empty() {
+            wrong.push(format!(
+                "{args:?}: exit {:?} after {:?}; stderr:\n{stderr}",
+                out.status.code(),
+                started.elapsed()
+            ));
+        }
+        sb.assert_empty();
+    }
+    assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+    assert_eq!(
+        std::fs::read(sb.files.join("a-file")).expect("read"),
+        b"x",
+        "the file in the way is left alone"
+    );
+    assert!(!Path::new("/nonexistent").exists());
 }
 
 /// A CPU outside the set this process may use is an error naming it and the set, before

@@ -5,6 +5,7 @@ mod cmd;
 mod fonts;
 mod launcher;
 mod logging;
+mod outputs;
 mod plot;
 mod sim;
 mod summary;
@@ -91,7 +92,23 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     logging::init();
-    let result = match cli.command {
+    let result = cli
+        .command
+        .as_ref()
+        .map_or(Ok(()), outputs::check_all)
+        .and_then(|()| dispatch(cli));
+    match result {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// Runs the command; its output paths have been checked.
+fn dispatch(cli: Cli) -> anyhow::Result<u8> {
+    match cli.command {
         None => cmd::flock::run(
             cmd::flock::FlockArgs {
                 scenario: None,
@@ -117,13 +134,6 @@ fn main() -> ExitCode {
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
         Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),
-    };
-    match result {
-        Ok(code) => ExitCode::from(code),
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            ExitCode::from(1)
-        }
     }
 }
 
