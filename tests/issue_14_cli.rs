@@ -4,6 +4,7 @@
 //!   was found only after the run, and the results were lost; now every command refuses it at
 //!   once, exit 1, before anything starts.
 //! - `--rt-cpus` naming a CPU the machine does not give this process only warned.
+//! - Log lines carried ANSI colour into pipes and files.
 
 mod support;
 
@@ -200,5 +201,24 @@ fn allowed_cpus() -> Vec<usize> {
             a..=b
         })
         .collect()
+}
+
+/// stderr to a pipe: plain text, no ANSI escapes (a warning is logged to prove there is text).
+#[test]
+fn logs_to_a_pipe_carry_no_colour() {
+    let sb = Sandbox::new("colour");
+    let out = run_within(
+        &sb,
+        &["sim", "--duration-s", "0.05", "--rt-cpus", "0"],
+        Duration::from_secs(30),
+    )
+    .expect("ends");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "stderr:\n{stderr}");
+    assert!(stderr.contains("WARN"), "a warning was logged: {stderr}");
+    assert!(
+        !stderr.contains("\x1b["),
+        "ANSI escapes in a pipe: {stderr:?}"
+    );
 }
 
