@@ -4,7 +4,8 @@
 //!   was found only after the run, and the results were lost; now every command refuses it at
 //!   once, exit 1, before anything starts.
 //! - `--rt-cpus` naming a CPU the machine does not give this process only warned.
-//! - Log lines carried ANSI colour into pipes and files.
+//! - Log lines carried ANSI colour into pipes and files, and Rust Debug text in their fields
+//!   (`kind=Some(Kill)`).
 
 mod support;
 
@@ -222,3 +223,31 @@ fn logs_to_a_pipe_carry_no_colour() {
     );
 }
 
+/// A scripted kill logs its kind and the world its cause as words, not Rust Debug text.
+#[test]
+fn log_fields_read_as_words_not_debug_text() {
+    let sb = Sandbox::new("fields");
+    let kill5 = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-kill5.toml");
+    let mut cmd = sb.command(&["run", kill5, "--duration-s", "9", "--format", "json"]);
+    cmd.env("RUST_LOG", "info");
+    let child = cmd.spawn().expect("spawn");
+    let out = support::wait_with_timeout(child, Duration::from_secs(120));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "stderr:\n{stderr}");
+    let fault = stderr
+        .lines()
+        .find(|l| l.contains("carrying out a scripted fault"))
+        .unwrap_or_else(|| panic!("no fault line in:\n{stderr}"));
+    assert!(fault.contains("kind=kill"), "{fault}");
+    let lost = stderr
+        .lines()
+        .find(|l| l.contains("agent lost"))
+        .unwrap_or_else(|| panic!("no removal line in:\n{stderr}"));
+    assert!(lost.contains("cause=died"), "{lost}");
+    for debug in ["Some(", "None", "Kill", "Died", " {"] {
+        assert!(
+            !fault.contains(debug) && !lost.contains(debug),
+            "{debug:?} in:\n{fault}\n{lost}"
+        );
+    }
+}

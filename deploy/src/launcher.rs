@@ -422,7 +422,11 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             // iceoryx2's dead-node cleanup: it releases the dead process's ports and sends the
             // world a NotifierDead event, so that it looks at once.
             let cleaned = node.try_cleanup_dead_nodes();
-            tracing::debug!(?cleaned, "launcher: dead nodes cleaned");
+            tracing::debug!(
+                cleanups = cleaned.cleanups,
+                failed = cleaned.failed_cleanups,
+                "launcher: dead nodes cleaned"
+            );
         }
         for e in ended {
             if e.role == "world" {
@@ -595,8 +599,8 @@ fn carry_out(
     .find(|k| *k as u32 == req.kind);
     tracing::info!(
         tick = req.tick,
-        ?kind,
-        role,
+        kind = %kind.map_or("unknown", |k| k.as_str()),
+        role = %role,
         "carrying out a scripted fault"
     );
     match kind {

@@ -281,7 +281,7 @@ impl Summary {
         for f in &self.planner_faults {
             let _ = writeln!(
                 o,
-                "fault          planner {:?} at t = {:.3} s (tick {}), detected in {:.1} ms",
+                "fault          planner {} at t = {:.3} s (tick {}), detected in {:.1} ms",
                 f.cause, f.at_s, f.tick, f.detection_ms
             );
         }

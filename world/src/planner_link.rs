@@ -45,7 +45,7 @@ impl MissionLink {
         self.alive_seen = false;
         tracing::warn!(
             tick,
-            ?cause,
+            %cause,
             detection_ms,
             "planner lost; the flock keeps its last reference"
         );

@@ -245,7 +245,7 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
     'ticks: for k in 0..ticks {
         for f in scenario.process_faults_at(k) {
             fault_seq += 1;
-            tracing::info!(tick = k, kind = f.kind.as_str(), target = %f.target, "fault");
+            tracing::info!(tick = k, kind = %f.kind.as_str(), target = %f.target, "fault");
             let request = FaultRequestMsg {
                 seq: fault_seq,
                 tick: k,
@@ -462,12 +462,16 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                             detection_ms = ms,
                             connected = event.connected,
                             lambda2 = event.lambda2,
-                            cause = ?event.cause,
+                            cause = %event.cause,
                             "agent lost; removed from the flock"
                         );
                         faults.push(event);
                         let cleaned = node.try_cleanup_dead_nodes();
-                        tracing::debug!(?cleaned, "dead nodes cleaned");
+                        tracing::debug!(
+                            cleanups = cleaned.cleanups,
+                            failed = cleaned.failed_cleanups,
+                            "dead nodes cleaned"
+                        );
                         removed_now = true;
                     }
                 }

@@ -124,6 +124,25 @@ pub enum FaultCause {
     Rejoined,
 }
 
+impl FaultCause {
+    /// The name the JSON summary uses: `died`, `frozen`, `restarted`, `rejoined`.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Died => "died",
+            Self::Frozen => "frozen",
+            Self::Restarted => "restarted",
+            Self::Rejoined => "rejoined",
+        }
+    }
+}
+
+impl std::fmt::Display for FaultCause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
 /// An agent lost, or taken back.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FaultEvent {

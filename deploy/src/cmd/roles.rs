@@ -156,7 +156,12 @@ pub fn planner(args: PlannerArgs) -> Result<()> {
         restarted: args.restarted,
     };
     let exit = vtolflock_planner::process::run(&run, &opts)?;
-    tracing::debug!(?exit, "planner done");
+    tracing::debug!(
+        frames = exit.frames,
+        refused_steps = exit.refused_steps,
+        world_gone = exit.world_gone,
+        "planner done"
+    );
     if exit.world_gone {
         anyhow::bail!("the world vanished after {} frames", exit.frames);
     }
@@ -187,7 +192,21 @@ pub fn agent(args: AgentArgs) -> Result<()> {
         test_nan_tick: args.test_nan_at_tick,
     };
     let (exit, counters) = vtolflock_agent::process::run(&run, &opts)?;
-    tracing::debug!(?exit, ?counters, "agent {} done", args.id);
+    let (how, ticks) = match exit {
+        vtolflock_agent::process::AgentExit::Stopped { ticks } => ("stopped by the world", ticks),
+        vtolflock_agent::process::AgentExit::Terminated { ticks } => {
+            ("terminated by a signal", ticks)
+        }
+    };
+    tracing::debug!(
+        ticks,
+        dropped_non_finite = counters.dropped_non_finite,
+        ignored_strangers = counters.ignored_strangers,
+        skipped_ticks = counters.skipped_ticks,
+        rejoins = counters.rejoins,
+        "agent {} done: {how}",
+        args.id
+    );
     if counters.dropped_non_finite + counters.ignored_strangers > 0 {
         tracing::warn!(
             dropped = counters.dropped_non_finite,
