@@ -31,7 +31,16 @@ pub struct Summary {
     pub rate_hz: f64,
     pub ticks: u64,
     pub sim_time_s: f64,
+    /// The whole command, start-up and clean-up included, s.
     pub wall_time_s: f64,
+    /// The tick loop alone, from the first tick to the last, s.
+    pub tick_loop_wall_s: f64,
+    /// Outside the tick loop: start-up (spawning, scenario hand-over, waiting for every
+    /// process to be ready) and the end (reaping, clean-up): wall_time_s − tick_loop_wall_s, s.
+    pub startup_wall_s: f64,
+    /// sim_time_s / tick_loop_wall_s: how much faster than real time the ticks ran (null
+    /// when the loop took no measurable time).
+    pub real_time_factor: Option<f64>,
     pub lambda2: f64,
     /// `completed`, `diverged` or `interrupted`.
     pub outcome: &'static str,
@@ -115,6 +124,9 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         ticks: r.ticks,
         sim_time_s: r.sim_time_s,
         wall_time_s: ctx.wall_time_s,
+        tick_loop_wall_s: r.tick_loop_wall_s,
+        startup_wall_s: (ctx.wall_time_s - r.tick_loop_wall_s).max(0.0),
+        real_time_factor: (r.tick_loop_wall_s > 0.0).then(|| r.sim_time_s / r.tick_loop_wall_s),
         lambda2: s.graph.algebraic_connectivity(),
         outcome,
         diverged_at_s,
@@ -197,15 +209,18 @@ impl Summary {
                 .map(|d| format!(": {d}"))
                 .unwrap_or_default()
         );
-        let speed = if self.wall_time_s > 0.0 {
-            self.sim_time_s / self.wall_time_s
-        } else {
-            f64::INFINITY
-        };
+        let speed = self
+            .real_time_factor
+            .map_or("unmeasured".to_string(), |f| format!("{f:.1}x real time"));
         let _ = writeln!(
             o,
-            "time           {:.3} s simulated in {:.3} s wall ({speed:.1}x real time), {} ticks",
-            self.sim_time_s, self.wall_time_s, self.ticks
+            "time           {:.3} s simulated in {:.3} s of tick loop ({speed}), {} ticks",
+            self.sim_time_s, self.tick_loop_wall_s, self.ticks
+        );
+        let _ = writeln!(
+            o,
+            "                 start-up and clean-up {:.3} s, {:.3} s wall in all",
+            self.startup_wall_s, self.wall_time_s
         );
         let _ = writeln!(o, "graph          lambda2 = {:.4}", self.lambda2);
         let _ = writeln!(
@@ -329,5 +344,47 @@ impl Summary {
         );
         let _ = writeln!(o, "final state    hash {}", self.final_state_hash);
         o
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vtolflock_common::scenario::Overrides;
+
+    /// Issue 14, item 8: the real-time factor is the tick loop's; start-up is reported
+    /// beside it (it was folded in: "0.0x real time" for a short run with a long start-up).
+    #[test]
+    fn the_real_time_factor_is_the_tick_loops_and_start_up_is_reported_apart() {
+        let s = Scenario::paper()
+            .expect("paper")
+            .with_overrides(&Overrides {
+                duration_s: Some(0.5),
+                ..Default::default()
+            })
+            .expect("0.5 s");
+        let mut report = crate::sim::simulate(&s, |_| {}).expect("simulate");
+        // 0.5 s simulated in 0.25 s of tick loop, inside 10.25 s of wall time.
+        report.tick_loop_wall_s = 0.25;
+        let summary = build(
+            &s,
+            &report,
+            RunContext {
+                runner: "processes",
+                agent_pids: vec![1; s.agents.len()],
+                world_pid: 1,
+                run_id: None,
+                wall_time_s: 10.25,
+                restarts: Vec::new(),
+            },
+        );
+        let text = summary.to_text();
+        assert!(text.contains("(2.0x real time)"), "{text}");
+        assert!(text.contains("start-up and clean-up 10.000 s"), "{text}");
+        let json = serde_json::to_value(&summary).expect("json");
+        assert_eq!(json["real_time_factor"], 2.0, "{json}");
+        assert_eq!(json["tick_loop_wall_s"], 0.25, "{json}");
+        assert_eq!(json["startup_wall_s"], 10.0, "{json}");
+        assert_eq!(json["wall_time_s"], 10.25, "{json}");
     }
 }
