@@ -9,14 +9,18 @@ use anyhow::{Context, Result, bail};
 use plotters::coord::Shift;
 use plotters::coord::ranged1d::{AsRangedCoord, Ranged, ValueFormatter};
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use std::ops::Range;
 use std::path::{Path, PathBuf};
+use vtolflock_common::map::{Cell, OccupancyGrid};
+use vtolflock_common::reference::Reference;
 use vtolflock_common::scenario::Scenario;
 use vtolflock_world::metrics::FORMATION_THRESHOLDS_M;
-use vtolflock_world::report::Series;
+use vtolflock_world::report::{FaultEvent, Series};
 
 type Area<'b> = DrawingArea<BitMapBackend<'b>, Shift>;
 type Chart<'a, 'b, X, Y> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<X, Y>>;
-type Figure = fn(&Scenario, &Series, &Path) -> Result<()>;
+type Figure = fn(&Run<'_>, &Path) -> Result<()>;
 
 /// The files written, in figure order, and the function drawing each.
 const FIGURES: [(&str, Figure); 5] = [
@@ -29,8 +33,14 @@ const FIGURES: [(&str, Figure); 5] = [
 
 /// Pixel size of the time-series figures.
 const SIZE: (u32, u32) = (1000, 700);
-/// Pixel size of the x–y trajectory figure (equal scale on both axes).
+/// Pixel size of the x–y trajectory figure's chart (equal scale on both axes) ...
 const TRAJECTORY_SIZE: (u32, u32) = (1000, 1000);
+/// ... and of the legend column beside it, px.
+const SIDE_LEGEND_W: u32 = 250;
+/// Height of the legend strip under a title, px.
+const STRIP_LEGEND_H: u32 = 36;
+/// More agents than this get one legend entry for all of them.
+const LEGEND_AGENTS: usize = 10;
 const MARGIN: u32 = 15;
 const X_LABEL_AREA: u32 = 55;
 const Y_LABEL_AREA: u32 = 80;
@@ -39,6 +49,8 @@ const FONT: &str = "sans-serif";
 const PAD: f64 = 0.05;
 /// Least on-screen distance between the points of a drawn curve, px.
 const MIN_STEP_PX: i32 = 3;
+/// Obstacles of a mission's map.
+const OBSTACLE: RGBColor = RGBColor(150, 150, 150);
 /// Matplotlib's tab10, one colour per agent, cycled.
 const PALETTE: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
@@ -53,11 +65,95 @@ const PALETTE: [RGBColor; 10] = [
     RGBColor(23, 190, 207),
 ];
 
-/// Draws Figs 3-7 into `dir` (created if missing) and returns the paths written.
+/// What the figures of one run are drawn from.
+struct Run<'a> {
+    s: &'a Scenario,
+    series: &'a Series,
+    flock: Membership,
+    /// A mission's map, loaded once.
+    map: Option<OccupancyGrid>,
+}
+
+impl Run<'_> {
+    /// A figure's title: what it shows, and the scenario it shows it for.
+    fn title(&self, what: &str) -> String {
+        title(&self.s.name, what)
+    }
+}
+
+fn title(scenario: &str, what: &str) -> String {
+    format!("{what} (scenario {scenario})")
+}
+
+/// Which agents are in the flock when: the flock after each fault event (an agent lost is
+/// out from its event's tick on; one that rejoins is back from its).
+#[derive(Debug, Clone, Default)]
+struct Membership {
+    /// (at_s, the flock's ids from then on), in time order.
+    changes: Vec<(f64, Vec<u32>)>,
+}
+
+impl Membership {
+    fn new(faults: &[FaultEvent]) -> Self {
+        let mut changes: Vec<(f64, Vec<u32>)> = faults
+            .iter()
+            .map(|f| (f.at_s, f.survivors.clone()))
+            .collect();
+        changes.sort_by(|a, b| a.0.total_cmp(&b.0));
+        Self { changes }
+    }
+
+    /// Whether agent `id` is in the flock at time `t`, s (everyone until the first event).
+    fn contains(&self, id: u32, t: f64) -> bool {
+        self.changes
+            .iter()
+            .rev()
+            .find(|(at, _)| *at <= t)
+            .is_none_or(|(_, flock)| flock.contains(&id))
+    }
+
+    /// The index ranges of `times` during which agent `id` is in the flock.
+    fn spans(&self, id: u32, times: &[f64]) -> Vec<Range<usize>> {
+        let mut spans = Vec::new();
+        let mut start = None;
+        for (k, &t) in times.iter().enumerate() {
+            match (self.contains(id, t), start) {
+                (true, None) => start = Some(k),
+                (false, Some(s)) => {
+                    spans.push(s..k);
+                    start = None;
+                }
+                _ => {}
+            }
+        }
+        spans.extend(start.map(|s| s..times.len()));
+        spans
+    }
+}
+
+/// The graph's edges (vertex indices) between agents both in the flock at time `t`.
+fn edges_at(s: &Scenario, flock: &Membership, t: f64) -> Vec<(usize, usize)> {
+    let member = |i: usize| s.agents.get(i).is_some_and(|a| flock.contains(a.id, t));
+    s.graph
+        .edges()
+        .iter()
+        .copied()
+        .filter(|&(i, j)| member(i) && member(j))
+        .collect()
+}
+
+/// Draws Figs 3-7 into `dir` (created if missing) and returns the paths written. `faults` are
+/// the run's (the report's `faults`): agents out of the flock are drawn only while in it.
 ///
 /// # Errors
-/// An empty series, or a file that cannot be drawn or written (named in the error).
-pub fn flock_figures(s: &Scenario, series: &Series, dir: &Path) -> Result<Vec<PathBuf>> {
+/// An empty series, a mission map that cannot be read, or a file that cannot be drawn or
+/// written (named in the error).
+pub fn flock_figures(
+    s: &Scenario,
+    series: &Series,
+    faults: &[FaultEvent],
+    dir: &Path,
+) -> Result<Vec<PathBuf>> {
     if series.times.is_empty() || series.ids.is_empty() {
         bail!(
             "no samples to plot: the series has {} samples of {} agents",
@@ -65,12 +161,25 @@ pub fn flock_figures(s: &Scenario, series: &Series, dir: &Path) -> Result<Vec<Pa
             series.ids.len()
         );
     }
+    let map = match &s.mission {
+        Some(m) => Some(
+            m.load_map()
+                .with_context(|| format!("loading the map {}", m.map_path.display()))?,
+        ),
+        None => None,
+    };
+    let run = Run {
+        s,
+        series,
+        flock: Membership::new(faults),
+        map,
+    };
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     crate::fonts::register();
     let mut written = Vec::with_capacity(FIGURES.len());
     for (name, draw) in FIGURES {
         let path = dir.join(name);
-        draw(s, series, &path).with_context(|| format!("drawing {}", path.display()))?;
+        draw(&run, &path).with_context(|| format!("drawing {}", path.display()))?;
         written.push(path);
     }
     Ok(written)
@@ -149,14 +258,101 @@ fn line_key(style: ShapeStyle) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)>
     move |(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], style)
 }
 
-/// A labelled solid line through the finite `points`, thinned so that kept points are at
-/// least `MIN_STEP_PX` apart on screen: plotters mitres every join, and sub-pixel segments
-/// turn those joins into spikes.
+/// The sample drawn beside a label of a legend outside the charts.
+#[derive(Debug, Clone, Copy)]
+enum Key {
+    Line(ShapeStyle),
+    Dashed(ShapeStyle),
+    Hollow(RGBColor),
+    Filled(RGBColor),
+    Cross(RGBColor),
+    Triangle(RGBColor),
+    Block(RGBColor),
+}
+
+/// Draws `key` 24 px wide, its left end at `x`, centred on `y`.
+fn draw_key(area: &Area<'_>, (x, y): (i32, i32), key: Key) -> Result<()> {
+    match key {
+        Key::Line(style) => area.draw(&PathElement::new(vec![(x, y), (x + 24, y)], style))?,
+        Key::Dashed(style) => {
+            for x0 in [x, x + 10, x + 20] {
+                area.draw(&PathElement::new(vec![(x0, y), (x0 + 5, y)], style))?;
+            }
+        }
+        Key::Hollow(c) => area.draw(&Circle::new((x + 12, y), 6, c.stroke_width(2)))?,
+        Key::Filled(c) => area.draw(&Circle::new((x + 12, y), 6, c.filled()))?,
+        Key::Cross(c) => area.draw(&Cross::new((x + 12, y), 7, c.stroke_width(3)))?,
+        Key::Triangle(c) => area.draw(&TriangleMarker::new((x + 12, y), 8, c.filled()))?,
+        Key::Block(c) => area.draw(&Rectangle::new(
+            [(x + 4, y - 7), (x + 20, y + 7)],
+            c.filled(),
+        ))?,
+    }
+    Ok(())
+}
+
+fn legend_font() -> TextStyle<'static> {
+    TextStyle::from((FONT, 16).into_font()).pos(Pos::new(HPos::Left, VPos::Center))
+}
+
+/// A legend in its own column beside a chart: it can cover nothing.
+fn side_legend(area: &Area<'_>, entries: &[(String, Key)]) -> Result<()> {
+    let (x, mut y) = (8, i32::try_from(MARGIN).unwrap_or(15) + 12);
+    for (label, key) in entries {
+        draw_key(area, (x, y), *key)?;
+        area.draw(&Text::new(label.clone(), (x + 32, y), legend_font()))?;
+        y += 26;
+    }
+    Ok(())
+}
+
+/// A one-row legend in its own strip across the figure, centred.
+fn strip_legend(area: &Area<'_>, entries: &[(String, Key)]) -> Result<()> {
+    const GAP: i32 = 40;
+    let font = legend_font();
+    let widths: Vec<i32> = entries
+        .iter()
+        .map(|(label, _)| {
+            area.estimate_text_size(label, &font)
+                .map_or(8 * label.len() as i32, |(w, _)| w as i32)
+                + 32
+        })
+        .collect();
+    let total = widths.iter().sum::<i32>() + GAP * (entries.len() as i32 - 1).max(0);
+    let (w, h) = area.dim_in_pixel();
+    let (mut x, y) = ((w as i32 - total) / 2, h as i32 / 2);
+    for ((label, key), width) in entries.iter().zip(widths) {
+        draw_key(area, (x, y), *key)?;
+        area.draw(&Text::new(label.clone(), (x + 32, y), font.clone()))?;
+        x += width + GAP;
+    }
+    Ok(())
+}
+
+/// The legend entries of the agents' curves: one each, or one for all in a large flock.
+fn agent_keys(series: &Series) -> Vec<(String, Key)> {
+    if series.ids.len() > LEGEND_AGENTS {
+        return vec![(
+            format!("{} agents, one colour each", series.ids.len()),
+            Key::Line(colour(0).stroke_width(3)),
+        )];
+    }
+    series
+        .ids
+        .iter()
+        .enumerate()
+        .map(|(i, id)| (format!("agent {id}"), Key::Line(colour(i).stroke_width(3))))
+        .collect()
+}
+
+/// A solid line through the finite `points`, labelled for the chart's own legend if `label`
+/// is given, thinned so that kept points are at least `MIN_STEP_PX` apart on screen: plotters
+/// mitres every join, and sub-pixel segments turn those joins into spikes.
 fn curve<'a, 'b: 'a, X, Y>(
     chart: &mut Chart<'a, 'b, X, Y>,
     points: impl Iterator<Item = (f64, f64)>,
     colour: RGBColor,
-    label: String,
+    label: Option<String>,
 ) -> Result<()>
 where
     X: Ranged<ValueType = f64> + ValueFormatter<f64>,
@@ -176,15 +372,47 @@ where
         }
     }
     kept.extend(skipped);
-    chart
-        .draw_series(LineSeries::new(kept, colour.stroke_width(2)))?
-        .label(label)
-        .legend(line_key(colour.stroke_width(3)));
+    let drawn = chart.draw_series(LineSeries::new(kept, colour.stroke_width(2)))?;
+    if let Some(label) = label {
+        drawn.label(label).legend(line_key(colour.stroke_width(3)));
+    }
+    Ok(())
+}
+
+/// Agent `i`'s component curve `at(sample)` against time, drawn only while it is in the
+/// flock (a lost agent's curve ends where it was lost); with `label`, labelled once for the
+/// chart's legend as [`agent_keys`] names it.
+fn agent_curve<'a, 'b: 'a, X, Y>(
+    chart: &mut Chart<'a, 'b, X, Y>,
+    run: &Run<'_>,
+    i: usize,
+    at: impl Fn(f64, &[f64; 4]) -> (f64, f64),
+    label: bool,
+) -> Result<()>
+where
+    X: Ranged<ValueType = f64> + ValueFormatter<f64>,
+    Y: Ranged<ValueType = f64> + ValueFormatter<f64>,
+{
+    let series = run.series;
+    let id = series.ids[i];
+    let n = series.ids.len();
+    let mut label = match (label, n > LEGEND_AGENTS) {
+        (false, _) => None,
+        (true, false) => Some(format!("agent {id}")),
+        (true, true) => (i == 0).then(|| format!("{n} agents, one colour each")),
+    };
+    for span in run.flock.spans(id, &series.times) {
+        let points = span.filter_map(|k| {
+            let a = series.agents.get(k)?.get(i)?;
+            Some(at(series.times[k], a))
+        });
+        curve(chart, points, colour(i), label.take())?;
+    }
     Ok(())
 }
 
 /// The finite values' range, padded by `PAD` on each side; never empty.
-fn padded(values: impl IntoIterator<Item = f64>) -> std::ops::Range<f64> {
+fn padded(values: impl IntoIterator<Item = f64>) -> Range<f64> {
     let (lo, hi) = values
         .into_iter()
         .filter(|v| v.is_finite())
@@ -198,7 +426,7 @@ fn padded(values: impl IntoIterator<Item = f64>) -> std::ops::Range<f64> {
     lo - pad..hi + pad
 }
 
-fn time_range(series: &Series) -> std::ops::Range<f64> {
+fn time_range(series: &Series) -> Range<f64> {
     let (first, last) = (series.times[0], series.times[series.times.len() - 1]);
     if last > first {
         first..last
@@ -212,82 +440,180 @@ fn finite(points: impl Iterator<Item = (f64, f64)>) -> impl Iterator<Item = (f64
     points.filter(|(a, b)| a.is_finite() && b.is_finite())
 }
 
-/// c = mean_i(p_i − P_i) per sample, m.
-fn centre_of_pattern(s: &Scenario, series: &Series) -> Vec<[f64; 2]> {
-    let n = s.agents.len().max(1) as f64;
-    let (ox, oy) = s
-        .agents
-        .iter()
-        .fold((0.0, 0.0), |(x, y), a| (x + a.offset[0], y + a.offset[1]));
+/// c = mean_i(p_i − P_i) over the agents in the flock, per sample, m (`None` for a sample
+/// with nobody in it).
+fn centre_of_pattern(run: &Run<'_>) -> Vec<Option<[f64; 2]>> {
+    let (s, series) = (run.s, run.series);
     series
         .agents
         .iter()
-        .map(|sample| {
-            let (sx, sy) = sample
-                .iter()
-                .fold((0.0, 0.0), |(x, y), a| (x + a[0], y + a[1]));
-            [(sx - ox) / n, (sy - oy) / n]
+        .zip(&series.times)
+        .map(|(sample, &t)| {
+            let (mut n, mut x, mut y) = (0.0, 0.0, 0.0);
+            for ((a, spec), id) in sample.iter().zip(&s.agents).zip(&series.ids) {
+                if run.flock.contains(*id, t) {
+                    (n, x, y) = (
+                        n + 1.0,
+                        x + a[0] - spec.offset[0],
+                        y + a[1] - spec.offset[1],
+                    );
+                }
+            }
+            (n > 0.0).then(|| [x / n, y / n])
         })
         .collect()
 }
 
+/// The x and y ranges Fig 3 shows: every path and the reference; with a mission, also its
+/// goal and start, and the whole map where the paths cover a fair part of it (at least a
+/// third of its larger side), else the map around them.
+fn fig3_extent(run: &Run<'_>) -> (Range<f64>, Range<f64>) {
+    let series = run.series;
+    let mut xs: Vec<f64> = series.agents.iter().flatten().map(|a| a[0]).collect();
+    let mut ys: Vec<f64> = series.agents.iter().flatten().map(|a| a[1]).collect();
+    for r in series.reference.iter().flatten() {
+        xs.push(r[0]);
+        ys.push(r[1]);
+    }
+    if let Some(m) = &run.s.mission {
+        xs.push(m.goal[0]);
+        ys.push(m.goal[1]);
+    }
+    if let Reference::Planner { start } = run.s.reference {
+        xs.push(start[0]);
+        ys.push(start[1]);
+    }
+    let (x, y) = (padded(xs), padded(ys));
+    let Some(map) = &run.map else {
+        return (x, y);
+    };
+    let (o, size) = (map.origin_m(), map.size_m());
+    let span = (x.end - x.start).max(y.end - y.start);
+    if 3.0 * span >= size.x.max(size.y) {
+        return (
+            x.start.min(o.x)..x.end.max(o.x + size.x),
+            y.start.min(o.y)..y.end.max(o.y + size.y),
+        );
+    }
+    // The obstacles around the paths: half their span more on each side, 3 m at least.
+    let more = (0.5 * span).max(3.0);
+    (x.start - more..x.end + more, y.start - more..y.end + more)
+}
+
 /// Fig 3: x–y paths of every agent on equal-scale axes, start (hollow) and end (filled)
-/// markers, the reference path and the communication graph at the last sample.
-fn fig3_trajectories(s: &Scenario, series: &Series, path: &Path) -> Result<()> {
-    let xs = series.agents.iter().flatten().map(|a| a[0]);
-    let ys = series.agents.iter().flatten().map(|a| a[1]);
-    let rx = series.reference.iter().flatten().map(|r| r[0]);
-    let ry = series.reference.iter().flatten().map(|r| r[1]);
-    let (x, y) = (padded(xs.chain(rx)), padded(ys.chain(ry)));
+/// markers, a cross where an agent was lost, the reference path and the communication graph
+/// of the flock at the last sample; a mission's map, goal and start beneath. The legend sits
+/// in its own column, beside the chart.
+fn fig3_trajectories(run: &Run<'_>, path: &Path) -> Result<()> {
+    let (s, series) = (run.s, run.series);
+    let (x, y) = fig3_extent(run);
+    let size = (TRAJECTORY_SIZE.0 + SIDE_LEGEND_W, TRAJECTORY_SIZE.1);
     figure(
         path,
-        TRAJECTORY_SIZE,
-        "Fig. 3 — trajectories of the agents",
+        size,
+        &run.title("Fig. 3 — trajectories of the agents"),
         |area| {
-            let (w, h) = area.dim_in_pixel();
+            let (plot_area, legend_area) = area.split_horizontally(TRAJECTORY_SIZE.0);
+            let (w, h) = plot_area.dim_in_pixel();
             let (x, y) = equal_scale(
                 x,
                 y,
                 w - 2 * MARGIN - Y_LABEL_AREA,
                 h - 2 * MARGIN - X_LABEL_AREA,
             );
-            let mut chart = axes(area, x, y, ["x [m]", "y [m]"], None)?;
-            for (i, id) in series.ids.iter().enumerate() {
-                let points = series
-                    .agents
-                    .iter()
-                    .filter_map(|sample| sample.get(i))
-                    .map(|a| (a[0], a[1]));
-                curve(&mut chart, points, colour(i), format!("agent {id}"))?;
+            let mut chart = axes(&plot_area, x, y, ["x [m]", "y [m]"], None)?;
+            let mut keys = Vec::new();
+            if let Some(map) = &run.map {
+                chart.draw_series(
+                    obstacle_rects(map)
+                        .into_iter()
+                        .map(|r| Rectangle::new(r, OBSTACLE.filled())),
+                )?;
+                keys.push(("obstacle".to_string(), Key::Block(OBSTACLE)));
             }
-            draw_reference_path(&mut chart, series)?;
-            draw_final_graph(&mut chart, s, series)?;
-            draw_end_markers(&mut chart, series)?;
-            legend(&mut chart, SeriesLabelPosition::UpperLeft)
+            if let Some(m) = &s.mission {
+                let ring: Vec<(f64, f64)> = (0..=64)
+                    .map(|k| {
+                        let a = std::f64::consts::TAU * f64::from(k) / 64.0;
+                        (
+                            m.goal[0] + m.goal_radius_m * a.cos(),
+                            m.goal[1] + m.goal_radius_m * a.sin(),
+                        )
+                    })
+                    .collect();
+                chart.draw_series([Polygon::new(ring, GREEN.mix(0.25).filled())])?;
+                chart.draw_series([TriangleMarker::new(
+                    (m.goal[0], m.goal[1]),
+                    9,
+                    RGBColor(0, 130, 0).filled(),
+                )])?;
+                keys.push((
+                    format!("goal (within {} m)", m.goal_radius_m),
+                    Key::Triangle(RGBColor(0, 130, 0)),
+                ));
+            }
+            if let (Reference::Planner { start }, Some(_)) = (&s.reference, &s.mission) {
+                chart.draw_series([Cross::new((start[0], start[1]), 8, BLACK.stroke_width(3))])?;
+                keys.push(("planner start".to_string(), Key::Cross(BLACK)));
+            }
+            for i in 0..series.ids.len() {
+                agent_curve(&mut chart, run, i, |_, a| (a[0], a[1]), false)?;
+            }
+            keys.extend(agent_keys(series));
+            if draw_reference_path(&mut chart, series)? {
+                keys.push((
+                    "r_d (desired centroid)".to_string(),
+                    Key::Dashed(BLACK.stroke_width(2)),
+                ));
+            }
+            let graph_style = BLACK.mix(0.6).stroke_width(2);
+            if let Some(t) = draw_final_graph(&mut chart, run, graph_style)? {
+                keys.push((format!("graph at t = {t:.1} s"), Key::Line(graph_style)));
+            }
+            keys.extend(draw_end_markers(&mut chart, run)?);
+            side_legend(&legend_area, &keys)
         },
     )
 }
 
+/// The map's blocked cells as rectangles, one per run of blocked cells in a row, in metres.
+fn obstacle_rects(map: &OccupancyGrid) -> Vec<[(f64, f64); 2]> {
+    let (o, r) = (map.origin_m(), map.resolution_m());
+    let mut rects = Vec::new();
+    for y in 0..map.height() {
+        let top = o.y + (map.height() - y) as f64 * r;
+        let mut x = 0;
+        while x < map.width() {
+            if map.is_blocked(Cell::new(x, y)) {
+                let x0 = x;
+                while x < map.width() && map.is_blocked(Cell::new(x, y)) {
+                    x += 1;
+                }
+                rects.push([(o.x + x0 as f64 * r, top), (o.x + x as f64 * r, top - r)]);
+            } else {
+                x += 1;
+            }
+        }
+    }
+    rects
+}
+
 /// Widens the shorter range so one metre is as many pixels on both axes.
-fn equal_scale(
-    x: std::ops::Range<f64>,
-    y: std::ops::Range<f64>,
-    w_px: u32,
-    h_px: u32,
-) -> (std::ops::Range<f64>, std::ops::Range<f64>) {
+fn equal_scale(x: Range<f64>, y: Range<f64>, w_px: u32, h_px: u32) -> (Range<f64>, Range<f64>) {
     let m_per_px = ((x.end - x.start) / f64::from(w_px.max(1)))
         .max((y.end - y.start) / f64::from(h_px.max(1)));
-    let widen = |r: std::ops::Range<f64>, px: u32| {
+    let widen = |r: Range<f64>, px: u32| {
         let (mid, half) = (0.5 * (r.start + r.end), 0.5 * m_per_px * f64::from(px));
         mid - half..mid + half
     };
     (widen(x, w_px), widen(y, h_px))
 }
 
+/// The reference centroid's path, dashed; false if the run tracked none.
 fn draw_reference_path<'a, 'b: 'a, X, Y>(
     chart: &mut Chart<'a, 'b, X, Y>,
     series: &Series,
-) -> Result<()>
+) -> Result<bool>
 where
     X: Ranged<ValueType = f64>,
     Y: Ranged<ValueType = f64>,
@@ -295,86 +621,118 @@ where
     let points: Vec<(f64, f64)> =
         finite(series.reference.iter().flatten().map(|r| (r[0], r[1]))).collect();
     if points.is_empty() {
-        return Ok(());
+        return Ok(false);
     }
-    let style = BLACK.stroke_width(2);
-    chart
-        .draw_series(DashedLineSeries::new(points, 10, 6, style))?
-        .label("r_d (desired centroid)")
-        .legend(line_key(style));
-    Ok(())
+    chart.draw_series(DashedLineSeries::new(points, 10, 6, BLACK.stroke_width(2)))?;
+    Ok(true)
 }
 
-/// The graph's edges between the agents' last positions: the formation reached.
+/// The graph's edges between the last positions of the agents then in the flock: the
+/// formation reached. Returns the time drawn.
 fn draw_final_graph<'a, 'b: 'a, X, Y>(
     chart: &mut Chart<'a, 'b, X, Y>,
-    s: &Scenario,
-    series: &Series,
-) -> Result<()>
+    run: &Run<'_>,
+    style: ShapeStyle,
+) -> Result<Option<f64>>
 where
     X: Ranged<ValueType = f64>,
     Y: Ranged<ValueType = f64>,
 {
-    let (Some(last), Some(t)) = (series.agents.last(), series.times.last()) else {
-        return Ok(());
+    let series = run.series;
+    let (Some(last), Some(&t)) = (series.agents.last(), series.times.last()) else {
+        return Ok(None);
     };
-    let style = BLACK.mix(0.6).stroke_width(2);
-    let edges = s.graph.edges().iter().filter_map(|&(i, j)| {
-        let (a, b) = (last.get(i)?, last.get(j)?);
-        let seg: Vec<(f64, f64)> = finite([(a[0], a[1]), (b[0], b[1])].into_iter()).collect();
-        (seg.len() == 2).then(|| PathElement::new(seg, style))
-    });
-    chart
-        .draw_series(edges)?
-        .label(format!("graph at t = {t:.1} s"))
-        .legend(line_key(style));
-    Ok(())
+    let edges = edges_at(run.s, &run.flock, t)
+        .into_iter()
+        .filter_map(|(i, j)| {
+            let (a, b) = (last.get(i)?, last.get(j)?);
+            let seg: Vec<(f64, f64)> = finite([(a[0], a[1]), (b[0], b[1])].into_iter()).collect();
+            (seg.len() == 2).then(|| PathElement::new(seg, style))
+        });
+    chart.draw_series(edges)?;
+    Ok(Some(t))
 }
 
+/// Start markers (hollow), end markers (filled) of the agents in the flock at the end, and a
+/// cross where each agent out of it at the end was last in it. Returns their legend entries.
 fn draw_end_markers<'a, 'b: 'a, X, Y>(
     chart: &mut Chart<'a, 'b, X, Y>,
-    series: &Series,
-) -> Result<()>
+    run: &Run<'_>,
+) -> Result<Vec<(String, Key)>>
 where
     X: Ranged<ValueType = f64>,
     Y: Ranged<ValueType = f64>,
 {
-    let (Some(first), Some(last)) = (series.agents.first(), series.agents.last()) else {
-        return Ok(());
+    let series = run.series;
+    let (Some(first), Some(&t_end)) = (series.agents.first(), series.times.last()) else {
+        return Ok(Vec::new());
     };
-    let at = |sample: &[[f64; 4]], i: usize| {
-        sample
+    let at = |k: usize, i: usize| {
+        series
+            .agents
+            .get(k)?
             .get(i)
             .map(|a| (a[0], a[1]))
             .filter(|(x, y)| x.is_finite() && y.is_finite())
     };
     let n = series.ids.len();
-    let starts =
-        (0..n).filter_map(|i| Some(Circle::new(at(first, i)?, 7, colour(i).stroke_width(2))));
-    chart
-        .draw_series(starts)?
-        .label("start")
-        .legend(|(x, y)| Circle::new((x + 12, y), 6, BLACK.stroke_width(2)));
-    let ends = (0..n).filter_map(|i| Some(Circle::new(at(last, i)?, 7, colour(i).filled())));
-    chart
-        .draw_series(ends)?
-        .label("end")
-        .legend(|(x, y)| Circle::new((x + 12, y), 6, BLACK.filled()));
-    Ok(())
+    let starts = (0..n).filter_map(|i| {
+        let p = first.get(i).map(|a| (a[0], a[1]))?;
+        Some(Circle::new(p, 7, colour(i).stroke_width(2)))
+    });
+    chart.draw_series(starts)?;
+    let (mut ends, mut lost) = (Vec::new(), Vec::new());
+    for (i, &id) in series.ids.iter().enumerate() {
+        let spans = run.flock.spans(id, &series.times);
+        let Some(last) = spans.last().map(|s| s.end - 1) else {
+            continue;
+        };
+        match at(last, i) {
+            Some(p) if run.flock.contains(id, t_end) => {
+                ends.push(Circle::new(p, 7, colour(i).filled()))
+            }
+            Some(p) => lost.push(Cross::new(p, 9, colour(i).stroke_width(3))),
+            None => {}
+        }
+    }
+    let mut keys = vec![
+        ("start".to_string(), Key::Hollow(BLACK)),
+        ("end".to_string(), Key::Filled(BLACK)),
+    ];
+    chart.draw_series(ends)?;
+    if !lost.is_empty() {
+        chart.draw_series(lost)?;
+        keys.push(("lost (out of the flock)".to_string(), Key::Cross(BLACK)));
+    }
+    Ok(keys)
 }
 
-/// Fig 4: centre of pattern and r_d against time, x above and y below.
-fn fig4_centroid(s: &Scenario, series: &Series, path: &Path) -> Result<()> {
-    let centre = centre_of_pattern(s, series);
-    let title = if series.reference.iter().any(Option::is_some) {
+/// Fig 4: centre of pattern and r_d against time, x above and y below; the legend in a strip
+/// of its own above both, where it covers no curve.
+fn fig4_centroid(run: &Run<'_>, path: &Path) -> Result<()> {
+    let centre = centre_of_pattern(run);
+    let tracking = run.series.reference.iter().any(Option::is_some);
+    let title = run.title(if tracking {
         "Fig. 4 — centre of pattern and desired trajectory"
     } else {
         "Fig. 4 — centre of pattern (no reference tracked)"
-    };
-    figure(path, (SIZE.0, 900), title, |area| {
-        let (top, bottom) = area.split_vertically(area.dim_in_pixel().1 / 2);
-        centroid_axis(&top, series, &centre, 0, "x [m]")?;
-        centroid_axis(&bottom, series, &centre, 1, "y [m]")
+    });
+    figure(path, (SIZE.0, 900 + STRIP_LEGEND_H), &title, |area| {
+        let (strip, body) = area.split_vertically(STRIP_LEGEND_H);
+        let mut keys = vec![(
+            "centre of pattern c = mean(p_i − P_i)".to_string(),
+            Key::Line(colour(0).stroke_width(3)),
+        )];
+        if tracking {
+            keys.push((
+                "r_d (desired)".to_string(),
+                Key::Dashed(BLACK.stroke_width(2)),
+            ));
+        }
+        strip_legend(&strip, &keys)?;
+        let (top, bottom) = body.split_vertically(body.dim_in_pixel().1 / 2);
+        centroid_axis(&top, run.series, &centre, 0, "x [m]")?;
+        centroid_axis(&bottom, run.series, &centre, 1, "y [m]")
     })
 }
 
@@ -382,7 +740,7 @@ fn fig4_centroid(s: &Scenario, series: &Series, path: &Path) -> Result<()> {
 fn centroid_axis(
     area: &Area<'_>,
     series: &Series,
-    centre: &[[f64; 2]],
+    centre: &[Option<[f64; 2]>],
     k: usize,
     y_desc: &str,
 ) -> Result<()> {
@@ -393,40 +751,38 @@ fn centroid_axis(
             .filter_map(|(&t, r)| r.map(|r| (t, r[k]))),
     )
     .collect();
-    let y = padded(
-        centre
-            .iter()
-            .map(|c| c[k])
-            .chain(reference.iter().map(|p| p.1)),
-    );
+    let centre: Vec<(f64, f64)> = t
+        .iter()
+        .zip(centre)
+        .filter_map(|(&t, c)| c.map(|c| (t, c[k])))
+        .collect();
+    let y = padded(centre.iter().chain(&reference).map(|p| p.1));
     let mut chart = axes(area, time_range(series), y, ["t [s]", y_desc], None)?;
-    let name = ["x", "y"][k];
-    let points = t.iter().zip(centre).map(|(&t, c)| (t, c[k]));
-    curve(
-        &mut chart,
-        points,
-        colour(0),
-        format!("centre of pattern {name}"),
-    )?;
+    curve(&mut chart, centre.into_iter(), colour(0), None)?;
     if !reference.is_empty() {
-        let style = BLACK.stroke_width(2);
-        chart
-            .draw_series(DashedLineSeries::new(reference, 10, 6, style))?
-            .label(format!("r_d {name} (desired)"))
-            .legend(line_key(style));
+        chart.draw_series(DashedLineSeries::new(
+            reference,
+            10,
+            6,
+            BLACK.stroke_width(2),
+        ))?;
     }
-    legend(&mut chart, SeriesLabelPosition::LowerRight)
+    Ok(())
 }
 
 /// Fig 5: formation error max_ij |(p_i − p_j) − (P_i − P_j)| on a log axis with the summary's
 /// thresholds dashed, and the centroid error |c − r_d| when tracking.
-fn fig5_formation_error(s: &Scenario, series: &Series, path: &Path) -> Result<()> {
+fn fig5_formation_error(run: &Run<'_>, path: &Path) -> Result<()> {
+    let series = run.series;
     let t = &series.times;
-    let centre = centre_of_pattern(s, series);
+    let centre = centre_of_pattern(run);
     let centroid_error: Vec<(f64, f64)> = t
         .iter()
         .zip(centre.iter().zip(&series.reference))
-        .filter_map(|(&t, (c, r))| r.map(|r| (t, (c[0] - r[0]).hypot(c[1] - r[1]))))
+        .filter_map(|(&t, (c, r))| {
+            let (c, r) = (c.as_ref()?, r.as_ref()?);
+            Some((t, (c[0] - r[0]).hypot(c[1] - r[1])))
+        })
         .collect();
     let values = series
         .formation_error
@@ -435,45 +791,50 @@ fn fig5_formation_error(s: &Scenario, series: &Series, path: &Path) -> Result<()
         .chain(centroid_error.iter().map(|p| p.1));
     let y = log_range(values.chain(FORMATION_THRESHOLDS_M));
     let floor = y.start;
-    figure(path, SIZE, "Fig. 5 — formation error", |area| {
-        let mut chart = axes(
-            area,
-            time_range(series),
-            y.log_scale(),
-            ["t [s]", "error [m]"],
-            Some(&decade),
-        )?;
-        let clamp = |(t, e): (f64, f64)| (t, e.max(floor));
-        let formation = t
-            .iter()
-            .copied()
-            .zip(series.formation_error.iter().copied());
-        let label = "formation error max|(p_i − p_j) − (P_i − P_j)|".to_owned();
-        curve(&mut chart, formation.map(clamp), colour(0), label)?;
-        if !centroid_error.is_empty() {
-            let label = "centroid error |c − r_d|".to_owned();
-            curve(
-                &mut chart,
-                centroid_error.into_iter().map(clamp),
-                colour(4),
-                label,
+    figure(
+        path,
+        SIZE,
+        &run.title("Fig. 5 — formation error"),
+        |area| {
+            let mut chart = axes(
+                area,
+                time_range(series),
+                y.log_scale(),
+                ["t [s]", "error [m]"],
+                Some(&decade),
             )?;
-        }
-        let span = time_range(series);
-        for (k, thr) in FORMATION_THRESHOLDS_M.into_iter().enumerate() {
-            let style = [colour(3), colour(2)][k % 2].stroke_width(2);
-            chart
-                .draw_series(DashedLineSeries::new(
-                    [(span.start, thr), (span.end, thr)],
-                    10,
-                    6,
-                    style,
-                ))?
-                .label(format!("{thr} m threshold"))
-                .legend(line_key(style));
-        }
-        legend(&mut chart, SeriesLabelPosition::UpperRight)
-    })
+            let clamp = |(t, e): (f64, f64)| (t, e.max(floor));
+            let formation = t
+                .iter()
+                .copied()
+                .zip(series.formation_error.iter().copied());
+            let label = "formation error max|(p_i − p_j) − (P_i − P_j)|".to_owned();
+            curve(&mut chart, formation.map(clamp), colour(0), Some(label))?;
+            if !centroid_error.is_empty() {
+                let label = "centroid error |c − r_d|".to_owned();
+                curve(
+                    &mut chart,
+                    centroid_error.into_iter().map(clamp),
+                    colour(4),
+                    Some(label),
+                )?;
+            }
+            let span = time_range(series);
+            for (k, thr) in FORMATION_THRESHOLDS_M.into_iter().enumerate() {
+                let style = [colour(3), colour(2)][k % 2].stroke_width(2);
+                chart
+                    .draw_series(DashedLineSeries::new(
+                        [(span.start, thr), (span.end, thr)],
+                        10,
+                        6,
+                        style,
+                    ))?
+                    .label(format!("{thr} m threshold"))
+                    .legend(line_key(style));
+            }
+            legend(&mut chart, SeriesLabelPosition::UpperRight)
+        },
+    )
 }
 
 /// A decade tick as "0.01" near 1 and "1e-5" far from it (plotters prints 9.9999999e-5).
@@ -501,9 +862,9 @@ fn log_range(values: impl IntoIterator<Item = f64>) -> std::ops::Range<f64> {
     10f64.powf(bottom)..10f64.powf(top)
 }
 
-fn fig6_vx(_s: &Scenario, series: &Series, path: &Path) -> Result<()> {
+fn fig6_vx(run: &Run<'_>, path: &Path) -> Result<()> {
     velocity_figure(
-        series,
+        run,
         path,
         2,
         "Fig. 6 — velocities of the agents in x",
@@ -511,9 +872,9 @@ fn fig6_vx(_s: &Scenario, series: &Series, path: &Path) -> Result<()> {
     )
 }
 
-fn fig7_vy(_s: &Scenario, series: &Series, path: &Path) -> Result<()> {
+fn fig7_vy(run: &Run<'_>, path: &Path) -> Result<()> {
     velocity_figure(
-        series,
+        run,
         path,
         3,
         "Fig. 7 — velocities of the agents in y",
@@ -521,24 +882,14 @@ fn fig7_vy(_s: &Scenario, series: &Series, path: &Path) -> Result<()> {
     )
 }
 
-/// Component `k` of `[x, y, vx, vy]` of every agent against time.
-fn velocity_figure(
-    series: &Series,
-    path: &Path,
-    k: usize,
-    title: &str,
-    y_desc: &str,
-) -> Result<()> {
-    let t = &series.times;
+/// Component `k` of `[x, y, vx, vy]` of every agent against time, while it is in the flock.
+fn velocity_figure(run: &Run<'_>, path: &Path, k: usize, what: &str, y_desc: &str) -> Result<()> {
+    let series = run.series;
     let y = padded(series.agents.iter().flatten().map(|a| a[k]));
-    figure(path, SIZE, title, |area| {
+    figure(path, SIZE, &run.title(what), |area| {
         let mut chart = axes(area, time_range(series), y, ["t [s]", y_desc], None)?;
-        for (i, id) in series.ids.iter().enumerate() {
-            let points = t
-                .iter()
-                .zip(&series.agents)
-                .filter_map(|(&t, sample)| Some((t, sample.get(i)?[k])));
-            curve(&mut chart, points, colour(i), format!("agent {id}"))?;
+        for i in 0..series.ids.len() {
+            agent_curve(&mut chart, run, i, |t, a| (t, a[k]), true)?;
         }
         legend(&mut chart, SeriesLabelPosition::UpperRight)
     })
@@ -592,18 +943,38 @@ mod tests {
         std::env::temp_dir().join(format!("vtolflock-plot-{tag}-{}", std::process::id()))
     }
 
+    fn scenario(file: &str, duration_s: f64) -> Scenario {
+        let s = match file {
+            "" => Scenario::paper().expect("paper scenario"),
+            f => Scenario::from_path(
+                &Path::new(env!("CARGO_MANIFEST_DIR"))
+                    .join("scenarios")
+                    .join(f),
+            )
+            .expect("scenario file"),
+        };
+        s.with_overrides(&Overrides {
+            duration_s: Some(duration_s),
+            ..Default::default()
+        })
+        .expect("duration override")
+    }
+
+    fn run_of<'a>(s: &'a Scenario, report: &'a vtolflock_world::report::RunReport) -> Run<'a> {
+        Run {
+            s,
+            series: &report.series,
+            flock: Membership::new(&report.faults),
+            map: s.mission.as_ref().map(|m| m.load_map().expect("map")),
+        }
+    }
+
     #[test]
     fn draws_five_distinct_pngs_for_a_short_paper_run() {
-        let s = Scenario::paper()
-            .expect("paper scenario")
-            .with_overrides(&Overrides {
-                duration_s: Some(2.0),
-                ..Default::default()
-            })
-            .expect("2 s override");
+        let s = scenario("", 2.0);
         let report = crate::sim::simulate(&s, |_| {}).expect("simulate");
         let dir = temp_dir("figures");
-        let files = flock_figures(&s, &report.series, &dir).expect("figures");
+        let files = flock_figures(&s, &report.series, &report.faults, &dir).expect("figures");
         let names: Vec<_> = files
             .iter()
             .map(|p| p.file_name().and_then(|n| n.to_str()).unwrap_or(""))
@@ -645,8 +1016,104 @@ mod tests {
     fn an_empty_series_is_refused() {
         let s = Scenario::paper().expect("paper scenario");
         let empty = Series::new(vec![1, 2], 0);
-        let err = flock_figures(&s, &empty, &temp_dir("empty")).expect_err("empty series");
+        let err = flock_figures(&s, &empty, &[], &temp_dir("empty")).expect_err("empty series");
         assert!(err.to_string().contains("no samples"), "{err}");
+    }
+
+    /// Issue 14, item 9: `paper-kill5`'s "graph at t = 20 s" drew agent 5's edges to where it
+    /// was parked at 8 s; the graph of a time is the flock's of that time.
+    #[test]
+    fn the_graph_at_the_end_leaves_out_a_lost_agent() {
+        let s = scenario("paper-kill5.toml", 10.0);
+        let report = crate::sim::simulate(&s, |_| {}).expect("simulate");
+        let run = run_of(&s, &report);
+        assert!(run.flock.contains(5, 7.999) && !run.flock.contains(5, 8.0));
+        assert!(run.flock.contains(4, 10.0));
+        // Edges 1-2, 1-3, 2-4 (vertex indices 0-1, 0-2, 1-3) remain; 2-5, 3-5, 4-5 go.
+        assert_eq!(edges_at(&s, &run.flock, 10.0), [(0, 1), (0, 2), (1, 3)]);
+        assert_eq!(edges_at(&s, &run.flock, 7.0).len(), 6);
+        // Fig 4's centre of pattern is the flock's: agent 5 parked at 8 s pulled it 1 m off r_d.
+        let centre = centre_of_pattern(&run);
+        let (c, r) = (
+            centre.last().copied().flatten().expect("a centre"),
+            report
+                .series
+                .reference
+                .last()
+                .copied()
+                .flatten()
+                .expect("r_d"),
+        );
+        assert!(
+            (c[0] - r[0]).hypot(c[1] - r[1]) < 1e-2,
+            "c = {c:?}, r_d = {r:?}"
+        );
+        let spans = run.flock.spans(5, &report.series.times);
+        assert_eq!(spans.len(), 1);
+        assert!(
+            (report.series.times[spans[0].end] - 8.0).abs() < 1e-9,
+            "{spans:?}"
+        );
+        let dir = temp_dir("kill5");
+        flock_figures(&s, &report.series, &report.faults, &dir).expect("figures");
+        std::fs::remove_dir_all(&dir).expect("remove temp dir");
+    }
+
+    /// Issue 14, item 9: a mission's Fig 3 drew the paths alone; it shows the whole map (its
+    /// obstacles), the goal and the planner's start.
+    #[test]
+    fn a_missions_fig3_shows_the_map_the_goal_and_the_start() {
+        let s = scenario("room-mission.toml", 1.0);
+        let report = crate::sim::simulate(&s, |_| {}).expect("simulate");
+        let run = run_of(&s, &report);
+        let map = run.map.as_ref().expect("a map");
+        let (x, y) = fig3_extent(&run);
+        let (o, size) = (map.origin_m(), map.size_m());
+        let m = s.mission.as_ref().expect("mission");
+        for (range, lo, hi, goal) in [
+            (&x, o.x, o.x + size.x, m.goal[0]),
+            (&y, o.y, o.y + size.y, m.goal[1]),
+        ] {
+            assert!(
+                range.start <= lo && hi <= range.end,
+                "{range:?} vs map {lo}..{hi}"
+            );
+            assert!(range.contains(&goal));
+        }
+        // A large map around short paths: the map near them, goal and start included.
+        let s = scenario("arena-mission.toml", 1.0);
+        let report = crate::sim::simulate(&s, |_| {}).expect("simulate");
+        let arena = run_of(&s, &report);
+        let (x, y) = fig3_extent(&arena);
+        let size = arena.map.as_ref().expect("a map").size_m();
+        let m = s.mission.as_ref().expect("mission");
+        assert!(x.end - x.start < size.x && x.contains(&m.goal[0]) && y.contains(&m.goal[1]));
+        let rects = obstacle_rects(map);
+        assert!(!rects.is_empty());
+        let blocked = map.blocked_flags().iter().filter(|b| **b).count() as f64;
+        let area: f64 = rects
+            .iter()
+            .map(|[a, b]| (b.0 - a.0).abs() * (b.1 - a.1).abs())
+            .sum();
+        let cell = map.resolution_m() * map.resolution_m();
+        assert!(
+            (area / cell - blocked).abs() < 1e-6 * blocked,
+            "every blocked cell, once"
+        );
+        let dir = temp_dir("mission");
+        flock_figures(&s, &report.series, &report.faults, &dir).expect("figures");
+        std::fs::remove_dir_all(&dir).expect("remove temp dir");
+    }
+
+    /// Issue 14, item 9: every figure's title names its scenario.
+    #[test]
+    fn titles_name_the_scenario() {
+        let s = scenario("paper-kill5.toml", 1.0);
+        let report = crate::sim::simulate(&s, |_| {}).expect("simulate");
+        assert_eq!(
+            run_of(&s, &report).title("Fig. 5 — formation error"),
+            "Fig. 5 — formation error (scenario paper-kill5)"
+        );
     }
 
     #[test]

@@ -112,7 +112,7 @@ fn finish(
         std::fs::write(p, &json).with_context(|| format!("writing {}", p.display()))?;
     }
     if let Some(dir) = &args.plots {
-        let files = plot::flock_figures(s, &report.series, dir)?;
+        let files = plot::flock_figures(s, &report.series, &report.faults, dir)?;
         tracing::info!("wrote {} figures to {}", files.len(), dir.display());
     }
     match format {

@@ -31,7 +31,7 @@ pub fn execute(args: Args, format: Format) -> Result<u8> {
     let s = args.overrides.apply(s, None)?;
     let report =
         sim::simulate(&s, |_| {}).with_context(|| format!("simulating scenario {:?}", s.name))?;
-    let files = plot::flock_figures(&s, &report.series, &args.out)
+    let files = plot::flock_figures(&s, &report.series, &report.faults, &args.out)
         .with_context(|| format!("drawing the figures into {}", args.out.display()))?;
     let paths: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
     match format {
