@@ -285,3 +285,144 @@ fn default_spacing_m() -> f64 {
 fn default_spread_m() -> f64 {
     1.0
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::{Failsafe, FaultKind, PAPER_TOML, RestartPolicy};
+
+    /// Every key the parser accepts, as dotted paths: a file with every optional field set,
+    /// written out. Naming each field here means a new one fails to compile until it is added.
+    fn every_key() -> Vec<String> {
+        let file = ScenarioFile {
+            name: "all".into(),
+            mode: Mode::Lockstep,
+            rate_hz: 1.0,
+            duration_s: 1.0,
+            seed: 1,
+            max_agents: 1,
+            divergence_radius_m: 1.0,
+            vehicle: VehicleParams {
+                epsilon: 0.1,
+                gravity: 9.81,
+                thrust_limits: Some([0.0, 1.0]),
+                moment_limit: Some(1.0),
+            },
+            controller: ControllerParams::default(),
+            transport: crate::wake::TransportParams {
+                spin_us: Some(1),
+                ..Default::default()
+            },
+            reference: ReferenceSection {
+                kind: ReferenceKind::Sinusoid,
+                center: Some([0.0; 2]),
+                amplitude: Some([0.0; 2]),
+                omega: Some(1.0),
+                phase: Some(0.0),
+                start: Some([0.0; 2]),
+                velocity: Some([0.0; 2]),
+                position: Some([0.0; 2]),
+            },
+            graph: GraphSection {
+                kind: GraphKind::Edges,
+                edges: Some(vec![[1, 2]]),
+                k: Some(1),
+            },
+            agents: vec![AgentEntry {
+                id: 1,
+                position: [0.0; 2],
+                offset: [0.0; 2],
+                velocity: [0.0; 2],
+            }],
+            swarm: Some(SwarmSection {
+                count: 1,
+                formation: FormationShape::Circle,
+                spacing_m: 1.0,
+                start_center: [0.0; 2],
+                start_spread_m: 0.0,
+                start_speed_spread: 0.0,
+            }),
+            mission: Some(MissionSection {
+                map: "m".into(),
+                resolution_m: 0.05,
+                goal: [0.0; 2],
+                goal_radius_m: 0.5,
+                speed_m_s: 0.5,
+                goal_bias: 0.5,
+                clearance_m: 0.6,
+                scan_rate_hz: 20.0,
+                centred: false,
+                stop_at_goal: true,
+                tracker: crate::reference::TrackerParams::default(),
+                laser: LaserSection::default(),
+            }),
+            faults: vec![FaultEntry {
+                at_s: 1.0,
+                kind: FaultKind::Kill,
+                target: "agent:1".into(),
+                duration_s: Some(1.0),
+                probability: Some(1.0),
+                delay_ticks: Some(1),
+            }],
+            liveness_deadline_ms: 1,
+            liveness_deadline_ticks: 1,
+            failsafe: Failsafe::Remove,
+            supervisor: SupervisorSection {
+                restart: RestartPolicy::Never,
+                ..Default::default()
+            },
+        };
+        let text = toml::to_string(&file).expect("serialises");
+        let table: toml::Table = toml::from_str(&text).expect("parses back");
+        let mut keys = Vec::new();
+        fn walk(prefix: &str, value: &toml::Value, keys: &mut Vec<String>) {
+            let tables: Vec<&toml::Table> = match value {
+                toml::Value::Table(t) => vec![t],
+                toml::Value::Array(a) => a.iter().filter_map(toml::Value::as_table).collect(),
+                _ => Vec::new(),
+            };
+            for t in tables {
+                for (k, v) in t {
+                    let key = if prefix.is_empty() {
+                        k.clone()
+                    } else {
+                        format!("{prefix}.{k}")
+                    };
+                    walk(&key, v, keys);
+                    keys.push(key);
+                }
+            }
+        }
+        walk("", &toml::Value::Table(table), &mut keys);
+        keys.sort();
+        keys.dedup();
+        keys
+    }
+
+    /// Issue 14, item 9: `scenario show` (the embedded scenario) shows every key and section
+    /// the parser accepts, set or commented out, so that none is a secret.
+    #[test]
+    fn the_shown_scenario_names_every_key_the_parser_accepts() {
+        let keys = every_key();
+        assert!(keys.len() > 60, "{keys:?}");
+        let missing: Vec<&String> = keys
+            .iter()
+            .filter(|key| {
+                let leaf = key.rsplit('.').next().unwrap_or(key);
+                let header = [format!("[{key}]"), format!("[[{key}]]")];
+                let is_section = PAPER_TOML.lines().any(|l| {
+                    header
+                        .iter()
+                        .any(|h| l.trim_start_matches("# ").starts_with(h))
+                });
+                let is_key = PAPER_TOML.lines().any(|l| {
+                    l.trim_start_matches("# ")
+                        .starts_with(&format!("{leaf} = "))
+                }) || PAPER_TOML.contains(&format!("{{{leaf}"))
+                    || PAPER_TOML.contains(&format!(", {leaf}}}"));
+                !is_section && !is_key
+            })
+            .collect();
+        assert!(missing.is_empty(), "not shown: {missing:?}");
+    }
+}
