@@ -47,8 +47,6 @@ pub struct Launched {
     /// Process faults the launcher carried out, in order: what happened, not what was planned
     /// (a fault planned after the world's death never happens).
     pub injected: Vec<Injected>,
-    /// Wall time from the launch to the world's tick 0, s (None if it never got there).
-    pub startup_s: Option<f64>,
 }
 
 /// A scripted process fault as the launcher carried it out.
@@ -394,7 +392,6 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let mut progress = StartupProgress::new(started, draw);
     let mut phase = RunPhase::StartingUp;
     let mut last_status: Option<StatusMsg> = None;
-    let mut startup_s = None;
     let mut injected: Vec<Injected> = Vec::new();
     // Why the run cannot go on, as the launcher saw it (the world is then stopped).
     let mut failure: Option<String> = None;
@@ -416,7 +413,6 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             let now = RunPhase::try_from(p.phase).unwrap_or(RunPhase::Finished);
             if now >= RunPhase::Ticking && phase == RunPhase::StartingUp {
                 let took = started.elapsed().as_secs_f64();
-                startup_s = Some(took);
                 progress.done();
                 tracing::info!(
                     "start-up done in {took:.2} s: {} processes ready; ticking",
@@ -495,7 +491,11 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             // iceoryx2's dead-node cleanup: it releases the dead process's ports and sends the
             // world a NotifierDead event, so that it looks at once.
             let cleaned = node.try_cleanup_dead_nodes();
-            tracing::debug!(?cleaned, "launcher: dead nodes cleaned");
+            tracing::debug!(
+                cleanups = cleaned.cleanups,
+                failed = cleaned.failed_cleanups,
+                "launcher: dead nodes cleaned"
+            );
         }
         for e in ended {
             if e.role == "world" {
@@ -644,7 +644,6 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         run_id: run,
         restarts,
         injected,
-        startup_s,
     })
 }
 
@@ -795,8 +794,8 @@ fn carry_out(
     let role = target_role(target);
     tracing::info!(
         tick,
-        kind = kind.as_str(),
-        role,
+        kind = %kind.as_str(),
+        role = %role,
         "carrying out a scripted fault"
     );
     match kind {
@@ -836,7 +835,7 @@ fn carry_out(
         }
         FaultKind::Drop | FaultKind::Delay => {
             tracing::warn!(
-                kind = kind.as_str(),
+                kind = %kind.as_str(),
                 "a link fault is no process fault; ignored"
             );
         }

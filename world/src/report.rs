@@ -129,6 +129,7 @@ pub enum FaultCause {
 
 impl FaultCause {
     /// The summary's name of the cause (`died`, `frozen`, `restarted`, `rejoined`).
+    /// The name the JSON summary uses: `died`, `frozen`, `restarted`, `rejoined`.
     #[must_use]
     pub fn as_str(self) -> &'static str {
         match self {
@@ -137,6 +138,12 @@ impl FaultCause {
             Self::Restarted => "restarted",
             Self::Rejoined => "rejoined",
         }
+    }
+}
+
+impl std::fmt::Display for FaultCause {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
     }
 }
 

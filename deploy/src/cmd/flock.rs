@@ -10,19 +10,43 @@ use std::time::Instant;
 use vtolflock_common::scenario::{Mode, Overrides, Scenario};
 use vtolflock_world::report::{Outcome, RunReport};
 
-#[derive(Debug, clap::Args)]
-pub struct FlockArgs {
-    /// Scenario file (TOML). Without one, the embedded paper scenario runs.
-    pub scenario: Option<PathBuf>,
+/// The scenario fields a command line may override (`run`, `sim`, `plot`); re-checked by the
+/// scenario's rules, so `--duration-s -1` is read as a value and then refused by name.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct OverrideArgs {
     /// Override `duration_s`, s.
     #[arg(long)]
     pub duration_s: Option<f64>,
     /// Override `rate_hz`, Hz.
     #[arg(long)]
     pub rate_hz: Option<f64>,
-    /// Override `seed`.
+    /// Override `seed` (it places a [swarm]).
     #[arg(long)]
     pub seed: Option<u64>,
+}
+
+impl OverrideArgs {
+    /// `s` with these overrides (and `mode`), re-checked.
+    ///
+    /// # Errors
+    /// The scenario rule an override breaks, naming its flag.
+    pub fn apply(&self, s: Scenario, mode: Option<Mode>) -> Result<Scenario> {
+        let o = Overrides {
+            duration_s: self.duration_s,
+            rate_hz: self.rate_hz,
+            seed: self.seed,
+            mode,
+        };
+        Ok(s.with_overrides(&o)?)
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct FlockArgs {
+    /// Scenario file (TOML). Without one, the embedded paper scenario runs.
+    pub scenario: Option<PathBuf>,
+    #[command(flatten)]
+    pub overrides: OverrideArgs,
     /// Override `mode`.
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
@@ -60,16 +84,11 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
         (Some(p), None) => Scenario::from_path(p)?,
         (None, None) => Scenario::paper()?,
     };
-    let o = Overrides {
-        duration_s: args.duration_s,
-        rate_hz: args.rate_hz,
-        seed: args.seed,
-        mode: args.mode.map(|m| match m {
-            ModeArg::Lockstep => Mode::Lockstep,
-            ModeArg::Realtime => Mode::Realtime,
-        }),
-    };
-    Ok(s.with_overrides(&o)?)
+    let mode = args.mode.map(|m| match m {
+        ModeArg::Lockstep => Mode::Lockstep,
+        ModeArg::Realtime => Mode::Realtime,
+    });
+    args.overrides.apply(s, mode)
 }
 
 /// Exit status of a finished run: 0 completed, 1 failed, 3 diverged, 130 interrupted.
@@ -94,7 +113,7 @@ fn finish(
         std::fs::write(p, &json).with_context(|| format!("writing {}", p.display()))?;
     }
     if let Some(dir) = &args.plots {
-        let files = plot::flock_figures(s, &report.series, dir)?;
+        let files = plot::flock_figures(s, &report.series, &report.faults, dir)?;
         tracing::info!("wrote {} figures to {}", files.len(), dir.display());
     }
     match format {
@@ -120,11 +139,18 @@ fn finish(
 }
 
 /// The child arguments for `--rt`/`--rt-cpus`, after probing once here what the system
-/// allows: a refused part gets one warning and is left out, so the children neither fail nor
-/// each warn again. With a CPU set, the wake plan is made for that many CPUs.
-fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
+/// allows. A refused SCHED_FIFO gets one warning and is left out, so the children neither
+/// fail nor each warn again: whether it is allowed depends on the machine's rights, not on
+/// what the user wrote. A CPU list the process cannot have (a CPU it is not allowed, or
+/// that does not exist) is an error before anything starts. With a CPU set, the wake plan is
+/// made for that many CPUs.
+///
+/// # Errors
+/// `--rt-cpus` naming a CPU outside this process's allowed set, or an affinity the kernel
+/// refuses.
+fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Result<Vec<String>> {
     let Some(mut req) = rt.request() else {
-        return Vec::new();
+        return Ok(Vec::new());
     };
     for problem in vtolflock_common::rt::probe(&req) {
         match problem {
@@ -133,9 +159,13 @@ fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
                 tracing::warn!("--rt: {problem}; running on the normal scheduler");
                 req.fifo_priority = None;
             }
-            _ => {
-                tracing::warn!("--rt-cpus: {problem}; leaving the CPUs unrestricted");
-                req.cpus = None;
+            vtolflock_common::rt::RtError::CpuUnavailable { .. }
+            | vtolflock_common::rt::RtError::Affinity { .. } => {
+                let list = req
+                    .cpus
+                    .as_deref()
+                    .map_or(String::new(), vtolflock_common::rt::format_cpu_list);
+                anyhow::bail!("--rt-cpus {list}: {problem}");
             }
         }
     }
@@ -156,7 +186,7 @@ fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
                 .map_or("all".to_string(), vtolflock_common::rt::format_cpu_list)
         );
     }
-    RtArgs::to_child_args(&req)
+    Ok(RtArgs::to_child_args(&req))
 }
 
 /// Beyond this initial formation error (m), a real-time run gets a warning: the paper's
@@ -173,7 +203,7 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             "real time: the flock starts {start_error:.1} m from its formation; the transient to come needs every command on time, and on a loaded machine held commands can make it diverge (deploy/scenarios/paper-realtime.toml starts in formation)"
         );
     }
-    let child_args = rt_child_args(&args.rt, &mut s);
+    let child_args = rt_child_args(&args.rt, &mut s)?;
     let launched = launch(
         &s,
         &LaunchOptions {
@@ -192,7 +222,6 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             planner_pid: launched.planner_pid,
             run_id: Some(launched.run_id.to_string()),
             wall_time_s: launched.wall_time.as_secs_f64(),
-            startup_wall_s: launched.startup_s,
             restarts: launched.restarts.clone(),
             injected: launched.injected.clone(),
         },
@@ -221,7 +250,6 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
             planner_pid: None,
             run_id: None,
             wall_time_s: started.elapsed().as_secs_f64(),
-            startup_wall_s: None,
             restarts: Vec::new(),
             injected: crate::launcher::Injected::scripted(&s),
         },

@@ -20,7 +20,8 @@ pub struct RtArgs {
     pub rt_priority: i32,
     /// Keep the world, agents and planner on these CPUs, e.g. `1` or `0-1` (as `taskset -c`).
     /// The wake plan's per-chain pinning then counts inside this set: chain c on its c-th CPU.
-    /// Also allowed without --rt (pinning only). Default: all CPUs.
+    /// Also allowed without --rt (pinning only). A CPU this process may not use is an error.
+    /// Default: all CPUs.
     #[arg(long, value_name = "LIST", value_parser = parse_cpus)]
     pub rt_cpus: Option<CpuList>,
 }
@@ -158,7 +159,12 @@ pub fn planner(args: PlannerArgs) -> Result<()> {
         restarted: args.restarted,
     };
     let exit = vtolflock_planner::process::run(&run, &opts)?;
-    tracing::debug!(?exit, "planner done");
+    tracing::debug!(
+        frames = exit.frames,
+        refused_steps = exit.refused_steps,
+        world_gone = exit.world_gone,
+        "planner done"
+    );
     if exit.world_gone {
         anyhow::bail!("the world vanished after {} frames", exit.frames);
     }
@@ -190,7 +196,21 @@ pub fn agent(args: AgentArgs) -> Result<()> {
         test_startup_delay: Duration::from_millis(args.test_startup_delay_ms),
     };
     let (exit, counters) = vtolflock_agent::process::run(&run, &opts)?;
-    tracing::debug!(?exit, ?counters, "agent {} done", args.id);
+    let (how, ticks) = match exit {
+        vtolflock_agent::process::AgentExit::Stopped { ticks } => ("stopped by the world", ticks),
+        vtolflock_agent::process::AgentExit::Terminated { ticks } => {
+            ("terminated by a signal", ticks)
+        }
+    };
+    tracing::debug!(
+        ticks,
+        dropped_non_finite = counters.dropped_non_finite,
+        ignored_strangers = counters.ignored_strangers,
+        skipped_ticks = counters.skipped_ticks,
+        rejoins = counters.rejoins,
+        "agent {} done: {how}",
+        args.id
+    );
     if counters.dropped_non_finite + counters.ignored_strangers > 0 {
         tracing::warn!(
             dropped = counters.dropped_non_finite,

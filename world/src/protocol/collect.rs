@@ -107,7 +107,7 @@ impl WorldMachine {
                 detection_ms = ms,
                 connected = event.connected,
                 lambda2 = event.lambda2,
-                cause = cause.as_str(),
+                cause = %cause.as_str(),
                 "agent lost; removed from the flock"
             );
             self.log_agent_event(event, out);

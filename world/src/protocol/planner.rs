@@ -70,7 +70,7 @@ impl PlannerLink {
         self.alive_seen = false;
         tracing::warn!(
             tick,
-            cause = cause.as_str(),
+            cause = %cause.as_str(),
             detection_ms,
             "planner lost; the flock keeps its last reference"
         );

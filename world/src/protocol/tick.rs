@@ -85,7 +85,7 @@ impl WorldMachine {
         self.fault_seq += 1;
         tracing::info!(
             tick = self.k,
-            kind = f.kind.as_str(),
+            kind = %f.kind.as_str(),
             target = %f.target,
             "fault"
         );
