@@ -103,3 +103,66 @@ fn ten_seeded_chaos_trials_end_cleanly() {
     assert_eq!(again["trials"][1]["faults"], trials[1]["faults"]);
     sb.assert_empty();
 }
+
+/// Issue 14 (noticed while fixing item 6): a SIGKILLed `chaos` left its running trial behind,
+/// a launcher with its world and agents flying on. The trial's launcher now gets a SIGTERM
+/// when chaos dies and ends like an interrupted run: every process gone, every file removed.
+#[test]
+fn a_killed_chaos_takes_its_running_trial_with_it() {
+    let sb = Sandbox::new("chaoskill");
+    // Real time, so a trial lasts its 600 s whatever the machine.
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/scenarios/paper-realtime.toml"
+    ))
+    .expect("paper-realtime")
+    .replace("duration_s = 20.0", "duration_s = 600.0");
+    let long = sb.files.join("long.toml");
+    std::fs::write(&long, text).expect("write");
+    let child = sb
+        .command(&[
+            "chaos",
+            long.to_str().expect("path"),
+            "--trials",
+            "3",
+            "--timeout-s",
+            "300",
+        ])
+        .spawn()
+        .expect("spawn chaos");
+    let chaos = child.id();
+    let trial = support::wait_for_children(chaos, 1, |a| support::is_role(a, "run"))[0];
+    let flock = support::wait_for_children(trial, 6, |a| {
+        support::is_role(a, "world") || support::is_role(a, "agent")
+    });
+    // SAFETY: our own child, not yet reaped.
+    unsafe { libc::kill(chaos as i32, libc::SIGKILL) };
+    let _ = support::wait_with_timeout(child, Duration::from_secs(10));
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let running = |pids: &[u32]| {
+        pids.iter()
+            .copied()
+            .filter(|&p| support::is_our_process(p))
+            .collect::<Vec<_>>()
+    };
+    let mut all = flock.clone();
+    all.push(trial);
+    while !running(&all).is_empty() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "still running after chaos was killed: {:?}",
+            running(&all)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The trial's launcher removed its run before it exited.
+    sb.assert_empty();
+    let prefix = format!("vtf_p{trial}t");
+    let left: Vec<_> = std::fs::read_dir("/dev/shm")
+        .expect("shm")
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .map(|e| e.path())
+        .collect();
+    assert!(left.is_empty(), "shm left by the trial: {left:?}");
+}

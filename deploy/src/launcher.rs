@@ -523,10 +523,11 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             if restart {
                 let wait = s.supervisor.backoff(e.restarts);
                 tracing::warn!(
-                    "{} (pid {}) ended with {}; restarting it in {wait:?}",
+                    "{} (pid {}) {}; restarting it in {} ms",
                     e.role,
                     e.pid,
-                    e.status
+                    describe_exit(e.status),
+                    wait.as_millis()
                 );
                 backoff.push((Instant::now() + wait, e));
             } else if failed {

@@ -230,14 +230,23 @@ fn run_one(t: u32, s: &Scenario, a: &Args, work: &Path) -> Result<Trial> {
     std::fs::write(&file, s.to_bytes()?).with_context(|| format!("writing {}", file.display()))?;
     let exe = std::env::current_exe().context("locating the vtolflock executable")?;
     let started = Instant::now();
-    let mut child = Command::new(exe)
-        .args(["run", "--format", "json", "--resolved"])
+    let mut cmd = Command::new(exe);
+    cmd.args(["run", "--format", "json", "--resolved"])
         .arg(&file)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .context("spawning a trial run")?;
+        .stderr(Stdio::piped());
+    // If chaos itself is killed, its trial's launcher gets a SIGTERM, which it handles like
+    // Ctrl-C: it stops its children and removes its run's files.
+    // SAFETY: prctl is async-signal-safe and touches only the child's own state.
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
+    let mut child = cmd.spawn().context("spawning a trial run")?;
     let pid = child.id();
     // Drained on threads so that a chatty trial cannot block on a full pipe.
     let mut out_pipe = child.stdout.take().context("trial stdout")?;
