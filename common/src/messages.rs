@@ -191,6 +191,111 @@ pub struct ScanMsg {
     pub ranges: [f32; MAX_BEAMS],
 }
 
+/// Agents a [`SnapshotMsg`] carries at most (the first ones in id order).
+pub const SNAPSHOT_AGENTS: usize = 256;
+/// Fault events a [`SnapshotMsg`] carries: the newest ones.
+pub const SNAPSHOT_EVENTS: usize = 8;
+/// [`SnapshotMsg::event_agent`] of a planner event.
+pub const SNAPSHOT_PLANNER: u32 = u32::MAX;
+/// [`SnapshotMsg::flags`]: the scenario tracks a reference (`reference` is valid).
+pub const SNAPSHOT_FLAG_REFERENCE: u32 = 1;
+/// [`SnapshotMsg::flags`]: a waypoint has been received (`waypoint` is valid).
+pub const SNAPSHOT_FLAG_WAYPOINT: u32 = 2;
+/// [`SnapshotMsg::flags`]: a laser frame has been cast (`scan_*` are valid).
+pub const SNAPSHOT_FLAG_SCAN: u32 = 4;
+
+/// World → viewers (`vtolflock view`, `ps`, `echo`): where the run is, a few times a second of
+/// wall time. Read only by tools; nothing of the run waits for it.
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("vtolflock::SnapshotMsg")]
+#[repr(C)]
+pub struct SnapshotMsg {
+    pub tick: u64,
+    pub ticks_total: u64,
+    pub send_ns: u64,
+    pub sim_time_s: f64,
+    /// Simulated seconds per wall second of the tick loop so far.
+    pub real_time_factor: f64,
+    /// The last tick's wall time from its first sense sample to its last command, µs.
+    pub tick_latency_us: f64,
+    pub formation_error_m: f64,
+    /// NaN without a reference.
+    pub centroid_error_m: f64,
+    pub velocity_disagreement_m_s: f64,
+    /// r_d, m.
+    pub reference: [f64; 2],
+    /// The planner's newest waypoint, m.
+    pub waypoint: [f64; 2],
+    /// The newest laser frame's pose `[x, y, heading]`, m and rad, and field of view, rad.
+    pub scan_pose: [f64; 3],
+    pub scan_fov_rad: f64,
+    /// A [`RunPhase`] as `u32`.
+    pub phase: u32,
+    /// `SNAPSHOT_FLAG_*`.
+    pub flags: u32,
+    /// Agents in the scenario (`ids`, `alive` and `pose` hold the first
+    /// min(agents, [`SNAPSHOT_AGENTS`])).
+    pub agents: u32,
+    pub beam_count: u32,
+    /// Events logged so far; the newest min(events, [`SNAPSHOT_EVENTS`]) are in `event_*`,
+    /// event e at slot e % [`SNAPSHOT_EVENTS`].
+    pub events: u32,
+    pub pid: u32,
+    pub event_tick: [u64; SNAPSHOT_EVENTS],
+    /// Agent id, or [`SNAPSHOT_PLANNER`].
+    pub event_agent: [u32; SNAPSHOT_EVENTS],
+    /// 0 died, 1 frozen, 2 restarted, 3 rejoined.
+    pub event_cause: [u32; SNAPSHOT_EVENTS],
+    pub ids: [u32; SNAPSHOT_AGENTS],
+    /// One bit per agent index: in the flock.
+    pub alive: [u64; SNAPSHOT_AGENTS / 64],
+    /// `[x, y, θ]` per agent, m and rad.
+    pub pose: [[f64; 3]; SNAPSHOT_AGENTS],
+    /// The newest laser frame's first `beam_count` ranges, m.
+    pub ranges: [f32; MAX_BEAMS],
+}
+
+impl SnapshotMsg {
+    /// All zeros: no agents, no events.
+    #[must_use]
+    pub fn empty() -> Self {
+        Self {
+            tick: 0,
+            ticks_total: 0,
+            send_ns: 0,
+            sim_time_s: 0.0,
+            real_time_factor: f64::NAN,
+            tick_latency_us: f64::NAN,
+            formation_error_m: f64::NAN,
+            centroid_error_m: f64::NAN,
+            velocity_disagreement_m_s: f64::NAN,
+            reference: [0.0; 2],
+            waypoint: [0.0; 2],
+            scan_pose: [0.0; 3],
+            scan_fov_rad: 0.0,
+            phase: 0,
+            flags: 0,
+            agents: 0,
+            beam_count: 0,
+            events: 0,
+            pid: 0,
+            event_tick: [0; SNAPSHOT_EVENTS],
+            event_agent: [0; SNAPSHOT_EVENTS],
+            event_cause: [0; SNAPSHOT_EVENTS],
+            ids: [0; SNAPSHOT_AGENTS],
+            alive: [0; SNAPSHOT_AGENTS / 64],
+            pose: [[0.0; 3]; SNAPSHOT_AGENTS],
+            ranges: [0.0; MAX_BEAMS],
+        }
+    }
+
+    /// Whether agent index `i` is in the flock.
+    #[must_use]
+    pub fn is_alive(&self, i: usize) -> bool {
+        i < SNAPSHOT_AGENTS && self.alive[i / 64] & (1 << (i % 64)) != 0
+    }
+}
+
 /// Planner → agents and world: the waypoint the reference follows from tick `tick` on.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[type_name("vtolflock::WaypointMsg")]

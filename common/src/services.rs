@@ -5,7 +5,8 @@
 
 use crate::events::Signal;
 use crate::messages::{
-    CommandMsg, FaultRequestMsg, NeighbourMsg, ScanMsg, SenseMsg, StatusMsg, WaypointMsg,
+    CommandMsg, FaultRequestMsg, NeighbourMsg, ScanMsg, SenseMsg, SnapshotMsg, StatusMsg,
+    WaypointMsg,
 };
 use crate::run::{NamespaceError, RunId};
 use crate::scenario::Scenario;
@@ -23,6 +24,12 @@ const PROTOCOL_KEY: &str = "vtolflock.protocol";
 /// Spare ports per service beyond the steady state: room for a restarted process to
 /// connect before its predecessor's dead node is cleaned up.
 const SPARE: usize = 2;
+/// Subscribers per publish-subscribe service beyond the run's own and [`SPARE`]: room for
+/// `vtolflock echo` and `vtolflock hz` (every service has safe overflow, so a slow reader
+/// loses samples and never holds a publisher up).
+pub const INTROSPECTION: usize = 2;
+/// Subscribers the snapshot service takes: viewers, `ps`, `echo` and `hz` at once.
+pub const SNAPSHOT_READERS: usize = 8;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ServiceError {
@@ -137,6 +144,7 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
     history: usize,
 ) -> Result<PubSub<T>, ServiceError> {
     let service_name = name(service)?;
+    let subscribers = subscribers + INTROSPECTION;
     with_retry(service, || {
         node.service_builder(&service_name)
             .publish_subscribe::<T>()
@@ -304,6 +312,35 @@ pub fn planner_wake(node: &Node<Ipc>) -> Result<Event, ServiceError> {
 /// [`ServiceError::Open`].
 pub fn fault_request(node: &Node<Ipc>) -> Result<PubSub<FaultRequestMsg>, ServiceError> {
     pubsub(node, "vtolflock/fault", 1, 1, 4, 0)
+}
+
+/// World → tools (`view`, `ps`, `echo`, `hz`): a snapshot of the run a few times a second.
+/// History 1 (a tool that connects gets the newest at once), buffer 1 (a slow reader gets
+/// the newest, never a queue), safe overflow: it never holds the world up.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn snapshot(node: &Node<Ipc>) -> Result<PubSub<SnapshotMsg>, ServiceError> {
+    pubsub(node, "vtolflock/snapshot", 1, SNAPSHOT_READERS, 1, 1)
+}
+
+/// The publish-subscribe topics a run has, by the names `echo` and `hz` take: `status`,
+/// `snapshot`, `command`, `sense/{id}`, `neighbour/{id}`, `scan`, `waypoint`, `fault`.
+#[must_use]
+pub fn topic_names(s: &Scenario) -> Vec<String> {
+    let mut t: Vec<String> = ["status", "snapshot", "command", "fault"]
+        .iter()
+        .map(|s| (*s).to_string())
+        .collect();
+    for a in &s.agents {
+        t.push(format!("sense/{}", a.id));
+        t.push(format!("neighbour/{}", a.id));
+    }
+    if s.mission.is_some() {
+        t.push("scan".into());
+        t.push("waypoint".into());
+    }
+    t
 }
 
 const CONFIG: &str = "vtolflock/bootstrap/config";

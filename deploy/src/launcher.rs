@@ -23,6 +23,7 @@ const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 /// After the world ends, how long agents get to exit on their own.
 const AGENT_EXIT_GRACE: Duration = Duration::from_secs(3);
 
+#[derive(Default)]
 pub struct LaunchOptions {
     /// Progress line on stderr (only drawn on a terminal).
     pub progress: bool,
@@ -30,6 +31,14 @@ pub struct LaunchOptions {
     pub agent_args: Vec<String>,
     /// Extra arguments for every child process, whatever its role (scheduling options).
     pub child_args: Vec<String>,
+    /// Extra arguments for the world process (`--record ...`).
+    pub world_args: Vec<String>,
+    /// Serve the live view on this address while the run lasts (`run --view`).
+    pub view: Option<std::net::SocketAddr>,
+    /// Where the run's MCAP goes (for `run.json` and `ps`).
+    pub record: Option<std::path::PathBuf>,
+    /// The scenario file, for `run.json` (`ps`).
+    pub scenario_path: Option<std::path::PathBuf>,
 }
 
 pub struct Launched {
@@ -353,10 +362,9 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         Ok(())
     };
 
-    let world_pid = guard.spawn(
-        "world",
-        &["world".into(), "--run-id".into(), run.to_string()],
-    )?;
+    let mut world_args: Vec<String> = vec!["world".into(), "--run-id".into(), run.to_string()];
+    world_args.extend(opts.world_args.iter().cloned());
+    let world_pid = guard.spawn("world", &world_args)?;
     let deadline = Instant::now() + STARTUP_TIMEOUT;
     while !serve(Duration::from_millis(50))? {
         fail_on_exit(&mut guard)?;

@@ -75,6 +75,16 @@ enum Command {
     #[command(display_order = 5)]
     #[command(mut_args = cmd::negative_numbers)]
     Chaos(cmd::chaos::Args),
+    /// Read a recording back: `info` (channels, counts, duration, scenario; the default),
+    /// `--verify` (re-run the embedded scenario in-process, compare every state hash, name
+    /// the first tick that differs, exit 1 on a mismatch), `--plots DIR` (Figs 3-7).
+    /// JSON: {"info": {file, bytes, complete, cut, scenario, seed, agents, rate_hz, runner,
+    /// version, record_rate, first_tick, last_tick, duration_s, messages, outcome,
+    /// final_state_hash, channels: [{topic, schema, messages}]}, "verify": {file, scenario,
+    /// hashes, first_tick, last_tick, mismatch: null | {tick, at_s, recorded, simulated}},
+    /// "plots": ["<path>", ...]}, each key present when asked for.
+    #[command(display_order = 6)]
+    Replay(cmd::replay::Args),
     /// Benchmarks that print figures (see docs/benchmarks.md).
     #[command(subcommand, display_order = 20)]
     Bench(cmd::bench::BenchCommand),
@@ -119,6 +129,8 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
                 resolved: None,
                 agent_args: Vec::new(),
                 rt: cmd::roles::RtArgs::default(),
+                record: cmd::flock::RecordArgs::default(),
+                view: cmd::flock::ViewArgs::default(),
             },
             cli.format,
         ),
@@ -131,6 +143,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
         Some(Command::Plot(a)) => cmd::plot::execute(a, cli.format),
         Some(Command::Bench(c)) => cmd::bench::execute(c, cli.format),
         Some(Command::Chaos(a)) => cmd::chaos::execute(a, cli.format),
+        Some(Command::Replay(a)) => cmd::replay::execute(a, cli.format),
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
         Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),

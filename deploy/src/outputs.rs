@@ -49,7 +49,9 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
         Command::Run(a) | Command::Sim(a) => vec![
             file("--summary-json", &a.summary_json),
             dir("--plots", &a.plots),
+            file("--record", &a.record.record),
         ],
+        Command::Replay(a) => vec![dir("--plots", &a.plots)],
         Command::Plot(a) => vec![Some(Output {
             flag: "--out",
             path: &a.out,

@@ -16,6 +16,7 @@ use vtolflock_common::messages::{CommandMsg, FaultRequestMsg, ScanMsg, WaypointM
 use vtolflock_common::scenario::{FaultKind, FaultTarget, Scenario};
 use vtolflock_planner::protocol::{PlannerMachine, PlannerStep};
 use vtolflock_world::protocol::{Wait, WorldAction, WorldInput, WorldMachine, WorldTimeouts};
+use vtolflock_world::record::Recorder;
 use vtolflock_world::report::{AgentCounters, RunReport};
 
 /// Depth of the planner's scan subscriber (`common::services::scan`).
@@ -58,6 +59,8 @@ struct Sim<'a> {
     counters: AgentCounters,
     world_out: Vec<WorldAction>,
     agent_out: Vec<AgentAction>,
+    /// Shown every world input and what it caused (`sim --record`, `replay --verify`).
+    recorder: Option<&'a mut Recorder>,
 }
 
 /// Runs the scenario to the end (or to divergence) in this process.
@@ -67,9 +70,24 @@ struct Sim<'a> {
 /// # Errors
 /// A protocol error (which would be a bug here), and a scripted fault on the world, which
 /// ends a run without a report.
-pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<RunReport> {
+pub fn simulate(s: &Scenario, progress: impl FnMut(u64)) -> anyhow::Result<RunReport> {
+    simulate_recorded(s, None, progress)
+}
+
+/// [`simulate`], showing `recorder` every step of the world (it only reads: the run is the
+/// same with or without it). The caller finishes the recording.
+///
+/// # Errors
+/// As [`simulate`].
+pub fn simulate_recorded(
+    s: &Scenario,
+    recorder: Option<&mut Recorder>,
+    mut progress: impl FnMut(u64),
+) -> anyhow::Result<RunReport> {
     let started = std::time::Instant::now();
-    let mut report = Sim::new(s)?.run(&mut progress)?;
+    let mut sim = Sim::new(s)?;
+    sim.recorder = recorder;
+    let mut report = sim.run(&mut progress)?;
     report.tick_loop_wall_s = started.elapsed().as_secs_f64();
     // In-process there are no hops to time.
     report.latency = None;
@@ -131,6 +149,7 @@ impl<'a> Sim<'a> {
             counters: AgentCounters::default(),
             world_out: Vec::with_capacity(4 * n + 16),
             agent_out: Vec::with_capacity(8),
+            recorder: None,
         })
     }
 
@@ -145,6 +164,9 @@ impl<'a> Sim<'a> {
             self.waypoints.push_back(m.ready());
         }
         self.world.start(self.now_ns, &mut self.world_out);
+        if let Some(r) = self.recorder.as_deref_mut() {
+            r.observe(&self.world, None, &self.world_out, self.now_ns);
+        }
         loop {
             self.route_world_actions(progress)?;
             let moved = self.run_processes()?;
@@ -164,11 +186,7 @@ impl<'a> Sim<'a> {
                         .watched_pids()
                         .filter(|&p| !self.is_alive(p))
                         .collect();
-                    self.world.handle(
-                        WorldInput::Timeout { gone: &gone },
-                        self.now_ns,
-                        &mut self.world_out,
-                    )?;
+                    self.world_handle(WorldInput::Timeout { gone: &gone })?;
                 }
             }
         }
@@ -392,22 +410,31 @@ impl<'a> Sim<'a> {
         self.agent_out = actions;
     }
 
+    /// One input to the world's machine, shown to the recorder.
+    fn world_handle(&mut self, input: WorldInput<'_>) -> anyhow::Result<()> {
+        vtolflock_world::record::handle(
+            &mut self.world,
+            self.recorder.as_deref_mut(),
+            input,
+            self.now_ns,
+            &mut self.world_out,
+        )?;
+        Ok(())
+    }
+
     /// Hands the world what arrived for it; returns whether there was anything.
     fn feed_world(&mut self) -> anyhow::Result<bool> {
         let mut fed = false;
         if std::mem::take(&mut self.fault_done) {
-            self.world
-                .handle(WorldInput::FaultDone, self.now_ns, &mut self.world_out)?;
+            self.world_handle(WorldInput::FaultDone)?;
             fed = true;
         }
         while let Some(c) = self.commands.pop_front() {
-            self.world
-                .handle(WorldInput::Command(&c), self.now_ns, &mut self.world_out)?;
+            self.world_handle(WorldInput::Command(&c))?;
             fed = true;
         }
         while let Some(w) = self.waypoints.pop_front() {
-            self.world
-                .handle(WorldInput::Waypoint(&w), self.now_ns, &mut self.world_out)?;
+            self.world_handle(WorldInput::Waypoint(&w))?;
             fed = true;
         }
         Ok(fed)

@@ -244,6 +244,13 @@ impl WorldEngine {
         }
     }
 
+    /// Formation, centroid and velocity figures at the current tick (over the agents in the
+    /// flock).
+    #[must_use]
+    pub fn metrics_now(&self) -> crate::metrics::Snapshot {
+        self.metrics.last()
+    }
+
     /// Formation error at the current tick (over the agents in the flock), m.
     #[must_use]
     pub fn formation_error(&self) -> f64 {

@@ -9,4 +9,5 @@ pub mod metrics;
 pub mod mission;
 pub mod process;
 pub mod protocol;
+pub mod record;
 pub mod report;

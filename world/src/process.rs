@@ -4,6 +4,8 @@
 
 use crate::event_log::EventLog;
 use crate::protocol::{Wait, WorldAction, WorldError, WorldInput, WorldMachine, WorldTimeouts};
+use crate::record::snapshot::Snapshotter;
+use crate::record::{RecordError, RecordOptions, Recorder};
 use crate::report::RunReport;
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
@@ -20,6 +22,8 @@ pub struct WorldOptions {
     pub ready_timeout: Duration,
     /// A tick whose commands take longer than this (wall time) fails the run as hung.
     pub tick_timeout: Duration,
+    /// Record the run to MCAP (`run --record`).
+    pub record: Option<RecordOptions>,
 }
 
 /// How long the world blocks before it checks on missing agents and termination requests.
@@ -33,6 +37,8 @@ pub enum WorldProcessError {
     Service(#[from] ServiceError),
     #[error(transparent)]
     Protocol(#[from] WorldError),
+    #[error(transparent)]
+    Record(#[from] RecordError),
     #[error("cannot write the report to {path}: {detail}")]
     Report { path: String, detail: String },
 }
@@ -107,6 +113,15 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldProcessEr
         )),
         None => None,
     };
+    let snapshots = services::snapshot(&node)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_err("snapshot")(&e))?;
+    let mut snap = Snapshotter::new(&scenario);
+    let mut recorder = match &opts.record {
+        Some(o) => Some(Recorder::create(&scenario, o.clone())?),
+        None => None,
+    };
     bootstrap.announce_ready()?;
 
     let mut events = EventLog::new(Some(&run.events_path()));
@@ -114,6 +129,9 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldProcessEr
     let mut out: Vec<WorldAction> = Vec::with_capacity(4 * ids.len() + 16);
     let mut gone: Vec<i32> = Vec::new();
     machine.start(monotonic_ns(), &mut out);
+    if let Some(r) = &mut recorder {
+        r.observe(&machine, None, &out, monotonic_ns());
+    }
     let mut waits: u64 = 0;
     loop {
         for action in out.drain(..) {
@@ -174,12 +192,22 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldProcessEr
             }
         }
         let now = monotonic_ns();
+        if snap.due(now) {
+            publish_snapshot(&snapshots, snap.fill(&machine, now));
+        }
         let wait = machine.wait(now);
         let (until_ns, spin_ns) = match wait {
             Wait::Finished => break,
             Wait::Sleep { until_ns } => {
                 sleep_until(until_ns);
-                machine.handle(WorldInput::Timeout { gone: &[] }, monotonic_ns(), &mut out)?;
+                step(
+                    &mut machine,
+                    &mut recorder,
+                    &mut snap,
+                    WorldInput::Timeout { gone: &[] },
+                    monotonic_ns(),
+                    &mut out,
+                )?;
                 continue;
             }
             Wait::Poll { until_ns } => (until_ns, until_ns.saturating_sub(now)),
@@ -205,16 +233,37 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldProcessEr
         let mut received = 0;
         if fault_done {
             received += 1;
-            machine.handle(WorldInput::FaultDone, monotonic_ns(), &mut out)?;
+            step(
+                &mut machine,
+                &mut recorder,
+                &mut snap,
+                WorldInput::FaultDone,
+                monotonic_ns(),
+                &mut out,
+            )?;
         }
         while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
             received += 1;
-            machine.handle(WorldInput::Command(s.payload()), monotonic_ns(), &mut out)?;
+            step(
+                &mut machine,
+                &mut recorder,
+                &mut snap,
+                WorldInput::Command(s.payload()),
+                monotonic_ns(),
+                &mut out,
+            )?;
         }
         if let Some((_, _, waypoints)) = &mission_ports {
             while let Some(w) = waypoints.receive().map_err(|e| port_err("waypoint")(&e))? {
                 received += 1;
-                machine.handle(WorldInput::Waypoint(w.payload()), monotonic_ns(), &mut out)?;
+                step(
+                    &mut machine,
+                    &mut recorder,
+                    &mut snap,
+                    WorldInput::Waypoint(w.payload()),
+                    monotonic_ns(),
+                    &mut out,
+                )?;
             }
         }
         let now = monotonic_ns();
@@ -223,21 +272,75 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldProcessEr
         if (woke == 0 && received == 0) || node_died || now >= until_ns {
             waits += 1;
             if node.wait(Duration::ZERO).is_err() {
-                machine.handle(WorldInput::Terminate, now, &mut out)?;
+                step(
+                    &mut machine,
+                    &mut recorder,
+                    &mut snap,
+                    WorldInput::Terminate,
+                    now,
+                    &mut out,
+                )?;
                 continue;
             }
             gone.clear();
             gone.extend(machine.watched_pids().filter(|&p| !services::pid_alive(p)));
-            machine.handle(WorldInput::Timeout { gone: &gone }, now, &mut out)?;
+            step(
+                &mut machine,
+                &mut recorder,
+                &mut snap,
+                WorldInput::Timeout { gone: &gone },
+                now,
+                &mut out,
+            )?;
         } else if machine.tick().is_multiple_of(256) && node.wait(Duration::ZERO).is_err() {
-            machine.handle(WorldInput::Terminate, now, &mut out)?;
+            step(
+                &mut machine,
+                &mut recorder,
+                &mut snap,
+                WorldInput::Terminate,
+                now,
+                &mut out,
+            )?;
         }
     }
     tracing::debug!(waits, "world: tick loop done");
     let loop_wall = monotonic_ns().saturating_sub(machine.loop_started_ns());
+    publish_snapshot(&snapshots, snap.fill(&machine, monotonic_ns()));
     let report = machine.into_report(loop_wall);
+    if let Some(r) = &mut recorder {
+        r.finish(Some(&report));
+    }
     write_report(run, &report)?;
     Ok(report)
+}
+
+/// One input through the machine, shown to the recorder and the snapshot.
+fn step(
+    machine: &mut WorldMachine,
+    recorder: &mut Option<Recorder>,
+    snap: &mut Snapshotter,
+    input: WorldInput<'_>,
+    now_ns: u64,
+    out: &mut Vec<WorldAction>,
+) -> Result<(), WorldError> {
+    let from = out.len();
+    let result = crate::record::handle(machine, recorder.as_mut(), input, now_ns, out);
+    snap.observe(machine, &input, &out[from..], now_ns);
+    result
+}
+
+/// Publishes a snapshot; a failure costs the viewers a frame, never the run.
+fn publish_snapshot(
+    port: &iceoryx2::port::publisher::Publisher<
+        services::Ipc,
+        vtolflock_common::messages::SnapshotMsg,
+        (),
+    >,
+    msg: &vtolflock_common::messages::SnapshotMsg,
+) {
+    if let Ok(sample) = port.loan_uninit() {
+        let _ = sample.write_payload(*msg).send();
+    }
 }
 
 /// Written to a temporary name and renamed, so the launcher never reads half a report.

@@ -100,6 +100,7 @@ fn scale(args: ScaleArgs, format: Format) -> Result<u8> {
         progress: false,
         agent_args: Vec::new(),
         child_args: Vec::new(),
+        ..LaunchOptions::default()
     };
     let mut rows = Vec::new();
     for &n in &args.agents {
@@ -295,6 +296,7 @@ pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
                         progress: false,
                         agent_args: Vec::new(),
                         child_args: Vec::new(),
+                        ..LaunchOptions::default()
                     },
                 ) {
                     Ok(run) => {

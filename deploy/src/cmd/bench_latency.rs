@@ -354,6 +354,7 @@ fn framework_run(n: usize, ticks: u64) -> Result<FrameworkRow> {
             progress: false,
             agent_args: Vec::new(),
             child_args: Vec::new(),
+            ..LaunchOptions::default()
         },
     )?;
     let l = run

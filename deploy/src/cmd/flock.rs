@@ -65,6 +65,66 @@ pub struct FlockArgs {
     /// Real-time scheduling of the spawned processes (`run` only; `sim` ignores it).
     #[command(flatten)]
     pub rt: RtArgs,
+    #[command(flatten)]
+    pub record: RecordArgs,
+    #[command(flatten)]
+    pub view: ViewArgs,
+}
+
+/// `--record` and its options (`run` and `sim`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct RecordArgs {
+    /// Record the run to this MCAP file (Foxglove and Lichtblick open it as it is;
+    /// `vtolflock replay FILE info|--verify|--plots DIR` reads it back).
+    #[arg(long, value_name = "FILE.mcap")]
+    pub record: Option<PathBuf>,
+    /// View channels (scene, poses, states, errors, latency) per simulated second, or `full`
+    /// for every tick; state hashes, events, laser frames and waypoints are always all there.
+    #[arg(long, value_name = "HZ|full", default_value = "50", value_parser = crate::cmd::roles::parse_record_rate, requires = "record")]
+    pub record_rate: Option<vtolflock_world::record::RecordRate>,
+    /// Start a new file (FILE-001.mcap, ...) once one holds this many MB.
+    #[arg(long, value_name = "MB", requires = "record")]
+    pub record_split_mb: Option<f64>,
+}
+
+impl RecordArgs {
+    /// The recording asked for, for runner `runner`.
+    ///
+    /// # Errors
+    /// A split size out of range.
+    pub fn options(&self, runner: &str) -> Result<Option<vtolflock_world::record::RecordOptions>> {
+        let Some(path) = &self.record else {
+            return Ok(None);
+        };
+        let path =
+            std::path::absolute(path).with_context(|| format!("`--record`: {}", path.display()))?;
+        Ok(Some(vtolflock_world::record::RecordOptions {
+            path,
+            rate: self
+                .record_rate
+                .unwrap_or(vtolflock_world::record::RecordRate::Hz(
+                    vtolflock_world::record::DEFAULT_VIEW_HZ,
+                )),
+            split_bytes: crate::cmd::roles::split_bytes(self.record_split_mb)?,
+            runner: runner.into(),
+        }))
+    }
+}
+
+/// `--view` (`run` only).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ViewArgs {
+    /// Serve the live view in the browser while the run lasts (the URL is logged).
+    #[arg(long)]
+    pub view: bool,
+    /// Address of `--view`'s page (port 0: any free port).
+    #[arg(
+        long,
+        value_name = "ADDR",
+        default_value = "127.0.0.1:0",
+        requires = "view"
+    )]
+    pub view_addr: Option<std::net::SocketAddr>,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -89,6 +149,18 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
         ModeArg::Realtime => Mode::Realtime,
     });
     args.overrides.apply(s, mode)
+}
+
+fn log_recording(path: &std::path::Path) {
+    match std::fs::metadata(path) {
+        Ok(m) => tracing::info!(
+            "recorded to {} ({:.1} MB); `vtolflock replay {} info` shows it",
+            path.display(),
+            m.len() as f64 / 1e6,
+            path.display()
+        ),
+        Err(e) => tracing::warn!("no recording at {}: {e}", path.display()),
+    }
 }
 
 /// Exit status of a finished run: 0 completed, 1 failed, 3 diverged, 130 interrupted.
@@ -204,14 +276,26 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
         );
     }
     let child_args = rt_child_args(&args.rt, &mut s)?;
+    let record = args.record.options("processes")?;
     let launched = launch(
         &s,
         &LaunchOptions {
-            progress: true,
+            progress: format == Format::Text,
             agent_args: args.agent_args.clone(),
             child_args,
+            world_args: record.as_ref().map(|r| r.to_args()).unwrap_or_default(),
+            view: args.view.view.then(|| {
+                args.view
+                    .view_addr
+                    .unwrap_or_else(|| std::net::SocketAddr::from(([127, 0, 0, 1], 0)))
+            }),
+            record: record.as_ref().map(|r| r.path.clone()),
+            scenario_path: args.scenario.clone(),
         },
     )?;
+    if let Some(r) = &record {
+        log_recording(&r.path);
+    }
     let summary = summary::build(
         &s,
         &launched.report,
@@ -237,8 +321,23 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
     if s.mode == Mode::Realtime {
         anyhow::bail!("`sim` runs in lockstep only; use `run` for mode = \"realtime\"");
     }
+    if args.view.view {
+        anyhow::bail!(
+            "`--view` watches processes; use `run --view` (a `sim` is over before a page loads)"
+        );
+    }
     let started = Instant::now();
-    let report = sim::simulate(&s, |_| {})?;
+    let mut recorder = match args.record.options("in-process")? {
+        Some(o) => Some(vtolflock_world::record::Recorder::create(&s, o)?),
+        None => None,
+    };
+    let report = sim::simulate_recorded(&s, recorder.as_mut(), |_| {})?;
+    if let Some(r) = &mut recorder {
+        r.finish(Some(&report));
+        if let Some(p) = r.paths().first() {
+            log_recording(p);
+        }
+    }
     let pid = std::process::id();
     let summary = summary::build(
         &s,

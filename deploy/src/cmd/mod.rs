@@ -9,6 +9,7 @@ pub mod plan;
 pub mod plan_bench;
 pub mod plan_plot;
 pub mod plot;
+pub mod replay;
 pub mod roles;
 pub mod scenario;
 

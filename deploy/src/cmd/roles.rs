@@ -111,6 +111,35 @@ pub struct WorldArgs {
     /// Fail the run if one tick's commands take longer than this, ms of wall time.
     #[arg(long, default_value_t = 10_000)]
     pub tick_timeout_ms: u64,
+    /// Record the run to this MCAP file (`run --record`).
+    #[arg(long, value_name = "FILE")]
+    pub record: Option<std::path::PathBuf>,
+    /// View channels per simulated second, or `full` (every tick).
+    #[arg(long, default_value = "50", value_parser = parse_record_rate)]
+    pub record_rate: vtolflock_world::record::RecordRate,
+    /// Start a new recording file past this size, MB.
+    #[arg(long, value_name = "MB")]
+    pub record_split_mb: Option<f64>,
+}
+
+/// `--record-rate`: `full` or Hz.
+///
+/// # Errors
+/// The rule and the value.
+pub fn parse_record_rate(s: &str) -> Result<vtolflock_world::record::RecordRate, String> {
+    s.parse()
+}
+
+/// `--record-split-mb` as bytes.
+///
+/// # Errors
+/// A size outside (0, 1e6] MB.
+pub fn split_bytes(mb: Option<f64>) -> Result<Option<u64>> {
+    match mb {
+        None => Ok(None),
+        Some(mb) if mb > 0.0 && mb <= 1e6 => Ok(Some((mb * 1e6) as u64)),
+        Some(mb) => anyhow::bail!("`--record-split-mb`: must be inside (0, 1000000] MB, got {mb}"),
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -178,6 +207,15 @@ pub fn world(args: WorldArgs) -> Result<()> {
         bootstrap_timeout: Duration::from_secs(30),
         ready_timeout: Duration::from_secs(60),
         tick_timeout: Duration::from_millis(args.tick_timeout_ms),
+        record: match &args.record {
+            Some(path) => Some(vtolflock_world::record::RecordOptions {
+                path: path.clone(),
+                rate: args.record_rate,
+                split_bytes: split_bytes(args.record_split_mb)?,
+                runner: "processes".into(),
+            }),
+            None => None,
+        },
     };
     let report = vtolflock_world::process::run(&run, &opts)?;
     tracing::debug!(ticks = report.ticks, "world done");
