@@ -122,6 +122,27 @@ impl RunId {
         self.dir().join("events.postcard")
     }
 
+    /// What the launcher tells tools about the run (`vtolflock ps`): JSON.
+    #[must_use]
+    pub fn info_path(&self) -> PathBuf {
+        self.dir().join("run.json")
+    }
+
+    /// The run's resolved scenario as the children get it (postcard), for tools that open
+    /// its services with the same sizes.
+    #[must_use]
+    pub fn scenario_path(&self) -> PathBuf {
+        self.dir().join("scenario.postcard")
+    }
+
+    /// `<run dir>/config/iceoryx2.toml`: the run's iceoryx2 config, where `iox2` started in
+    /// the run directory finds it (iceoryx2 reads `config/iceoryx2.toml` of the working
+    /// directory first).
+    #[must_use]
+    pub fn iceoryx_config_file(&self) -> PathBuf {
+        self.dir().join("config").join("iceoryx2.toml")
+    }
+
     /// Where the world leaves its report for the launcher.
     #[must_use]
     pub fn report_path(&self) -> PathBuf {
@@ -326,6 +347,16 @@ fn runs_on_disk(pick: impl Fn(&RunId) -> bool) -> Vec<RunId> {
 #[must_use]
 pub fn stale_runs() -> Vec<RunId> {
     runs_on_disk(|id| id.launcher_pid().is_some_and(|p| !pid_alive(p)))
+}
+
+/// Runs whose launcher is still alive, newest first (by the hex time in the id... and, as
+/// ids of one launcher share its pid, by the directory's modification time).
+#[must_use]
+pub fn live_runs() -> Vec<RunId> {
+    let mut runs = runs_on_disk(|id| id.launcher_pid().is_some_and(pid_alive));
+    let mtime = |id: &RunId| std::fs::metadata(id.dir()).and_then(|m| m.modified()).ok();
+    runs.sort_by_key(|id| std::cmp::Reverse(mtime(id)));
+    runs
 }
 
 /// Runs launched by process `pid` that still have files on this host.

@@ -197,6 +197,61 @@ impl RunGuard {
     }
 }
 
+/// What `<run dir>/run.json` tells tools (`vtolflock ps`, `view`, `echo`, `hz`) about a run.
+/// Beside it the launcher leaves `scenario.postcard` (the resolved scenario, so tools open
+/// the services with the run's sizes) and `config/iceoryx2.toml` (for `iox2`).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct RunInfo {
+    pub run_id: String,
+    pub scenario: String,
+    pub scenario_path: Option<String>,
+    pub mode: String,
+    pub agents: usize,
+    pub rate_hz: f64,
+    pub duration_s: f64,
+    pub ticks: u64,
+    pub launcher_pid: u32,
+    pub world_pid: u32,
+    pub agent_pids: Vec<u32>,
+    pub planner_pid: Option<u32>,
+    pub started_unix_s: f64,
+    pub record: Option<String>,
+    pub view: Option<String>,
+}
+
+impl RunInfo {
+    /// Writes `run.json`, the scenario and the iceoryx2 config; a failure costs the tools
+    /// their view of the run, never the run (warned).
+    fn write(&self, run: &RunId, s: &Scenario) {
+        let result = (|| -> Result<()> {
+            let json = serde_json::to_vec_pretty(self)?;
+            vtolflock_common::run::write_private(&run.info_path(), &json)?;
+            vtolflock_common::run::write_private(&run.scenario_path(), &s.to_bytes()?)?;
+            let cfg = toml::to_string_pretty(&run.iceoryx_config()?)?;
+            let path = run.iceoryx_config_file();
+            if let Some(dir) = path.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            vtolflock_common::run::write_private(&path, cfg.as_bytes())?;
+            Ok(())
+        })();
+        if let Err(e) = result {
+            tracing::warn!("cannot describe run {run} for the tools (run.json): {e:#}");
+        }
+    }
+
+    /// Reads `run.json` of `run`.
+    ///
+    /// # Errors
+    /// The file is missing (not a run of this version, or still starting) or unreadable.
+    pub fn read(run: &RunId) -> Result<Self> {
+        let path = run.info_path();
+        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_slice(&bytes)
+            .with_context(|| format!("{}: not a run.json", path.display()))
+    }
+}
+
 /// A child that has ended.
 struct Ended {
     role: String,
@@ -383,7 +438,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     } else {
         None
     };
-    let mut agent_pids = Vec::with_capacity(s.agents.len());
+    let mut agent_pids: Vec<u32> = Vec::with_capacity(s.agents.len());
     for a in &s.agents {
         let mut args = vec![
             "agent".into(),
@@ -396,6 +451,39 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         agent_pids.push(guard.spawn(&format!("agent {}", a.id), &args)?);
     }
 
+    let info = RunInfo {
+        run_id: run.to_string(),
+        scenario: s.name.clone(),
+        scenario_path: opts.scenario_path.as_ref().map(|p| p.display().to_string()),
+        mode: s.mode.as_str().to_string(),
+        agents: s.agents.len(),
+        rate_hz: s.rate_hz,
+        duration_s: s.duration_s,
+        ticks: s.ticks(),
+        launcher_pid: std::process::id(),
+        world_pid,
+        agent_pids: agent_pids.clone(),
+        planner_pid,
+        started_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64()),
+        record: opts.record.as_ref().map(|p| p.display().to_string()),
+        view: None,
+    };
+    let _view = match opts.view {
+        Some(addr) => {
+            let v = crate::view::ViewServer::start(&run, &resolved, addr)?;
+            tracing::info!("live view at {}", v.url());
+            Some(v)
+        }
+        None => None,
+    };
+    let mut info = RunInfo {
+        view: _view.as_ref().map(crate::view::ViewServer::url),
+        ..info
+    };
+    info.write(&run, &resolved);
+    let mut restarts_written = 0;
     let draw = opts.progress && std::io::stderr().is_terminal();
     let mut progress = StartupProgress::new(started, draw);
     let mut phase = RunPhase::StartingUp;
@@ -493,6 +581,11 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         if continue_world.is_some_and(|t| Instant::now() >= t) {
             continue_world = None;
             guard.signal("world", libc::SIGCONT);
+        }
+        if restarts.len() != restarts_written {
+            restarts_written = restarts.len();
+            info.agent_pids.clone_from(&agent_pids);
+            info.write(&run, &resolved);
         }
         let ended = guard.reap();
         if ended.iter().any(|e| e.role != "world") {

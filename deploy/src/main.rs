@@ -9,6 +9,7 @@ mod outputs;
 mod plot;
 mod sim;
 mod summary;
+mod view;
 
 #[global_allocator]
 static ALLOC: vtolflock_planner::alloc::CountingAlloc = vtolflock_planner::alloc::CountingAlloc;
@@ -85,6 +86,26 @@ enum Command {
     /// "plots": ["<path>", ...]}, each key present when asked for.
     #[command(display_order = 6)]
     Replay(cmd::replay::Args),
+    /// Watch a running run in the browser: serves one page on localhost (assets in the
+    /// binary) fed by Server-Sent Events at 25 Hz; prints its URL. The newest run if RUN is
+    /// omitted; ends with the run.
+    #[command(display_order = 7)]
+    View(cmd::introspect::ViewArgs),
+    /// The running runs: scenario, pids, tick, real-time factor, agents alive.
+    /// JSON: [{run_id, scenario, scenario_path, mode, launcher_pid, world_pid, agent_pids,
+    /// planner_pid, agents, agents_alive, phase, tick, ticks_total, sim_time_s,
+    /// real_time_factor, record, view, run_dir}].
+    #[command(display_order = 8)]
+    Ps(cmd::introspect::PsArgs),
+    /// Print a run's topic as it goes, one JSON object per message (JSON Lines, whatever
+    /// --format). Topics: status, snapshot, command, fault, sense/ID, neighbour/ID, scan,
+    /// waypoint.
+    #[command(display_order = 9)]
+    Echo(cmd::introspect::EchoArgs),
+    /// The rate of a run's topic, every --window-s.
+    /// JSON: one {topic, window_s, messages, hz} per line (JSON Lines).
+    #[command(display_order = 9)]
+    Hz(cmd::introspect::HzArgs),
     /// Benchmarks that print figures (see docs/benchmarks.md).
     #[command(subcommand, display_order = 20)]
     Bench(cmd::bench::BenchCommand),
@@ -144,6 +165,10 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
         Some(Command::Bench(c)) => cmd::bench::execute(c, cli.format),
         Some(Command::Chaos(a)) => cmd::chaos::execute(a, cli.format),
         Some(Command::Replay(a)) => cmd::replay::execute(a, cli.format),
+        Some(Command::View(a)) => cmd::introspect::view(a),
+        Some(Command::Ps(a)) => cmd::introspect::ps(a, cli.format),
+        Some(Command::Echo(a)) => cmd::introspect::echo(a),
+        Some(Command::Hz(a)) => cmd::introspect::hz(a, cli.format),
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
         Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),

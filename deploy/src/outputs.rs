@@ -70,6 +70,10 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
         Command::Bench(BenchCommand::Latency(a)) => vec![file("--json", &a.json)],
         Command::Bench(BenchCommand::LatencyPeer(_))
         | Command::Scenario(_)
+        | Command::View(_)
+        | Command::Ps(_)
+        | Command::Echo(_)
+        | Command::Hz(_)
         | Command::Plan(_)
         | Command::PlanBench(_)
         | Command::FceLog(_)

@@ -5,6 +5,7 @@ pub mod bench_latency;
 pub mod chaos;
 pub mod fce_log;
 pub mod flock;
+pub mod introspect;
 pub mod plan;
 pub mod plan_bench;
 pub mod plan_plot;
