@@ -20,6 +20,8 @@ use vtolflock_world::report::{Outcome, RunReport};
 
 /// How long each start-up phase may take before the run is abandoned.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
+/// A run's progress bar appears once it has been ticking this long.
+const BAR_AFTER: Duration = Duration::from_secs(2);
 /// After the world ends, how long agents get to exit on their own.
 const AGENT_EXIT_GRACE: Duration = Duration::from_secs(3);
 
@@ -486,6 +488,12 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let mut restarts_written = 0;
     let draw = opts.progress && std::io::stderr().is_terminal();
     let mut progress = StartupProgress::new(started, draw);
+    let bar = crate::progress::Bar::new(
+        s.ticks(),
+        "ticks",
+        opts.progress && crate::progress::enabled(crate::Format::Text),
+    );
+    let (mut ticking_since, mut bar_started): (Option<Instant>, bool) = (None, false);
     let mut phase = RunPhase::StartingUp;
     let mut last_status: Option<StatusMsg> = None;
     let mut injected: Vec<Injected> = Vec::new();
@@ -518,13 +526,20 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             phase = phase.max(now);
             if phase == RunPhase::StartingUp {
                 progress.waiting(p.ready, p.expected);
-            } else if draw {
-                eprint!(
-                    "\r  t = {:8.3} s of {:.1} s  ({:3.0} %)  ",
-                    p.sim_time_s,
-                    s.duration_s,
-                    100.0 * p.tick as f64 / p.ticks_total.max(1) as f64
-                );
+            } else {
+                // A bar once the run has gone on for a few seconds (crate::progress).
+                if ticking_since.is_none() {
+                    ticking_since = Some(Instant::now());
+                }
+                if !bar_started && ticking_since.is_some_and(|t| t.elapsed() >= BAR_AFTER) {
+                    bar.start();
+                    bar_started = true;
+                }
+                bar.set(p.tick);
+                bar.message(&format!(
+                    "t = {:.2} s of {:.1} s",
+                    p.sim_time_s, s.duration_s
+                ));
             }
             last_status = Some(p);
         }

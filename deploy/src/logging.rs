@@ -3,7 +3,13 @@
 //! (<https://no-color.org>): files and pipes get plain text.
 
 use std::io::IsTerminal;
+use tracing_indicatif::IndicatifLayer;
+use tracing_indicatif::filter::{IndicatifFilter, hide_indicatif_span_fields};
 use tracing_subscriber::EnvFilter;
+use tracing_subscriber::Layer;
+use tracing_subscriber::fmt::format::DefaultFields;
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
 
 pub fn init() {
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
@@ -11,11 +17,18 @@ pub fn init() {
         std::io::stderr().is_terminal(),
         std::env::var_os("NO_COLOR").as_deref(),
     );
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+    // Log lines go through the progress layer's writer, which prints them above any bar
+    // (crate::progress); bars are only the spans that ask for one.
+    let bars = IndicatifLayer::new();
+    let fmt = tracing_subscriber::fmt::layer()
+        .with_writer(bars.get_stderr_writer())
         .with_ansi(ansi)
         .with_target(false)
+        .fmt_fields(hide_indicatif_span_fields(DefaultFields::new()));
+    let _ = tracing_subscriber::registry()
+        .with(filter)
+        .with(fmt)
+        .with(bars.with_filter(IndicatifFilter::new(false)))
         .try_init();
     // iceoryx2 logs through its own logger; keep it to warnings unless asked.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);

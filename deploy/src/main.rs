@@ -7,6 +7,7 @@ mod launcher;
 mod logging;
 mod outputs;
 mod plot;
+mod progress;
 mod sim;
 mod summary;
 mod view;

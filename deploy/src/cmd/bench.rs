@@ -103,16 +103,26 @@ fn scale(args: ScaleArgs, format: Format) -> Result<u8> {
         ..LaunchOptions::default()
     };
     let mut rows = Vec::new();
+    // Three runs per N: lockstep, real time at 100 Hz and at 1 kHz.
+    let bar = crate::progress::Bar::new(
+        3 * args.agents.len() as u64,
+        "runs",
+        crate::progress::enabled(format),
+    );
+    bar.start();
     for &n in &args.agents {
+        bar.message(&format!("N = {n}"));
         let ticks = (args.ticks / n.max(1) as u64).max(500);
         let lock = launch(
             &flock(n, "lockstep", 1000.0, ticks as f64 / 1000.0)?,
             &quiet,
         )
         .with_context(|| format!("lockstep N = {n}"))?;
+        bar.inc();
         let wall = lock.report.tick_loop_wall_s.max(1e-9);
         let mut rss = lock.max_agent_rss_kib;
         let mut rt = |rate: f64| -> Option<f64> {
+            bar.inc();
             match launch(&flock(n, "realtime", rate, args.realtime_s).ok()?, &quiet) {
                 Ok(run) => {
                     rss = rss.max(run.max_agent_rss_kib);

@@ -134,13 +134,21 @@ fn run_trials(a: &Args, base: &Scenario, work: &Path, format: Format) -> Result<
         );
         println!("|---|---|---|---|---|---|---|---|---|---|");
     }
+    let bar = crate::progress::Bar::new(
+        u64::from(a.trials),
+        "trials",
+        crate::progress::enabled(format),
+    );
+    bar.start();
     for t in 0..a.trials {
+        bar.set(u64::from(t));
+        bar.message(&format!("trial {t}"));
         let mut s = base.clone();
         s.liveness_deadline_ms = a.liveness_ms;
         s.faults = random_faults(base, a.seed, t);
         let trial = run_one(t, &s, a, work)?;
         if format == Format::Text {
-            println!(
+            crate::progress::println(&format!(
                 "| {} | {} | {} | {} | {:?} | {} | {} | {} | {} | {} |",
                 trial.trial,
                 trial.faults.join(", "),
@@ -160,9 +168,10 @@ fn run_trials(a: &Args, base: &Scenario, work: &Path, format: Format) -> Result<
                 trial.hang,
                 trial.leftover_files,
                 trial.leftover_processes.len()
-            );
+            ));
         }
         trials.push(trial);
+        bar.inc();
     }
     Ok(Report {
         totals: totals(a, &trials),
