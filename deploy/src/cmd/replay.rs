@@ -213,6 +213,14 @@ fn verify(rec: &Recording) -> Result<Verified> {
     if recorded.is_empty() {
         tracing::warn!("{}: no state hashes recorded", rec.path.display());
     }
+    // A recording cut short (a killed run) is verified as far as it goes: the re-run stops
+    // at its last tick (the duration does not enter the dynamics; faults later never happen).
+    let mut s = s;
+    if let Some(&(last, _)) = recorded.last()
+        && last < s.ticks()
+    {
+        s.duration_s = last.max(1) as f64 / s.rate_hz;
+    }
     let mut hashes = Recorder::hashes_only(&s);
     sim::simulate_recorded(&s, Some(&mut hashes), |_| {})
         .with_context(|| format!("re-running the scenario of {}", rec.path.display()))?;

@@ -331,7 +331,12 @@ fn serve(
     while reader.read_line(&mut header)? > 2 {
         header.clear();
     }
-    let path = line.split_whitespace().nth(1).unwrap_or("/");
+    let target = line.split_whitespace().nth(1).unwrap_or("/");
+    let (path, query) = target.split_once('?').unwrap_or((target, ""));
+    let frames: Option<u64> = query
+        .split('&')
+        .find_map(|kv| kv.strip_prefix("frames="))
+        .and_then(|n| n.parse().ok());
     if !line.starts_with("GET ") {
         return respond(
             &mut conn,
@@ -357,14 +362,21 @@ fn serve(
             };
             respond(&mut conn, "200 OK", "application/json", body.as_bytes())
         }
-        "/events" => stream(conn, stop, latest),
+        "/events" => stream(conn, stop, latest, frames),
         _ => respond(&mut conn, "404 Not Found", "text/plain", b"not found\n"),
     }
 }
 
 /// Server-Sent Events: `event: frame` with the newest snapshot, at most [`FRAME_HZ`] a
-/// second, and `event: end` once the run is over.
-fn stream(mut conn: TcpStream, stop: &AtomicBool, latest: &Mutex<Latest>) -> std::io::Result<()> {
+/// second, and `event: end` once the run is over. With `frames`: that many frames, then
+/// `event: pause` and the stream closes (`/events?frames=N`, for a headless browser).
+fn stream(
+    mut conn: TcpStream,
+    stop: &AtomicBool,
+    latest: &Mutex<Latest>,
+    frames: Option<u64>,
+) -> std::io::Result<()> {
+    let mut count = 0;
     conn.set_write_timeout(Some(Duration::from_secs(10)))?;
     write!(
         conn,
@@ -381,6 +393,11 @@ fn stream(mut conn: TcpStream, stop: &AtomicBool, latest: &Mutex<Latest>) -> std
         if let Some((seq, json)) = frame {
             write!(conn, "event: frame\ndata: {json}\n\n")?;
             sent = seq;
+            count += 1;
+            if frames.is_some_and(|n| count >= n) {
+                conn.write_all(b"event: pause\ndata: {}\n\n")?;
+                return Ok(());
+            }
             last_beat = Instant::now();
         } else if last_beat.elapsed() > Duration::from_secs(5) {
             conn.write_all(b": keep-alive\n\n")?;

@@ -414,6 +414,16 @@ impl Recorder {
             }
             _ => {}
         }
+        // A tick completed (its last command came in): written before the actions, which
+        // already belong to the next tick (its sense samples, its laser frame).
+        let e = m.engine();
+        if self.last_tick.is_none_or(|t| e.tick() > t) {
+            if let Some(t0) = self.tick_started_ns.take() {
+                self.tick_max_ns = self.tick_max_ns.max(now_ns.saturating_sub(t0));
+            }
+            self.on_tick(m);
+            self.last_tick = Some(e.tick());
+        }
         for a in actions {
             match a {
                 WorldAction::Sense { .. } if self.tick_started_ns.is_none() => {
@@ -423,14 +433,6 @@ impl Recorder {
                 WorldAction::Log(e) => self.write_event(m, e),
                 _ => {}
             }
-        }
-        let e = m.engine();
-        if self.last_tick.is_none_or(|t| e.tick() > t) {
-            if let Some(t0) = self.tick_started_ns.take() {
-                self.tick_max_ns = self.tick_max_ns.max(now_ns.saturating_sub(t0));
-            }
-            self.on_tick(m);
-            self.last_tick = Some(e.tick());
         }
     }
 

@@ -123,8 +123,8 @@ impl Recording {
                     schemas.insert(header.id, header.name);
                 }
                 Record::Channel(c) => {
-                    if !by_id.contains_key(&c.id) {
-                        by_id.insert(c.id, rec.channels.len());
+                    if let std::collections::btree_map::Entry::Vacant(slot) = by_id.entry(c.id) {
+                        slot.insert(rec.channels.len());
                         rec.channels.push(ChannelInfo {
                             topic: c.topic,
                             schema: schemas.get(&c.schema_id).cloned().unwrap_or_default(),

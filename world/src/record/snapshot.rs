@@ -83,6 +83,14 @@ impl Snapshotter {
             self.msg.waypoint = w.target;
             self.msg.flags |= SNAPSHOT_FLAG_WAYPOINT;
         }
+        // A completed tick first: the actions already belong to the next one.
+        let k = m.engine().tick();
+        if k > self.last_tick {
+            if let Some(t0) = self.tick_started_ns.take() {
+                self.msg.tick_latency_us = now_ns.saturating_sub(t0) as f64 / 1e3;
+            }
+            self.last_tick = k;
+        }
         for a in actions {
             match a {
                 WorldAction::Sense { .. } if self.tick_started_ns.is_none() => {
@@ -103,13 +111,6 @@ impl Snapshotter {
                 WorldAction::Status(s) => self.msg.phase = s.phase,
                 _ => {}
             }
-        }
-        let k = m.engine().tick();
-        if k > self.last_tick {
-            if let Some(t0) = self.tick_started_ns.take() {
-                self.msg.tick_latency_us = now_ns.saturating_sub(t0) as f64 / 1e3;
-            }
-            self.last_tick = k;
         }
     }
 
