@@ -5,7 +5,7 @@
 
 use vtolflock_common::math::wrap_angle;
 use vtolflock_common::reference::ReferencePoint;
-use vtolflock_common::scenario::{ControllerParams, VehicleParams};
+use vtolflock_common::scenario::{ControllerParams, FilterSampling, Scenario, VehicleParams};
 use vtolflock_common::vehicle::{Inputs, VehicleState};
 
 /// What an agent publishes to its neighbours each tick, from its own state of that tick.
@@ -28,16 +28,6 @@ impl ErrorTerms {
             .chain(&self.virtual_velocity_error)
             .all(|v| v.is_finite())
     }
-}
-
-/// Which neighbour values the Laplacian terms use at this tick.
-#[derive(Debug, Clone, Copy)]
-pub enum Exchange<'a> {
-    /// The first tick: neighbours' values are taken equal to the agent's own, so every
-    /// `(L ·)_i` term is exactly zero.
-    First,
-    /// The values each neighbour published at tick k−1, in ascending neighbour id.
-    Received(&'a [ErrorTerms]),
 }
 
 /// The second-order attitude command filter (dynamic surface control), SPEC §2:
@@ -95,14 +85,33 @@ pub struct LawOutput {
     pub attitude_demand: f64,
 }
 
+/// (L q)_i = deg_i · q_i − Σ_j q_j over the given neighbour values, summed in their order.
+fn laplacian(
+    own: [f64; 2],
+    neighbours: &[ErrorTerms],
+    pick: fn(&ErrorTerms) -> [f64; 2],
+) -> [f64; 2] {
+    let deg = neighbours.len() as f64;
+    let mut out = [deg * own[0], deg * own[1]];
+    for m in neighbours {
+        let v = pick(m);
+        out[0] -= v[0];
+        out[1] -= v[1];
+    }
+    out
+}
+
 /// Computes this tick's inputs and advances the command filter.
 ///
-/// (L q)_i = deg_i · q_i(k) − Σ_j q_j(k−1) for q ∈ {z̃1, ż̃1, z̃2}; the sum runs in the order
-/// of `neighbours`, so every process and the in-process simulator add in the same order.
+/// `neighbours` are the terms of this agent's neighbours, in ascending neighbour id: at tick
+/// k > 0 what each published at tick k−1; at tick 0 each one's own tick-0 terms, from
+/// [`initial_terms`] (SPEC §2, "Exchange"). Then
+/// (L q)_i = deg_i · q_i(k) − Σ_j q_j for q ∈ {z̃1, ż̃1, z̃2}; the sum runs in the order
+/// given, so every process and the in-process simulator add in the same order.
 #[must_use]
 pub fn step(
     own: &VehicleState,
-    exchange: Exchange<'_>,
+    neighbours: &[ErrorTerms],
     law: &LawInputs<'_>,
     filter: &mut CommandFilter,
 ) -> LawOutput {
@@ -110,6 +119,7 @@ pub fn step(
     let eps = law.vehicle.epsilon;
     let g = law.vehicle.gravity;
     let (sin, cos) = own.theta.sin_cos();
+    // Paper eq 2: the flat outputs (z, ζ) and their rates.
     let q = [own.x - eps * sin, own.y + eps * (cos - 1.0)];
     let q_dot = [
         own.vx - eps * own.omega * cos,
@@ -134,28 +144,13 @@ pub fn step(
         e1[a] = ref_pos[a] + law.offset[a] - q[a];
         e1_dot[a] = ref_vel[a] - q_dot[a];
     }
-    let laplacian = |own: [f64; 2], pick: fn(&ErrorTerms) -> [f64; 2]| -> [f64; 2] {
-        match exchange {
-            Exchange::First => [0.0; 2],
-            Exchange::Received(n) => {
-                let deg = n.len() as f64;
-                let mut out = [deg * own[0], deg * own[1]];
-                for m in n {
-                    let v = pick(m);
-                    out[0] -= v[0];
-                    out[1] -= v[1];
-                }
-                out
-            }
-        }
-    };
-    let l_e1 = laplacian(e1, |m| m.position_error);
-    let l_e1_dot = laplacian(e1_dot, |m| m.velocity_error);
+    let l_e1 = laplacian(e1, neighbours, |m| m.position_error);
+    let l_e1_dot = laplacian(e1_dot, neighbours, |m| m.velocity_error);
     let mut e2 = [0.0; 2];
     for a in 0..2 {
         e2[a] = q_dot[a] - ref_vel[a] - beta[a] * e1[a] - l_e1[a];
     }
-    let l_e2 = laplacian(e2, |m| m.virtual_velocity_error);
+    let l_e2 = laplacian(e2, neighbours, |m| m.virtual_velocity_error);
     // Paper eqs 13/14 with errata F2 (−β5 z̃2) and F3 (r̈_d feed-forward).
     let mut accel = [0.0; 2];
     for a in 0..2 {
@@ -170,12 +165,20 @@ pub fn step(
 
     let angle = *filter.angle.get_or_insert(attitude_demand);
     let rate = filter.rate;
-    let filter_accel = CommandFilter::acceleration(angle, rate, attitude_demand, p);
+    let (next_angle, next_rate) = CommandFilter::advance(angle, rate, attitude_demand, p, law.dt);
+    // θf'' and θf' as u2 sees them over this tick (see `FilterSampling`).
+    let (filter_accel, filter_rate) = match p.filter_sampling {
+        FilterSampling::StartOfTick => (
+            CommandFilter::acceleration(angle, rate, attitude_demand, p),
+            rate,
+        ),
+        FilterSampling::TickAverage => ((next_rate - rate) / law.dt, (next_angle - angle) / law.dt),
+    };
     let [b3, b4] = p.attitude_gain;
     // Erratum F5: eq 30 gains the θ̃ feedback term.
-    let moment =
-        filter_accel - (b3 + b4) * (own.omega - rate) - b3 * b4 * wrap_angle(own.theta - angle);
-    let (next_angle, next_rate) = CommandFilter::advance(angle, rate, attitude_demand, p, law.dt);
+    let moment = filter_accel
+        - (b3 + b4) * (own.omega - filter_rate)
+        - b3 * b4 * wrap_angle(own.theta - angle);
     filter.angle = Some(next_angle);
     filter.rate = next_rate;
 
@@ -191,6 +194,61 @@ pub fn step(
         },
         attitude_demand,
     }
+}
+
+/// What every agent of `s` publishes at tick 0, indexed like `s.agents`, computed from the
+/// scenario alone (SPEC §2, "Exchange": at k = 0 the neighbours' k−1 values are their own
+/// tick-0 values).
+///
+/// z̃1 and ż̃1 of agent j need only its initial state, its offset and the reference; z̃2_j
+/// needs (L z̃1)_j, so the z̃1 of j's neighbours: two hops. The second pass is the law itself
+/// on the first pass's z̃1, so the result is bit for bit what agent j computes at tick 0.
+/// The whole graph counts: no process fault can land on tick 0 (the validator moves them to
+/// tick 1 at the earliest), so the flock starts whole.
+#[must_use]
+pub fn initial_terms(s: &Scenario) -> Vec<ErrorTerms> {
+    let reference = match s.reference_tracker() {
+        Some(t) => t.point(),
+        None => s.reference.at(0.0),
+    };
+    let law = |offset| LawInputs {
+        controller: &s.controller,
+        vehicle: &s.vehicle,
+        offset,
+        reference,
+        tracking: s.reference.is_tracking(),
+        dt: s.dt(),
+    };
+    // Pass 1: z̃1 and ż̃1 (no neighbour enters them); z̃2 here is without (L z̃1), unused.
+    let first: Vec<ErrorTerms> = s
+        .agents
+        .iter()
+        .map(|a| {
+            step(
+                &a.initial_state(),
+                &[],
+                &law(a.offset),
+                &mut CommandFilter::default(),
+            )
+            .published
+        })
+        .collect();
+    let mut neighbour_terms = Vec::new();
+    s.agents
+        .iter()
+        .enumerate()
+        .map(|(j, a)| {
+            neighbour_terms.clear();
+            neighbour_terms.extend(s.graph.neighbours(j).iter().map(|&m| first[m]));
+            step(
+                &a.initial_state(),
+                &neighbour_terms,
+                &law(a.offset),
+                &mut CommandFilter::default(),
+            )
+            .published
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -224,12 +282,7 @@ mod tests {
         .at(0.0);
         let own = VehicleState::at_rest(4.0, 11.0);
         let mut f = CommandFilter::default();
-        let out = step(
-            &own,
-            Exchange::First,
-            &law(&c, &v, [-1.0, 1.0], reference),
-            &mut f,
-        );
+        let out = step(&own, &[], &law(&c, &v, [-1.0, 1.0], reference), &mut f);
         assert!((out.inputs.thrust - v.gravity).abs() < 1e-12);
         assert!(out.inputs.moment.abs() < 1e-12);
         assert_eq!(out.published.position_error, [0.0, 0.0]);
@@ -246,12 +299,7 @@ mod tests {
         // Agent 1 m left of its slot: it must tilt right (θ̄ < 0 gives ẍ > 0) and push.
         let own = VehicleState::at_rest(-1.0, 0.0);
         let mut f = CommandFilter::default();
-        let out = step(
-            &own,
-            Exchange::First,
-            &law(&c, &v, [0.0, 0.0], reference),
-            &mut f,
-        );
+        let out = step(&own, &[], &law(&c, &v, [0.0, 0.0], reference), &mut f);
         assert!(out.attitude_demand < 0.0);
         assert_eq!(out.published.position_error, [1.0, 0.0]);
         // δ = β5·β1·e1 + β·ė1 … here ė1 = 0: δ = −β1 e2·… > 0 ⇒ θ̄ = atan2(−δ, g).
@@ -274,7 +322,7 @@ mod tests {
         let mut f = CommandFilter::default();
         let out = step(
             &own,
-            Exchange::Received(&[neighbour]),
+            &[neighbour],
             &law(&c, &v, [0.0, 0.0], reference),
             &mut f,
         );
@@ -304,9 +352,201 @@ mod tests {
         let mut f = CommandFilter::default();
         let mut l = law(&c, &v, [0.0, 0.0], far);
         l.tracking = false;
-        let out = step(&own, Exchange::First, &l, &mut f);
+        let out = step(&own, &[], &l, &mut f);
         assert_eq!(out.published.position_error, [0.0, 0.0]);
         assert!((out.inputs.thrust - v.gravity).abs() < 1e-12);
         let _ = Vector2::zeros();
+    }
+
+    /// Every term of the law at once, against SPEC §2 evaluated by hand (the intermediate
+    /// values are in the comments, to 8 digits): a sinusoid reference, so r̈_d ≠ 0 (erratum
+    /// F3), and two neighbours with non-zero z̃1, ż̃1 and z̃2, so (L z̃1), (L ż̃1) and (L z̃2)
+    /// all count.
+    #[test]
+    fn sinusoid_reference_and_neighbour_terms_match_the_hand_computation() {
+        let (c, v) = (ControllerParams::default(), VehicleParams::default());
+        // r_d(t) = (2, 3) + (1, 2) sin(0.5 t + 0.3) at t = 1.2: sin 0.9 = 0.78332691,
+        // cos 0.9 = 0.62160997.
+        let reference = Reference::Sinusoid {
+            center: [2.0, 3.0],
+            amplitude: [1.0, 2.0],
+            omega: 0.5,
+            phase: 0.3,
+        }
+        .at(1.2);
+        let own = VehicleState {
+            x: 0.3,
+            y: -0.2,
+            theta: 0.1,
+            vx: 0.5,
+            vy: -0.25,
+            omega: 0.4,
+        };
+        let terms = |e1: [f64; 2], e1_dot: [f64; 2], e2: [f64; 2]| ErrorTerms {
+            position_error: e1,
+            velocity_error: e1_dot,
+            virtual_velocity_error: e2,
+        };
+        let neighbours = [
+            terms([0.2, -0.1], [0.05, 0.3], [-0.4, 0.25]),
+            terms([-0.3, 0.6], [-0.2, 0.1], [0.15, -0.35]),
+        ];
+        let mut f = CommandFilter::default();
+        let out = step(
+            &own,
+            &neighbours,
+            &law(&c, &v, [1.0, -1.0], reference),
+            &mut f,
+        );
+        let close = |got: f64, want: f64, what: &str| {
+            assert!((got - want).abs() < 1e-12, "{what}: got {got}, want {want}");
+        };
+        // (z, ζ) = (0.3 − 0.1 sin 0.1, −0.2 + 0.1 (cos 0.1 − 1)) = (0.29001666, −0.20049958);
+        // z̃1 = r_d + p − (z, ζ) = (2.78332691 + 1, 4.56665382 − 1) − (z, ζ).
+        close(
+            out.published.position_error[0],
+            3.493_310_251_292_166,
+            "z̃1.x",
+        );
+        close(
+            out.published.position_error[1],
+            3.767_153_402_727_164,
+            "z̃1.y",
+        );
+        // (ż, ζ̇) = (0.5 − 0.04 cos 0.1, −0.25 − 0.04 sin 0.1); ṙ_d = (0.31080498, 0.62160997).
+        close(
+            out.published.velocity_error[0],
+            -0.149_394_849_253_546_68,
+            "ż̃1.x",
+        );
+        close(
+            out.published.velocity_error[1],
+            0.875_603_304_936_537_7,
+            "ż̃1.y",
+        );
+        // (L z̃1) = 2 z̃1 − (0.2 − 0.3, −0.1 + 0.6) = (7.08662050, 7.03430681);
+        // z̃2 = (ż, ζ̇) − ṙ_d − 1.1 z̃1 − (L z̃1).
+        close(
+            out.published.virtual_velocity_error[0],
+            -10.779_866_929_752_167,
+            "z̃2.x",
+        );
+        close(
+            out.published.virtual_velocity_error[1],
+            -12.053_778_853_390_746,
+            "z̃2.y",
+        );
+        // r̈_d = −(1, 2)·0.25·0.78332691 = (−0.19583173, −0.39166345);
+        // (L ż̃1) = 2 ż̃1 − (−0.15, 0.4) = (−0.14878970, 1.35120661);
+        // (L z̃2) = 2 z̃2 − (−0.25, −0.1) = (−21.30973386, −24.00755771);
+        // a = r̈_d + 1.1 ż̃1 + (L ż̃1) − (L z̃2) − 1.1 z̃2 = (32.65863172, 39.18942124);
+        // θ̄ = atan2(−32.65863172, 39.18942124 + 9.81).
+        close(out.attitude_demand, -0.587_894_522_401_531_95, "θ̄");
+        // u1 = √(δ² + (γ + g)²) + ε ω² = 58.88573263 + 0.016.
+        close(out.inputs.thrust, 58.901_732_630_454_25, "u1");
+        // The filter starts at rest on θ̄, so θf'' = θf' = 0 in both samplings:
+        // u2 = −(β3 + β4) ω − β3 β4 wrap(θ − θ̄) = −1.6 − 4 (0.1 + 0.58789452).
+        close(out.inputs.moment, -4.351_578_089_606_127, "u2");
+    }
+
+    /// Both samplings of the command filter in u2 against the exact solution of the filter's
+    /// linear ODE over one tick (θ̄ held, |θ̄ − θf| < π): with x = θf − θ̄, x(0) = x0,
+    /// ẋ(0) = v0 and ωn = 40, ζf = 1, x(t) = (x0 + (v0 + ωn x0) t) e^(−ωn t).
+    #[test]
+    fn both_filter_samplings_match_the_exact_filter_over_a_tick() {
+        // ε = 0 and an agent at rest on its slot: a = 0, so θ̄ = 0 exactly and u1 = g.
+        let v = VehicleParams {
+            epsilon: 0.0,
+            ..VehicleParams::default()
+        };
+        let reference = Reference::Hover {
+            position: [0.0, 0.0],
+        }
+        .at(0.0);
+        let own = VehicleState {
+            theta: 0.05,
+            omega: 0.2,
+            ..VehicleState::default()
+        };
+        // `law` ticks at dt = 1 ms.
+        let (x0, v0) = (0.3, -2.0);
+        let run = |sampling| {
+            let c = ControllerParams {
+                filter_sampling: sampling,
+                ..ControllerParams::default()
+            };
+            let mut f = CommandFilter {
+                angle: Some(x0),
+                rate: v0,
+            };
+            let out = step(&own, &[], &law(&c, &v, [0.0, 0.0], reference), &mut f);
+            assert_eq!(out.attitude_demand, 0.0);
+            out.inputs.moment
+        };
+        // Start of tick: θf'' = −ωn² x0 − 2 ωn v0 = −480 + 160, θf' = v0;
+        // u2 = −320 − 4 (0.2 + 2) − 4 (0.05 − 0.3) = −327.8.
+        let start = run(FilterSampling::StartOfTick);
+        assert!((start + 327.8).abs() < 1e-12, "start of tick: {start}");
+        // Averages: (ẋ(dt) − v0)/dt = −305.894654, (x(dt) − x0)/dt = −2.155273863;
+        // u2 = −305.894654 − 4 (0.2 + 2.155273863) + 1 = −314.3157494 (exact filter; RK4's
+        // local error at ωn·dt = 0.04 is far below the tolerance).
+        let average = run(FilterSampling::TickAverage);
+        assert!(
+            (average + 314.315_749_417).abs() < 1e-4,
+            "tick average: {average}"
+        );
+    }
+
+    /// SPEC §2 "Exchange": the tick-0 terms of the paper's agents, two hops computed by hand
+    /// (z̃2_j = −ṙ_d − β z̃1_j − (L z̃1)_j with ż = 0, ṙ_d = (0, 2.5)), and the θ̄(0) each
+    /// agent then demands, against the figures of the independent check: with the neighbours'
+    /// real terms [−167, 62, −86, −167, −53]°, not the [−6, 2, −23, −14, −23]° of zeroed
+    /// Laplacian terms.
+    #[test]
+    fn tick_0_runs_on_the_neighbours_real_tick_0_terms() {
+        let s = Scenario::paper().expect("paper");
+        let init = initial_terms(&s);
+        let want_e2 = [
+            [1.617_96, 0.915_8],
+            [21.424_7, -21.033_8],
+            [-12.617_86, -5.284_2],
+            [-5.499_9, -4.064],
+            [-32.425_01, -29.233_8],
+        ];
+        for (i, w) in want_e2.iter().enumerate() {
+            let got = init[i].virtual_velocity_error;
+            assert!(
+                (got[0] - w[0]).abs() < 1e-12 && (got[1] - w[1]).abs() < 1e-12,
+                "agent {}: z̃2(0) = {got:?}, want {w:?}",
+                i + 1
+            );
+            assert_eq!(init[i].velocity_error, [0.0, 2.5]);
+        }
+        let want_deg = [-167.133, 61.854, -85.712, -166.454, -53.171];
+        for (i, a) in s.agents.iter().enumerate() {
+            let n: Vec<ErrorTerms> = s.graph.neighbours(i).iter().map(|&j| init[j]).collect();
+            let l = LawInputs {
+                controller: &s.controller,
+                vehicle: &s.vehicle,
+                offset: a.offset,
+                reference: s.reference.at(0.0),
+                tracking: true,
+                dt: s.dt(),
+            };
+            let mut f = CommandFilter::default();
+            let out = step(&a.initial_state(), &n, &l, &mut f);
+            assert_eq!(
+                out.published, init[i],
+                "agent {}: its own tick-0 terms",
+                a.id
+            );
+            let deg = out.attitude_demand.to_degrees();
+            assert!(
+                (deg - want_deg[i]).abs() < 5e-4,
+                "agent {}: θ̄(0) = {deg:.3}°, want {}°",
+                a.id,
+                want_deg[i]
+            );
+        }
     }
 }

@@ -1,7 +1,7 @@
 //! One agent's whole per-tick logic without transport: the neighbour slots, the command
 //! filter and the law. The agent process and the in-process simulator both drive it.
 
-use crate::control::{CommandFilter, ErrorTerms, Exchange, LawInputs, LawOutput, step};
+use crate::control::{CommandFilter, ErrorTerms, LawInputs, LawOutput, initial_terms, step};
 use crate::exchange::{ExchangeError, NeighbourSlots, Received};
 use crate::link::{FaultyLink, LinkCounters, Verdict};
 use vtolflock_common::math::tick_time;
@@ -29,6 +29,11 @@ pub struct AgentCore {
     graph_neighbour_ids: Vec<u32>,
     /// Those still in the flock, ascending.
     neighbour_ids: Vec<u32>,
+    /// What each graph neighbour publishes at tick 0, from the scenario ([`initial_terms`]):
+    /// the values this agent's tick 0 runs on.
+    initial: Vec<ErrorTerms>,
+    /// The tick-0 values of the neighbours in `neighbour_ids` (scratch, sized once).
+    initial_present: Vec<ErrorTerms>,
     slots: NeighbourSlots,
     filter: CommandFilter,
     controller: ControllerParams,
@@ -39,7 +44,8 @@ pub struct AgentCore {
     rate_hz: f64,
     /// Real-time mode: neighbours' latest terms instead of exactly tick k−1's.
     realtime: bool,
-    /// The tick this agent (re)joined at: its first, without neighbour terms.
+    /// The tick this agent (re)joined at: its first, without neighbour terms (tick 0: with
+    /// their tick-0 terms).
     first_tick: u64,
     link: FaultyLink,
     /// Lockstep ticks run with some neighbour's older values, its k−1 message missing.
@@ -57,10 +63,14 @@ impl AgentCore {
             .iter()
             .map(|&j| s.agents[j].id)
             .collect();
+        let all = initial_terms(s);
+        let initial = s.graph.neighbours(index).iter().map(|&j| all[j]).collect();
         Ok(Self {
             id,
             offset: s.agents[index].offset,
             slots: NeighbourSlots::new(neighbour_ids.len()),
+            initial,
+            initial_present: Vec::with_capacity(neighbour_ids.len()),
             graph_neighbour_ids: neighbour_ids.clone(),
             neighbour_ids,
             filter: CommandFilter::default(),
@@ -190,17 +200,27 @@ impl AgentCore {
                 slots.accept(slot, msg);
             }
         });
-        let exchange = if tick == self.first_tick {
-            Exchange::First
+        let neighbours: &[ErrorTerms] = if tick == 0 {
+            // SPEC §2: at k = 0 the neighbours' k−1 values are their own tick-0 values.
+            self.initial_present.clear();
+            for (j, terms) in self.graph_neighbour_ids.iter().zip(&self.initial) {
+                if self.neighbour_ids.binary_search(j).is_ok() {
+                    self.initial_present.push(*terms);
+                }
+            }
+            &self.initial_present
+        } else if tick == self.first_tick {
+            // A rejoining agent's first tick.
+            &[]
         } else if self.realtime || self.link.is_faulty() {
-            Exchange::Received(self.slots.gather_latest(tick))
+            self.slots.gather_latest(tick)
         } else if !self.slots.complete(tick) {
             // A neighbour's message of k−1 was refused (non-finite) or lost: go on with its
             // newest values, as over a lossy link, and count it.
             self.stale_ticks += 1;
-            Exchange::Received(self.slots.gather_latest(tick))
+            self.slots.gather_latest(tick)
         } else {
-            Exchange::Received(self.slots.gather(tick)?)
+            self.slots.gather(tick)?
         };
         let law = LawInputs {
             controller: &self.controller,
@@ -213,7 +233,7 @@ impl AgentCore {
             tracking: self.reference.is_tracking(),
             dt: 1.0 / self.rate_hz,
         };
-        let out = step(sensed, exchange, &law, &mut self.filter);
+        let out = step(sensed, neighbours, &law, &mut self.filter);
         if let Some(t) = &mut self.tracker {
             t.advance(law.dt);
         }

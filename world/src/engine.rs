@@ -37,15 +37,7 @@ impl WorldEngine {
     /// `tracker`: the mission's reference tracker, as the agents build it.
     #[must_use]
     pub fn new(s: &Scenario, tracker: Option<ReferenceTracker>) -> Self {
-        let states: Vec<VehicleState> = s
-            .agents
-            .iter()
-            .map(|a| VehicleState {
-                vx: a.velocity[0],
-                vy: a.velocity[1],
-                ..VehicleState::at_rest(a.position[0], a.position[1])
-            })
-            .collect();
+        let states: Vec<VehicleState> = s.agents.iter().map(|a| a.initial_state()).collect();
         let n = states.len();
         let mut engine = Self {
             vehicle: s.vehicle,

@@ -120,6 +120,61 @@ pub struct ControllerParams {
     pub filter_natural_frequency: f64,
     /// ζf of the attitude command filter. Default 1 (critically damped).
     pub filter_damping: f64,
+    /// Which θf'' and θf' the moment u2 uses over a tick (paper eq 30, erratum F5). Default
+    /// `tick_average`. Scenario key `controller.filter_sampling`.
+    pub filter_sampling: FilterSampling,
+}
+
+/// How the moment u2 = θf'' − (β3 + β4)(ω − θf') − β3 β4 wrap(θ − θf) (paper eq 30 with
+/// erratum F5) samples the attitude command filter over one tick, the filter being advanced
+/// by one RK4 step per tick with θ̄ held (SPEC §2).
+///
+/// The moment is held over the tick (zero-order hold), so what it should carry is the
+/// filter's behaviour *over* the tick, not at its first instant; see docs/science.md for the
+/// rate sweep of both.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FilterSampling {
+    /// θf'' ≈ (θf'(k+1) − θf'(k))/dt and θf' ≈ (θf(k+1) − θf(k))/dt, both from the tick's RK4
+    /// step: the filter's averages over the tick (SPEC §2, "Better discretisation"). The
+    /// θ̃ term keeps θf(k). At 1 kHz the transient is within a few ms of continuous time.
+    #[default]
+    TickAverage,
+    /// θf'' and θf' as they are at the start of the tick, held over it: first-order in dt,
+    /// and at 1 kHz the transient lands about 2.6 s late (7.37 s to 0.05 m against 4.76 s).
+    StartOfTick,
+}
+
+impl FilterSampling {
+    /// The scenario spelling.
+    #[must_use]
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            Self::TickAverage => "tick_average",
+            Self::StartOfTick => "start_of_tick",
+        }
+    }
+}
+
+/// Spelled out in a TOML file (the error names the key, the allowed values and what was
+/// given); a variant index in the postcard bytes children receive.
+impl<'de> Deserialize<'de> for FilterSampling {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        const ALL: [FilterSampling; 2] = [FilterSampling::TickAverage, FilterSampling::StartOfTick];
+        if d.is_human_readable() {
+            let text = String::deserialize(d)?;
+            ALL.into_iter().find(|v| v.as_str() == text).ok_or_else(|| {
+                serde::de::Error::custom(format!(
+                    "`controller.filter_sampling`: must be \"tick_average\" or \"start_of_tick\", got {text:?}"
+                ))
+            })
+        } else {
+            let index = u32::deserialize(d)?;
+            ALL.get(index as usize).copied().ok_or_else(|| {
+                serde::de::Error::custom(format!("filter_sampling: no variant {index}"))
+            })
+        }
+    }
 }
 
 impl Default for ControllerParams {
@@ -131,6 +186,7 @@ impl Default for ControllerParams {
             consensus_gain: [1.0, 1.0],
             filter_natural_frequency: 40.0,
             filter_damping: 1.0,
+            filter_sampling: FilterSampling::TickAverage,
         }
     }
 }
@@ -145,6 +201,18 @@ pub struct AgentSpec {
     pub velocity: [f64; 2],
     /// Formation offset p_i from the centroid, m.
     pub offset: [f64; 2],
+}
+
+impl AgentSpec {
+    /// The state it starts in: at its position with its velocity, level, not rolling.
+    #[must_use]
+    pub fn initial_state(&self) -> crate::vehicle::VehicleState {
+        crate::vehicle::VehicleState {
+            vx: self.velocity[0],
+            vy: self.velocity[1],
+            ..crate::vehicle::VehicleState::at_rest(self.position[0], self.position[1])
+        }
+    }
 }
 
 /// A validated scenario: what every process runs.
