@@ -211,6 +211,41 @@ fn a_nan_from_every_neighbour_is_dropped_and_never_integrated() {
     assert_clean(&sb, &s);
 }
 
+/// In lockstep every neighbour publishes tick k−1 before the world steps, so a message that
+/// never comes is a protocol error: the run stops, loudly, instead of running on older values
+/// (agent/src/core.rs). Every agent stays silent towards its neighbours at tick 3000.
+#[test]
+fn a_lost_neighbour_message_in_lockstep_stops_the_run_loudly() {
+    let sb = Sandbox::new("silent");
+    let child = sb
+        .command(&[
+            "run",
+            "--format",
+            "json",
+            "--agent-arg=--test-silent-at-tick",
+            "--agent-arg=3000",
+        ])
+        .spawn()
+        .expect("spawn");
+    let launcher = child.id();
+    let roles = support::wait_for_children(launcher, 6, |a| {
+        support::is_role(a, "agent") || support::is_role(a, "world")
+    });
+    let procs = support::process_ids(&roles);
+    let out = support::wait_with_timeout(child, Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr
+            .contains("tick 3001: lockstep protocol error: no message of tick 3000 from neighbour")
+            && stderr.contains("newest seen: tick 2999"),
+        "{stderr}"
+    );
+    assert!(out.stdout.is_empty(), "no summary for a refused run");
+    sb.assert_empty();
+    support::assert_gone(&procs);
+}
+
 #[test]
 fn a_scripted_world_kill_stops_every_agent_and_says_so() {
     let sb = Sandbox::new("wkill");

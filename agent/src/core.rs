@@ -17,6 +17,17 @@ pub enum AgentCoreError {
     NotANeighbour { me: u32, from: u32 },
     #[error(transparent)]
     Exchange(#[from] ExchangeError),
+    #[error(
+        "agent {id}, tick {tick}: lockstep protocol error: no message of tick {wanted} from neighbour {neighbour} ({}). In lockstep every neighbour publishes tick k−1 before the world steps; rather than run on older values, the run stops",
+        last.map_or("none seen".to_string(), |t| format!("newest seen: tick {t}"))
+    )]
+    MissingNeighbour {
+        id: u32,
+        tick: u64,
+        neighbour: u32,
+        wanted: u64,
+        last: Option<u64>,
+    },
     #[error("agent {id}: the law gave a non-finite value at tick {tick}")]
     NonFinite { id: u32, tick: u64 },
 }
@@ -48,7 +59,8 @@ pub struct AgentCore {
     /// their tick-0 terms).
     first_tick: u64,
     link: FaultyLink,
-    /// Lockstep ticks run with some neighbour's older values, its k−1 message missing.
+    /// Lockstep ticks run with some neighbour's older values because its k−1 message was
+    /// refused as non-finite (a missing one ends the run instead).
     stale_ticks: u64,
 }
 
@@ -182,6 +194,15 @@ impl AgentCore {
         Ok(())
     }
 
+    /// Neighbour `from`'s message of `tick` arrived and was refused (non-finite). In lockstep
+    /// the tick after runs on that neighbour's older values, counted as a stale tick; a
+    /// message that never came is a protocol error instead.
+    pub fn refuse(&mut self, from: u32, tick: u64) {
+        if let Ok(slot) = self.neighbour_ids.binary_search(&from) {
+            self.slots.refuse(slot, tick);
+        }
+    }
+
     /// Points the reference at the planner's waypoint (from this tick on).
     pub fn set_waypoint(&mut self, target: [f64; 2]) {
         if let Some(t) = &mut self.tracker {
@@ -192,7 +213,8 @@ impl AgentCore {
     /// Runs the law for tick `tick` on the sensed state.
     ///
     /// # Errors
-    /// A missing neighbour message of tick−1, or a non-finite output.
+    /// [`AgentCoreError::MissingNeighbour`] in lockstep when a neighbour's message of
+    /// tick−1 never came; a non-finite output.
     pub fn tick(&mut self, tick: u64, sensed: &VehicleState) -> Result<LawOutput, AgentCoreError> {
         let (ids, slots) = (&self.neighbour_ids, &mut self.slots);
         self.link.release(tick, |from, msg| {
@@ -214,13 +236,21 @@ impl AgentCore {
             &[]
         } else if self.realtime || self.link.is_faulty() {
             self.slots.gather_latest(tick)
-        } else if !self.slots.complete(tick) {
-            // A neighbour's message of k−1 was refused (non-finite) or lost: go on with its
-            // newest values, as over a lossy link, and count it.
+        } else if self.slots.complete(tick) {
+            self.slots.gather(tick)?
+        } else if let Some(missing) = self.slots.first_missing_unrefused(tick) {
+            return Err(AgentCoreError::MissingNeighbour {
+                id: self.id,
+                tick,
+                neighbour: self.neighbour_ids[missing.neighbour],
+                wanted: missing.tick,
+                last: missing.last,
+            });
+        } else {
+            // A neighbour's message of k−1 came and was refused (non-finite): go on with
+            // its newest values, and count it.
             self.stale_ticks += 1;
             self.slots.gather_latest(tick)
-        } else {
-            self.slots.gather(tick)?
         };
         let law = LawInputs {
             controller: &self.controller,

@@ -24,10 +24,23 @@ pub enum ExchangeError {
     },
 }
 
+/// A neighbour whose message of a tick is not there, and was not refused either.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MissingMessage {
+    /// Its position in the sorted neighbour list.
+    pub neighbour: usize,
+    /// The tick whose message is missing.
+    pub tick: u64,
+    /// The newest tick seen from it.
+    pub last: Option<u64>,
+}
+
 /// Two slots per neighbour: enough, since at tick k only ticks k−1 and k can be unread.
 #[derive(Debug, Clone)]
 pub struct NeighbourSlots {
     slots: Vec<[Option<Received>; 2]>,
+    /// Per neighbour, the newest tick whose message arrived and was refused (non-finite).
+    refused: Vec<Option<u64>>,
     gathered: Vec<ErrorTerms>,
 }
 
@@ -36,6 +49,7 @@ impl NeighbourSlots {
     pub fn new(neighbours: usize) -> Self {
         Self {
             slots: vec![[None, None]; neighbours],
+            refused: vec![None; neighbours],
             gathered: Vec::with_capacity(neighbours),
         }
     }
@@ -44,13 +58,15 @@ impl NeighbourSlots {
     pub fn remove(&mut self, neighbour: usize) {
         if neighbour < self.slots.len() {
             self.slots.remove(neighbour);
+            self.refused.remove(neighbour);
         }
     }
 
     /// Makes room for a neighbour that (re)joined at position `neighbour`; it has sent nothing.
     pub fn insert(&mut self, neighbour: usize) {
-        self.slots
-            .insert(neighbour.min(self.slots.len()), [None, None]);
+        let at = neighbour.min(self.slots.len());
+        self.slots.insert(at, [None, None]);
+        self.refused.insert(at, None);
     }
 
     /// Stores a message from neighbour number `neighbour` (its position in the sorted
@@ -71,6 +87,31 @@ impl NeighbourSlots {
             }
         };
         pair[older] = Some(msg);
+    }
+
+    /// Neighbour number `neighbour`'s message of `tick` came and was refused.
+    pub fn refuse(&mut self, neighbour: usize, tick: u64) {
+        if let Some(r) = self.refused.get_mut(neighbour) {
+            *r = Some(r.map_or(tick, |t| t.max(tick)));
+        }
+    }
+
+    /// The first neighbour whose tick-(k−1) message is neither in nor refused.
+    #[must_use]
+    pub fn first_missing_unrefused(&self, tick: u64) -> Option<MissingMessage> {
+        let want = tick.wrapping_sub(1);
+        self.slots
+            .iter()
+            .zip(&self.refused)
+            .enumerate()
+            .find(|(_, (pair, refused))| {
+                !pair.iter().flatten().any(|m| m.tick == want) && **refused != Some(want)
+            })
+            .map(|(neighbour, (pair, _))| MissingMessage {
+                neighbour,
+                tick: want,
+                last: pair.iter().flatten().map(|m| m.tick).max(),
+            })
     }
 
     /// Whether every neighbour's tick-(k−1) message is in.
@@ -176,6 +217,36 @@ mod tests {
         assert_eq!(
             s.gather(11).expect("tick 10 kept")[0].position_error[0],
             10.0
+        );
+    }
+
+    #[test]
+    fn a_refused_message_is_told_apart_from_a_missing_one() {
+        let mut s = NeighbourSlots::new(2);
+        s.accept(0, msg(3, 3.0));
+        s.accept(1, msg(3, 30.0));
+        s.accept(0, msg(4, 4.0));
+        s.refuse(1, 4); // neighbour 1's tick-4 message came as NaN
+        assert!(!s.complete(5));
+        assert_eq!(s.first_missing_unrefused(5), None);
+        // At tick 6 neither neighbour has sent tick 5, and nothing was refused.
+        assert_eq!(
+            s.first_missing_unrefused(6),
+            Some(MissingMessage {
+                neighbour: 0,
+                tick: 5,
+                last: Some(4)
+            })
+        );
+        s.remove(0);
+        assert_eq!(
+            s.first_missing_unrefused(6),
+            Some(MissingMessage {
+                neighbour: 0,
+                tick: 5,
+                last: Some(3)
+            }),
+            "the refusal record moves with its neighbour"
         );
     }
 

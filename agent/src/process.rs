@@ -27,6 +27,8 @@ pub struct AgentOptions {
     pub test_delay: Duration,
     /// Test hook: publish NaN error terms to the neighbours at this tick (a hostile sender).
     pub test_nan_tick: Option<u64>,
+    /// Test hook: publish no error terms to the neighbours at this tick (a lost message).
+    pub test_silent_tick: Option<u64>,
 }
 
 /// How an agent process ended without error.
@@ -339,12 +341,13 @@ pub fn run(
             for (slot, (nid, sub)) in inbox.iter().enumerate() {
                 while let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))? {
                     let m = *s.payload();
-                    if !m.is_finite() {
-                        counters.dropped_non_finite += 1;
-                        continue;
-                    }
                     if m.sender_id != *nid {
                         counters.ignored_strangers += 1;
+                        continue;
+                    }
+                    if !m.is_finite() {
+                        counters.dropped_non_finite += 1;
+                        core.refuse(*nid, m.tick);
                         continue;
                     }
                     let terms = ErrorTerms {
@@ -399,12 +402,14 @@ pub fn run(
                         velocity_error: p.velocity_error,
                         virtual_velocity_error: p.virtual_velocity_error,
                     };
-                    own_out
-                        .loan_uninit()
-                        .map_err(|e| port_err("neighbour")(&e))?
-                        .write_payload(n)
-                        .send()
-                        .map_err(|e| port_err("neighbour")(&e))?;
+                    if opts.test_silent_tick != Some(tick) {
+                        own_out
+                            .loan_uninit()
+                            .map_err(|e| port_err("neighbour")(&e))?
+                            .write_payload(n)
+                            .send()
+                            .map_err(|e| port_err("neighbour")(&e))?;
+                    }
                     send_command(
                         tick,
                         CommandStatus::Ok,

@@ -282,3 +282,52 @@ pub fn wait_until_ticking(pid: u32, slices: u64) {
         std::thread::sleep(std::time::Duration::from_millis(2));
     }
 }
+
+/// One process, named by pid and start time (field 22 of `/proc/<pid>/stat`, clock ticks
+/// since boot), so a pid the kernel hands to a new process later is not taken for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ProcessId {
+    pub pid: u32,
+    pub start: u64,
+}
+
+/// The identity of live process `pid` (`None` if there is no such process).
+pub fn process_id(pid: u32) -> Option<ProcessId> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = stat.rsplit(')').next()?;
+    // Fields after the command: state is field 3, start time field 22.
+    let start = rest.split_whitespace().nth(19)?.parse().ok()?;
+    Some(ProcessId { pid, start })
+}
+
+/// The identities of `pids`, taken now, while they run (fails the test if one is gone).
+pub fn process_ids(pids: &[u32]) -> Vec<ProcessId> {
+    pids.iter()
+        .map(|&p| process_id(p).unwrap_or_else(|| panic!("process {p} is not running")))
+        .collect()
+}
+
+/// Asserts that every one of `procs` is gone from `/proc` (not running, not a zombie): a
+/// reaped process has no entry, and a reused pid has another start time. Allows 2 s for
+/// an orphan's zombie to be reaped by init.
+pub fn assert_gone(procs: &[ProcessId]) {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    loop {
+        let left: Vec<ProcessId> = procs
+            .iter()
+            .copied()
+            .filter(|p| process_id(p.pid) == Some(*p))
+            .collect();
+        if left.is_empty() {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "processes still in /proc: {:?}",
+            left.iter()
+                .map(|p| (p.pid, cmdline(p.pid)))
+                .collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}

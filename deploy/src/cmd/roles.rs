@@ -130,6 +130,9 @@ pub struct AgentArgs {
     /// Test hook: publish a NaN to the neighbours at this tick (a hostile sender).
     #[arg(long, hide = true)]
     pub test_nan_at_tick: Option<u64>,
+    /// Test hook: publish nothing to the neighbours at this tick (a lost message).
+    #[arg(long, hide = true)]
+    pub test_silent_at_tick: Option<u64>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -184,6 +187,7 @@ pub fn agent(args: AgentArgs) -> Result<()> {
         watchdog: Duration::from_millis(args.watchdog_ms),
         test_delay: Duration::from_micros(args.test_delay_us),
         test_nan_tick: args.test_nan_at_tick,
+        test_silent_tick: args.test_silent_at_tick,
     };
     let (exit, counters) = vtolflock_agent::process::run(&run, &opts)?;
     tracing::debug!(?exit, ?counters, "agent {} done", args.id);
