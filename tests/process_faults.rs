@@ -103,7 +103,7 @@ fn signal_agent_once_ticking(
 #[test]
 fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
     let sb = Sandbox::new("freeze");
-    let file = support::paper_variant(
+    let file = support::paper_in_formation(
         &sb,
         "freeze",
         "max_agents = 256",
@@ -165,7 +165,7 @@ fn scripted_restart_stop_drop_and_delay_rejoin_and_match_the_simulator() {
 #[test]
 fn the_restart_policy_brings_a_killed_agent_back() {
     let sb = Sandbox::new("policy");
-    let file = support::paper_variant(
+    let file = support::paper_in_formation(
         &sb,
         "policy",
         "max_agents = 256",

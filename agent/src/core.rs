@@ -55,8 +55,8 @@ pub struct AgentCore {
     rate_hz: f64,
     /// Real-time mode: neighbours' latest terms instead of exactly tick k−1's.
     realtime: bool,
-    /// The tick this agent (re)joined at: its first, without neighbour terms (tick 0: with
-    /// their tick-0 terms).
+    /// The tick this agent (re)joined at: its command filter starts there, from a θ̄ built
+    /// on its neighbours' terms of the tick before (tick 0: their tick-0 terms).
     first_tick: u64,
     link: FaultyLink,
     /// Lockstep ticks run with some neighbour's older values because its k−1 message was
@@ -98,9 +98,15 @@ impl AgentCore {
         })
     }
 
-    /// Starts afresh at tick `tick` after a restart or a freeze: a new command filter, no
-    /// neighbour values, the neighbours in `present` only, and (on a mission) the
-    /// reference tracker in `reference` (see `ReferenceTracker::to_array`).
+    /// Starts afresh at tick `tick` after a restart or a freeze: a new command filter, the
+    /// neighbours in `present` only, and (on a mission) the reference tracker in `reference`
+    /// (see `ReferenceTracker::to_array`).
+    ///
+    /// Of the neighbour values, only those of tick `tick − 1` and later count from now on:
+    /// the first tick runs on the neighbours' tick−1 terms like any other (the world lets a
+    /// newcomer in only once its subscribers were there when they were published, see
+    /// `world::membership`), so its filter restarts from a θ̄ built with its neighbours'
+    /// real terms. Anything older is from before it left.
     pub fn rejoin(&mut self, tick: u64, present: impl Fn(u32) -> bool, reference: [f64; 6]) {
         self.filter = CommandFilter::default();
         self.neighbour_ids = self
@@ -185,6 +191,10 @@ impl AgentCore {
             .neighbour_ids
             .binary_search(&from)
             .map_err(|_| AgentCoreError::NotANeighbour { me: self.id, from })?;
+        if tick.saturating_add(1) < self.first_tick {
+            // From before this agent rejoined.
+            return Ok(());
+        }
         let msg = Received { tick, terms };
         match self.link.judge(from, tick) {
             Verdict::Deliver => self.slots.accept(slot, msg),
@@ -216,9 +226,11 @@ impl AgentCore {
     /// [`AgentCoreError::MissingNeighbour`] in lockstep when a neighbour's message of
     /// tick−1 never came; a non-finite output.
     pub fn tick(&mut self, tick: u64, sensed: &VehicleState) -> Result<LawOutput, AgentCoreError> {
-        let (ids, slots) = (&self.neighbour_ids, &mut self.slots);
+        let (ids, slots, first) = (&self.neighbour_ids, &mut self.slots, self.first_tick);
         self.link.release(tick, |from, msg| {
-            if let Ok(slot) = ids.binary_search(&from) {
+            if let Ok(slot) = ids.binary_search(&from)
+                && msg.tick.saturating_add(1) >= first
+            {
                 slots.accept(slot, msg);
             }
         });
@@ -231,9 +243,6 @@ impl AgentCore {
                 }
             }
             &self.initial_present
-        } else if tick == self.first_tick {
-            // A rejoining agent's first tick.
-            &[]
         } else if self.realtime || self.link.is_faulty() {
             self.slots.gather_latest(tick)
         } else if self.slots.complete(tick) {

@@ -12,7 +12,7 @@
 //! rejoining agent's first tick on its neighbours' terms of the tick before, and a missing
 //! message in lockstep stops the run with a protocol error.
 
-use vtolflock_agent::control::ErrorTerms;
+use vtolflock_agent::control::{CommandFilter, ErrorTerms, LawInputs, step};
 use vtolflock_agent::core::{AgentCore, AgentCoreError};
 use vtolflock_common::scenario::{PAPER_TOML, Scenario};
 
@@ -142,4 +142,87 @@ fn a_refused_neighbour_message_runs_on_older_values_and_is_counted() {
     twin.accept(2, 1, terms(0.1)).expect("neighbour");
     twin.accept(3, 1, terms(0.2)).expect("neighbour");
     assert_eq!(twin.tick(2, &state).expect("tick 2"), stale);
+}
+
+#[test]
+fn a_rejoining_agent_starts_from_its_neighbours_terms_of_the_tick_before() {
+    let s = paper();
+    let state = s.agents[0].initial_state();
+    let rejoined = |with_old: bool| {
+        let mut core = AgentCore::new(&s, 1).expect("core");
+        core.rejoin(500, |_| true, [0.0; 6]);
+        if with_old {
+            core.accept(2, 300, terms(9.0)).expect("neighbour");
+            core.accept(3, 301, terms(-9.0)).expect("neighbour");
+        }
+        core.accept(2, 499, terms(0.1)).expect("neighbour");
+        core.accept(3, 499, terms(0.2)).expect("neighbour");
+        core.tick(500, &state).expect("first tick back")
+    };
+    let out = rejoined(false);
+    assert_eq!(rejoined(true), out);
+    // It is the law on exactly those two messages, with a fresh filter, at t = 0.5 s.
+    let l = LawInputs {
+        controller: &s.controller,
+        vehicle: &s.vehicle,
+        offset: s.agents[0].offset,
+        reference: s.reference.at(0.5),
+        tracking: true,
+        dt: s.dt(),
+    };
+    let want = step(
+        &state,
+        &[terms(0.1), terms(0.2)],
+        &l,
+        &mut CommandFilter::default(),
+    );
+    assert_eq!(out, want);
+    let mut missing = AgentCore::new(&s, 1).expect("core");
+    missing.rejoin(500, |_| true, [0.0; 6]);
+    missing.accept(2, 499, terms(0.1)).expect("neighbour");
+    assert!(
+        matches!(
+            missing.tick(500, &state),
+            Err(AgentCoreError::MissingNeighbour {
+                neighbour: 3,
+                wanted: 499,
+                ..
+            })
+        ),
+        "a newcomer's first tick needs every neighbour's message of the tick before"
+    );
+    // A neighbour's terms change the demand: the filter does not start from θ̄ without them.
+    let mut alone = AgentCore::new(&s, 1).expect("core");
+    alone.rejoin(500, |_| false, [0.0; 6]);
+    let no_neighbours = alone.tick(500, &state).expect("no neighbours");
+    assert!(
+        (no_neighbours.attitude_demand - out.attitude_demand).abs() > 0.05,
+        "{} vs {}",
+        no_neighbours.attitude_demand,
+        out.attitude_demand
+    );
+}
+
+/// Real time takes each neighbour's newest terms, however old, but not from before the
+/// agent left: a neighbour heard from only then is left out of its first tick back.
+#[test]
+fn a_rejoining_agent_ignores_what_it_heard_before_it_left() {
+    let text = PAPER_TOML.replace("mode = \"lockstep\"", "mode = \"realtime\"");
+    let s = Scenario::from_toml_str(&text, "rt.toml").expect("valid");
+    let state = s.agents[0].initial_state();
+    let mut core = AgentCore::new(&s, 1).expect("core");
+    core.rejoin(500, |_| true, [0.0; 6]);
+    core.accept(2, 499, terms(0.1)).expect("neighbour");
+    core.accept(3, 301, terms(-9.0)).expect("neighbour"); // from before it left
+    let out = core.tick(500, &state).expect("first tick back");
+    let l = LawInputs {
+        controller: &s.controller,
+        vehicle: &s.vehicle,
+        offset: s.agents[0].offset,
+        reference: s.reference.at(0.5),
+        tracking: true,
+        dt: s.dt(),
+    };
+    let want = step(&state, &[terms(0.1)], &l, &mut CommandFilter::default());
+    assert_eq!(out, want, "only neighbour 2's tick-499 terms count");
 }

@@ -103,14 +103,17 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
             };
             let Some(i) = index else { continue };
             match f.kind {
+                // The new process asks at once: its Ready is in before tick k's samples.
                 FaultKind::Restart if world.alive()[i] => {
                     faults.push(members.remove(i, k, FaultCause::Restarted, 0.0, s, &mut world));
-                    members.expect(i, k + f.duration_ticks.unwrap_or(1));
-                    members.request_join(i, 1, false);
+                    members.expect(i, k + f.duration_ticks.unwrap_or(1), true);
+                    let new_pid = members.pids[i] + 1;
+                    members.request_join(i, new_pid, false, k);
                 }
                 FaultKind::Cont if !world.alive()[i] && members.is_frozen_out(i) => {
-                    members.expect(i, k);
-                    members.request_join(i, 1, false);
+                    members.expect(i, k, false);
+                    let same_pid = members.pids[i];
+                    members.request_join(i, same_pid, false, k);
                 }
                 // Found by the world's watchdog during this tick: its neighbours learn of it
                 // from the next tick's mask.
@@ -125,6 +128,16 @@ pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<R
             agents[i] = AgentCore::new(s, s.agents[i].id)?;
             agents[i].rejoin(k, present, world.tracker_state());
             early[i].iter_mut().for_each(|e| *e = None);
+            // What the newcomer's subscribers hold at its first tick: its neighbours'
+            // messages of tick k−1 (`published` still holds them here).
+            for j in s.graph.neighbours(i) {
+                let nid = s.agents[j].id;
+                if let Some(terms) = published[j]
+                    && agents[i].neighbour_ids().binary_search(&nid).is_ok()
+                {
+                    agents[i].accept(nid, k.saturating_sub(1), terms)?;
+                }
+            }
             faults.push(event);
         }
         // As over IPC: the frame of tick k is planned before any agent runs tick k.

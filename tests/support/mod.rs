@@ -331,3 +331,25 @@ pub fn assert_gone(procs: &[ProcessId]) {
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+/// The paper scenario with every agent starting on its formation slot, r_d(0) + p_i, with
+/// `from` replaced by `to`. For tests that take an agent out and let it back in at a wall
+/// time they do not control: from the paper's start a rejoin inside the violent first 2.5 s
+/// can diverge (13 of 539 scripted restarts of agent 2 at 0.2–4 s did, docs/reliability.md).
+pub fn paper_in_formation(sandbox: &Sandbox, name: &str, from: &str, to: &str) -> PathBuf {
+    let path = paper_variant(sandbox, name, from, to);
+    let mut text = std::fs::read_to_string(&path).expect("read scenario");
+    for (start, slot) in [
+        ("[2.0, 4.0]", "[3.8244, 8.382]"),
+        ("[4.0, 0.0]", "[3.098, 10.618]"),
+        ("[-2.0, 2.0]", "[6.1756, 8.382]"),
+        ("[0.0, 4.0]", "[5.0, 12.0]"),
+        ("[-4.0, -2.0]", "[6.9021, 10.618]"),
+    ] {
+        let line = format!("position = {start}");
+        assert!(text.contains(&line), "{line:?} not in the paper scenario");
+        text = text.replacen(&line, &format!("position = {slot}"), 1);
+    }
+    std::fs::write(&path, text).expect("write scenario");
+    path
+}

@@ -82,13 +82,13 @@ pub(crate) fn apply_fault(
             let i = s.index_of(id)?;
             let event = engine.alive()[i]
                 .then(|| members.remove(i, f.tick, FaultCause::Restarted, 0.0, s, engine));
-            members.expect(i, f.tick + f.duration_ticks.unwrap_or(1));
+            members.expect(i, f.tick + f.duration_ticks.unwrap_or(1), true);
             event
         }
         (FaultKind::Cont, FaultTarget::Agent(id)) => {
             let i = s.index_of(id)?;
             if !engine.alive()[i] && members.is_frozen_out(i) {
-                members.expect(i, f.tick);
+                members.expect(i, f.tick, false);
             }
             None
         }
@@ -109,7 +109,8 @@ pub(crate) fn apply_fault(
     }
 }
 
-/// Between ticks: reads the command queue for Ready sentinels (join requests).
+/// Between ticks, before the sense samples of tick `tick` go out: reads the command queue
+/// for Ready sentinels (join requests).
 pub(crate) fn drain_joins(
     commands: &iceoryx2::port::subscriber::Subscriber<
         Ipc,
@@ -119,13 +120,14 @@ pub(crate) fn drain_joins(
     ids: &[u32],
     members: &mut Membership,
     engine: &WorldEngine,
+    tick: u64,
 ) -> Result<(), WorldError> {
     while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
         let c = *s.payload();
         if c.tick == u64::MAX
             && let Ok(i) = ids.binary_search(&c.agent_id)
         {
-            members.request_join(i, c.pid as i32, engine.alive()[i]);
+            members.request_join(i, c.pid as i32, engine.alive()[i], tick);
         }
     }
     Ok(())

@@ -273,11 +273,13 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
             }
         }
         // Expected rejoins (scripted restarts and continues) happen at their tick exactly:
-        // wait here for the newcomer's Ready, so the run stays the same every time.
+        // wait here for the newcomer's Ready (a restarted one's a tick early, so its
+        // subscribers get its neighbours' messages of the tick before it rejoins), so the run
+        // stays the same every time.
         for i in members.expected_due(k) {
             let started = Instant::now();
             while !members.has_join(i) {
-                drain_joins(&commands, &ids, &mut members, &engine)?;
+                drain_joins(&commands, &ids, &mut members, &engine, k)?;
                 if members.has_join(i) {
                     break;
                 }
@@ -371,7 +373,8 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
                     continue;
                 };
                 if c.tick == u64::MAX {
-                    members.request_join(i, c.pid as i32, engine.alive()[i]);
+                    // Seen after tick k's sense samples went out.
+                    members.request_join(i, c.pid as i32, engine.alive()[i], k + 1);
                     continue;
                 }
                 last_heard[i] = k;
