@@ -327,3 +327,45 @@ fn actuator_limits_and_supervisor_are_read() {
     let (_, key, _) = invalid(&bad);
     assert_eq!(key, "vehicle.thrust_limits");
 }
+
+#[test]
+fn filter_sampling_is_read_validated_and_handed_on() {
+    use vtolflock_common::scenario::FilterSampling;
+    let paper = Scenario::paper().expect("paper");
+    assert_eq!(
+        paper.controller.filter_sampling,
+        FilterSampling::TickAverage,
+        "the default"
+    );
+    let text = paper_with(
+        "filter_sampling = \"tick_average\"",
+        "filter_sampling = \"start_of_tick\"",
+    );
+    let s = Scenario::from_toml_str(&text, "test.toml").expect("valid");
+    assert_eq!(s.controller.filter_sampling, FilterSampling::StartOfTick);
+    // Children get it as postcard bytes.
+    let back = Scenario::from_bytes(&s.to_bytes().expect("postcard")).expect("decode");
+    assert_eq!(back.controller.filter_sampling, FilterSampling::StartOfTick);
+
+    let text = paper_with(
+        "filter_sampling = \"tick_average\"",
+        "filter_sampling = \"midpoint\"",
+    );
+    match Scenario::from_toml_str(&text, "test.toml") {
+        Err(e @ ScenarioError::Syntax { .. }) => {
+            let msg = e.to_string();
+            let ScenarioError::Syntax { line, .. } = e else {
+                unreachable!()
+            };
+            assert_eq!(line, line_of(&text, "\"midpoint\""));
+            assert!(
+                msg.starts_with(&format!("test.toml:{line}: "))
+                    && msg.contains("`controller.filter_sampling`")
+                    && msg.contains("\"tick_average\" or \"start_of_tick\"")
+                    && msg.contains("\"midpoint\""),
+                "{msg}"
+            );
+        }
+        other => panic!("expected Syntax, got {other:?}"),
+    }
+}
