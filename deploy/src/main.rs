@@ -70,6 +70,13 @@ enum Command {
     /// JSON: {"totals": {...}, "trials": [{...}]} (see docs/reliability.md).
     #[command(display_order = 5)]
     Chaos(cmd::chaos::Args),
+    /// The scenario in-process at each rate, for each sampling of the command filter in u2:
+    /// how the discrete transient converges to continuous time as the rate rises (see
+    /// docs/science.md). Prints a markdown table.
+    /// JSON: {"scenario", "duration_s", "rows": [{sampling, rate_hz, outcome, formation_error_at,
+    /// time_to_formation, centroid_error_final, final_turns, wall_time_s}]}.
+    #[command(display_order = 6)]
+    Sweep(cmd::sweep::Args),
     /// Benchmarks that print figures (see docs/benchmarks.md).
     #[command(subcommand, display_order = 20)]
     Bench(cmd::bench::BenchCommand),
@@ -112,6 +119,7 @@ fn main() -> ExitCode {
         Some(Command::Plot(a)) => cmd::plot::execute(a, cli.format),
         Some(Command::Bench(c)) => cmd::bench::execute(c, cli.format),
         Some(Command::Chaos(a)) => cmd::chaos::execute(a, cli.format),
+        Some(Command::Sweep(a)) => cmd::sweep::execute(a, cli.format),
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
         Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),

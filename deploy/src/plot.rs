@@ -461,7 +461,7 @@ fn fig5_formation_error(s: &Scenario, series: &Series, path: &Path) -> Result<()
         }
         let span = time_range(series);
         for (k, thr) in FORMATION_THRESHOLDS_M.into_iter().enumerate() {
-            let style = [colour(3), colour(2)][k % 2].stroke_width(2);
+            let style = [colour(3), colour(2), colour(1)][k % 3].stroke_width(2);
             chart
                 .draw_series(DashedLineSeries::new(
                     [(span.start, thr), (span.end, thr)],

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 use vtolflock_common::vehicle::VehicleState;
 
 /// The thresholds whose time to formation the summary reports, m.
-pub const FORMATION_THRESHOLDS_M: [f64; 2] = [0.05, 0.01];
+pub const FORMATION_THRESHOLDS_M: [f64; 3] = [0.05, 0.01, 0.001];
 /// The instants whose formation error the summary reports, s.
 pub const FORMATION_SAMPLE_TIMES_S: [f64; 3] = [5.0, 10.0, 20.0];
 

@@ -11,3 +11,4 @@ pub mod plan_plot;
 pub mod plot;
 pub mod roles;
 pub mod scenario;
+pub mod sweep;
