@@ -5,7 +5,7 @@
 mod support;
 
 use std::time::Duration;
-use support::{Sandbox, children_of, json};
+use support::{DescendantWatch, Sandbox, json};
 
 fn assert_stats(what: &str, s: &serde_json::Value) {
     let get = |k: &str| {
@@ -27,6 +27,11 @@ fn assert_stats(what: &str, s: &serde_json::Value) {
 
 #[test]
 fn bench_latency_reports_every_row_and_leaves_nothing() {
+    // Orphans of the benches' processes (a peer's or an agent's child left behind) are
+    // reparented here instead of to init, so the check at the end finds them however briefly
+    // their parent lived. This binary has this one test, so every child is the benches'.
+    // SAFETY: prctl with PR_SET_CHILD_SUBREAPER only sets a flag of this process.
+    assert_eq!(unsafe { libc::prctl(libc::PR_SET_CHILD_SUBREAPER, 1) }, 0);
     let sb = Sandbox::new("benchlat");
     let out_json = sb.files.join("latency.json");
     let child = sb
@@ -49,7 +54,9 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
         .spawn()
         .expect("spawn");
     let pid = child.id();
+    let watch = DescendantWatch::start(pid);
     let out = support::wait_with_timeout(child, Duration::from_secs(120));
+    let mut started = watch.finish();
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "stderr:\n{stderr}");
     let doc = json(&out);
@@ -114,7 +121,9 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
         .spawn()
         .expect("spawn");
     let text_pid = text_child.id();
+    let watch = DescendantWatch::start(text_pid);
     let text = support::wait_with_timeout(text_child, Duration::from_secs(120));
+    started.extend(watch.finish());
     assert!(
         text.status.success(),
         "{}",
@@ -126,17 +135,18 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
     // Not a terminal: no progress bar.
     assert!(!String::from_utf8_lossy(&text.stderr).contains('\r'));
 
-    // Nothing left: no namespace, no shm file of either run, no peer or role process.
+    // Nothing left: no namespace, no shm file of either run, no peer or role process. The
+    // processes were recorded while the benches ran: the benches have been reaped by now, so
+    // whatever they left would have been reparented and is no child of theirs any more.
     sb.assert_empty();
     for p in [pid, text_pid] {
         let left = shm_files_of(p);
         assert!(left.is_empty(), "left in /dev/shm: {left:?}");
-        assert!(
-            children_of(p).is_empty(),
-            "processes left: {:?}",
-            children_of(p)
-        );
     }
+    // Both benches start worlds, agents and ping-pong peers.
+    assert!(started.len() >= 2 * 4, "seen: {started:?}");
+    support::assert_gone(&started);
+    support::assert_no_orphans();
 }
 
 /// `/dev/shm` files of the runs launched by process `pid` (run ids are `p<pid>t<hex>`).

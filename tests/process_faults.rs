@@ -19,7 +19,20 @@ fn agent_5_killed_at_8_s_leaves_four_in_formation() {
     let at20 = s["formation_error_at"]["20"]
         .as_f64()
         .expect("error at 20 s");
-    assert!(at20 < 1e-3, "survivors' formation error at 20 s: {at20}");
+    // The four survivors, as `vtolflock sim` gives them (bit-identical, checked below).
+    support::assert_near(
+        "survivors' formation error at 20 s",
+        at20,
+        1.199e-7,
+        support::LOCKSTEP_MARGIN,
+    );
+    support::assert_near(
+        "survivors' centroid error at 20 s",
+        s["centroid_error_final"].as_f64().expect("centroid"),
+        5.351e-4,
+        support::LOCKSTEP_MARGIN,
+    );
+    assert_eq!(s["counters"]["stale_neighbour_ticks"], 0);
     let f = &s["faults"][0];
     assert_eq!(f["agent_id"], 5);
     assert_eq!(f["tick"], 8000);
@@ -44,6 +57,8 @@ fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
     let launcher = child.id();
     let world = support::wait_for_children(launcher, 1, |a| support::is_role(a, "world"))[0];
     let agents = support::wait_for_children(launcher, 5, |a| support::is_role(a, "agent"));
+    let mut procs = support::process_ids(&agents);
+    procs.extend(support::process_ids(&[world, launcher]));
     std::thread::sleep(Duration::from_millis(300));
     // SAFETY: the world is this test's grandchild, found by parent pid above.
     unsafe { libc::kill(world as i32, libc::SIGKILL) };
@@ -64,7 +79,7 @@ fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
         "{stderr}"
     );
     sb.assert_empty();
-    assert!(support::children_of(launcher).is_empty());
+    support::assert_gone(&procs);
     let prefix = format!("vtf_p{launcher}t");
     assert!(
         std::fs::read_dir("/dev/shm")
@@ -73,6 +88,10 @@ fn a_killed_world_makes_every_agent_exit_and_leaves_nothing() {
             .all(|e| !e.file_name().to_string_lossy().starts_with(&prefix))
     );
 }
+
+/// Formation error at 60 s of the paper scenario started on its slots
+/// (`support::paper_in_formation`), rejoin or not.
+const IN_FORMATION_AT_60_S: f64 = 1.911e-7;
 
 /// Starts a 60 s run of `file` and sends `signal` to agent `id` once the run is ticking;
 /// returns the launcher and the agent's pid.
@@ -125,8 +144,16 @@ fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
     assert!(faults[0]["detection_ms"].as_f64().expect("latency") >= 300.0);
     assert_eq!(faults[1]["survivors"], serde_json::json!([1, 2, 3, 4, 5]));
     assert_eq!(s["counters"]["rejoin_requests"], 1);
+    // Whenever the rejoin lands (wall time), the flock is back on the law's steady state at
+    // 60 s (the same run in `vtolflock sim`, rejoins scripted anywhere in 1-20 s: 1.911e-7 m).
     let end = s["formation_error_final"].as_f64().expect("error");
-    assert!(end < 1e-3, "formation after the rejoin: {end}");
+    support::assert_near(
+        "formation after the rejoin",
+        end,
+        IN_FORMATION_AT_60_S,
+        0.05,
+    );
+    assert_eq!(s["counters"]["stale_neighbour_ticks"], 0);
     assert_clean(&sb, &s);
 }
 
@@ -154,7 +181,13 @@ fn scripted_restart_stop_drop_and_delay_rejoin_and_match_the_simulator() {
     assert!(c["link_dropped"].as_u64().expect("dropped") > 0, "{c}");
     assert!(c["link_delayed"].as_u64().expect("delayed") > 0, "{c}");
     let at20 = s["formation_error_at"]["20"].as_f64().expect("error");
-    assert!(at20 < 1e-3, "formation at 20 s: {at20}");
+    support::assert_near(
+        "formation at 20 s",
+        at20,
+        9.438e-8,
+        support::LOCKSTEP_MARGIN,
+    );
+    assert_eq!(c["stale_neighbour_ticks"], 0, "{c}");
     assert_clean(&sb, &s);
     let sim = json(&sb.run(&["sim", path, "--format", "json"], Duration::from_secs(60)));
     assert_eq!(sim["final_state_hash"], s["final_state_hash"]);
@@ -179,7 +212,13 @@ fn the_restart_policy_brings_a_killed_agent_back() {
     assert_eq!(r["old_pid"], agent);
     assert_eq!(support::causes(&s["faults"]), ["died", "rejoined"], "{s}");
     let end = s["formation_error_final"].as_f64().expect("error");
-    assert!(end < 1e-3, "formation after the restart: {end}");
+    support::assert_near(
+        "formation after the restart",
+        end,
+        IN_FORMATION_AT_60_S,
+        0.05,
+    );
+    assert_eq!(s["counters"]["stale_neighbour_ticks"], 0);
     assert_clean(&sb, &s);
 }
 
@@ -206,8 +245,14 @@ fn a_nan_from_every_neighbour_is_dropped_and_never_integrated() {
             assert!(st[k].as_f64().is_some_and(f64::is_finite), "{st}");
         }
     }
+    // One tick on older values at t = 3.001 s: the law's figures hardly move.
     let at20 = s["formation_error_at"]["20"].as_f64().expect("error");
-    assert!(at20 < 1e-3, "{at20}");
+    support::assert_near(
+        "formation at 20 s",
+        at20,
+        support::PAPER_FORMATION_AT_20_S,
+        support::LOCKSTEP_MARGIN,
+    );
     assert_clean(&sb, &s);
 }
 
@@ -251,23 +296,28 @@ fn a_scripted_world_kill_stops_every_agent_and_says_so() {
     let sb = Sandbox::new("wkill");
     let file = support::paper_variant(&sb, "wkill", "max_agents = 256", "max_agents = 256");
     let mut text = std::fs::read_to_string(&file).expect("read");
-    text.push_str("\n[[faults]]\nat_s = 5.0\nkind = \"kill\"\ntarget = \"world\"\n");
+    // Late enough in the run for this test to see every role process first.
+    text.push_str("\n[[faults]]\nat_s = 15.0\nkind = \"kill\"\ntarget = \"world\"\n");
     std::fs::write(&file, text).expect("write");
     let child = sb
         .command(&["run", file.to_str().expect("path")])
         .spawn()
         .expect("spawn");
     let launcher = child.id();
+    let roles = support::wait_for_children(launcher, 6, |a| {
+        support::is_role(a, "world") || support::is_role(a, "agent")
+    });
+    let procs = support::process_ids(&roles);
     let out = support::wait_with_timeout(child, Duration::from_secs(60));
     assert_eq!(out.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(
-        stderr.contains("killed by the scripted fault at t = 5.000 s")
+        stderr.contains("killed by the scripted fault at t = 15.000 s")
             && stderr.contains("is gone"),
         "{stderr}"
     );
     sb.assert_empty();
-    assert!(support::children_of(launcher).is_empty());
+    support::assert_gone(&procs);
 }
 
 /// Twenty agents woken by per-CPU chains: a kill, a restart and a freeze inside a chain are
@@ -311,6 +361,7 @@ fn faults_inside_wake_up_chains_are_routed_around() {
         ],
         "only the frozen agent is frozen, not the ones waiting behind it in its chain"
     );
+    assert_eq!(s["counters"]["stale_neighbour_ticks"], 0);
     assert_clean(&sb, &s);
     let sim = json(&sb.run(&["sim", path, "--format", "json"], Duration::from_secs(60)));
     assert_eq!(sim["final_state_hash"], s["final_state_hash"]);

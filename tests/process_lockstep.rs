@@ -23,8 +23,23 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
     let at20 = first["formation_error_at"]["20"]
         .as_f64()
         .expect("error at 20 s");
-    assert!(at20 < 1e-3, "formation error at 20 s: {at20}");
-    assert!(first["centroid_error_final"].as_f64().expect("centroid") < 1e-2);
+    support::assert_near(
+        "formation error at 20 s",
+        at20,
+        support::PAPER_FORMATION_AT_20_S,
+        support::LOCKSTEP_MARGIN,
+    );
+    support::assert_near(
+        "centroid error at 20 s",
+        first["centroid_error_final"].as_f64().expect("centroid"),
+        support::PAPER_CENTROID_AT_20_S,
+        support::LOCKSTEP_MARGIN,
+    );
+    // The transient too (SPEC: 4.761 s at 1 kHz with the tick-average sampling).
+    let t05 = first["time_to_formation"]["0.05"].as_f64().expect("0.05 m");
+    assert!((t05 - 4.761).abs() < 2e-3, "below 0.05 m from {t05} s");
+    // In lockstep every tick ran on exactly the neighbours' k−1 messages.
+    support::assert_no_counters(&first);
     // Every hop's latency is there, finite and ordered.
     for hop in ["sense", "neighbour", "command", "tick"] {
         let h = &first["latency"][hop];
@@ -142,7 +157,9 @@ fn an_agent_killed_from_outside_is_removed_and_the_run_goes_on() {
         .expect("spawn");
     let launcher = child.id();
     let agent = support::wait_for_children(launcher, 1, |a| support::is_role(a, "agent"))[0];
-    std::thread::sleep(Duration::from_millis(150));
+    // Once it ticks: killed before its Ready, it would leave the world waiting for it
+    // (seen on a loaded machine with a fixed 150 ms sleep).
+    support::wait_until_ticking(agent, 300);
     // SAFETY: a process this test's child spawned; checked by parent pid above.
     unsafe { libc::kill(agent as i32, libc::SIGKILL) };
     let out = support::wait_with_timeout(child, Duration::from_secs(60));

@@ -353,3 +353,106 @@ pub fn paper_in_formation(sandbox: &Sandbox, name: &str, from: &str, to: &str) -
     std::fs::write(&path, text).expect("write scenario");
     path
 }
+
+/// Asserts `got` is within `rel` (relative) of `want`.
+pub fn assert_near(what: &str, got: f64, want: f64, rel: f64) {
+    assert!(
+        (got - want).abs() <= rel * want.abs(),
+        "{what}: {got:e}, want {want:e} ± {:.0} %",
+        rel * 100.0
+    );
+}
+
+/// The paper scenario at 1 kHz as the law gives it (tick-average filter sampling; lockstep
+/// processes and `vtolflock sim` are bit-identical): formation error at 20 s, m.
+pub const PAPER_FORMATION_AT_20_S: f64 = 9.267e-8;
+/// … and centroid error at 20 s, m (the zero-order hold's first-order error).
+pub const PAPER_CENTROID_AT_20_S: f64 = 5.345e-4;
+/// Lockstep is deterministic: the margin only has to absorb a change of summation order,
+/// while a dropped term of the law moves these figures by orders of magnitude.
+pub const LOCKSTEP_MARGIN: f64 = 0.05;
+
+/// Every counter of a lockstep run without faults is zero; in particular no tick ran on a
+/// neighbour's older values.
+pub fn assert_no_counters(summary: &serde_json::Value) {
+    let c = &summary["counters"];
+    for k in [
+        "dropped_non_finite",
+        "ignored_strangers",
+        "link_dropped",
+        "link_delayed",
+        "rejoin_requests",
+        "stale_neighbour_ticks",
+        "clamped_commands",
+    ] {
+        assert_eq!(c[k], 0, "counters.{k}: {c}");
+    }
+}
+
+/// Records, while it runs, every process below `root` (children, grandchildren, …), by
+/// identity: a check after the run cannot find them any more, because an exited parent's
+/// children are reparented (to init) and no longer below it.
+pub struct DescendantWatch {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Vec<ProcessId>>>,
+}
+
+impl DescendantWatch {
+    pub fn start(root: u32) -> Self {
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let flag = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let mut seen: Vec<ProcessId> = Vec::new();
+            while !flag.load(Ordering::Relaxed) {
+                let mut frontier = vec![root];
+                while let Some(p) = frontier.pop() {
+                    for c in children_of(p) {
+                        if let Some(id) = process_id(c)
+                            && !seen.contains(&id)
+                        {
+                            seen.push(id);
+                        }
+                        frontier.push(c);
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            seen
+        });
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops watching; every process seen below the root.
+    pub fn finish(mut self) -> Vec<ProcessId> {
+        self.stop.store(true, Ordering::Relaxed);
+        self.thread
+            .take()
+            .map(|t| t.join().expect("watch thread"))
+            .unwrap_or_default()
+    }
+}
+
+/// For a test process that made itself a child subreaper (PR_SET_CHILD_SUBREAPER) and has
+/// reaped its own children: reaps the orphans that have exited, and asserts none is left
+/// running (after a 2 s grace for processes on their way out).
+pub fn assert_no_orphans() {
+    let me = std::process::id();
+    let deadline = Instant::now() + Duration::from_secs(2);
+    loop {
+        // SAFETY: waitpid on any child without blocking; only reparented orphans are left.
+        while unsafe { libc::waitpid(-1, std::ptr::null_mut(), libc::WNOHANG) } > 0 {}
+        let left = children_of(me);
+        if left.is_empty() {
+            return;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "orphans left running: {:?}",
+            left.iter().map(|&p| (p, cmdline(p))).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
