@@ -23,6 +23,8 @@ fn realtime_paper_run_reaches_the_formation() {
     let at20 = s["formation_error_at"]["20"]
         .as_f64()
         .expect("error at 20 s");
+    // Lockstep gives 9.3e-8 m; real time holds late commands, whose count depends on the
+    // machine's load, so this stays a bound for the formation, not the law's digits.
     assert!(at20 < 1e-3, "formation error at 20 s: {at20}");
     // Wall-clock pacing: 20 s of simulation take about 20 s.
     let wall = s["wall_time_s"].as_f64().expect("wall");

@@ -75,7 +75,7 @@ fn rt_children_run_sched_fifo_on_their_cpus_and_keep_the_formation() {
             "--mode",
             "realtime",
             "--duration-s",
-            "6",
+            "8",
             "--rt",
             "--rt-priority",
             "12",
@@ -114,9 +114,10 @@ fn rt_children_run_sched_fifo_on_their_cpus_and_keep_the_formation() {
     let s = json(&out);
     assert_eq!(s["mode"], "realtime");
     assert_eq!(s["outcome"], "completed");
-    let at5 = s["formation_error_at"]["5"].as_f64().expect("error at 5 s");
-    // Lockstep: 1.45e-2 m at 5 s; held commands cost a little, not the formation.
-    assert!(at5 < 0.03, "formation error at 5 s: {at5}");
+    // Lockstep: 7.2e-5 m at 8 s (below 1e-3 m from 6.73 s). Real time holds late commands,
+    // so the figure depends on scheduling: a bound for the formation, not for the digits.
+    let end = s["formation_error_final"].as_f64().expect("error at 8 s");
+    assert!(end < 5e-3, "formation error at 8 s: {end}");
     let miss = s["realtime"]["miss_rate"].as_f64().expect("miss rate");
     assert!(miss < 0.05, "{}", s["realtime"]);
     if permitted {
