@@ -85,6 +85,58 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
     assert_eq!(sim["final_states"], first["final_states"]);
 }
 
+/// `run --verify` runs `vtolflock sim` beside the processes and compares the final states bit
+/// for bit: equal on the paper scenario; a run whose agents drop a NaN from their neighbours
+/// at tick 1000 (so tick 1001 runs on older values, which the simulator never does) differs,
+/// and the exit status says so.
+#[test]
+fn run_verify_compares_with_the_simulator_and_fails_on_a_difference() {
+    let sb = Sandbox::new("verify");
+    let out = sb.run(
+        &["run", "--verify", "--duration-s", "5", "--format", "json"],
+        LONG,
+    );
+    let s = support::success_json(out);
+    assert_eq!(s["verify"]["matches"], true, "{}", s["verify"]);
+    assert_eq!(s["verify"]["sim_final_state_hash"], s["final_state_hash"]);
+    assert_clean(&sb, &s);
+
+    let out = sb.run(
+        &[
+            "run",
+            "--verify",
+            "--duration-s",
+            "5",
+            "--format",
+            "json",
+            "--agent-arg=--test-nan-at-tick",
+            "--agent-arg=1000",
+        ],
+        LONG,
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(4),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = json(&out);
+    assert_eq!(s["verify"]["matches"], false, "{}", s["verify"]);
+    assert_ne!(s["verify"]["sim_final_state_hash"], s["final_state_hash"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("--verify: the processes ended with"),
+        "{stderr}"
+    );
+    assert_clean(&sb, &s);
+    assert!(
+        !sb.run(&["run", "--verify", "--mode", "realtime"], LONG)
+            .status
+            .success(),
+        "real time cannot be verified"
+    );
+}
+
 #[test]
 fn paper_attitude_gains_are_reported_as_diverged_not_hung() {
     let sb = Sandbox::new("diverge");

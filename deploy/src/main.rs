@@ -107,6 +107,7 @@ fn main() -> ExitCode {
                 resolved: None,
                 agent_args: Vec::new(),
                 rt: cmd::roles::RtArgs::default(),
+                verify: false,
             },
             cli.format,
         ),

@@ -42,7 +42,7 @@ pub struct Summary {
     pub formation_error_at: BTreeMap<String, f64>,
     pub centroid_error_final: Option<f64>,
     pub velocity_disagreement_final: f64,
-    /// Keys "0.05" and "0.01" (metres): seconds, or null if never for good.
+    /// Keys "0.05", "0.01" and "0.001" (metres): seconds, or null if never for good.
     pub time_to_formation: BTreeMap<String, Option<f64>>,
     pub final_state_hash: String,
     pub final_states: Vec<FinalState>,
@@ -59,14 +59,24 @@ pub struct Summary {
     /// scripted), at_wall_s}]; empty in-process.
     pub restarts: Vec<crate::launcher::Restart>,
     /// {dropped_non_finite, ignored_strangers, link_dropped, link_delayed,
-    /// rejoin_requests}, summed over the agents (processes: from the agents that exited
-    /// cleanly), and clamped_commands: commands the actuator limits clamped.
+    /// rejoin_requests, stale_neighbour_ticks}, summed over the agents (processes: from the
+    /// agents that exited cleanly), and clamped_commands: commands the actuator limits clamped.
     pub counters: CountersSummary,
     /// Per hop (`sense`, `neighbour`, `command`, `tick`): {count, p50_us, p90_us, p99_us,
     /// p999_us, max_us}; null in-process.
     pub latency: Option<vtolflock_world::report::LatencyReport>,
     /// Real-time runs: {misses (per agent id), total_misses, miss_rate, overruns}; else null.
     pub realtime: Option<RealtimeSummary>,
+    /// `run --verify`: {sim_final_state_hash, matches}, the in-process simulator's run of the
+    /// same scenario beside this one; null otherwise.
+    pub verify: Option<VerifySummary>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct VerifySummary {
+    pub sim_final_state_hash: String,
+    /// Final-state hash and every final state bit-identical.
+    pub matches: bool,
 }
 
 #[derive(Debug, Serialize)]
@@ -157,6 +167,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
             clamped_commands: r.clamped_commands.iter().sum(),
         },
         latency: r.latency.clone(),
+        verify: None,
         realtime: r.realtime.as_ref().map(|rt| {
             let total: u64 = rt.misses.iter().sum();
             RealtimeSummary {
@@ -296,13 +307,14 @@ impl Summary {
         if c.agents != vtolflock_world::report::AgentCounters::default() || c.clamped_commands > 0 {
             let _ = writeln!(
                 o,
-                "counters       {} non-finite dropped, {} from strangers, {} lost and {} delayed by link faults, {} clamped commands, {} rejoin requests",
+                "counters       {} non-finite dropped, {} from strangers, {} lost and {} delayed by link faults, {} clamped commands, {} rejoin requests, {} stale neighbour ticks",
                 c.agents.dropped_non_finite,
                 c.agents.ignored_strangers,
                 c.agents.link_dropped,
                 c.agents.link_delayed,
                 c.clamped_commands,
-                c.agents.rejoin_requests
+                c.agents.rejoin_requests,
+                c.agents.stale_neighbour_ticks
             );
         }
         if let Some(m) = &self.mission {
@@ -328,6 +340,18 @@ impl Summary {
             self.world_pid, self.agent_pids
         );
         let _ = writeln!(o, "final state    hash {}", self.final_state_hash);
+        if let Some(v) = &self.verify {
+            let _ = writeln!(
+                o,
+                "verify         vtolflock sim gives hash {}: {}",
+                v.sim_final_state_hash,
+                if v.matches {
+                    "bit-identical"
+                } else {
+                    "MISMATCH"
+                }
+            );
+        }
         o
     }
 }

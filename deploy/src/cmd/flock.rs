@@ -41,6 +41,10 @@ pub struct FlockArgs {
     /// Real-time scheduling of the spawned processes (`run` only; `sim` ignores it).
     #[command(flatten)]
     pub rt: RtArgs,
+    /// `run` only: afterwards run the same scenario in this process (`vtolflock sim`) and
+    /// compare the final states bit for bit; exit status 4 if they differ. Lockstep only.
+    #[arg(long)]
+    pub verify: bool,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -71,6 +75,9 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
     };
     Ok(s.with_overrides(&o)?)
 }
+
+/// Exit status of `run --verify` when the processes and the simulator disagree.
+pub const VERIFY_MISMATCH: u8 = 4;
 
 /// Exit status of a finished run: 0 completed, 3 diverged, 130 interrupted.
 pub fn exit_code(r: &RunReport) -> u8 {
@@ -148,6 +155,11 @@ fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
 
 pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
     let mut s = load(&args)?;
+    if args.verify && s.mode == Mode::Realtime {
+        anyhow::bail!(
+            "--verify compares a lockstep run with `vtolflock sim`; real-time runs are not reproducible"
+        );
+    }
     let child_args = rt_child_args(&args.rt, &mut s);
     let launched = launch(
         &s,
@@ -157,7 +169,7 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             child_args,
         },
     )?;
-    let summary = summary::build(
+    let mut summary = summary::build(
         &s,
         &launched.report,
         RunContext {
@@ -169,13 +181,55 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             restarts: launched.restarts.clone(),
         },
     );
-    finish(&s, &args, &launched.report, &summary, format)
+    if !args.verify {
+        return finish(&s, &args, &launched.report, &summary, format);
+    }
+    let reference = sim::simulate(&s, |_| {}).context("--verify: the in-process run")?;
+    let matches = reference.final_state_hash() == launched.report.final_state_hash()
+        && reference.final_states.len() == launched.report.final_states.len()
+        && reference
+            .final_states
+            .iter()
+            .zip(&launched.report.final_states)
+            .all(|((a, x), (b, y))| {
+                a == b && x.to_array().map(f64::to_bits) == y.to_array().map(f64::to_bits)
+            });
+    summary.verify = Some(summary::VerifySummary {
+        sim_final_state_hash: reference.final_state_hash(),
+        matches,
+    });
+    let code = finish(&s, &args, &launched.report, &summary, format)?;
+    if matches {
+        return Ok(code);
+    }
+    let unscripted = launched.restarts.iter().any(|r| r.reason == "policy")
+        || launched.report.faults.iter().any(|f| {
+            !s.faults
+                .iter()
+                .any(|sf| sf.target == vtolflock_common::scenario::FaultTarget::Agent(f.agent_id))
+        });
+    eprintln!(
+        "error: --verify: the processes ended with final-state hash {}, `vtolflock sim` with {}{}",
+        launched.report.final_state_hash(),
+        reference.final_state_hash(),
+        if unscripted {
+            " (the run had faults the scenario does not script — a kill from outside, a restart by the policy — which land on wall-time ticks the simulator cannot reproduce)"
+        } else {
+            ""
+        }
+    );
+    Ok(VERIFY_MISMATCH)
 }
 
 pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
     let s = load(&args)?;
     if args.rt.request().is_some() {
         tracing::warn!("`sim` runs in this one process; --rt and --rt-cpus apply to `run` only");
+    }
+    if args.verify {
+        tracing::warn!(
+            "`sim` is what `run --verify` compares with; --verify applies to `run` only"
+        );
     }
     if s.mode == Mode::Realtime {
         anyhow::bail!("`sim` runs in lockstep only; use `run` for mode = \"realtime\"");
