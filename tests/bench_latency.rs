@@ -66,9 +66,17 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
     assert_eq!(file, doc);
 
     let framework = doc["framework"].as_array().expect("framework rows");
-    assert_eq!(framework.len(), 2, "{doc}");
-    for (row, n) in framework.iter().zip([1u64, 5]) {
+    assert_eq!(framework.len(), 4, "{doc}");
+    let runs = [
+        (1u64, "blocking", 0),
+        (1, "spinning", 50),
+        (5, "blocking", 0),
+        (5, "spinning", 50),
+    ];
+    for (row, (n, wait, spin)) in framework.iter().zip(runs) {
         assert_eq!(row["agents"], n);
+        assert_eq!(row["wait"], wait, "{row}");
+        assert_eq!(row["spin_us"], spin, "{row}");
         for hop in ["sense", "command", "tick"] {
             assert_stats(&format!("N={n} {hop}"), &row["hops"][hop]);
         }
@@ -99,6 +107,23 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
             assert_eq!(row["one_way"]["count"], 600, "{what}");
             let ratio = row["neighbour_ratio"]["5"].as_f64().expect("ratio to N=5");
             assert!(ratio.is_finite() && ratio > 0.0, "{what}: {ratio}");
+            // Like with like: the N = 5 run that waits as this baseline does.
+            let wait = if transport == "iceoryx2-poll" {
+                "spinning"
+            } else {
+                "blocking"
+            };
+            assert_eq!(row["wait"], wait, "{what}");
+            let same = framework
+                .iter()
+                .find(|f| f["agents"] == 5 && f["wait"] == wait)
+                .expect("N = 5 run");
+            let want = same["hops"]["neighbour"]["p50_us"].as_f64().expect("p50")
+                / row["one_way"]["p50_us"].as_f64().expect("p50");
+            assert!(
+                (ratio - want).abs() <= 1e-9 * want,
+                "{what}: {ratio} vs {want}"
+            );
             assert_eq!(row["cpus"].is_null(), *placement == "unpinned", "{what}");
         }
     }
@@ -131,7 +156,14 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
     );
     let table = String::from_utf8_lossy(&text.stdout).to_string();
     let rows = table.lines().filter(|l| l.starts_with("| ")).count();
-    assert_eq!(rows, 1 + 4 + 3 * placements.len(), "{table}");
+    // Header, 4 hops for each of the two waits, the baselines; every row names its wait.
+    assert_eq!(rows, 1 + 2 * 4 + 3 * placements.len(), "{table}");
+    assert!(
+        table.contains("| framework N=5 | blocking | neighbour")
+            && table.contains("| framework N=5 | spin 50 µs, then block | neighbour")
+            && table.contains("| iceoryx2 publish, busy-poll | busy-poll (yield) | one-way"),
+        "{table}"
+    );
     // Not a terminal: no progress bar.
     assert!(!String::from_utf8_lossy(&text.stderr).contains('\r'));
 

@@ -23,20 +23,24 @@ pub enum BenchCommand {
     Scale(ScaleArgs),
     /// Per-hop latency of the framework beside raw two-process baselines, measured in one run.
     ///
-    /// The framework: a lockstep run (1 kHz, hovering ring flock) for each N of --agents, its
+    /// The framework: two lockstep runs (1 kHz, hovering ring flock) for each N of --agents,
+    /// one with blocking waits (spin_us = 0) and one spinning up to 50 µs before blocking; their
     /// sense, neighbour and command hops and the whole tick. The baselines, between this
     /// process and a peer of the same executable:
     /// iceoryx2 publish + event (blocking listener), iceoryx2 busy-poll (spin on receive(),
-    /// yielding), and a Unix datagram socket; each unpinned, both on one CPU, and across two
-    /// CPUs. One-way figures are timestamp-based (receiver's CLOCK_MONOTONIC minus the
-    /// sender's stamp), as the framework's hops; RTT/2 is shown beside them. The ratio
-    /// columns divide the framework's neighbour-hop p50 by each baseline's one-way p50.
-    /// Prints one markdown table; a progress bar on stderr when it is a terminal.
+    /// yielding), and a Unix datagram socket (blocking recv); each unpinned, both on one CPU,
+    /// and across two CPUs. One-way figures are timestamp-based (receiver's CLOCK_MONOTONIC
+    /// minus the sender's stamp), as the framework's hops; RTT/2 is shown beside them. The
+    /// ratio columns compare like with like: the neighbour-hop p50 of the framework run that
+    /// waits as the baseline does (blocking or spinning) over the baseline's one-way p50.
+    /// Every row says how it waits. Prints one markdown table; a progress bar on stderr when it
+    /// is a terminal.
     ///
     /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "ticks", "samples", "warmup",
-    /// "one_way", "framework": [{"agents", "wake", "chains", "pinned", "spin_us", "ticks",
-    /// "hops": {"sense", "neighbour", "command", "tick"}}], "baselines": [{"transport",
-    /// "placement", "cpus", "one_way", "rtt_half", "neighbour_ratio": {"<N>": x}}]}, where each
+    /// "one_way", "framework": [{"agents", "wait", "wake", "chains", "pinned", "spin_us",
+    /// "ticks", "hops": {"sense", "neighbour", "command", "tick"}}], "baselines":
+    /// [{"transport", "wait", "placement", "cpus", "one_way", "rtt_half", "neighbour_ratio":
+    /// {"<N>": x}}]}, "wait" being "blocking" | "spinning", where each
     /// hop, "one_way" and "rtt_half" is {"count", "p50_us", "p90_us", "p99_us", "p999_us",
     /// "max_us"} (a hop is null where it has no samples, e.g. N = 1 has no neighbours),
     /// "transport" is "iceoryx2-event" | "iceoryx2-poll" | "unix-datagram", "placement" is

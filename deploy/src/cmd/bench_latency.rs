@@ -2,7 +2,10 @@
 //! same machine, in the same run.
 //!
 //! Framework: lockstep runs of a hovering flock on a ring (as `bench scale`), the hops from the
-//! run's HDR histograms (send stamps on every payload, CLOCK_MONOTONIC).
+//! run's HDR histograms (send stamps on every payload, CLOCK_MONOTONIC). Each N runs twice,
+//! once per wait strategy: blocking waits (`spin_us = 0`), and spinning up to 50 µs (yielding)
+//! before blocking, the default up to 64 agents. Each is compared with the baseline that waits
+//! the same way: blocking with the blocking ones, spinning with the busy-poll one.
 //!
 //! Baselines: this process and a hidden peer (`vtolflock bench latency-peer`, the same
 //! executable) bounce a 24-byte `#[repr(C)]` [`Ping`] back and forth:
@@ -74,6 +77,28 @@ pub struct PeerArgs {
     pub cpu: Option<usize>,
 }
 
+/// How a side of a measurement waits for the next message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+enum Wait {
+    /// Blocks in the kernel at once (listener wait, `recv`).
+    Blocking,
+    /// Polls (yielding between polls), for up to the framework's spin budget or for ever.
+    Spinning,
+}
+
+impl Wait {
+    fn label(self) -> &'static str {
+        match self {
+            Self::Blocking => "blocking",
+            Self::Spinning => "spinning",
+        }
+    }
+}
+
+/// The framework's spin budget in the spinning runs, µs (the default up to 64 agents).
+const FRAMEWORK_SPIN_US: u64 = 50;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Transport {
@@ -99,6 +124,13 @@ impl Transport {
             Self::Iceoryx2Event => "iceoryx2-event",
             Self::Iceoryx2Poll => "iceoryx2-poll",
             Self::UnixDatagram => "unix-datagram",
+        }
+    }
+
+    fn wait(self) -> Wait {
+        match self {
+            Self::Iceoryx2Poll => Wait::Spinning,
+            Self::Iceoryx2Event | Self::UnixDatagram => Wait::Blocking,
         }
     }
 }
@@ -185,6 +217,8 @@ struct Hops {
 #[derive(Debug, Serialize)]
 struct FrameworkRow {
     agents: usize,
+    /// `blocking` (spin_us = 0) or `spinning` (spin_us = 50, then block).
+    wait: Wait,
     #[serde(flatten)]
     transport: TransportInfo,
     ticks: u64,
@@ -194,12 +228,15 @@ struct FrameworkRow {
 #[derive(Debug, Serialize)]
 struct BaselineRow {
     transport: Transport,
+    /// `blocking` (event, socket) or `spinning` (busy-poll).
+    wait: Wait,
     placement: Placement,
     /// (this process, the peer), when pinned.
     cpus: Option<[usize; 2]>,
     one_way: HopStats,
     rtt_half: HopStats,
-    /// The framework's neighbour-hop p50 over this baseline's one-way p50, by N.
+    /// The neighbour-hop p50 of the framework run that waits as this baseline does, over this
+    /// baseline's one-way p50, by N.
     neighbour_ratio: BTreeMap<String, f64>,
 }
 
@@ -277,20 +314,22 @@ pub fn execute(args: LatencyArgs, format: Format) -> Result<u8> {
         Transport::Iceoryx2Poll,
         Transport::UnixDatagram,
     ];
-    let bar = progress((args.agents.len() + transports.len() * placements.len()) as u64);
+    let bar = progress((2 * args.agents.len() + transports.len() * placements.len()) as u64);
     let mut failures = 0u8;
 
     let mut framework = Vec::new();
     for &n in &args.agents {
-        bar.set_message(format!("framework N = {n}"));
-        match framework_run(n, args.ticks) {
-            Ok(row) => framework.push(row),
-            Err(e) => {
-                tracing::error!("framework N = {n}: {e:#}");
-                failures += 1;
+        for wait in [Wait::Blocking, Wait::Spinning] {
+            bar.set_message(format!("framework N = {n}, {}", wait.label()));
+            match framework_run(n, args.ticks, wait) {
+                Ok(row) => framework.push(row),
+                Err(e) => {
+                    tracing::error!("framework N = {n}, {}: {e:#}", wait.label());
+                    failures += 1;
+                }
             }
+            bar.inc(1);
         }
-        bar.inc(1);
     }
 
     let mut baselines = Vec::new();
@@ -299,8 +338,10 @@ pub fn execute(args: LatencyArgs, format: Format) -> Result<u8> {
             bar.set_message(format!("{}, {}", transport.arg(), placement.label()));
             match baseline(transport, cpus, args.warmup, args.samples) {
                 Ok((one_way, rtt_half)) => {
+                    // Like with like: the framework run that waits as this baseline does.
                     let neighbour_ratio = framework
                         .iter()
+                        .filter(|f: &&FrameworkRow| f.wait == transport.wait())
                         .filter_map(|f| {
                             let nb = f.hops.neighbour?;
                             Some((f.agents.to_string(), nb.p50_us / one_way.p50_us.max(1e-9)))
@@ -308,6 +349,7 @@ pub fn execute(args: LatencyArgs, format: Format) -> Result<u8> {
                         .collect();
                     baselines.push(BaselineRow {
                         transport,
+                        wait: transport.wait(),
                         placement,
                         cpus,
                         one_way,
@@ -345,8 +387,12 @@ pub fn execute(args: LatencyArgs, format: Format) -> Result<u8> {
     Ok(u8::from(failures > 0))
 }
 
-fn framework_run(n: usize, ticks: u64) -> Result<FrameworkRow> {
-    let s = super::bench::flock(n, "lockstep", 1000.0, ticks as f64 / 1000.0)?;
+fn framework_run(n: usize, ticks: u64, wait: Wait) -> Result<FrameworkRow> {
+    let mut s = super::bench::flock(n, "lockstep", 1000.0, ticks as f64 / 1000.0)?;
+    s.transport.spin_us = Some(match wait {
+        Wait::Blocking => 0,
+        Wait::Spinning => FRAMEWORK_SPIN_US,
+    });
     let t = s.transport.resolved(n);
     let run = launch(
         &s,
@@ -362,6 +408,7 @@ fn framework_run(n: usize, ticks: u64) -> Result<FrameworkRow> {
         .ok_or_else(|| anyhow!("the run reported no latency"))?;
     Ok(FrameworkRow {
         agents: n,
+        wait,
         transport: TransportInfo::of(&t, n),
         ticks: run.report.ticks,
         hops: Hops {
@@ -816,12 +863,13 @@ fn stats_cells(s: &HopStats) -> String {
 /// The markdown table (and the lines around it).
 fn table(doc: &LatencyDoc) -> String {
     use std::fmt::Write;
-    let ratio_ns: Vec<usize> = doc
+    let mut ratio_ns: Vec<usize> = doc
         .framework
         .iter()
         .filter(|f| f.hops.neighbour.is_some())
         .map(|f| f.agents)
         .collect();
+    ratio_ns.dedup();
     let mut out = String::new();
     let _ = writeln!(
         out,
@@ -834,11 +882,11 @@ fn table(doc: &LatencyDoc) -> String {
         doc.warmup
     );
     let mut header =
-        "| source | hop | placement | samples | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | RTT/2 p50 µs |"
+        "| source | wait | hop | placement | samples | p50 µs | p90 µs | p99 µs | p99.9 µs | max µs | RTT/2 p50 µs |"
             .to_string();
-    let mut rule = "|---|---|---|---:|---:|---:|---:|---:|---:|---:|".to_string();
+    let mut rule = "|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|".to_string();
     for n in &ratio_ns {
-        let _ = write!(header, " N={n} neighbour p50 ÷ this |");
+        let _ = write!(header, " N={n} neighbour p50, same wait, ÷ this |");
         rule.push_str("---:|");
     }
     let _ = writeln!(out, "{header}\n{rule}");
@@ -847,13 +895,12 @@ fn table(doc: &LatencyDoc) -> String {
         let t = &f.transport;
         let placement = if t.wake == "chain" {
             format!(
-                "{} chain(s), {}, spin {} µs",
+                "{} chain(s), {}",
                 t.chains,
-                if t.pinned { "pinned" } else { "unpinned" },
-                t.spin_us
+                if t.pinned { "pinned" } else { "unpinned" }
             )
         } else {
-            format!("broadcast, unpinned, spin {} µs", t.spin_us)
+            "broadcast, unpinned".to_string()
         };
         for (hop, stats) in [
             ("sense (world → agent)", f.hops.sense),
@@ -862,8 +909,13 @@ fn table(doc: &LatencyDoc) -> String {
             ("tick (first publish → last command)", f.hops.tick),
         ] {
             let Some(s) = stats else { continue };
+            let wait = match f.wait {
+                Wait::Blocking => "blocking".to_string(),
+                Wait::Spinning => format!("spin {} µs, then block", t.spin_us),
+            };
             let mut cells = vec![
                 format!("framework N={}", f.agents),
+                wait,
                 hop.to_string(),
                 placement.clone(),
                 stats_cells(&s),
@@ -877,8 +929,13 @@ fn table(doc: &LatencyDoc) -> String {
             Some([a, p]) => format!("{} ({a}, {p})", b.placement.label()),
             None => b.placement.label().to_string(),
         };
+        let wait = match b.wait {
+            Wait::Blocking => "blocking",
+            Wait::Spinning => "busy-poll (yield)",
+        };
         let mut cells = vec![
             b.transport.label().to_string(),
+            wait.to_string(),
             "one-way".to_string(),
             placement,
             stats_cells(&b.one_way),
@@ -891,8 +948,15 @@ fn table(doc: &LatencyDoc) -> String {
         }));
         let _ = writeln!(out, "| {} |", cells.join(" | "));
     }
+    let _ = writeln!(
+        out,
+        "\nRatios compare like with like: a blocking baseline with the framework run on blocking \
+         waits, the busy-poll baseline with the run that spins. The neighbour hop is read at the \
+         next tick, so it also spans the rest of tick k (commands in, RK4 step, sense k+1 out): \
+         it is no single transport hop."
+    );
     if doc.framework.iter().any(|f| f.hops.neighbour.is_none()) {
-        let _ = writeln!(out, "\nN = 1 has no neighbour hop (one agent, no edges).");
+        let _ = writeln!(out, "N = 1 has no neighbour hop (one agent, no edges).");
     }
     out
 }
@@ -960,6 +1024,7 @@ mod tests {
             one_way: "timestamp",
             framework: vec![FrameworkRow {
                 agents: 5,
+                wait: Wait::Blocking,
                 transport: TransportInfo {
                     wake: "broadcast".into(),
                     chains: 5,
@@ -976,6 +1041,7 @@ mod tests {
             }],
             baselines: vec![BaselineRow {
                 transport: Transport::UnixDatagram,
+                wait: Wait::Blocking,
                 placement: Placement::SameCpu,
                 cpus: Some([0, 0]),
                 one_way: s,
@@ -990,5 +1056,10 @@ mod tests {
         let cells = rows[0].matches('|').count();
         assert!(rows.iter().all(|r| r.matches('|').count() == cells), "{t}");
         assert!(t.contains("| 1.00× |"), "{t}");
+        assert!(
+            t.contains("| framework N=5 | blocking | sense")
+                && t.contains("| Unix datagram socket | blocking | one-way"),
+            "{t}"
+        );
     }
 }
