@@ -19,12 +19,13 @@ type Chart<'a, 'b, X, Y> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<X, Y>
 type Figure = fn(&Scenario, &Series, &Path) -> Result<()>;
 
 /// The files written, in figure order, and the function drawing each.
-const FIGURES: [(&str, Figure); 5] = [
+const FIGURES: [(&str, Figure); 6] = [
     ("fig3_trajectories.png", fig3_trajectories),
     ("fig4_centroid.png", fig4_centroid),
     ("fig5_formation_error.png", fig5_formation_error),
     ("fig6_vx.png", fig6_vx),
     ("fig7_vy.png", fig7_vy),
+    ("fig8_roll.png", fig8_roll),
 ];
 
 /// Pixel size of the time-series figures.
@@ -342,7 +343,7 @@ where
     let (Some(first), Some(last)) = (series.agents.first(), series.agents.last()) else {
         return Ok(());
     };
-    let at = |sample: &[[f64; 4]], i: usize| {
+    let at = |sample: &[[f64; 5]], i: usize| {
         sample
             .get(i)
             .map(|a| (a[0], a[1]))
@@ -521,6 +522,19 @@ fn fig7_vy(_s: &Scenario, series: &Series, path: &Path) -> Result<()> {
     )
 }
 
+/// Not in the paper: the roll angle of every agent in turns, θ / 2π. The law's transient
+/// loops: on the paper scenario every agent ends at −2 turns (SPEC §2).
+fn fig8_roll(_s: &Scenario, series: &Series, path: &Path) -> Result<()> {
+    sample_figure(
+        series,
+        path,
+        4,
+        1.0 / std::f64::consts::TAU,
+        "Fig. 8 — roll angle of the agents (not in the paper)",
+        "θ / 2π [turns]",
+    )
+}
+
 /// Component `k` of `[x, y, vx, vy]` of every agent against time.
 fn velocity_figure(
     series: &Series,
@@ -529,15 +543,27 @@ fn velocity_figure(
     title: &str,
     y_desc: &str,
 ) -> Result<()> {
+    sample_figure(series, path, k, 1.0, title, y_desc)
+}
+
+/// Component `k` of `[x, y, vx, vy, θ]` of every agent, times `scale`, against time.
+fn sample_figure(
+    series: &Series,
+    path: &Path,
+    k: usize,
+    scale: f64,
+    title: &str,
+    y_desc: &str,
+) -> Result<()> {
     let t = &series.times;
-    let y = padded(series.agents.iter().flatten().map(|a| a[k]));
+    let y = padded(series.agents.iter().flatten().map(|a| a[k] * scale));
     figure(path, SIZE, title, |area| {
         let mut chart = axes(area, time_range(series), y, ["t [s]", y_desc], None)?;
         for (i, id) in series.ids.iter().enumerate() {
             let points = t
                 .iter()
                 .zip(&series.agents)
-                .filter_map(|(&t, sample)| Some((t, sample.get(i)?[k])));
+                .filter_map(|(&t, sample)| Some((t, sample.get(i)?[k] * scale)));
             curve(&mut chart, points, colour(i), format!("agent {id}"))?;
         }
         legend(&mut chart, SeriesLabelPosition::UpperRight)
@@ -593,7 +619,7 @@ mod tests {
     }
 
     #[test]
-    fn draws_five_distinct_pngs_for_a_short_paper_run() {
+    fn draws_six_distinct_pngs_for_a_short_paper_run() {
         let s = Scenario::paper()
             .expect("paper scenario")
             .with_overrides(&Overrides {

@@ -53,8 +53,8 @@ pub enum Outcome {
 pub struct Series {
     pub ids: Vec<u32>,
     pub times: Vec<f64>,
-    /// Per sample, per agent: `[x, y, vx, vy]`.
-    pub agents: Vec<Vec<[f64; 4]>>,
+    /// Per sample, per agent: `[x, y, vx, vy, θ]` (θ unwrapped, rad).
+    pub agents: Vec<Vec<[f64; 5]>>,
     /// Per sample: the reference centroid r_d, if tracking.
     pub reference: Vec<Option<[f64; 2]>>,
     pub formation_error: Vec<f64>,
@@ -80,8 +80,12 @@ impl Series {
         formation_error: f64,
     ) {
         self.times.push(t);
-        self.agents
-            .push(states.iter().map(|s| [s.x, s.y, s.vx, s.vy]).collect());
+        self.agents.push(
+            states
+                .iter()
+                .map(|s| [s.x, s.y, s.vx, s.vy, s.theta])
+                .collect(),
+        );
         self.reference.push(reference);
         self.formation_error.push(formation_error);
     }
