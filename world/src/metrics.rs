@@ -167,7 +167,7 @@ mod tests {
     #[test]
     fn time_to_formation_is_the_last_entry_below() {
         let mut log = MetricsLog::new(10.0);
-        for (k, e) in [1.0, 0.04, 0.2, 0.04, 0.03, 0.005, 0.004]
+        for (k, e) in [1.0, 0.04, 0.2, 0.04, 0.03, 0.005, 0.004, 0.0009]
             .iter()
             .enumerate()
         {
@@ -182,8 +182,8 @@ mod tests {
         let s = log.summary();
         assert_eq!(
             s.time_to_formation,
-            vec![(0.05, Some(0.3)), (0.01, Some(0.5))]
+            vec![(0.05, Some(0.3)), (0.01, Some(0.5)), (0.001, Some(0.7))]
         );
-        assert_eq!(s.formation_error_final, 0.004);
+        assert_eq!(s.formation_error_final, 0.0009);
     }
 }
