@@ -68,6 +68,7 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
         Command::Bench(BenchCommand::Latency(a)) => vec![file("--json", &a.json)],
         Command::Bench(BenchCommand::LatencyPeer(_))
         | Command::Scenario(_)
+        | Command::Sweep(_)
         | Command::Plan(_)
         | Command::PlanBench(_)
         | Command::FceLog(_)

@@ -23,12 +23,13 @@ type Chart<'a, 'b, X, Y> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<X, Y>
 type Figure = fn(&Run<'_>, &Path) -> Result<()>;
 
 /// The files written, in figure order, and the function drawing each.
-const FIGURES: [(&str, Figure); 5] = [
+const FIGURES: [(&str, Figure); 6] = [
     ("fig3_trajectories.png", fig3_trajectories),
     ("fig4_centroid.png", fig4_centroid),
     ("fig5_formation_error.png", fig5_formation_error),
     ("fig6_vx.png", fig6_vx),
     ("fig7_vy.png", fig7_vy),
+    ("fig8_roll.png", fig8_roll),
 ];
 
 /// Pixel size of the time-series figures.
@@ -386,7 +387,7 @@ fn agent_curve<'a, 'b: 'a, X, Y>(
     chart: &mut Chart<'a, 'b, X, Y>,
     run: &Run<'_>,
     i: usize,
-    at: impl Fn(f64, &[f64; 4]) -> (f64, f64),
+    at: impl Fn(f64, &[f64; 5]) -> (f64, f64),
     label: bool,
 ) -> Result<()>
 where
@@ -821,7 +822,7 @@ fn fig5_formation_error(run: &Run<'_>, path: &Path) -> Result<()> {
             }
             let span = time_range(series);
             for (k, thr) in FORMATION_THRESHOLDS_M.into_iter().enumerate() {
-                let style = [colour(3), colour(2)][k % 2].stroke_width(2);
+                let style = [colour(3), colour(2), colour(1)][k % 3].stroke_width(2);
                 chart
                     .draw_series(DashedLineSeries::new(
                         [(span.start, thr), (span.end, thr)],
@@ -863,33 +864,56 @@ fn log_range(values: impl IntoIterator<Item = f64>) -> std::ops::Range<f64> {
 }
 
 fn fig6_vx(run: &Run<'_>, path: &Path) -> Result<()> {
-    velocity_figure(
+    sample_figure(
         run,
         path,
         2,
+        1.0,
         "Fig. 6 — velocities of the agents in x",
         "vx [m/s]",
     )
 }
 
 fn fig7_vy(run: &Run<'_>, path: &Path) -> Result<()> {
-    velocity_figure(
+    sample_figure(
         run,
         path,
         3,
+        1.0,
         "Fig. 7 — velocities of the agents in y",
         "vy [m/s]",
     )
 }
 
-/// Component `k` of `[x, y, vx, vy]` of every agent against time, while it is in the flock.
-fn velocity_figure(run: &Run<'_>, path: &Path, k: usize, what: &str, y_desc: &str) -> Result<()> {
+/// Not in the paper: the roll angle of every agent in turns, θ / 2π. The law's transient
+/// loops: on the paper scenario every agent ends at −2 turns (SPEC §2).
+fn fig8_roll(run: &Run<'_>, path: &Path) -> Result<()> {
+    sample_figure(
+        run,
+        path,
+        4,
+        1.0 / std::f64::consts::TAU,
+        "Fig. 8 — roll angle of the agents (not in the paper)",
+        "θ / 2π [turns]",
+    )
+}
+
+/// Component `k` of `[x, y, vx, vy, θ]`, times `scale`, of every agent against time, while
+/// it is in the flock.
+fn sample_figure(
+    run: &Run<'_>,
+    path: &Path,
+    k: usize,
+    scale: f64,
+    what: &str,
+    y_desc: &str,
+) -> Result<()> {
     let series = run.series;
-    let y = padded(series.agents.iter().flatten().map(|a| a[k]));
+    let y = padded(series.agents.iter().flatten().map(|a| a[k] * scale));
     figure(path, SIZE, &run.title(what), |area| {
         let mut chart = axes(area, time_range(series), y, ["t [s]", y_desc], None)?;
         for i in 0..series.ids.len() {
-            agent_curve(&mut chart, run, i, |t, a| (t, a[k]), true)?;
+            agent_curve(&mut chart, run, i, |t, a| (t, a[k] * scale), true)?;
         }
         legend(&mut chart, SeriesLabelPosition::UpperRight)
     })
@@ -1032,7 +1056,8 @@ mod tests {
         // Edges 1-2, 1-3, 2-4 (vertex indices 0-1, 0-2, 1-3) remain; 2-5, 3-5, 4-5 go.
         assert_eq!(edges_at(&s, &run.flock, 10.0), [(0, 1), (0, 2), (1, 3)]);
         assert_eq!(edges_at(&s, &run.flock, 7.0).len(), 6);
-        // Fig 4's centre of pattern is the flock's: agent 5 parked at 8 s pulled it 1 m off r_d.
+        // Fig 4's centre of pattern is the flock's: agent 5 parked at 8 s pulled it 0.76 m off
+        // r_d; the four left are 0.023 m from it at 10 s (the law's own tracking error).
         let centre = centre_of_pattern(&run);
         let (c, r) = (
             centre.last().copied().flatten().expect("a centre"),
@@ -1045,7 +1070,7 @@ mod tests {
                 .expect("r_d"),
         );
         assert!(
-            (c[0] - r[0]).hypot(c[1] - r[1]) < 1e-2,
+            (c[0] - r[0]).hypot(c[1] - r[1]) < 0.1,
             "c = {c:?}, r_d = {r:?}"
         );
         let spans = run.flock.spans(5, &report.series.times);

@@ -368,12 +368,15 @@ impl AgentMachine {
         for slot in 0..self.inbox.len() {
             let nid = self.core.graph_neighbour_ids()[slot];
             while let Some(m) = self.inbox[slot].pop_front() {
-                if !m.is_finite() {
-                    self.counters.dropped_non_finite += 1;
-                    continue;
-                }
                 if m.sender_id != nid {
                     self.counters.ignored_strangers += 1;
+                    continue;
+                }
+                if !m.is_finite() {
+                    // It came and was refused: in lockstep the next tick runs on this
+                    // neighbour's older values (a stale tick), not a protocol error.
+                    self.counters.dropped_non_finite += 1;
+                    self.core.refuse(nid, m.tick);
                     continue;
                 }
                 let terms = ErrorTerms {

@@ -134,6 +134,9 @@ pub struct AgentArgs {
     /// Test hook: wait this long before reporting ready (a slow start-up), ms.
     #[arg(long, default_value_t = 0, hide = true)]
     pub test_startup_delay_ms: u64,
+    /// Test hook: publish nothing to the neighbours at this tick (a lost message).
+    #[arg(long, hide = true)]
+    pub test_silent_at_tick: Option<u64>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -194,6 +197,7 @@ pub fn agent(args: AgentArgs) -> Result<()> {
         test_delay: Duration::from_micros(args.test_delay_us),
         test_nan_tick: args.test_nan_at_tick,
         test_startup_delay: Duration::from_millis(args.test_startup_delay_ms),
+        test_silent_tick: args.test_silent_at_tick,
     };
     let (exit, counters) = vtolflock_agent::process::run(&run, &opts)?;
     let (how, ticks) = match exit {
