@@ -65,6 +65,8 @@ pub struct AgentCore {
     /// The last tick the law ran for: in real time an agent that falls behind skips to the
     /// newest sample, and its filter and tracker must then cover every tick skipped.
     last_tick: Option<u64>,
+    /// Whether the last tick's neighbour terms came from messages (not from the scenario).
+    last_from_messages: bool,
 }
 
 impl AgentCore {
@@ -99,6 +101,7 @@ impl AgentCore {
             link: FaultyLink::new(s, id),
             stale_ticks: 0,
             last_tick: None,
+            last_from_messages: false,
         })
     }
 
@@ -146,6 +149,17 @@ impl AgentCore {
                 self.slots.insert(slot);
                 true
             }
+        }
+    }
+
+    /// The ticks of the neighbour messages the last tick ran on, in neighbour order (empty
+    /// at tick 0, which runs on values computed from the scenario).
+    #[must_use]
+    pub fn used_message_ticks(&self) -> &[u64] {
+        if self.last_from_messages {
+            self.slots.gathered_ticks()
+        } else {
+            &[]
         }
     }
 
@@ -239,6 +253,7 @@ impl AgentCore {
                 slots.accept(slot, msg);
             }
         });
+        self.last_from_messages = tick != 0;
         let neighbours: &[ErrorTerms] = if tick == 0 {
             // SPEC §2: at k = 0 the neighbours' k−1 values are their own tick-0 values.
             self.initial_present.clear();

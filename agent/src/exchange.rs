@@ -42,6 +42,8 @@ pub struct NeighbourSlots {
     /// Per neighbour, the newest tick whose message arrived and was refused (non-finite).
     refused: Vec<Option<u64>>,
     gathered: Vec<ErrorTerms>,
+    /// The tick of each message in `gathered` (what the protocol's invariants are checked on).
+    gathered_ticks: Vec<u64>,
 }
 
 impl NeighbourSlots {
@@ -51,6 +53,7 @@ impl NeighbourSlots {
             slots: vec![[None, None]; neighbours],
             refused: vec![None; neighbours],
             gathered: Vec::with_capacity(neighbours),
+            gathered_ticks: Vec::with_capacity(neighbours),
         }
     }
 
@@ -130,9 +133,13 @@ impl NeighbourSlots {
     pub fn gather(&mut self, tick: u64) -> Result<&[ErrorTerms], ExchangeError> {
         let want = tick.wrapping_sub(1);
         self.gathered.clear();
+        self.gathered_ticks.clear();
         for (neighbour, pair) in self.slots.iter().enumerate() {
             match pair.iter().flatten().find(|m| m.tick == want) {
-                Some(m) => self.gathered.push(m.terms),
+                Some(m) => {
+                    self.gathered.push(m.terms);
+                    self.gathered_ticks.push(m.tick);
+                }
                 None => {
                     let last = pair.iter().flatten().map(|m| m.tick).max();
                     return Err(ExchangeError::Missing {
@@ -151,6 +158,7 @@ impl NeighbourSlots {
     /// message on).
     pub fn gather_latest(&mut self, tick: u64) -> &[ErrorTerms] {
         self.gathered.clear();
+        self.gathered_ticks.clear();
         for pair in &self.slots {
             if let Some(m) = pair
                 .iter()
@@ -159,9 +167,16 @@ impl NeighbourSlots {
                 .max_by_key(|m| m.tick)
             {
                 self.gathered.push(m.terms);
+                self.gathered_ticks.push(m.tick);
             }
         }
         &self.gathered
+    }
+
+    /// The ticks of the messages the last gather used, in neighbour order.
+    #[must_use]
+    pub fn gathered_ticks(&self) -> &[u64] {
+        &self.gathered_ticks
     }
 }
 

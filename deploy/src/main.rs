@@ -7,6 +7,8 @@ mod launcher;
 mod logging;
 mod outputs;
 mod plot;
+#[cfg(test)]
+mod protocol_props;
 mod sim;
 mod summary;
 

@@ -67,9 +67,22 @@ struct Sim<'a> {
 /// # Errors
 /// A protocol error (which would be a bug here), and a scripted fault on the world, which
 /// ends a run without a report.
-pub fn simulate(s: &Scenario, mut progress: impl FnMut(u64)) -> anyhow::Result<RunReport> {
+pub fn simulate(s: &Scenario, progress: impl FnMut(u64)) -> anyhow::Result<RunReport> {
+    simulate_observed(s, progress, |_, _| {})
+}
+
+/// [`simulate`], calling `observe(agent index, machine)` after every tick an agent runs (how
+/// tests check the protocol's invariants from outside).
+///
+/// # Errors
+/// As [`simulate`].
+pub fn simulate_observed(
+    s: &Scenario,
+    mut progress: impl FnMut(u64),
+    mut observe: impl FnMut(usize, &AgentMachine),
+) -> anyhow::Result<RunReport> {
     let started = std::time::Instant::now();
-    let mut report = Sim::new(s)?.run(&mut progress)?;
+    let mut report = Sim::new(s)?.run(&mut progress, &mut observe)?;
     report.tick_loop_wall_s = started.elapsed().as_secs_f64();
     // In-process there are no hops to time.
     report.latency = None;
@@ -134,7 +147,11 @@ impl<'a> Sim<'a> {
         })
     }
 
-    fn run(mut self, progress: &mut impl FnMut(u64)) -> anyhow::Result<RunReport> {
+    fn run(
+        mut self,
+        progress: &mut impl FnMut(u64),
+        observe: &mut impl FnMut(usize, &AgentMachine),
+    ) -> anyhow::Result<RunReport> {
         // Every process reports ready, as at start-up.
         for i in 0..self.agents.len() {
             self.agent_ready(i);
@@ -147,7 +164,7 @@ impl<'a> Sim<'a> {
         self.world.start(self.now_ns, &mut self.world_out);
         loop {
             self.route_world_actions(progress)?;
-            let moved = self.run_processes()?;
+            let moved = self.run_processes(observe)?;
             let fed = self.feed_world()?;
             if moved || fed || !self.world_out.is_empty() {
                 continue;
@@ -310,7 +327,10 @@ impl<'a> Sim<'a> {
 
     /// Runs every process that has been woken, in index order, until none is; returns
     /// whether any ran.
-    fn run_processes(&mut self) -> anyhow::Result<bool> {
+    fn run_processes(
+        &mut self,
+        observe: &mut impl FnMut(usize, &AgentMachine),
+    ) -> anyhow::Result<bool> {
         let mut moved = false;
         loop {
             let mut ran = false;
@@ -321,6 +341,7 @@ impl<'a> Sim<'a> {
                 let count = std::mem::take(&mut self.agents[i].tokens);
                 if let Some(m) = &mut self.agents[i].machine {
                     m.handle(AgentInput::Tick { count }, &mut self.agent_out)?;
+                    observe(i, m);
                 }
                 self.route_agent_actions(i);
                 ran = true;

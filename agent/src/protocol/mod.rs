@@ -16,7 +16,7 @@ use crate::core::{AgentCore, AgentCoreError};
 use std::collections::VecDeque;
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::{
-    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
+    CommandMsg, CommandStatus, NeighbourMsg, REMOVED_WORDS, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
     SENSE_FLAG_WELCOME, SenseMsg, WaypointMsg, is_removed,
 };
 use vtolflock_common::scenario::{Mode, Scenario};
@@ -92,6 +92,8 @@ pub struct AgentMachine {
     tokens: u64,
     counters: AgentCounters,
     last_tick: u64,
+    /// The removed-agents mask of the last tick run.
+    last_mask: [u64; REMOVED_WORDS],
     stopped: bool,
 }
 
@@ -128,6 +130,7 @@ impl AgentMachine {
             tokens: 0,
             counters: AgentCounters::default(),
             last_tick: 0,
+            last_mask: [0; REMOVED_WORDS],
             stopped: false,
             core,
         })
@@ -165,6 +168,18 @@ impl AgentMachine {
     #[must_use]
     pub fn last_tick(&self) -> u64 {
         self.last_tick
+    }
+
+    /// The process this machine runs in.
+    #[must_use]
+    pub fn pid(&self) -> u32 {
+        self.pid
+    }
+
+    /// The removed-agents mask of the sense sample the last tick ran on.
+    #[must_use]
+    pub fn last_mask(&self) -> &[u64; REMOVED_WORDS] {
+        &self.last_mask
     }
 
     /// Whether the world has ended the run.
@@ -307,6 +322,7 @@ impl AgentMachine {
             self.pending_waypoint = None;
         }
         self.last_tick = tick;
+        self.last_mask = mask;
         match self.core.tick(tick, &state) {
             Ok(law) => {
                 let p = law.published;
