@@ -8,8 +8,7 @@
 //! ends included, is free.
 
 use nalgebra::Point2;
-use vtolflock_common::map::clearance::edt_1d;
-use vtolflock_common::map::{Cell, OccupancyGrid};
+use vtolflock_common::map::{Cell, DistanceField, OccupancyGrid};
 
 use crate::problem::{PlanError, Problem};
 
@@ -54,7 +53,9 @@ pub struct CollisionChecker {
     /// Inflated blocked flags, row-major like the grid.
     inflated: Vec<bool>,
     /// Distance from each cell centre to the nearest blocked cell centre (or off-map ring), cells.
-    clearance_cells: Vec<f64>,
+    field: DistanceField,
+    /// `robot_radius_m` in cells.
+    radius_cells: f64,
 }
 
 impl CollisionChecker {
@@ -79,14 +80,15 @@ impl CollisionChecker {
                 value: s,
             });
         }
-        let clearance_cells = distance_transform(&grid);
+        let field = DistanceField::new(&grid);
         let radius_cells = r / grid.resolution_m();
-        let inflated = clearance_cells.iter().map(|&d| d <= radius_cells).collect();
+        let inflated = field.as_slice().iter().map(|&d| d <= radius_cells).collect();
         Ok(Self {
             grid,
             params,
             inflated,
-            clearance_cells,
+            field,
+            radius_cells,
         })
     }
 
@@ -120,13 +122,32 @@ impl CollisionChecker {
         self.grid.cell_at(p).is_some_and(|c| self.cell_free(c))
     }
 
+    /// The grid's distance field (the inflation's, and the skipping laser's).
+    #[must_use]
+    pub fn distance_field(&self) -> &DistanceField {
+        &self.field
+    }
+
     /// True when every sample of the segment `a → b` is free (see the module docs).
+    ///
+    /// Short segments far from obstacles are answered from `a`'s cell alone, with the same
+    /// answer: every sample lies in a cell whose centre is within `|b − a| / r + √2` cells of
+    /// that of `a`'s cell, and the distance field is 1-Lipschitz over cell centres, so when
+    /// `D(a) − |b − a| / r − √2` exceeds the radius (in cells) no sample can be inflated or
+    /// off the map.
     #[must_use]
     pub fn segment_free(&self, a: Point2<f64>, b: Point2<f64>) -> bool {
-        let step_m = self.params.segment_step_cells * self.grid.resolution_m();
+        let r = self.grid.resolution_m();
+        let step_m = self.params.segment_step_cells * r;
         let len = (b - a).norm();
         if !len.is_finite() {
             return false;
+        }
+        if let Some(c) = self.grid.cell_at(a) {
+            let margin = self.field.cells_at(c) - len / r - std::f64::consts::SQRT_2;
+            if margin > self.radius_cells + 1e-9 {
+                return true;
+            }
         }
         let n = (len / step_m).ceil().max(1.0) as usize;
         (0..=n).all(|i| self.point_free(a + (b - a) * (i as f64 / n as f64)))
@@ -145,19 +166,15 @@ impl CollisionChecker {
     /// Distance from the point's cell centre to the nearest obstacle cell centre, m (0 off-map).
     #[must_use]
     pub fn clearance_m(&self, p: Point2<f64>) -> f64 {
-        self.grid.cell_at(p).map_or(0.0, |c| {
-            self.clearance_cells[self.grid.index(c)] * self.grid.resolution_m()
-        })
+        self.grid
+            .cell_at(p)
+            .map_or(0.0, |c| self.field.cells_at(c) * self.grid.resolution_m())
     }
 
     /// Clearance of an on-map cell, in cells.
     #[must_use]
     pub fn clearance_cells(&self, cell: Cell) -> f64 {
-        if self.grid.contains(cell) {
-            self.clearance_cells[self.grid.index(cell)]
-        } else {
-            0.0
-        }
+        self.field.cells_at(cell)
     }
 
     /// Checks a query: start and goal on the map and free.
@@ -183,77 +200,9 @@ impl CollisionChecker {
     }
 }
 
-/// Exact Euclidean distance (in cells, centre to centre) from each cell to the nearest blocked
-/// cell, with the ring just outside the map counted as blocked. Felzenszwalb & Huttenlocher's
-/// separable lower-envelope algorithm, O(width · height).
-fn distance_transform(grid: &OccupancyGrid) -> Vec<f64> {
-    // Padded by one ring of blocked cells.
-    let (w, h) = (grid.width() + 2, grid.height() + 2);
-    const FAR: f64 = 1e20;
-    let mut f = vec![FAR; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let border = x == 0 || y == 0 || x == w - 1 || y == h - 1;
-            if border || grid.is_blocked(Cell::new(x - 1, y - 1)) {
-                f[y * w + x] = 0.0;
-            }
-        }
-    }
-    let n = w.max(h);
-    let (mut line, mut out) = (vec![0.0; n], vec![0.0; n]);
-    let (mut v, mut z, mut arg) = (vec![0usize; n], vec![0.0; n + 1], vec![0usize; n]);
-    // Columns, then rows.
-    for x in 0..w {
-        for y in 0..h {
-            line[y] = f[y * w + x];
-        }
-        edt_1d(&line[..h], &mut out[..h], &mut arg[..h], &mut v, &mut z);
-        for y in 0..h {
-            f[y * w + x] = out[y];
-        }
-    }
-    for y in 0..h {
-        line[..w].copy_from_slice(&f[y * w..(y + 1) * w]);
-        edt_1d(&line[..w], &mut out[..w], &mut arg[..w], &mut v, &mut z);
-        f[y * w..(y + 1) * w].copy_from_slice(&out[..w]);
-    }
-    let mut d = Vec::with_capacity(grid.len());
-    for y in 1..h - 1 {
-        for x in 1..w - 1 {
-            d.push(f[y * w + x].sqrt());
-        }
-    }
-    d
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn distance_transform_matches_brute_force() {
-        let g = OccupancyGrid::from_fn(13, 9, 1.0, |c| {
-            (c.x * 7 + c.y * 3) % 11 == 0 || (c.x == 6 && c.y > 2)
-        })
-        .unwrap();
-        let d = distance_transform(&g);
-        for y in 0..9i64 {
-            for x in 0..13i64 {
-                let mut best = f64::INFINITY;
-                for yy in -1..=9i64 {
-                    for xx in -1..=13i64 {
-                        let off = xx < 0 || yy < 0 || xx >= 13 || yy >= 9;
-                        if off || g.is_blocked(Cell::new(xx as usize, yy as usize)) {
-                            let dd = (((xx - x).pow(2) + (yy - y).pow(2)) as f64).sqrt();
-                            best = best.min(dd);
-                        }
-                    }
-                }
-                let got = d[(y * 13 + x) as usize];
-                assert!((got - best).abs() < 1e-12, "({x},{y}): {got} vs {best}");
-            }
-        }
-    }
 
     #[test]
     fn inflation_and_segments() {

@@ -276,10 +276,28 @@ impl OccupancyGrid {
     /// ```
     #[must_use]
     pub fn cast_ray(&self, origin: Point2<f64>, dir: Vector2<f64>, max_toi: f64) -> Option<f64> {
-        let Some((mut col, mut row_up)) = self.column_and_row_up(origin) else {
+        self.cast_ray_after(origin, dir, max_toi, 0.0)
+    }
+
+    /// [`OccupancyGrid::cast_ray`] with the traversal started at `t_start` instead of 0, for a
+    /// caller that already knows the ray meets no blocked cell before `t_start` (the skipping
+    /// laser, [`super::laser::scan_skipping`]). The traversal is resumed in exactly the state
+    /// the full one reaches at `t_start` (every boundary crossing before `t_start` taken, each
+    /// crossing computed by the same formula), so, when that promise holds, the answer is the
+    /// same as `cast_ray`'s, bit for bit. An origin inside a blocked cell or off the map still
+    /// gives `Some(0.0)`.
+    #[must_use]
+    pub fn cast_ray_after(
+        &self,
+        origin: Point2<f64>,
+        dir: Vector2<f64>,
+        max_toi: f64,
+        t_start: f64,
+    ) -> Option<f64> {
+        let Some((col0, row0)) = self.column_and_row_up(origin) else {
             return Some(0.0);
         };
-        if self.blocked_up(col, row_up) {
+        if self.blocked_up(col0, row0) {
             return Some(0.0);
         }
         let r = self.resolution_m;
@@ -305,6 +323,16 @@ impl OccupancyGrid {
         };
         let step_x: i64 = if dir.x > 0.0 { 1 } else { -1 };
         let step_y: i64 = if dir.y > 0.0 { 1 } else { -1 };
+        let (mut col, mut row_up) = (col0, row0);
+        if t_start > 0.0 && t_start.is_finite() {
+            // Crossings come in non-decreasing t (each formula is monotone in its index), so the
+            // crossings before t_start are a prefix of the full traversal: count them per axis.
+            let at = origin + dir * t_start;
+            if let Some((c, r_up)) = self.column_and_row_up(at) {
+                col = resume_index(c, col0, step_x, dir.x != 0.0, &next_x, t_start);
+                row_up = resume_index(r_up, row0, step_y, dir.y != 0.0, &next_y, t_start);
+            }
+        }
         let mut t_x = next_x(col);
         let mut t_y = next_y(row_up);
         loop {
@@ -334,6 +362,34 @@ impl OccupancyGrid {
             }
         }
     }
+}
+
+/// The index (column, or row from the bottom) a traversal along one axis has reached once it has
+/// taken every crossing `next(i) < t`, starting at `start` and stepping by `step`; `guess` is the
+/// index of the point at `t`, which rounding may put one off.
+fn resume_index(
+    guess: i64,
+    start: i64,
+    step: i64,
+    moves: bool,
+    next: &impl Fn(i64) -> f64,
+    t: f64,
+) -> i64 {
+    if !moves {
+        return start;
+    }
+    let mut i = if (guess - start) * step < 0 {
+        start
+    } else {
+        guess
+    };
+    while next(i) < t {
+        i += step;
+    }
+    while i != start && next(i - step) >= t {
+        i -= step;
+    }
+    i
 }
 
 #[cfg(test)]

@@ -6,6 +6,7 @@
 
 use nalgebra::{Point2, Vector2};
 
+use super::distance::DistanceField;
 use super::grid::OccupancyGrid;
 
 /// The laser's geometry. Beam `k` points at `heading − fov/2 + k · fov/(beam_count − 1)`; with the
@@ -107,6 +108,73 @@ pub fn scan(
     params: &LaserParams,
     out: &mut [f32],
 ) -> Result<(), ScanError> {
+    check(pose, params, out)?;
+    for (k, r) in out.iter_mut().enumerate() {
+        let (s, c) = (pose.heading_rad + params.beam_angle_rad(k)).sin_cos();
+        let t = grid.cast_ray(pose.position, Vector2::new(c, s), params.max_range_m);
+        *r = t.unwrap_or(params.max_range_m) as f32;
+    }
+    Ok(())
+}
+
+/// Skips shorter than this many cells end the jumping and walk the cells instead.
+const MIN_SKIP_CELLS: f64 = 0.5;
+/// Cells walked exactly before jumping is tried again.
+const WALK_CELLS: f64 = 8.0;
+/// Kept from every skip, m: far above the rounding of `origin + dir·t`.
+const SKIP_MARGIN_M: f64 = 1e-9;
+
+/// [`scan`], the same ranges bit for bit, several times faster in open space: each beam jumps
+/// over empty space by the distance field's free radius ([`DistanceField::free_radius_m`], a
+/// lower bound on the distance to any blocked square, less 1 nm), and walks the cells exactly
+/// ([`OccupancyGrid::cast_ray_after`]) for 8 cells wherever the radius is under half a cell. The
+/// exact walk resumes in the state a full traversal reaches at that point, so where the full
+/// traversal would hit, this one hits at the same `t`. `field` must be built from `grid`.
+///
+/// # Errors
+/// As [`scan`].
+pub fn scan_skipping(
+    grid: &OccupancyGrid,
+    field: &DistanceField,
+    pose: Pose2,
+    params: &LaserParams,
+    out: &mut [f32],
+) -> Result<(), ScanError> {
+    check(pose, params, out)?;
+    let max = params.max_range_m;
+    if max.is_nan() {
+        // Every cast of the full traversal is a miss; no jumping to do.
+        return scan(grid, pose, params, out);
+    }
+    let min_skip = MIN_SKIP_CELLS * grid.resolution_m();
+    let walk = WALK_CELLS * grid.resolution_m();
+    let p = pose.position;
+    for (k, r) in out.iter_mut().enumerate() {
+        let (s, c) = (pose.heading_rad + params.beam_angle_rad(k)).sin_cos();
+        let dir = Vector2::new(c, s);
+        let mut t = 0.0;
+        let hit = loop {
+            let skip = field.free_radius_m(p + dir * t) - SKIP_MARGIN_M;
+            if skip >= min_skip {
+                t += skip;
+                if t >= max {
+                    break None;
+                }
+                continue;
+            }
+            let until = (t + walk).min(max);
+            match grid.cast_ray_after(p, dir, until, t) {
+                Some(hit) => break Some(hit),
+                None if until >= max => break None,
+                None => t = until,
+            }
+        };
+        *r = hit.unwrap_or(max) as f32;
+    }
+    Ok(())
+}
+
+fn check(pose: Pose2, params: &LaserParams, out: &[f32]) -> Result<(), ScanError> {
     if out.len() != params.beam_count {
         return Err(ScanError::BufferLength {
             expected: params.beam_count,
@@ -121,10 +189,38 @@ pub fn scan(
             heading_rad: pose.heading_rad,
         });
     }
-    for (k, r) in out.iter_mut().enumerate() {
-        let (s, c) = (pose.heading_rad + params.beam_angle_rad(k)).sin_cos();
-        let t = grid.cast_ray(p, Vector2::new(c, s), params.max_range_m);
-        *r = t.unwrap_or(params.max_range_m) as f32;
-    }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn skipping_reads_the_same_ranges_bit_for_bit() {
+        // A room of 0.05 m cells with a border, a block and a thin diagonal wall.
+        let grid = OccupancyGrid::from_fn(160, 120, 0.05, |c| {
+            let border = c.x < 2 || c.y < 2 || c.x > 157 || c.y > 117;
+            let block = (60..90).contains(&c.x) && (40..70).contains(&c.y);
+            let diagonal = c.x == c.y + 20 && c.y > 80;
+            border || block || diagonal
+        })
+        .unwrap();
+        let field = DistanceField::new(&grid);
+        let params = LaserParams::default();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let (mut a, mut b) = (vec![0.0f32; 361], vec![0.0f32; 361]);
+        for _ in 0..200 {
+            let pose = Pose2::new(
+                rng.random_range(-0.5..8.5),
+                rng.random_range(-0.5..6.5),
+                rng.random_range(-4.0..4.0),
+            );
+            scan(&grid, pose, &params, &mut a).unwrap();
+            scan_skipping(&grid, &field, pose, &params, &mut b).unwrap();
+            let bits = |v: &[f32]| v.iter().map(|r| r.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{pose:?}");
+        }
+    }
 }

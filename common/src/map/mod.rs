@@ -12,13 +12,15 @@
 //! Everything off the map counts as blocked: the map's edge is a wall.
 
 pub mod clearance;
+mod distance;
 mod format;
 mod grid;
 pub mod laser;
 mod scen;
 
 pub use clearance::ClearanceMap;
+pub use distance::DistanceField;
 pub use format::{MapFileError, MapKind, load_map, parse_map};
 pub use grid::{Cell, GridError, OccupancyGrid};
-pub use laser::{LaserParams, Pose2, ScanError, scan};
+pub use laser::{LaserParams, Pose2, ScanError, scan, scan_skipping};
 pub use scen::{ScenFileError, Scenario, load_scen, parse_scen};
