@@ -1,5 +1,6 @@
 //! FCE step on a 10 × 361 window: fast (Gram + Jacobi) against naive (361 × 361 covariance +
-//! nalgebra `SymmetricEigen`). Prints medians; targets: fast ≤ 50 µs and ≥ 100× faster.
+//! nalgebra `SymmetricEigen`), and the streaming stepper (one new scan into a full window:
+//! one Gram row, warm power iteration). Prints medians; targets: fast ≤ 50 µs and ≥ 100× faster.
 //!
 //! `cargo bench -p vtolflock-planner --bench fce`
 
@@ -8,7 +9,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use vtolflock_planner::carmen::{CarmenParams, flaser_beam_angles, load_log};
-use vtolflock_planner::fce::{Centring, FceSolver, naive_top_eigenvector};
+use vtolflock_planner::fce::{Centring, FceParams, FceSolver, FceStepper, naive_top_eigenvector};
 
 fn median_us(mut f: impl FnMut(), reps: usize, inner: usize) -> f64 {
     let mut v: Vec<f64> = (0..reps)
@@ -64,6 +65,32 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             c.name(),
             naive / fast
         );
+    }
+    // The stepper: every call pushes the next scan of the log (cycling over 200 frames), with
+    // its window full.
+    println!("\n| centring | stepper median µs per scan |");
+    println!("|---|---|");
+    let scans: Vec<(&[f32], f64)> = frames[100..300]
+        .iter()
+        .map(|f| (f.ranges_m.as_slice(), f.heading_rad))
+        .collect();
+    for c in [Centring::Uncentred, Centring::MeanCentred] {
+        let params = FceParams {
+            window_len: 10,
+            centring: c,
+        };
+        let mut stepper = FceStepper::new(params, &angles);
+        let mut next = 0;
+        let per_scan = median_us(
+            || {
+                let (r, h) = scans[next % scans.len()];
+                next += 1;
+                black_box(stepper.step(black_box(r), h).map(|s| s.direction_world));
+            },
+            31,
+            200,
+        );
+        println!("| {} | {per_scan:.2} |", c.name());
     }
     Ok(())
 }

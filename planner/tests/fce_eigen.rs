@@ -1,12 +1,14 @@
 //! The fast top eigenvector (Gram matrix + Jacobi) equals nalgebra's full `SymmetricEigen` of
-//! the 361 × 361 (co)variance, up to sign, on random and real (CARMEN) windows, both centrings.
+//! the 361 × 361 (co)variance, up to sign, on random and real (CARMEN) windows, both centrings;
+//! and so does the streaming stepper (incremental Gram matrix, warm power iteration) at every
+//! scan of a real log.
 
 use std::path::Path;
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use vtolflock_planner::carmen::{CarmenParams, flaser_beam_angles, load_log};
-use vtolflock_planner::fce::{Centring, FceSolver, naive_top_eigenvector};
+use vtolflock_planner::fce::{Centring, FceParams, FceSolver, FceStepper, naive_top_eigenvector};
 
 const CARMEN: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../data/carmen/");
 
@@ -99,4 +101,47 @@ fn carmen_logs_have_the_documented_shape() {
     )
     .unwrap();
     assert_eq!(intel.len(), 910);
+}
+
+#[test]
+fn the_stepper_agrees_with_naive_at_every_scan_of_a_log() {
+    let frames = load_log(
+        &Path::new(CARMEN).join("csail-corrected.log.gz"),
+        &CarmenParams::default(),
+    )
+    .unwrap();
+    let angles = flaser_beam_angles(361);
+    for centring in [Centring::Uncentred, Centring::MeanCentred] {
+        let params = FceParams {
+            window_len: 10,
+            centring,
+        };
+        let mut stepper = FceStepper::new(params, &angles);
+        // 30 consecutive scans: the window fills, then every scan replaces the oldest; every
+        // third answer is checked (the naive solver takes tens of ms).
+        for (i, f) in frames[100..130].iter().enumerate() {
+            let step = stepper.step(&f.ranges_m, f.heading_rad);
+            if i % 3 != 2 {
+                continue;
+            }
+            let naive = naive_top_eigenvector(stepper.rows(), &angles, centring);
+            let what = format!("scan {i} {centring:?}");
+            match (step, naive) {
+                (Some(s), Some((lambda, _, d))) => {
+                    assert!(
+                        (s.eigenvalue - lambda).abs() <= 1e-9 * lambda,
+                        "{what}: λ {} vs {lambda}",
+                        s.eigenvalue
+                    );
+                    assert!(
+                        (s.direction_robot - d).norm() < 1e-8,
+                        "{what}: d {:?} vs {d:?}",
+                        s.direction_robot
+                    );
+                }
+                (None, None) => {}
+                (s, n) => panic!("{what}: stepper {s:?}, naive {n:?}"),
+            }
+        }
+    }
 }

@@ -28,8 +28,20 @@
 //!   ([`FceSolver::top_eigenvector`] returns `None`).
 //!
 //! Both are reported by the `fce-log` and `plan-bench` commands; docs/planners.md has the numbers.
+//!
+//! # Plain FCE and the goal planner
+//! This module is plain FCE: a direction from scans, no goal. [`FceSolver`] (a whole window at
+//! once) drives the paper's Fig 6 comparison on recorded logs ([`crate::fig6`], `vtolflock
+//! fce-log`); [`FceStepper`] (one scan at a time, incremental) feeds the goal-seeking planner
+//! [`crate::fce_goal`].
 
 use nalgebra::{DMatrix, SymmetricEigen, Vector2};
+
+mod small_eigen;
+mod stepper;
+
+use small_eigen::jacobi_eigen;
+pub use stepper::{FceStep, FceStepper};
 
 /// How the scan window is centred before the eigen-analysis.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
@@ -268,70 +280,6 @@ impl FceSolver {
     }
 }
 
-/// Streaming FCE for a moving laser: push each scan with the heading it was taken at, get the
-/// free direction in the world frame. This is what the planner process runs per scan frame; it
-/// allocates only in [`FceStepper::new`].
-#[derive(Debug, Clone)]
-pub struct FceStepper {
-    params: FceParams,
-    window: ScanWindow,
-    solver: FceSolver,
-}
-
-/// One FCE step's answer.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FceStep {
-    /// Unit free direction `d / ‖d‖` in the world frame (x right, y up).
-    pub direction_world: Vector2<f64>,
-    /// `d` in the robot frame of the latest scan (not normalised).
-    pub direction_robot: Vector2<f64>,
-    /// Top eigenvalue of the window's (co)variance, m².
-    pub eigenvalue: f64,
-}
-
-impl FceStepper {
-    /// A stepper for scans whose beam `k` is at `beam_angles_rad[k]` relative to the heading
-    /// (for our laser: `LaserParams::beam_angle_rad`).
-    #[must_use]
-    pub fn new(params: FceParams, beam_angles_rad: &[f64]) -> Self {
-        let n = params.window_len.max(1);
-        Self {
-            params,
-            window: ScanWindow::new(n, beam_angles_rad.len()),
-            solver: FceSolver::new(n, beam_angles_rad),
-        }
-    }
-
-    /// Adds a scan taken at `heading_rad` and returns the free direction, or `None` when the
-    /// scan has the wrong length or the window gives no direction (see
-    /// [`FceSolver::top_eigenvector`]). Works on a partly filled window.
-    pub fn step(&mut self, scan: &[f32], heading_rad: f64) -> Option<FceStep> {
-        if !self.window.push(scan) {
-            return None;
-        }
-        let top = self
-            .solver
-            .top_eigenvector(self.window.rows(), self.params.centring)?;
-        let d = top.direction;
-        let norm = d.norm();
-        if norm.is_nan() || norm <= 0.0 {
-            return None;
-        }
-        let (s, c) = heading_rad.sin_cos();
-        let world = Vector2::new(c * d.x - s * d.y, s * d.x + c * d.y) / norm;
-        Some(FceStep {
-            direction_world: world,
-            direction_robot: d,
-            eigenvalue: top.eigenvalue,
-        })
-    }
-
-    /// Forgets the window.
-    pub fn reset(&mut self) {
-        self.window.clear();
-    }
-}
-
 /// Flips `e` in place so that `d` points forward, and returns `d`.
 fn orient(e: &mut [f64], cos_sin: &[(f64, f64)]) -> Vector2<f64> {
     let mut d = Vector2::zeros();
@@ -348,58 +296,6 @@ fn orient(e: &mut [f64], cos_sin: &[(f64, f64)]) -> Vector2<f64> {
         d = -d;
     }
     d
-}
-
-/// Cyclic Jacobi eigen-decomposition of the symmetric n × n `a` (row-major), in place: on return
-/// the diagonal of `a` holds the eigenvalues and the columns of `v` the unit eigenvectors.
-fn jacobi_eigen(a: &mut [f64], v: &mut [f64], n: usize) {
-    v.iter_mut().for_each(|x| *x = 0.0);
-    for i in 0..n {
-        v[i * n + i] = 1.0;
-    }
-    for _sweep in 0..64 {
-        let mut off = 0.0;
-        let mut diag = 0.0;
-        for p in 0..n {
-            diag += a[p * n + p] * a[p * n + p];
-            for q in p + 1..n {
-                off += a[p * n + q] * a[p * n + q];
-            }
-        }
-        if off <= 1e-30 * diag || off == 0.0 {
-            return;
-        }
-        for p in 0..n {
-            for q in p + 1..n {
-                let apq = a[p * n + q];
-                if apq == 0.0 {
-                    continue;
-                }
-                let theta = (a[q * n + q] - a[p * n + p]) / (2.0 * apq);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
-                // A ← A J (columns p, q), then A ← Jᵀ A (rows p, q); V ← V J.
-                for k in 0..n {
-                    let (akp, akq) = (a[k * n + p], a[k * n + q]);
-                    a[k * n + p] = c * akp - s * akq;
-                    a[k * n + q] = s * akp + c * akq;
-                }
-                for k in 0..n {
-                    let (apk, aqk) = (a[p * n + k], a[q * n + k]);
-                    a[p * n + k] = c * apk - s * aqk;
-                    a[q * n + k] = s * apk + c * aqk;
-                }
-                a[p * n + q] = 0.0;
-                a[q * n + p] = 0.0;
-                for k in 0..n {
-                    let (vkp, vkq) = (v[k * n + p], v[k * n + q]);
-                    v[k * n + p] = c * vkp - s * vkq;
-                    v[k * n + q] = s * vkp + c * vkq;
-                }
-            }
-        }
-    }
 }
 
 /// The naive reference: builds the m × m `C` and runs nalgebra's full `SymmetricEigen`. Returns
@@ -461,19 +357,6 @@ pub fn beam_angles(start_rad: f64, increment_rad: f64, count: usize) -> Vec<f64>
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn jacobi_diagonalises_a_known_matrix() {
-        // [[2, 1], [1, 2]]: eigenvalues 1 and 3, top eigenvector (1, 1)/√2.
-        let mut a = vec![2.0, 1.0, 1.0, 2.0];
-        let mut v = vec![0.0; 4];
-        jacobi_eigen(&mut a, &mut v, 2);
-        let (top, other) = if a[0] > a[3] { (0, 3) } else { (3, 0) };
-        assert!((a[top] - 3.0).abs() < 1e-14 && (a[other] - 1.0).abs() < 1e-14);
-        let col = if top == 0 { 0 } else { 1 };
-        assert!((v[col].abs() - 0.5f64.sqrt()).abs() < 1e-14);
-        assert!((v[2 + col].abs() - 0.5f64.sqrt()).abs() < 1e-14);
-    }
 
     #[test]
     fn uncentred_points_to_the_long_beams() {
