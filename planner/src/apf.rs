@@ -84,7 +84,7 @@ impl Planner for Apf {
                 return Ok(Plan {
                     path,
                     iterations: step,
-                    collisions: 0,
+                    ..Plan::default()
                 });
             }
             let (x, y) = (cur.x as i64, cur.y as i64);

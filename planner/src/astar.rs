@@ -184,7 +184,7 @@ impl Planner for AStar {
         Ok(Plan {
             path,
             iterations: expanded,
-            collisions: 0,
+            ..Plan::default()
         })
     }
 }

@@ -82,7 +82,11 @@ impl CollisionChecker {
         }
         let field = DistanceField::new(&grid);
         let radius_cells = r / grid.resolution_m();
-        let inflated = field.as_slice().iter().map(|&d| d <= radius_cells).collect();
+        let inflated = field
+            .as_slice()
+            .iter()
+            .map(|&d| d <= radius_cells)
+            .collect();
         Ok(Self {
             grid,
             params,

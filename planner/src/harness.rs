@@ -33,8 +33,12 @@ pub struct RunRecord {
     pub peak_bytes: Option<u64>,
     /// Work counter of the planner (expansions, steps, iterations, samples).
     pub iterations: usize,
-    /// Refused steps (FCE).
-    pub collisions: usize,
+    /// FCE only: steps whose seek direction was refused ([`crate::Plan::refused_steps`]).
+    pub refused_steps: usize,
+    /// FCE only: time spent simulating the laser inside `plan`, µs.
+    pub laser_time_us: f64,
+    /// `time_us` less `laser_time_us`: the planner's own work, µs.
+    pub planning_time_us: f64,
     /// Index of the first path segment that the shared checker finds in collision.
     pub first_collision: Option<usize>,
 }
@@ -65,7 +69,9 @@ pub fn run(
             time_us,
             peak_bytes,
             iterations: plan.iterations,
-            collisions: plan.collisions,
+            refused_steps: plan.refused_steps,
+            laser_time_us: plan.laser_time_us,
+            planning_time_us: (time_us - plan.laser_time_us).max(0.0),
         },
         Err(e) => RunRecord {
             planner: planner.name(),
@@ -77,7 +83,9 @@ pub fn run(
             time_us,
             peak_bytes,
             iterations: 0,
-            collisions: 0,
+            refused_steps: 0,
+            laser_time_us: 0.0,
+            planning_time_us: time_us,
             first_collision: None,
         },
     }

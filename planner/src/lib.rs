@@ -3,7 +3,9 @@
 //! - [`fce`]: free-configuration eigenspaces (Zaheer & Gulrez 2015, Algorithms 1–2): the top
 //!   eigenvector of a window of laser scans, computed fast through the n × n Gram matrix, and a
 //!   naive 361 × 361 reference.
-//! - [`fce_planner`]: FCE with an explicit goal bias, in closed loop with the simulated laser.
+//! - [`fce_goal`]: the one FCE goal-seeking planner (FCE + an explicit goal bias + an escape that
+//!   remembers), one scan at a time; [`fce_planner`] drives it with the simulated laser for
+//!   `plan` and `plan-bench`, [`mission`] with the world's scans for the planner process.
 //! - Baselines [`astar`], [`apf`], [`rrt`] (RRT and RRT*), [`prm`]: all on one
 //!   [`CollisionChecker`], one [`Problem`] type and one [`Planner`] trait, seeded.
 //! - [`metrics`], [`harness`] (time + peak heap via [`alloc::CountingAlloc`]).
@@ -15,6 +17,7 @@ pub mod astar;
 pub mod carmen;
 pub mod checker;
 pub mod fce;
+pub mod fce_goal;
 pub mod fce_planner;
 pub mod fig6;
 pub mod harness;

@@ -129,7 +129,7 @@ impl Planner for Prm {
         Ok(Plan {
             path,
             iterations: n - 2,
-            collisions: 0,
+            ..Plan::default()
         })
     }
 }

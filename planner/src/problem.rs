@@ -21,8 +21,13 @@ pub struct Plan {
     pub path: Vec<Point2<f64>>,
     /// Work done: nodes expanded (A*), steps (APF, FCE), iterations (RRT, RRT*), samples (PRM).
     pub iterations: usize,
-    /// Steps refused because they would enter an obstacle (FCE only; 0 elsewhere).
-    pub collisions: usize,
+    /// FCE only (0 elsewhere): steps whose seek direction would have entered an obstacle and was
+    /// refused, so the planner turned instead. The path never collides; this counts how often
+    /// FCE's own choice would have.
+    pub refused_steps: usize,
+    /// FCE only (0 elsewhere): wall-clock time spent inside `plan` simulating the laser (the
+    /// world's work in a mission, not the planner's), µs.
+    pub laser_time_us: f64,
 }
 
 /// Why a planner found no path.
@@ -84,13 +89,13 @@ pub enum PlanError {
     },
     /// FCE did not reach the goal region within its step budget.
     #[error(
-        "goal region not reached in {steps} steps ({collisions} collisions), {distance_m} m short"
+        "goal region not reached in {steps} steps ({refused_steps} refused), {distance_m} m short"
     )]
     StepLimit {
         /// The budget.
         steps: usize,
-        /// Refused steps.
-        collisions: usize,
+        /// Refused steps (see [`Plan::refused_steps`]).
+        refused_steps: usize,
         /// Remaining distance to the goal, m.
         distance_m: f64,
     },
@@ -136,7 +141,7 @@ pub enum PlannerKind {
     RrtStar,
     /// Probabilistic roadmap + Dijkstra.
     Prm,
-    /// FCE with an explicit goal bias, closed loop with the simulated laser.
+    /// The FCE goal planner ([`crate::fce_goal`]), closed loop with the simulated laser.
     Fce,
 }
 
@@ -179,7 +184,7 @@ impl PlannerKind {
             Self::Rrt => Box::new(crate::rrt::Rrt::default()),
             Self::RrtStar => Box::new(crate::rrt::RrtStar::default()),
             Self::Prm => Box::new(crate::prm::Prm::default()),
-            Self::Fce => Box::new(crate::fce_planner::FceGoal::default()),
+            Self::Fce => Box::new(crate::fce_planner::FcePlanner::default()),
         }
     }
 }

@@ -2,6 +2,7 @@
 //! from [`crate::mission::MissionPlanner`]; this module only moves them.
 
 use crate::fce::{Centring, FceParams};
+use crate::fce_goal::FceGoalParams;
 use crate::mission::{MissionError, MissionParams, MissionPlanner};
 use nalgebra::Point2;
 use std::time::Duration;
@@ -32,7 +33,7 @@ pub enum PlannerProcessError {
     Service(#[from] ServiceError),
     #[error("the scenario has no [mission]; the planner has nothing to plan")]
     NoMission,
-    #[error("mission map: {0}")]
+    #[error("mission map")]
     Map(#[from] MapFileError),
     #[error(transparent)]
     Mission(#[from] MissionError),
@@ -58,21 +59,25 @@ pub fn mission_planner(
     m: &Mission,
     start: [f64; 2],
 ) -> Result<MissionPlanner, PlannerProcessError> {
+    let defaults = FceGoalParams::default();
     let params = MissionParams {
-        fce: FceParams {
-            centring: if m.centred {
-                Centring::MeanCentred
-            } else {
-                Centring::Uncentred
+        planner: FceGoalParams {
+            fce: FceParams {
+                centring: if m.centred {
+                    Centring::MeanCentred
+                } else {
+                    Centring::Uncentred
+                },
+                ..defaults.fce
             },
-            ..FceParams::default()
+            goal_bias: m.goal_bias,
+            goal_radius_m: m.goal_radius_m,
+            ..defaults
         },
         laser: m.laser(),
         goal: Point2::new(m.goal[0], m.goal[1]),
-        goal_radius_m: m.goal_radius_m,
         speed_m_s: m.speed_m_s,
         scan_period_s: m.scan_period_ticks(s.rate_hz) as f64 / s.rate_hz,
-        goal_bias: m.goal_bias,
         clearance_m: m.clearance_m,
     };
     Ok(MissionPlanner::new(

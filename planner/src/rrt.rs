@@ -148,7 +148,7 @@ impl Planner for Rrt {
             return Ok(Plan {
                 path: vec![problem.start, problem.goal],
                 iterations: 0,
-                collisions: 0,
+                ..Plan::default()
             });
         }
         for it in 1..=self.max_iterations {
@@ -169,7 +169,7 @@ impl Planner for Rrt {
                 return Ok(Plan {
                     path,
                     iterations: it,
-                    collisions: 0,
+                    ..Plan::default()
                 });
             }
         }
@@ -279,7 +279,7 @@ impl Planner for RrtStar {
         Ok(Plan {
             path,
             iterations: self.iterations,
-            collisions: 0,
+            ..Plan::default()
         })
     }
 }

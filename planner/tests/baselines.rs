@@ -50,7 +50,7 @@ fn every_path_is_collision_free_and_seeded_runs_repeat() {
                 match (&a, &b) {
                     (Ok(a), Ok(b)) => {
                         assert_eq!(bits(&a.path), bits(&b.path), "{name} {kind:?} seed {seed}");
-                        assert_eq!(a.collisions, b.collisions);
+                        assert_eq!(a.refused_steps, b.refused_steps);
                         assert_eq!(checker.first_collision(&a.path), None, "{name} {kind:?}");
                         assert_eq!(a.path.first(), Some(&problem.start));
                         if kind != PlannerKind::Fce {
@@ -60,9 +60,9 @@ fn every_path_is_collision_free_and_seeded_runs_repeat() {
                             assert!((end - problem.goal).norm() <= 0.25, "{name} fce end");
                         }
                         eprintln!(
-                            "{name} {kind:?} seed {seed}: {} points, {} collisions",
+                            "{name} {kind:?} seed {seed}: {} points, {} refused steps",
                             a.path.len(),
-                            a.collisions
+                            a.refused_steps
                         );
                     }
                     (Err(a), Err(b)) => {

@@ -94,6 +94,36 @@ const ARENA2_START: Point2<f64> = Point2::new(17.6, 29.1);
 const ARENA2_GOAL: Point2<f64> = Point2::new(22.0, 26.0);
 
 #[test]
+fn arena2_long_crossing_that_was_a_dead_end() {
+    // Before the escape remembered anything, FCE with a goal pull ran into a dead end on this
+    // crossing and stayed there (thousands of refused frames).
+    let (grid, _) = load_map(&data("data/movingai/arena2.map"), 0.25).unwrap();
+    run_case(&grid, ARENA2_START, Point2::new(48.9, 30.1), 8000);
+}
+
+#[test]
+fn the_process_plans_with_the_planners_default_parameters() {
+    use vtolflock_common::reference::Reference;
+    use vtolflock_common::scenario::Scenario;
+    use vtolflock_planner::fce_goal::FceGoalParams;
+    let s = Scenario::from_path(&data("deploy/scenarios/room-mission.toml")).unwrap();
+    let m = s.mission.clone().unwrap();
+    let Reference::Planner { start } = s.reference else {
+        panic!("room-mission has a planner reference");
+    };
+    let planner = vtolflock_planner::process::mission_planner(&s, &m, start).unwrap();
+    // What the scenario sets (goal bias, goal radius, the step from speed and scan rate)
+    // differs; the rest is plan-bench's planner.
+    let expected = FceGoalParams {
+        goal_bias: m.goal_bias,
+        goal_radius_m: m.goal_radius_m,
+        step_m: m.speed_m_s / m.scan_rate_hz,
+        ..FceGoalParams::default()
+    };
+    assert_eq!(*planner.planner_params(), expected);
+}
+
+#[test]
 fn wall_with_a_door() {
     // 8 m × 6 m of 0.05 m cells; a wall at x ∈ [4.0, 4.2] with a 2 m door at y ∈ [2, 4].
     let grid = OccupancyGrid::from_fn(160, 120, 0.05, |c| {
@@ -119,10 +149,8 @@ fn rejects_blocked_start_and_bad_parameters() {
         MissionPlanner::new(grid.clone(), Point2::new(-1.0, 2.0), params),
         Err(MissionError::StartOffMap { .. })
     ));
-    let bad = MissionParams {
-        goal_bias: f64::NAN,
-        ..params
-    };
+    let mut bad = params;
+    bad.planner.goal_bias = f64::NAN;
     assert!(matches!(
         MissionPlanner::new(grid.clone(), Point2::new(1.0, 2.0), bad),
         Err(MissionError::BadParameter {

@@ -13,8 +13,7 @@ use anyhow::{Context, Result};
 use serde::Serialize;
 use vtolflock_common::map::{Cell, load_map};
 use vtolflock_planner::checker::{CheckerParams, CollisionChecker};
-use vtolflock_planner::fce::Centring;
-use vtolflock_planner::fce_planner::FceGoal;
+use vtolflock_planner::fce_planner::FcePlanner;
 use vtolflock_planner::harness::{RunRecord, median, run};
 use vtolflock_planner::{Planner, PlannerKind, Problem};
 
@@ -50,9 +49,7 @@ fn planners() -> Vec<Box<dyn Planner + Send + Sync>> {
     for k in PlannerKind::ALL {
         v.push(k.build_default());
         if k == PlannerKind::Fce {
-            let mut c = FceGoal::default();
-            c.fce.centring = Centring::MeanCentred;
-            v.push(Box::new(c));
+            v.push(Box::new(FcePlanner::centred()));
         }
     }
     v
@@ -134,7 +131,7 @@ pub fn execute(args: Args) -> Result<()> {
                 med(&ok, |r| r
                     .peak_bytes
                     .map_or(f64::NAN, |b| b as f64 / 1024.0)),
-                med(&mine, |r| r.collisions as f64),
+                med(&mine, |r| r.refused_steps as f64),
             );
         }
         let mut series = Vec::new();
