@@ -11,7 +11,7 @@
 
 use std::time::Instant;
 
-use vtolflock_common::map::laser::{LaserParams, Pose2, scan_skipping};
+use vtolflock_common::map::laser::{LaserBeams, LaserParams, Pose2, scan_skipping};
 
 use crate::checker::CollisionChecker;
 use crate::fce::Centring;
@@ -92,6 +92,7 @@ impl Planner for FcePlanner {
             &self.laser,
             self.goal,
         )?;
+        let beams = LaserBeams::new(&self.laser);
         let mut ranges = vec![0.0f32; self.laser.beam_count];
         let mut path = vec![problem.start];
         let mut scanned: Option<Pose2> = None;
@@ -115,13 +116,7 @@ impl Planner for FcePlanner {
             };
             if scanned != Some(pose) {
                 let t0 = Instant::now();
-                let ok = scan_skipping(
-                    grid,
-                    checker.distance_field(),
-                    pose,
-                    &self.laser,
-                    &mut ranges,
-                );
+                let ok = scan_skipping(grid, checker.distance_field(), pose, &beams, &mut ranges);
                 laser_s += t0.elapsed().as_secs_f64();
                 if ok.is_err() {
                     break;

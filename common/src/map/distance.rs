@@ -114,11 +114,12 @@ impl DistanceField {
     pub fn free_radius_m(&self, p: Point2<f64>) -> f64 {
         let u = (p.x - self.origin_m.x) * self.inv_resolution;
         let v = (p.y - self.origin_m.y) * self.inv_resolution;
-        // Written as "inside" so NaN gives 0; truncation is the floor for u, v ≥ 0.
+        // Written as "inside" so NaN gives 0; truncation is the floor for u, v ≥ 0. A grid
+        // side fits an i32 (its cells fit memory), whose saturating cast is the cheaper one.
         if !(u >= 0.0 && v >= 0.0 && u < self.width as f64 && v < self.height as f64) {
             return 0.0;
         }
-        let (x, y) = (u as usize, self.height - 1 - v as usize);
+        let (x, y) = (u as i32 as usize, self.height - 1 - v as i32 as usize);
         f64::from(self.free_cells[y * self.width + x]) * self.resolution_m
     }
 }

@@ -238,13 +238,13 @@ impl OccupancyGrid {
 
     /// Integer column and row counted from the bottom, possibly off the map; `None` for NaN.
     fn column_and_row_up(&self, p: Point2<f64>) -> Option<(i64, i64)> {
-        let u = ((p.x - self.origin_m.x) / self.resolution_m).floor();
-        let v = ((p.y - self.origin_m.y) / self.resolution_m).floor();
+        let u = (p.x - self.origin_m.x) / self.resolution_m;
+        let v = (p.y - self.origin_m.y) / self.resolution_m;
         if !(u.is_finite() && v.is_finite()) {
             return None;
         }
-        // Saturating casts; anything this far out is off the map either way.
-        Some((u as i64, v as i64))
+        // Saturating; anything this far out is off the map either way.
+        Some((floor_i64(u), floor_i64(v)))
     }
 
     /// Blocked test on (column, row counted from the bottom), off-map = blocked.
@@ -364,6 +364,17 @@ impl OccupancyGrid {
     }
 }
 
+/// `⌊x⌋` for a finite `x`, saturating at the `i64` range: the same as `x.floor() as i64`,
+/// without the library call that `floor` is on the baseline x86-64 target (no SSE4.1).
+fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
 /// The index (column, or row from the bottom) a traversal along one axis has reached once it has
 /// taken every crossing `next(i) < t`, starting at `start` and stepping by `step`; `guess` is the
 /// index of the point at `t`, which rounding may put one off.
@@ -411,6 +422,28 @@ mod tests {
         assert_eq!(g.cell_at(Point2::new(-0.1, 1.0)), None);
         assert_eq!(g.cell_at(Point2::new(1.0, 3.0)), None);
         assert_eq!(g.cell_at(Point2::new(f64::NAN, 1.0)), None);
+    }
+
+    #[test]
+    fn floor_matches_the_library_floor() {
+        for x in [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.999_999,
+            -2.999_999,
+            1e300,
+            -1e300,
+            9.3e18,
+            -9.3e18,
+            4503599627370497.0,
+            -4503599627370497.5,
+        ] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
     }
 
     #[test]

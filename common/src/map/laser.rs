@@ -108,13 +108,53 @@ pub fn scan(
     params: &LaserParams,
     out: &mut [f32],
 ) -> Result<(), ScanError> {
-    check(pose, params, out)?;
+    check(pose, params.beam_count, out)?;
+    let heading = pose.heading_rad.sin_cos();
     for (k, r) in out.iter_mut().enumerate() {
-        let (s, c) = (pose.heading_rad + params.beam_angle_rad(k)).sin_cos();
-        let t = grid.cast_ray(pose.position, Vector2::new(c, s), params.max_range_m);
+        let dir = beam_direction(heading, beam_unit(params, k));
+        let t = grid.cast_ray(pose.position, dir, params.max_range_m);
         *r = t.unwrap_or(params.max_range_m) as f32;
     }
     Ok(())
+}
+
+/// Beam `k`'s direction relative to the heading, `(cos a_k, sin a_k)`.
+fn beam_unit(params: &LaserParams, k: usize) -> (f64, f64) {
+    let (s, c) = params.beam_angle_rad(k).sin_cos();
+    (c, s)
+}
+
+/// A beam's world direction: its relative direction rotated by the heading, given as
+/// `(sin, cos)`. One formula for [`scan`] and [`scan_skipping`], so both cast the same rays.
+fn beam_direction((sh, ch): (f64, f64), (c, s): (f64, f64)) -> Vector2<f64> {
+    Vector2::new(ch * c - sh * s, sh * c + ch * s)
+}
+
+/// A laser with its beams' relative directions worked out once, for [`scan_skipping`] (a scan
+/// then needs one `sin_cos`, not one per beam).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LaserBeams {
+    params: LaserParams,
+    units: Vec<(f64, f64)>,
+}
+
+impl LaserBeams {
+    /// The beams of `params`.
+    #[must_use]
+    pub fn new(params: &LaserParams) -> Self {
+        Self {
+            params: *params,
+            units: (0..params.beam_count)
+                .map(|k| beam_unit(params, k))
+                .collect(),
+        }
+    }
+
+    /// The laser.
+    #[must_use]
+    pub fn params(&self) -> &LaserParams {
+        &self.params
+    }
 }
 
 /// Skips shorter than this many cells end the jumping and walk the cells instead.
@@ -124,7 +164,8 @@ const WALK_CELLS: f64 = 8.0;
 /// Kept from every skip, m: far above the rounding of `origin + dir·t`.
 const SKIP_MARGIN_M: f64 = 1e-9;
 
-/// [`scan`], the same ranges bit for bit, several times faster in open space: each beam jumps
+/// [`scan`], the same ranges bit for bit, several times faster in open space: one `sin_cos` per
+/// scan instead of one per beam ([`LaserBeams`]), and each beam jumps
 /// over empty space by the distance field's free radius ([`DistanceField::free_radius_m`], a
 /// lower bound on the distance to any blocked square, less 1 nm), and walks the cells exactly
 /// ([`OccupancyGrid::cast_ray_after`]) for 8 cells wherever the radius is under half a cell. The
@@ -137,10 +178,11 @@ pub fn scan_skipping(
     grid: &OccupancyGrid,
     field: &DistanceField,
     pose: Pose2,
-    params: &LaserParams,
+    beams: &LaserBeams,
     out: &mut [f32],
 ) -> Result<(), ScanError> {
-    check(pose, params, out)?;
+    let params = &beams.params;
+    check(pose, params.beam_count, out)?;
     let max = params.max_range_m;
     if max.is_nan() {
         // Every cast of the full traversal is a miss; no jumping to do.
@@ -149,9 +191,9 @@ pub fn scan_skipping(
     let min_skip = MIN_SKIP_CELLS * grid.resolution_m();
     let walk = WALK_CELLS * grid.resolution_m();
     let p = pose.position;
-    for (k, r) in out.iter_mut().enumerate() {
-        let (s, c) = (pose.heading_rad + params.beam_angle_rad(k)).sin_cos();
-        let dir = Vector2::new(c, s);
+    let heading = pose.heading_rad.sin_cos();
+    for (r, &unit) in out.iter_mut().zip(&beams.units) {
+        let dir = beam_direction(heading, unit);
         let mut t = 0.0;
         let hit = loop {
             let skip = field.free_radius_m(p + dir * t) - SKIP_MARGIN_M;
@@ -174,10 +216,10 @@ pub fn scan_skipping(
     Ok(())
 }
 
-fn check(pose: Pose2, params: &LaserParams, out: &[f32]) -> Result<(), ScanError> {
-    if out.len() != params.beam_count {
+fn check(pose: Pose2, beam_count: usize, out: &[f32]) -> Result<(), ScanError> {
+    if out.len() != beam_count {
         return Err(ScanError::BufferLength {
-            expected: params.beam_count,
+            expected: beam_count,
             found: out.len(),
         });
     }
@@ -209,6 +251,7 @@ mod tests {
         .unwrap();
         let field = DistanceField::new(&grid);
         let params = LaserParams::default();
+        let beams = LaserBeams::new(&params);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let (mut a, mut b) = (vec![0.0f32; 361], vec![0.0f32; 361]);
         for _ in 0..200 {
@@ -218,7 +261,7 @@ mod tests {
                 rng.random_range(-4.0..4.0),
             );
             scan(&grid, pose, &params, &mut a).unwrap();
-            scan_skipping(&grid, &field, pose, &params, &mut b).unwrap();
+            scan_skipping(&grid, &field, pose, &beams, &mut b).unwrap();
             let bits = |v: &[f32]| v.iter().map(|r| r.to_bits()).collect::<Vec<_>>();
             assert_eq!(bits(&a), bits(&b), "{pose:?}");
         }

@@ -22,5 +22,5 @@ pub use clearance::ClearanceMap;
 pub use distance::DistanceField;
 pub use format::{MapFileError, MapKind, load_map, parse_map};
 pub use grid::{Cell, GridError, OccupancyGrid};
-pub use laser::{LaserParams, Pose2, ScanError, scan, scan_skipping};
+pub use laser::{LaserBeams, LaserParams, Pose2, ScanError, scan, scan_skipping};
 pub use scen::{ScenFileError, Scenario, load_scen, parse_scen};

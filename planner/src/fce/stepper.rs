@@ -31,6 +31,8 @@ pub struct FceStepper {
     cos_sin: Vec<(f64, f64)>,
     /// Ring of the last `capacity` scans, row-major; slot `i` is row `i`.
     rows: Vec<f32>,
+    /// The same rows in f64, converted once as they arrive, for the dot products.
+    rows_f64: Vec<f64>,
     /// Per slot: `p_i = Σ_k M_ik (cos a_k, sin a_k)`, robot frame.
     projections: Vec<Vector2<f64>>,
     /// Per slot: `s_i = Σ_k M_ik`.
@@ -73,6 +75,7 @@ impl FceStepper {
             capacity: n,
             cos_sin: beam_angles_rad.iter().map(|a| (a.cos(), a.sin())).collect(),
             rows: vec![0.0; n * beams],
+            rows_f64: vec![0.0; n * beams],
             projections: vec![Vector2::zeros(); n],
             sums: vec![0.0; n],
             finite: vec![true; n],
@@ -146,11 +149,14 @@ impl FceStepper {
         self.rows[j * m..(j + 1) * m].copy_from_slice(scan);
         self.next = (self.next + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
-        let row = &self.rows[j * m..(j + 1) * m];
+        let row = &mut self.rows_f64[j * m..(j + 1) * m];
+        for (x, &r) in row.iter_mut().zip(scan) {
+            *x = f64::from(r);
+        }
+        let row = &self.rows_f64[j * m..(j + 1) * m];
         let mut p = Vector2::zeros();
         let mut sum = 0.0;
         for (&r, &(c, s)) in row.iter().zip(&self.cos_sin) {
-            let r = f64::from(r);
             p += Vector2::new(r * c, r * s);
             sum += r;
         }
@@ -158,8 +164,8 @@ impl FceStepper {
         self.sums[j] = sum;
         self.finite[j] = sum.is_finite() && p.x.is_finite() && p.y.is_finite();
         for i in 0..self.len {
-            let other = &self.rows[i * m..(i + 1) * m];
-            let dot = dot_f32(row, other);
+            let other = &self.rows_f64[i * m..(i + 1) * m];
+            let dot = dot(row, other);
             self.gram[j * self.capacity + i] = dot;
             self.gram[i * self.capacity + j] = dot;
         }
@@ -213,20 +219,16 @@ impl FceStepper {
     }
 }
 
-/// `Σ a_k b_k` in f64, four independent sums so the compiler can vectorise it.
-fn dot_f32(a: &[f32], b: &[f32]) -> f64 {
+/// `Σ a_k b_k`, four independent sums so the compiler can vectorise it.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
     let mut acc = [0.0f64; 4];
     let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
         for l in 0..4 {
-            acc[l] += f64::from(x[l]) * f64::from(y[l]);
+            acc[l] += x[l] * y[l];
         }
     }
-    let tail: f64 = ra
-        .iter()
-        .zip(rb)
-        .map(|(x, y)| f64::from(*x) * f64::from(*y))
-        .sum();
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
