@@ -8,6 +8,7 @@
 //!   `plan` and `plan-bench`, [`mission`] with the world's scans for the planner process.
 //! - Baselines [`astar`], [`apf`], [`rrt`] (RRT and RRT*), [`prm`]: all on one
 //!   [`CollisionChecker`], one [`Problem`] type and one [`Planner`] trait, seeded.
+//! - [`smooth`]: shortcut smoothing (PRM's paths).
 //! - [`metrics`], [`harness`] (time + peak heap via [`alloc::CountingAlloc`]).
 //! - [`carmen`] and [`fig6`]: FCE offline on real CARMEN laser logs (the paper's Fig 6).
 
@@ -26,6 +27,7 @@ pub mod mission;
 pub mod prm;
 pub mod problem;
 pub mod rrt;
+pub mod smooth;
 
 pub use checker::{CheckerParams, CollisionChecker};
 pub use problem::{Plan, PlanError, Planner, PlannerKind, Problem};

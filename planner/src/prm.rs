@@ -1,7 +1,8 @@
 //! Probabilistic roadmap (Kavraki et al. 1996), as in PythonRobotics'
 //! `probabilistic_road_map.py`: `samples` uniform free points plus start and goal, each joined
 //! to its `neighbours` nearest within `max_edge_cells` by edges the shared checker accepts, then
-//! Dijkstra from start to goal. Seeded ChaCha8; lengths in cells.
+//! Dijkstra from start to goal, then shortcut smoothing ([`crate::smooth`], as OMPL's
+//! `PathSimplifier` does) unless turned off. Seeded ChaCha8; lengths in cells.
 
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
@@ -23,6 +24,8 @@ pub struct Prm {
     pub neighbours: usize,
     /// Longest edge, cells. Default 60.
     pub max_edge_cells: f64,
+    /// Shortcut the roadmap's path ([`crate::smooth::shortcut`]). Default true.
+    pub smoothing: bool,
 }
 
 impl Default for Prm {
@@ -31,6 +34,7 @@ impl Default for Prm {
             samples: 1_000,
             neighbours: 10,
             max_edge_cells: 60.0,
+            smoothing: true,
         }
     }
 }
@@ -126,6 +130,9 @@ impl Planner for Prm {
             path.push(nodes[i]);
         }
         path.reverse();
+        if self.smoothing {
+            path = crate::smooth::shortcut(&path, checker, &mut rng);
+        }
         Ok(Plan {
             path,
             iterations: n - 2,

@@ -139,7 +139,7 @@ pub enum PlannerKind {
     Rrt,
     /// RRT* (asymptotically optimal RRT).
     RrtStar,
-    /// Probabilistic roadmap + Dijkstra.
+    /// Probabilistic roadmap + Dijkstra + shortcut smoothing.
     Prm,
     /// The FCE goal planner ([`crate::fce_goal`]), closed loop with the simulated laser.
     Fce,
