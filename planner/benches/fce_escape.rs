@@ -60,7 +60,6 @@ fn sets(count: usize) -> Result<Vec<Set>, Box<dyn std::error::Error>> {
         let (grid, _) = load_map(&Path::new(DATA).join(format!("maps/{room}.map")), 1.0)?;
         let params = CheckerParams {
             robot_radius_m: 0.25,
-            ..CheckerParams::default()
         };
         let checker = CollisionChecker::new(grid, params)?;
         let problems = random_problems(&checker, count, 100 + i as u64);

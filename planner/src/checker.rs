@@ -1,11 +1,13 @@
 //! The one collision model every planner shares: one grid, one robot-radius inflation, one
-//! segment-check step.
+//! segment test.
 //!
 //! A point is in collision when it is off the map or in an **inflated** cell: a cell whose centre
 //! is within `robot_radius_m` of the centre of a blocked cell (or of the ring of cells just
 //! outside the map). With radius 0 the inflated grid is the grid itself, as Moving AI assumes. A
-//! segment is free when every sample along it, at most `segment_step_cells` cells apart and both
-//! ends included, is free.
+//! segment is free when every cell it passes through is free: an exact traversal of the inflated
+//! grid ([`OccupancyGrid::cast_ray`]), not samples. (Samples every 0.25 cell, as before issue 12,
+//! let a segment clip the corner of an inflated cell between two of them; the property tests
+//! found one.)
 
 use nalgebra::Point2;
 use vtolflock_common::map::{Cell, DistanceField, OccupancyGrid};
@@ -17,15 +19,12 @@ use crate::problem::{PlanError, Problem};
 pub struct CheckerParams {
     /// Robot radius, m: obstacles are inflated by it. Default 0.0 (point robot, Moving AI rules).
     pub robot_radius_m: f64,
-    /// Largest gap between samples of a segment check, in cells. Default 0.25.
-    pub segment_step_cells: f64,
 }
 
 impl Default for CheckerParams {
     fn default() -> Self {
         Self {
             robot_radius_m: 0.0,
-            segment_step_cells: 0.25,
         }
     }
 }
@@ -33,6 +32,9 @@ impl Default for CheckerParams {
 /// Why a checker could not be built.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CheckerError {
+    /// The inflated grid could not be built (it has the grid's own size: not in practice).
+    #[error("inflated grid: {0}")]
+    Grid(String),
     /// A parameter is out of range.
     #[error("checker parameter `{field}` must be {rule}, got {value}")]
     BadParameter {
@@ -50,8 +52,8 @@ pub enum CheckerError {
 pub struct CollisionChecker {
     grid: OccupancyGrid,
     params: CheckerParams,
-    /// Inflated blocked flags, row-major like the grid.
-    inflated: Vec<bool>,
+    /// The inflated grid: the grid's geometry, the inflated cells blocked.
+    inflated: OccupancyGrid,
     /// Distance from each cell centre to the nearest blocked cell centre (or off-map ring), cells.
     field: DistanceField,
     /// `robot_radius_m` in cells.
@@ -72,21 +74,16 @@ impl CollisionChecker {
                 value: r,
             });
         }
-        let s = params.segment_step_cells;
-        if !(s > 0.0 && s <= 1.0) {
-            return Err(CheckerError::BadParameter {
-                field: "segment_step_cells",
-                rule: "inside (0, 1]",
-                value: s,
-            });
-        }
         let field = DistanceField::new(&grid);
         let radius_cells = r / grid.resolution_m();
-        let inflated = field
+        let flags = field
             .as_slice()
             .iter()
             .map(|&d| d <= radius_cells)
             .collect();
+        let inflated = OccupancyGrid::new(grid.width(), grid.height(), grid.resolution_m(), flags)
+            .map_err(|e| CheckerError::Grid(e.to_string()))?
+            .with_origin(grid.origin_m());
         Ok(Self {
             grid,
             params,
@@ -111,13 +108,13 @@ impl CollisionChecker {
     /// Inflated blocked flags, row-major (index `y · width + x`, row 0 at the top).
     #[must_use]
     pub fn inflated(&self) -> &[bool] {
-        &self.inflated
+        self.inflated.blocked_flags()
     }
 
     /// True when the cell is on the map and not inflated.
     #[must_use]
     pub fn cell_free(&self, cell: Cell) -> bool {
-        self.grid.contains(cell) && !self.inflated[self.grid.index(cell)]
+        self.inflated.is_free(cell)
     }
 
     /// True when the world point is on the map and in a cell that is not inflated.
@@ -132,17 +129,16 @@ impl CollisionChecker {
         &self.field
     }
 
-    /// True when every sample of the segment `a → b` is free (see the module docs).
+    /// True when the segment `a → b` passes through free cells only (see the module docs).
     ///
     /// Short segments far from obstacles are answered from `a`'s cell alone, with the same
-    /// answer: every sample lies in a cell whose centre is within `|b − a| / r + √2` cells of
-    /// that of `a`'s cell, and the distance field is 1-Lipschitz over cell centres, so when
-    /// `D(a) − |b − a| / r − √2` exceeds the radius (in cells) no sample can be inflated or
-    /// off the map.
+    /// answer: every cell the segment passes through has its centre within `|b − a| / r + √2`
+    /// cells of that of `a`'s cell, and the distance field is 1-Lipschitz over cell centres, so
+    /// when `D(a) − |b − a| / r − √2` exceeds the radius (in cells) none can be inflated or off
+    /// the map.
     #[must_use]
     pub fn segment_free(&self, a: Point2<f64>, b: Point2<f64>) -> bool {
         let r = self.grid.resolution_m();
-        let step_m = self.params.segment_step_cells * r;
         let len = (b - a).norm();
         if !len.is_finite() {
             return false;
@@ -153,8 +149,10 @@ impl CollisionChecker {
                 return true;
             }
         }
-        let n = (len / step_m).ceil().max(1.0) as usize;
-        (0..=n).all(|i| self.point_free(a + (b - a) * (i as f64 / n as f64)))
+        if !(self.point_free(a) && self.point_free(b)) {
+            return false;
+        }
+        len == 0.0 || self.inflated.cast_ray(a, (b - a) / len, len).is_none()
     }
 
     /// Index of the first segment of `path` that is not free, or `None` if the whole path is.
@@ -217,7 +215,6 @@ mod tests {
         assert!(!p0.cell_free(Cell::new(10, 10)));
         let p = CheckerParams {
             robot_radius_m: 0.2,
-            ..CheckerParams::default()
         };
         let c = CollisionChecker::new(g.clone(), p).unwrap();
         assert!(
@@ -243,20 +240,30 @@ mod tests {
     }
 
     #[test]
+    fn a_segment_that_clips_a_corner_between_samples_is_not_free() {
+        // 5 × 5 cells of 1 m, one blocked: the square [2, 3] × [2, 3]. The segment cuts 7 cm deep
+        // across its lower-right corner; samples 0.25 m apart all missed it.
+        let g = OccupancyGrid::from_fn(5, 5, 1.0, |c| c == Cell::new(2, 2)).unwrap();
+        let c = CollisionChecker::new(g, CheckerParams::default()).unwrap();
+        let (a, b) = (Point2::new(2.04, 1.05), Point2::new(3.82, 3.09));
+        assert!(!c.segment_free(a, b));
+        assert!(!c.segment_free(b, a));
+        let n = ((b - a).norm() / 0.25).ceil() as usize;
+        assert!((0..=n).all(|i| c.point_free(a + (b - a) * (i as f64 / n as f64))));
+        // Shifted 0.2 m right, it passes the corner.
+        let right = nalgebra::Vector2::new(0.2, 0.0);
+        assert!(c.segment_free(a + right, b + right));
+    }
+
+    #[test]
     fn rejects_bad_parameters() {
         let g = OccupancyGrid::new(2, 2, 1.0, vec![false; 4]).unwrap();
         for p in [
             CheckerParams {
                 robot_radius_m: -1.0,
-                ..CheckerParams::default()
             },
             CheckerParams {
-                segment_step_cells: 0.0,
-                ..CheckerParams::default()
-            },
-            CheckerParams {
-                segment_step_cells: f64::NAN,
-                ..CheckerParams::default()
+                robot_radius_m: f64::NAN,
             },
         ] {
             assert!(CollisionChecker::new(g.clone(), p).is_err());

@@ -26,7 +26,6 @@ fn rooms() -> Vec<(&'static str, CollisionChecker, Problem)> {
         };
         let params = CheckerParams {
             robot_radius_m: 0.25,
-            ..CheckerParams::default()
         };
         (name, CollisionChecker::new(grid, params).unwrap(), problem)
     })

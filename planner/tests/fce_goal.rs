@@ -25,7 +25,6 @@ fn map(w: f64, h: f64, blocked: impl Fn(f64, f64) -> bool) -> CollisionChecker {
     .unwrap();
     let params = CheckerParams {
         robot_radius_m: 0.2,
-        ..CheckerParams::default()
     };
     CollisionChecker::new(grid, params).unwrap()
 }

@@ -25,7 +25,6 @@ fn rrt_star_is_shorter_than_rrt_in_the_median() {
         };
         let params = CheckerParams {
             robot_radius_m: 0.25,
-            ..CheckerParams::default()
         };
         let checker = CollisionChecker::new(grid, params).unwrap();
         let len = |p: &dyn Planner| -> f64 {
