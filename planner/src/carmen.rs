@@ -46,7 +46,7 @@ pub struct LaserFrame {
 #[derive(Debug, thiserror::Error)]
 pub enum CarmenError {
     /// The file could not be opened.
-    #[error("{file}: cannot open: {source}")]
+    #[error("{file}: cannot open")]
     Open {
         /// Path.
         file: String,
@@ -54,7 +54,7 @@ pub enum CarmenError {
         source: std::io::Error,
     },
     /// A line could not be read (I/O, gzip or UTF-8 error).
-    #[error("{file}:{line}: unreadable line: {source}")]
+    #[error("{file}:{line}: unreadable line")]
     Read {
         /// Path.
         file: String,

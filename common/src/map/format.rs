@@ -39,7 +39,7 @@ pub enum MapKind {
 #[derive(Debug, thiserror::Error)]
 pub enum MapFileError {
     /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read")]
     Io {
         /// Path of the file.
         file: String,
@@ -101,7 +101,7 @@ pub enum MapFileError {
         ch: char,
     },
     /// The header values do not make a valid grid (e.g. zero size, resolution ≤ 0).
-    #[error("{file}: {source}")]
+    #[error("{file}: not a valid grid")]
     Grid {
         /// Path of the file.
         file: String,

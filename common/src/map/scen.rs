@@ -34,7 +34,7 @@ pub struct Scenario {
 #[derive(Debug, thiserror::Error)]
 pub enum ScenFileError {
     /// The file could not be read.
-    #[error("{file}: cannot read: {source}")]
+    #[error("{file}: cannot read")]
     Io {
         /// Path of the file.
         file: String,

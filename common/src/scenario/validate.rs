@@ -609,7 +609,7 @@ fn resolve_mission(
         c.err(
             &at("map"),
             Problem::BadMap {
-                detail: e.to_string(),
+                detail: with_causes(&e),
             },
         )
     })?;
@@ -858,4 +858,17 @@ fn resolve_graph(
         ));
     }
     Ok(graph)
+}
+
+/// An error's message followed by its causes, `: `-separated (the scenario error keeps the
+/// map's error as text).
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text.push_str(": ");
+        text.push_str(&c.to_string());
+        cause = c.source();
+    }
+    text
 }
