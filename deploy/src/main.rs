@@ -2,6 +2,7 @@
 //! dispatches; each subcommand lives in `cmd/`.
 
 mod cmd;
+mod data;
 mod fonts;
 mod launcher;
 mod logging;
@@ -12,7 +13,7 @@ mod summary;
 #[global_allocator]
 static ALLOC: vtolflock_planner::alloc::CountingAlloc = vtolflock_planner::alloc::CountingAlloc;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::process::ExitCode;
 
 #[derive(Debug, Parser)]
@@ -22,12 +23,16 @@ use std::process::ExitCode;
     about = "A swarm of planar VTOL agents, one OS process each, over iceoryx2 shared memory.",
     long_about = "A swarm of planar VTOL agents, one OS process each, over iceoryx2 shared memory.\n\n\
                   Without a subcommand, `vtolflock` runs the embedded paper scenario as processes \
-                  (the same as `vtolflock run`) and prints the summary."
+                  (the same as `vtolflock run`) and prints the summary.\n\n\
+                  Every command with a result on stdout takes `--format text|json` after its \
+                  name; its help states the JSON shape. Commands without a JSON form (`scenario \
+                  show`, the roles) do not take it.",
+    args_conflicts_with_subcommands = true
 )]
 struct Cli {
-    /// Output format of results on stdout; logs always go to stderr.
-    #[arg(long, global = true, value_enum, default_value_t = Format::Text)]
-    format: Format,
+    /// Without a subcommand: the paper run's summary format.
+    #[command(flatten)]
+    output: Output,
     #[command(subcommand)]
     command: Option<Command>,
 }
@@ -38,41 +43,107 @@ pub enum Format {
     Json,
 }
 
+/// `--format` of a command with a JSON form.
+#[derive(Debug, Clone, Copy, Args)]
+pub struct Output {
+    /// Output format of results on stdout; logs always go to stderr.
+    #[arg(long, value_enum, default_value_t = Format::Text)]
+    pub format: Format,
+}
+
+/// `--format` of a command group whose every command has a JSON form (given after any of them).
+#[derive(Debug, Clone, Copy, Args)]
+pub struct GroupOutput {
+    /// Output format of results on stdout; logs always go to stderr.
+    #[arg(long, global = true, value_enum, default_value_t = Format::Text)]
+    pub format: Format,
+}
+
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Fly a scenario: the world and every agent as separate processes (default: the paper's).
     /// JSON: the summary document (see README, "What the summary means").
     #[command(display_order = 1)]
-    Run(cmd::flock::FlockArgs),
+    Run {
+        #[command(flatten)]
+        args: cmd::flock::FlockArgs,
+        #[command(flatten)]
+        output: Output,
+    },
     /// The same scenario in one process, no IPC: the reference the processes must match bit for bit.
     /// JSON: the summary document.
     #[command(display_order = 2)]
-    Sim(cmd::flock::FlockArgs),
+    Sim {
+        #[command(flatten)]
+        args: cmd::flock::FlockArgs,
+        #[command(flatten)]
+        output: Output,
+    },
     /// Show the embedded scenario or check a scenario file.
     #[command(subcommand, display_order = 3)]
     Scenario(cmd::scenario::ScenarioCommand),
-    /// Run planners on every problem of a Moving AI .scen file.
+    /// Run planners on the problems of a Moving AI .scen file (or of a set built into the
+    /// binary); prints each planner's solved count, median time and median length / optimal.
+    /// JSON: [{"index", "planner", "start", "goal", "success", "length", "optimal", "time_us",
+    /// "planning_time_us", "turning_max", "turning_total", "refused_steps", "peak_bytes",
+    /// "error"}], one row per problem and planner (see docs/planners.md).
     #[command(display_order = 10)]
-    Plan(cmd::plan::Args),
-    /// Regenerate the FCE paper's Tables 1-2 on our own room maps.
+    Plan {
+        #[command(flatten)]
+        args: cmd::plan::Args,
+        #[command(flatten)]
+        output: Output,
+    },
+    /// Regenerate the FCE paper's Tables 1-2 on our own room maps (built in; --maps reads
+    /// others): prints both rooms' tables, writes plan-bench.json and a PNG per room into --out.
+    /// JSON: {"seeds", "robot_radius_m", "rooms": [{"room", "map", "start_yx", "goal_yx",
+    /// "summary": [{...}], "runs": [{...}], "png"}], "json"} (see docs/planners.md).
     #[command(display_order = 11)]
-    PlanBench(cmd::plan_bench::Args),
-    /// Run FCE offline on a CARMEN laser log and compare with the recorded path.
+    PlanBench {
+        #[command(flatten)]
+        args: cmd::plan_bench::Args,
+        #[command(flatten)]
+        output: Output,
+    },
+    /// Run plain FCE (no goal) offline on CARMEN laser logs (default: the two built in) and
+    /// compare its directions with the recorded path, the paper's Fig 6; a PNG per log.
+    /// JSON: [{"log", "scans", "beams", "window", "lookahead_m", "png", "centrings":
+    /// [{"centring", "straight", "corner", "all", "no_direction"}]}] (see docs/planners.md).
     #[command(display_order = 12)]
-    FceLog(cmd::fce_log::Args),
+    FceLog {
+        #[command(flatten)]
+        args: cmd::fce_log::Args,
+        #[command(flatten)]
+        output: Output,
+    },
     /// Simulate a scenario in-process (default: the paper's) and draw the paper's Figs 3-7 as
     /// PNGs into --out; prints the paths written. JSON: ["<path>", ...], the files in figure order.
     #[command(display_order = 4)]
-    Plot(cmd::plot::Args),
+    Plot {
+        #[command(flatten)]
+        args: cmd::plot::Args,
+        #[command(flatten)]
+        output: Output,
+    },
     /// Seeded random fault trials: kill or freeze agents (sometimes the world or the planner)
     /// at random times, each trial a real run watched for hangs and leftovers. Prints a table
     /// and the totals; exit status 1 if any trial hung, leaked or failed.
     /// JSON: {"totals": {...}, "trials": [{...}]} (see docs/reliability.md).
     #[command(display_order = 5)]
-    Chaos(cmd::chaos::Args),
+    Chaos {
+        #[command(flatten)]
+        args: cmd::chaos::Args,
+        #[command(flatten)]
+        output: Output,
+    },
     /// Benchmarks that print figures (see docs/benchmarks.md).
-    #[command(subcommand, display_order = 20)]
-    Bench(cmd::bench::BenchCommand),
+    #[command(display_order = 20)]
+    Bench {
+        #[command(subcommand)]
+        command: cmd::bench::BenchCommand,
+        #[command(flatten)]
+        output: GroupOutput,
+    },
     /// [role] The world process, spawned by `run`.
     #[command(display_order = 100)]
     World(cmd::roles::WorldArgs),
@@ -101,17 +172,21 @@ fn main() -> ExitCode {
                 agent_args: Vec::new(),
                 rt: cmd::roles::RtArgs::default(),
             },
-            cli.format,
+            cli.output.format,
         ),
-        Some(Command::Run(a)) => cmd::flock::run(a, cli.format),
-        Some(Command::Sim(a)) => cmd::flock::sim(a, cli.format),
-        Some(Command::Scenario(c)) => cmd::scenario::execute(c, cli.format),
-        Some(Command::Plan(a)) => cmd::plan::execute(a).map(|()| 0),
-        Some(Command::PlanBench(a)) => cmd::plan_bench::execute(a).map(|()| 0),
-        Some(Command::FceLog(a)) => cmd::fce_log::execute(a).map(|()| 0),
-        Some(Command::Plot(a)) => cmd::plot::execute(a, cli.format),
-        Some(Command::Bench(c)) => cmd::bench::execute(c, cli.format),
-        Some(Command::Chaos(a)) => cmd::chaos::execute(a, cli.format),
+        Some(Command::Run { args, output }) => cmd::flock::run(args, output.format),
+        Some(Command::Sim { args, output }) => cmd::flock::sim(args, output.format),
+        Some(Command::Scenario(c)) => cmd::scenario::execute(c),
+        Some(Command::Plan { args, output }) => cmd::plan::execute(args, output.format).map(|()| 0),
+        Some(Command::PlanBench { args, output }) => {
+            cmd::plan_bench::execute(args, output.format).map(|()| 0)
+        }
+        Some(Command::FceLog { args, output }) => {
+            cmd::fce_log::execute(args, output.format).map(|()| 0)
+        }
+        Some(Command::Plot { args, output }) => cmd::plot::execute(args, output.format),
+        Some(Command::Bench { command, output }) => cmd::bench::execute(command, output.format),
+        Some(Command::Chaos { args, output }) => cmd::chaos::execute(args, output.format),
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
         Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),
@@ -168,6 +243,14 @@ mod tests {
                 "{name}: {help}"
             );
         }
+        for name in ["plan", "plan-bench", "fce-log"] {
+            let help = cmd
+                .find_subcommand_mut(name)
+                .expect(name)
+                .render_help()
+                .to_string();
+            assert!(help.contains("JSON: "), "{name}: {help}");
+        }
         let scenario = cmd.find_subcommand_mut("scenario").expect("scenario");
         let help = scenario
             .find_subcommand_mut("check")
@@ -175,5 +258,61 @@ mod tests {
             .render_long_help()
             .to_string();
         assert!(help.contains("JSON: {\"file\""), "{help}");
+    }
+
+    /// Leaf commands, with their path from the root (`bench lockstep`).
+    fn leaves(cmd: &clap::Command, path: &str, out: &mut Vec<(String, clap::Command)>) {
+        let subs: Vec<_> = cmd.get_subcommands().collect();
+        if subs.is_empty() {
+            out.push((path.trim().to_owned(), cmd.clone()));
+        }
+        for s in subs.into_iter().filter(|s| s.get_name() != "help") {
+            leaves(s, &format!("{path} {}", s.get_name()), out);
+        }
+    }
+
+    #[test]
+    fn format_is_offered_exactly_where_there_is_a_json_form() {
+        let mut root = Cli::command();
+        root.build();
+        let mut all = Vec::new();
+        leaves(&root, "", &mut all);
+        assert!(all.len() > 10, "{}", all.len());
+        for (path, mut cmd) in all {
+            let takes = cmd.get_arguments().any(|a| a.get_id() == "format");
+            let help = cmd.render_long_help().to_string();
+            let internal = cmd.is_hide_set();
+            if !internal {
+                assert_eq!(
+                    takes,
+                    help.contains("JSON:"),
+                    "`{path}`: takes --format: {takes}; its help states a JSON shape: {}",
+                    help.contains("JSON:")
+                );
+            }
+            let mut argv = vec!["vtolflock".to_owned()];
+            argv.extend(path.split(' ').map(str::to_owned));
+            argv.extend(["--format".to_owned(), "json".to_owned()]);
+            if !takes {
+                let err = Cli::try_parse_from(&argv).expect_err(&path);
+                assert_eq!(
+                    err.kind(),
+                    clap::error::ErrorKind::UnknownArgument,
+                    "{path}"
+                );
+            }
+        }
+        assert!(
+            Cli::try_parse_from(["vtolflock", "--format", "json", "plan-bench"]).is_err(),
+            "--format goes after the command"
+        );
+        assert!(Cli::try_parse_from(["vtolflock", "--format", "json"]).is_ok());
+        assert!(
+            Cli::try_parse_from(["vtolflock", "bench", "lockstep", "--format", "json"]).is_ok()
+        );
+        assert!(
+            Cli::try_parse_from(["vtolflock", "plan", "--set", "arena2", "--format", "json"])
+                .is_ok()
+        );
     }
 }

@@ -33,14 +33,15 @@ pub struct RunRecord {
     pub peak_bytes: Option<u64>,
     /// Work counter of the planner (expansions, steps, iterations, samples).
     pub iterations: usize,
-    /// FCE only: steps whose seek direction was refused ([`crate::Plan::refused_steps`]).
+    /// FCE only: steps whose seek direction was refused ([`crate::Plan::refused_steps`]), also
+    /// when the step budget ran out.
     pub refused_steps: usize,
     /// FCE only: time spent simulating the laser inside `plan`, µs.
     pub laser_time_us: f64,
     /// `time_us` less `laser_time_us`: the planner's own work, µs.
     pub planning_time_us: f64,
     /// Index of the first path segment that the shared checker finds in collision.
-    pub first_collision: Option<usize>,
+    pub first_colliding_segment: Option<usize>,
 }
 
 /// Runs `planner` once and measures it.
@@ -64,7 +65,7 @@ pub fn run(
             success: true,
             error: None,
             metrics: path_metrics(&plan.path),
-            first_collision: checker.first_collision(&plan.path),
+            first_colliding_segment: checker.first_collision(&plan.path),
             path: plan.path,
             time_us,
             peak_bytes,
@@ -74,6 +75,10 @@ pub fn run(
             planning_time_us: (time_us - plan.laser_time_us).max(0.0),
         },
         Err(e) => RunRecord {
+            refused_steps: match e {
+                crate::PlanError::StepLimit { refused_steps, .. } => refused_steps,
+                _ => 0,
+            },
             planner: planner.name(),
             seed,
             success: false,
@@ -83,10 +88,9 @@ pub fn run(
             time_us,
             peak_bytes,
             iterations: 0,
-            refused_steps: 0,
             laser_time_us: 0.0,
             planning_time_us: time_us,
-            first_collision: None,
+            first_colliding_segment: None,
         },
     }
 }

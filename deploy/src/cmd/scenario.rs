@@ -11,19 +11,23 @@ pub enum ScenarioCommand {
     Show,
     /// Validate a scenario file and print its agent count and the graph's λ2.
     /// JSON: {"file", "name", "agents", "edges", "lambda2", "incidence_norm", "ticks"}.
-    Check { file: PathBuf },
+    Check {
+        file: PathBuf,
+        #[command(flatten)]
+        output: crate::Output,
+    },
 }
 
-pub fn execute(cmd: ScenarioCommand, format: Format) -> Result<u8> {
+pub fn execute(cmd: ScenarioCommand) -> Result<u8> {
     match cmd {
         ScenarioCommand::Show => {
             print!("{PAPER_TOML}");
             Ok(0)
         }
-        ScenarioCommand::Check { file } => {
+        ScenarioCommand::Check { file, output } => {
             let s = Scenario::from_path(&file)?;
             let lambda2 = s.graph.algebraic_connectivity();
-            match format {
+            match output.format {
                 Format::Json => println!(
                     "{}",
                     serde_json::json!({
