@@ -166,7 +166,12 @@ type Step = (Point2<f64>, Vector2<f64>);
 type Move = Option<Step>;
 
 /// The candidate `from + dir · len`, when it is free.
-fn try_from(from: Point2<f64>, dir: Vector2<f64>, len: f64, check: &impl SegmentCheck) -> Move {
+pub(super) fn free_step(
+    from: Point2<f64>,
+    dir: Vector2<f64>,
+    len: f64,
+    check: &impl SegmentCheck,
+) -> Move {
     let to = from + dir * len;
     (to.x.is_finite() && to.y.is_finite() && check.segment_free(from, to)).then_some((to, dir))
 }
@@ -276,7 +281,7 @@ impl FceGoal {
         let side = if turn > 0.0 { Side::Right } else { Side::Left };
         (1..=n).find_map(|k| {
             let dir = rotated(d, turn * k as f64 * step);
-            try_from(from, dir, len, check).map(|m| (m, side))
+            free_step(from, dir, len, check).map(|m| (m, side))
         })
     }
 
@@ -297,7 +302,7 @@ impl FceGoal {
             let dist = to_goal.norm();
             let len = self.params.step_m.min(dist);
             let g = unit_or(to_goal, Vector2::x());
-            if dist < c.dist - 0.5 * len && try_from(at, g, len, check).is_some() {
+            if dist < c.dist - 0.5 * len && free_step(at, g, len, check).is_some() {
                 return Some(travelled);
             }
             (at, dir) = self.boundary_step(at, dir, side, len, check)?;
@@ -320,7 +325,7 @@ impl FceGoal {
         let n = (360.0 / step).floor() as usize;
         (0..n).find_map(|k| {
             let dir = rotated(heading, side.sign() * (90.0 - k as f64 * step));
-            try_from(from, dir, len, check)
+            free_step(from, dir, len, check)
         })
     }
 

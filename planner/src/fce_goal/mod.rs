@@ -291,9 +291,7 @@ impl FceGoal {
         len: f64,
         check: &impl SegmentCheck,
     ) -> Option<(Point2<f64>, Vector2<f64>)> {
-        let to = self.position + dir * len;
-        (to.x.is_finite() && to.y.is_finite() && check.segment_free(self.position, to))
-            .then_some((to, dir))
+        escape::free_step(self.position, dir, len, check)
     }
 
     fn answer(&self, refused: bool, held: bool) -> GoalStep {
