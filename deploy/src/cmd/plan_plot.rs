@@ -9,8 +9,9 @@ use plotters::prelude::*;
 use vtolflock_common::map::{Cell, OccupancyGrid};
 use vtolflock_common::math::Point2;
 
-/// Colours cycled over the series.
-pub const PALETTE: [RGBColor; 7] = [
+/// Colours cycled over the series: ten, so that every planner of `plan-bench --escapes` has
+/// its own.
+pub const PALETTE: [RGBColor; 10] = [
     RGBColor(214, 39, 40),
     RGBColor(31, 119, 180),
     RGBColor(44, 160, 44),
@@ -18,6 +19,9 @@ pub const PALETTE: [RGBColor; 7] = [
     RGBColor(255, 127, 14),
     RGBColor(23, 190, 207),
     RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(188, 189, 34),
+    RGBColor(0, 0, 0),
 ];
 
 /// One labelled polyline.
