@@ -167,7 +167,8 @@ pub struct WaypointMsg {
     pub target: [f64; 2],
     /// 1 once the planner considers the goal reached.
     pub goal_reached: u32,
-    /// Planner steps refused so far (no free direction).
+    /// Planner frames so far whose seek direction was refused (the planner turned instead;
+    /// see `planner::fce_goal`).
     pub refused_steps: u32,
     /// The planner's process id (the world watches it for liveness).
     pub pid: u32,

@@ -19,7 +19,8 @@ pub struct MissionSummary {
     pub collisions: u64,
     /// Length of the centroid's path, m.
     pub path_length_m: f64,
-    /// Planner steps that found no free direction (from the last waypoint).
+    /// Planner frames whose seek direction was refused, so the planner turned (from the last
+    /// waypoint message; see docs/planners.md).
     pub refused_steps: u64,
 }
 
