@@ -46,18 +46,24 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
         })
     }
     let found: Vec<Option<Output<'_>>> = match command {
-        Command::Run(a) | Command::Sim(a) => vec![
+        Command::Run { args: a, .. } | Command::Sim { args: a, .. } => vec![
             file("--summary-json", &a.summary_json),
             dir("--plots", &a.plots),
         ],
-        Command::Plot(a) => vec![Some(Output {
+        Command::Plot { args: a, .. } => vec![Some(Output {
             flag: "--out",
             path: &a.out,
             kind: Kind::Dir,
         })],
-        Command::Chaos(a) => vec![file("--json", &a.json)],
-        Command::Bench(BenchCommand::Lockstep(a)) => vec![file("--json", &a.json)],
-        Command::Bench(BenchCommand::Scale(a)) => vec![
+        Command::Chaos { args: a, .. } => vec![file("--json", &a.json)],
+        Command::Bench {
+            command: BenchCommand::Lockstep(a),
+            ..
+        } => vec![file("--json", &a.json)],
+        Command::Bench {
+            command: BenchCommand::Scale(a),
+            ..
+        } => vec![
             Some(Output {
                 flag: "--out",
                 path: &a.out,
@@ -65,13 +71,19 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
             }),
             file("--json", &a.json),
         ],
-        Command::Bench(BenchCommand::Latency(a)) => vec![file("--json", &a.json)],
-        Command::Bench(BenchCommand::LatencyPeer(_))
+        Command::Bench {
+            command: BenchCommand::Latency(a),
+            ..
+        } => vec![file("--json", &a.json)],
+        Command::Bench {
+            command: BenchCommand::LatencyPeer(_),
+            ..
+        }
         | Command::Scenario(_)
-        | Command::Sweep(_)
-        | Command::Plan(_)
-        | Command::PlanBench(_)
-        | Command::FceLog(_)
+        | Command::Sweep { .. }
+        | Command::Plan { .. }
+        | Command::PlanBench { .. }
+        | Command::FceLog { .. }
         | Command::World(_)
         | Command::Agent(_)
         | Command::Planner(_) => Vec::new(),

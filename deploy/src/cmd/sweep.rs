@@ -226,7 +226,7 @@ mod tests {
             "start-of-tick",
         ])
         .expect("parses");
-        let Some(crate::Command::Sweep(a)) = cli.command else {
+        let Some(crate::Command::Sweep { args: a, .. }) = cli.command else {
             panic!("not sweep")
         };
         assert_eq!(a.rates, [500.0, 2000.0]);
