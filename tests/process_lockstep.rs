@@ -23,8 +23,23 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
     let at20 = first["formation_error_at"]["20"]
         .as_f64()
         .expect("error at 20 s");
-    assert!(at20 < 1e-3, "formation error at 20 s: {at20}");
-    assert!(first["centroid_error_final"].as_f64().expect("centroid") < 1e-2);
+    support::assert_near(
+        "formation error at 20 s",
+        at20,
+        support::PAPER_FORMATION_AT_20_S,
+        support::LOCKSTEP_MARGIN,
+    );
+    support::assert_near(
+        "centroid error at 20 s",
+        first["centroid_error_final"].as_f64().expect("centroid"),
+        support::PAPER_CENTROID_AT_20_S,
+        support::LOCKSTEP_MARGIN,
+    );
+    // The transient too (SPEC: 4.761 s at 1 kHz with the tick-average sampling).
+    let t05 = first["time_to_formation"]["0.05"].as_f64().expect("0.05 m");
+    assert!((t05 - 4.761).abs() < 2e-3, "below 0.05 m from {t05} s");
+    // In lockstep every tick ran on exactly the neighbours' k−1 messages.
+    support::assert_no_counters(&first);
     // Every hop's latency is there, finite and ordered.
     for hop in ["sense", "neighbour", "command", "tick"] {
         let h = &first["latency"][hop];
@@ -68,6 +83,58 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
     assert_eq!(sim["runner"], "in-process");
     assert_eq!(sim["final_state_hash"], first["final_state_hash"]);
     assert_eq!(sim["final_states"], first["final_states"]);
+}
+
+/// `run --verify` runs `vtolflock sim` beside the processes and compares the final states bit
+/// for bit: equal on the paper scenario; a run whose agents drop a NaN from their neighbours
+/// at tick 1000 (so tick 1001 runs on older values, which the simulator never does) differs,
+/// and the exit status says so.
+#[test]
+fn run_verify_compares_with_the_simulator_and_fails_on_a_difference() {
+    let sb = Sandbox::new("verify");
+    let out = sb.run(
+        &["run", "--verify", "--duration-s", "5", "--format", "json"],
+        LONG,
+    );
+    let s = support::success_json(out);
+    assert_eq!(s["verify"]["matches"], true, "{}", s["verify"]);
+    assert_eq!(s["verify"]["sim_final_state_hash"], s["final_state_hash"]);
+    assert_clean(&sb, &s);
+
+    let out = sb.run(
+        &[
+            "run",
+            "--verify",
+            "--duration-s",
+            "5",
+            "--format",
+            "json",
+            "--agent-arg=--test-nan-at-tick",
+            "--agent-arg=1000",
+        ],
+        LONG,
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(4),
+        "stderr:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = json(&out);
+    assert_eq!(s["verify"]["matches"], false, "{}", s["verify"]);
+    assert_ne!(s["verify"]["sim_final_state_hash"], s["final_state_hash"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("--verify: the processes ended with"),
+        "{stderr}"
+    );
+    assert_clean(&sb, &s);
+    assert!(
+        !sb.run(&["run", "--verify", "--mode", "realtime"], LONG)
+            .status
+            .success(),
+        "real time cannot be verified"
+    );
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! One agent's whole per-tick logic without transport: the neighbour slots, the command
 //! filter and the law. The agent process and the in-process simulator both drive it.
 
-use crate::control::{CommandFilter, ErrorTerms, Exchange, LawInputs, LawOutput, step};
+use crate::control::{CommandFilter, ErrorTerms, LawInputs, LawOutput, initial_terms, step};
 use crate::exchange::{ExchangeError, NeighbourSlots, Received};
 use crate::link::{FaultyLink, LinkCounters, Verdict};
 use vtolflock_common::math::tick_time;
@@ -17,6 +17,17 @@ pub enum AgentCoreError {
     NotANeighbour { me: u32, from: u32 },
     #[error(transparent)]
     Exchange(#[from] ExchangeError),
+    #[error(
+        "agent {id}, tick {tick}: lockstep protocol error: no message of tick {wanted} from neighbour {neighbour} ({}). In lockstep every neighbour publishes tick k−1 before the world steps; rather than run on older values, the run stops",
+        last.map_or("none seen".to_string(), |t| format!("newest seen: tick {t}"))
+    )]
+    MissingNeighbour {
+        id: u32,
+        tick: u64,
+        neighbour: u32,
+        wanted: u64,
+        last: Option<u64>,
+    },
     #[error("agent {id}: the law gave a non-finite value at tick {tick}")]
     NonFinite { id: u32, tick: u64 },
 }
@@ -29,6 +40,11 @@ pub struct AgentCore {
     graph_neighbour_ids: Vec<u32>,
     /// Those still in the flock, ascending.
     neighbour_ids: Vec<u32>,
+    /// What each graph neighbour publishes at tick 0, from the scenario ([`initial_terms`]):
+    /// the values this agent's tick 0 runs on.
+    initial: Vec<ErrorTerms>,
+    /// The tick-0 values of the neighbours in `neighbour_ids` (scratch, sized once).
+    initial_present: Vec<ErrorTerms>,
     slots: NeighbourSlots,
     filter: CommandFilter,
     controller: ControllerParams,
@@ -39,14 +55,18 @@ pub struct AgentCore {
     rate_hz: f64,
     /// Real-time mode: neighbours' latest terms instead of exactly tick k−1's.
     realtime: bool,
-    /// The tick this agent (re)joined at: its first, without neighbour terms.
+    /// The tick this agent (re)joined at: its command filter starts there, from a θ̄ built
+    /// on its neighbours' terms of the tick before (tick 0: their tick-0 terms).
     first_tick: u64,
     link: FaultyLink,
-    /// Lockstep ticks run with some neighbour's older values, its k−1 message missing.
+    /// Lockstep ticks run with some neighbour's older values because its k−1 message was
+    /// refused as non-finite (a missing one ends the run instead).
     stale_ticks: u64,
     /// The last tick the law ran for: in real time an agent that falls behind skips to the
     /// newest sample, and its filter and tracker must then cover every tick skipped.
     last_tick: Option<u64>,
+    /// Whether the last tick's neighbour terms came from messages (not from the scenario).
+    last_from_messages: bool,
 }
 
 impl AgentCore {
@@ -60,10 +80,14 @@ impl AgentCore {
             .iter()
             .map(|&j| s.agents[j].id)
             .collect();
+        let all = initial_terms(s);
+        let initial = s.graph.neighbours(index).iter().map(|&j| all[j]).collect();
         Ok(Self {
             id,
             offset: s.agents[index].offset,
             slots: NeighbourSlots::new(neighbour_ids.len()),
+            initial,
+            initial_present: Vec::with_capacity(neighbour_ids.len()),
             graph_neighbour_ids: neighbour_ids.clone(),
             neighbour_ids,
             filter: CommandFilter::default(),
@@ -77,12 +101,19 @@ impl AgentCore {
             link: FaultyLink::new(s, id),
             stale_ticks: 0,
             last_tick: None,
+            last_from_messages: false,
         })
     }
 
-    /// Starts afresh at tick `tick` after a restart or a freeze: a new command filter, no
-    /// neighbour values, the neighbours in `present` only, and (on a mission) the
-    /// reference tracker in `reference` (see `ReferenceTracker::to_array`).
+    /// Starts afresh at tick `tick` after a restart or a freeze: a new command filter, the
+    /// neighbours in `present` only, and (on a mission) the reference tracker in `reference`
+    /// (see `ReferenceTracker::to_array`).
+    ///
+    /// Of the neighbour values, only those of tick `tick − 1` and later count from now on:
+    /// the first tick runs on the neighbours' tick−1 terms like any other (the world lets a
+    /// newcomer in only once its subscribers were there when they were published, see
+    /// `world::membership`), so its filter restarts from a θ̄ built with its neighbours'
+    /// real terms. Anything older is from before it left.
     pub fn rejoin(&mut self, tick: u64, present: impl Fn(u32) -> bool, reference: [f64; 6]) {
         self.filter = CommandFilter::default();
         self.neighbour_ids = self
@@ -118,6 +149,17 @@ impl AgentCore {
                 self.slots.insert(slot);
                 true
             }
+        }
+    }
+
+    /// The ticks of the neighbour messages the last tick ran on, in neighbour order (empty
+    /// at tick 0, which runs on values computed from the scenario).
+    #[must_use]
+    pub fn used_message_ticks(&self) -> &[u64] {
+        if self.last_from_messages {
+            self.slots.gathered_ticks()
+        } else {
+            &[]
         }
     }
 
@@ -168,6 +210,10 @@ impl AgentCore {
             .neighbour_ids
             .binary_search(&from)
             .map_err(|_| AgentCoreError::NotANeighbour { me: self.id, from })?;
+        if tick.saturating_add(1) < self.first_tick {
+            // From before this agent rejoined.
+            return Ok(());
+        }
         let msg = Received { tick, terms };
         match self.link.judge(from, tick) {
             Verdict::Deliver => self.slots.accept(slot, msg),
@@ -175,6 +221,15 @@ impl AgentCore {
             Verdict::DelayUntil(until) => self.link.hold(until, from, msg),
         }
         Ok(())
+    }
+
+    /// Neighbour `from`'s message of `tick` arrived and was refused (non-finite). In lockstep
+    /// the tick after runs on that neighbour's older values, counted as a stale tick; a
+    /// message that never came is a protocol error instead.
+    pub fn refuse(&mut self, from: u32, tick: u64) {
+        if let Ok(slot) = self.neighbour_ids.binary_search(&from) {
+            self.slots.refuse(slot, tick);
+        }
     }
 
     /// Points the reference at the planner's waypoint (from this tick on).
@@ -187,25 +242,44 @@ impl AgentCore {
     /// Runs the law for tick `tick` on the sensed state.
     ///
     /// # Errors
-    /// A missing neighbour message of tick−1, or a non-finite output.
+    /// [`AgentCoreError::MissingNeighbour`] in lockstep when a neighbour's message of
+    /// tick−1 never came; a non-finite output.
     pub fn tick(&mut self, tick: u64, sensed: &VehicleState) -> Result<LawOutput, AgentCoreError> {
-        let (ids, slots) = (&self.neighbour_ids, &mut self.slots);
+        let (ids, slots, first) = (&self.neighbour_ids, &mut self.slots, self.first_tick);
         self.link.release(tick, |from, msg| {
-            if let Ok(slot) = ids.binary_search(&from) {
+            if let Ok(slot) = ids.binary_search(&from)
+                && msg.tick.saturating_add(1) >= first
+            {
                 slots.accept(slot, msg);
             }
         });
-        let exchange = if tick == self.first_tick {
-            Exchange::First
+        self.last_from_messages = tick != 0;
+        let neighbours: &[ErrorTerms] = if tick == 0 {
+            // SPEC §2: at k = 0 the neighbours' k−1 values are their own tick-0 values.
+            self.initial_present.clear();
+            for (j, terms) in self.graph_neighbour_ids.iter().zip(&self.initial) {
+                if self.neighbour_ids.binary_search(j).is_ok() {
+                    self.initial_present.push(*terms);
+                }
+            }
+            &self.initial_present
         } else if self.realtime || self.link.is_faulty() {
-            Exchange::Received(self.slots.gather_latest(tick))
-        } else if !self.slots.complete(tick) {
-            // A neighbour's message of k−1 was refused (non-finite) or lost: go on with its
-            // newest values, as over a lossy link, and count it.
-            self.stale_ticks += 1;
-            Exchange::Received(self.slots.gather_latest(tick))
+            self.slots.gather_latest(tick)
+        } else if self.slots.complete(tick) {
+            self.slots.gather(tick)?
+        } else if let Some(missing) = self.slots.first_missing_unrefused(tick) {
+            return Err(AgentCoreError::MissingNeighbour {
+                id: self.id,
+                tick,
+                neighbour: self.neighbour_ids[missing.neighbour],
+                wanted: missing.tick,
+                last: missing.last,
+            });
         } else {
-            Exchange::Received(self.slots.gather(tick)?)
+            // A neighbour's message of k−1 came and was refused (non-finite): go on with
+            // its newest values, and count it.
+            self.stale_ticks += 1;
+            self.slots.gather_latest(tick)
         };
         let law = LawInputs {
             controller: &self.controller,
@@ -221,7 +295,7 @@ impl AgentCore {
             dt: self.last_tick.filter(|&l| tick > l).map_or(1, |l| tick - l) as f64 / self.rate_hz,
         };
         self.last_tick = Some(tick);
-        let out = step(sensed, exchange, &law, &mut self.filter);
+        let out = step(sensed, neighbours, &law, &mut self.filter);
         if let Some(t) = &mut self.tracker {
             t.advance(law.dt);
         }

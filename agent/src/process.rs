@@ -25,6 +25,8 @@ pub struct AgentOptions {
     pub test_nan_tick: Option<u64>,
     /// Test hook: wait this long before reporting ready (a slow start-up).
     pub test_startup_delay: Duration,
+    /// Test hook: publish no error terms to the neighbours at this tick (a lost message).
+    pub test_silent_tick: Option<u64>,
 }
 
 /// How an agent process ended without error.
@@ -153,6 +155,9 @@ pub fn run(
                     };
                     if opts.test_nan_tick == Some(n.tick) {
                         n.position_error[0] = f64::NAN;
+                    }
+                    if opts.test_silent_tick == Some(n.tick) {
+                        continue;
                     }
                     own_out
                         .loan_uninit()

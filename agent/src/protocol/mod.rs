@@ -16,7 +16,7 @@ use crate::core::{AgentCore, AgentCoreError};
 use std::collections::VecDeque;
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::{
-    CommandMsg, CommandStatus, NeighbourMsg, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
+    CommandMsg, CommandStatus, NeighbourMsg, REMOVED_WORDS, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
     SENSE_FLAG_WELCOME, SenseMsg, WaypointMsg, is_removed,
 };
 use vtolflock_common::scenario::{Mode, Scenario};
@@ -92,6 +92,8 @@ pub struct AgentMachine {
     tokens: u64,
     counters: AgentCounters,
     last_tick: u64,
+    /// The removed-agents mask of the last tick run.
+    last_mask: [u64; REMOVED_WORDS],
     stopped: bool,
 }
 
@@ -128,6 +130,7 @@ impl AgentMachine {
             tokens: 0,
             counters: AgentCounters::default(),
             last_tick: 0,
+            last_mask: [0; REMOVED_WORDS],
             stopped: false,
             core,
         })
@@ -165,6 +168,18 @@ impl AgentMachine {
     #[must_use]
     pub fn last_tick(&self) -> u64 {
         self.last_tick
+    }
+
+    /// The process this machine runs in.
+    #[must_use]
+    pub fn pid(&self) -> u32 {
+        self.pid
+    }
+
+    /// The removed-agents mask of the sense sample the last tick ran on.
+    #[must_use]
+    pub fn last_mask(&self) -> &[u64; REMOVED_WORDS] {
+        &self.last_mask
     }
 
     /// Whether the world has ended the run.
@@ -307,6 +322,7 @@ impl AgentMachine {
             self.pending_waypoint = None;
         }
         self.last_tick = tick;
+        self.last_mask = mask;
         match self.core.tick(tick, &state) {
             Ok(law) => {
                 let p = law.published;
@@ -368,12 +384,15 @@ impl AgentMachine {
         for slot in 0..self.inbox.len() {
             let nid = self.core.graph_neighbour_ids()[slot];
             while let Some(m) = self.inbox[slot].pop_front() {
-                if !m.is_finite() {
-                    self.counters.dropped_non_finite += 1;
-                    continue;
-                }
                 if m.sender_id != nid {
                     self.counters.ignored_strangers += 1;
+                    continue;
+                }
+                if !m.is_finite() {
+                    // It came and was refused: in lockstep the next tick runs on this
+                    // neighbour's older values (a stale tick), not a protocol error.
+                    self.counters.dropped_non_finite += 1;
+                    self.core.refuse(nid, m.tick);
                     continue;
                 }
                 let terms = ErrorTerms {

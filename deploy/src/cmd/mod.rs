@@ -13,6 +13,7 @@ pub mod plot;
 pub mod replay;
 pub mod roles;
 pub mod scenario;
+pub mod sweep;
 
 /// For `#[command(mut_args = ...)]`: a value that looks like a negative number (`-1`, `-0.5`)
 /// is read as that option's value, not as an unknown flag, so that the option's own check

@@ -294,7 +294,7 @@ fn plots(rec: &Recording, dir: &Path) -> Result<Vec<PathBuf>> {
                     .and_then(serde_json::Value::as_f64)
                     .unwrap_or(f64::NAN)
             };
-            agents.push([v(0), v(1), v(3), v(4)]);
+            agents.push([v(0), v(1), v(3), v(4), v(2)]);
         }
         let reference = m["reference"]
             .as_array()

@@ -44,13 +44,13 @@ pub fn apply(
             let i = s.index_of(id)?;
             let event = engine.alive()[i]
                 .then(|| members.remove(i, f.tick, FaultCause::Restarted, 0.0, s, engine));
-            members.expect(i, f.tick + f.duration_ticks.unwrap_or(1));
+            members.expect(i, f.tick + f.duration_ticks.unwrap_or(1), true);
             event
         }
         (FaultKind::Cont, FaultTarget::Agent(id)) => {
             let i = s.index_of(id)?;
             if !engine.alive()[i] && members.is_frozen_out(i) {
-                members.expect(i, f.tick);
+                members.expect(i, f.tick, false);
             }
             None
         }

@@ -453,8 +453,14 @@ impl WorldMachine {
                 self.ready[i] = true;
                 self.members.pids[i] = c.pid as i32;
             } else {
+                // The first tick whose sense samples had not gone out when this was seen: a
+                // new process's subscribers hold its neighbours' messages from there on.
+                let seen_before = match self.stage {
+                    Stage::Collect | Stage::Done => self.k + 1,
+                    _ => self.k,
+                };
                 self.members
-                    .request_join(i, c.pid as i32, self.engine.alive()[i]);
+                    .request_join(i, c.pid as i32, self.engine.alive()[i], seen_before);
             }
             return Ok(());
         }

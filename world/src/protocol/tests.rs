@@ -250,13 +250,17 @@ fn a_scripted_fault_waits_for_the_launcher_and_a_restart_rejoins_at_its_tick() {
     assert_eq!(logged(&acts), [(2, FaultCause::Restarted, 2)]);
     assert_eq!(senses(&acts).len(), 4, "agent 2 is out until it rejoins");
     h.answer(&[0, 2, 3, 4], 2);
-    h.answer(&[0, 2, 3, 4], 3);
-    let acts = h.answer(&[0, 2, 3, 4], 4);
+    // The newcomer rejoins at tick 5 on its neighbours' terms of tick 4, so its subscribers
+    // must exist before tick 4's samples go out: the world waits for its Ready at tick 4.
+    let acts = h.answer(&[0, 2, 3, 4], 3);
     assert!(
         senses(&acts).is_empty(),
-        "tick 5 waits for the restarted agent"
+        "tick 4 waits for the restarted agent"
     );
     let acts = h.input(WorldInput::Command(&ready_msg(1, 777)));
+    assert!(logged(&acts).is_empty(), "not in before its tick");
+    assert_eq!(senses(&acts).len(), 4);
+    let acts = h.answer(&[0, 2, 3, 4], 4);
     assert_eq!(logged(&acts), [(2, FaultCause::Rejoined, 5)]);
     let tick5 = senses(&acts);
     assert_eq!(tick5.len(), 5);
