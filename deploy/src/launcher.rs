@@ -20,9 +20,12 @@ use vtolflock_world::report::{Outcome, RunReport};
 
 /// How long each start-up phase may take before the run is abandoned.
 const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
+/// A run's progress bar appears once it has been ticking this long.
+const BAR_AFTER: Duration = Duration::from_secs(2);
 /// After the world ends, how long agents get to exit on their own.
 const AGENT_EXIT_GRACE: Duration = Duration::from_secs(3);
 
+#[derive(Default)]
 pub struct LaunchOptions {
     /// Progress line on stderr (only drawn on a terminal).
     pub progress: bool,
@@ -30,6 +33,14 @@ pub struct LaunchOptions {
     pub agent_args: Vec<String>,
     /// Extra arguments for every child process, whatever its role (scheduling options).
     pub child_args: Vec<String>,
+    /// Extra arguments for the world process (`--record ...`).
+    pub world_args: Vec<String>,
+    /// Serve the live view on this address while the run lasts (`run --view`).
+    pub view: Option<std::net::SocketAddr>,
+    /// Where the run's MCAP goes (for `run.json` and `ps`).
+    pub record: Option<std::path::PathBuf>,
+    /// The scenario file, for `run.json` (`ps`).
+    pub scenario_path: Option<std::path::PathBuf>,
 }
 
 pub struct Launched {
@@ -185,6 +196,61 @@ impl RunGuard {
             _ => true,
         });
         ended
+    }
+}
+
+/// What `<run dir>/run.json` tells tools (`vtolflock ps`, `view`, `echo`, `hz`) about a run.
+/// Beside it the launcher leaves `scenario.postcard` (the resolved scenario, so tools open
+/// the services with the run's sizes) and `config/iceoryx2.toml` (for `iox2`).
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
+pub struct RunInfo {
+    pub run_id: String,
+    pub scenario: String,
+    pub scenario_path: Option<String>,
+    pub mode: String,
+    pub agents: usize,
+    pub rate_hz: f64,
+    pub duration_s: f64,
+    pub ticks: u64,
+    pub launcher_pid: u32,
+    pub world_pid: u32,
+    pub agent_pids: Vec<u32>,
+    pub planner_pid: Option<u32>,
+    pub started_unix_s: f64,
+    pub record: Option<String>,
+    pub view: Option<String>,
+}
+
+impl RunInfo {
+    /// Writes `run.json`, the scenario and the iceoryx2 config; a failure costs the tools
+    /// their view of the run, never the run (warned).
+    fn write(&self, run: &RunId, s: &Scenario) {
+        let result = (|| -> Result<()> {
+            let json = serde_json::to_vec_pretty(self)?;
+            vtolflock_common::run::write_private(&run.info_path(), &json)?;
+            vtolflock_common::run::write_private(&run.scenario_path(), &s.to_bytes()?)?;
+            let cfg = toml::to_string_pretty(&run.iceoryx_config()?)?;
+            let path = run.iceoryx_config_file();
+            if let Some(dir) = path.parent() {
+                std::fs::create_dir_all(dir)?;
+            }
+            vtolflock_common::run::write_private(&path, cfg.as_bytes())?;
+            Ok(())
+        })();
+        if let Err(e) = result {
+            tracing::warn!("cannot describe run {run} for the tools (run.json): {e:#}");
+        }
+    }
+
+    /// Reads `run.json` of `run`.
+    ///
+    /// # Errors
+    /// The file is missing (not a run of this version, or still starting) or unreadable.
+    pub fn read(run: &RunId) -> Result<Self> {
+        let path = run.info_path();
+        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        serde_json::from_slice(&bytes)
+            .with_context(|| format!("{}: not a run.json", path.display()))
     }
 }
 
@@ -353,10 +419,9 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         Ok(())
     };
 
-    let world_pid = guard.spawn(
-        "world",
-        &["world".into(), "--run-id".into(), run.to_string()],
-    )?;
+    let mut world_args: Vec<String> = vec!["world".into(), "--run-id".into(), run.to_string()];
+    world_args.extend(opts.world_args.iter().cloned());
+    let world_pid = guard.spawn("world", &world_args)?;
     let deadline = Instant::now() + STARTUP_TIMEOUT;
     while !serve(Duration::from_millis(50))? {
         fail_on_exit(&mut guard)?;
@@ -375,7 +440,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     } else {
         None
     };
-    let mut agent_pids = Vec::with_capacity(s.agents.len());
+    let mut agent_pids: Vec<u32> = Vec::with_capacity(s.agents.len());
     for a in &s.agents {
         let mut args = vec![
             "agent".into(),
@@ -388,8 +453,47 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         agent_pids.push(guard.spawn(&format!("agent {}", a.id), &args)?);
     }
 
+    let info = RunInfo {
+        run_id: run.to_string(),
+        scenario: s.name.clone(),
+        scenario_path: opts.scenario_path.as_ref().map(|p| p.display().to_string()),
+        mode: s.mode.as_str().to_string(),
+        agents: s.agents.len(),
+        rate_hz: s.rate_hz,
+        duration_s: s.duration_s,
+        ticks: s.ticks(),
+        launcher_pid: std::process::id(),
+        world_pid,
+        agent_pids: agent_pids.clone(),
+        planner_pid,
+        started_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64()),
+        record: opts.record.as_ref().map(|p| p.display().to_string()),
+        view: None,
+    };
+    let _view = match opts.view {
+        Some(addr) => {
+            let v = crate::view::ViewServer::start(&run, &resolved, addr)?;
+            tracing::info!("live view at {}", v.url());
+            Some(v)
+        }
+        None => None,
+    };
+    let mut info = RunInfo {
+        view: _view.as_ref().map(crate::view::ViewServer::url),
+        ..info
+    };
+    info.write(&run, &resolved);
+    let mut restarts_written = 0;
     let draw = opts.progress && std::io::stderr().is_terminal();
     let mut progress = StartupProgress::new(started, draw);
+    let bar = crate::progress::Bar::new(
+        s.ticks(),
+        "ticks",
+        opts.progress && crate::progress::enabled(crate::Format::Text),
+    );
+    let (mut ticking_since, mut bar_started): (Option<Instant>, bool) = (None, false);
     let mut phase = RunPhase::StartingUp;
     let mut last_status: Option<StatusMsg> = None;
     let mut injected: Vec<Injected> = Vec::new();
@@ -422,13 +526,20 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             phase = phase.max(now);
             if phase == RunPhase::StartingUp {
                 progress.waiting(p.ready, p.expected);
-            } else if draw {
-                eprint!(
-                    "\r  t = {:8.3} s of {:.1} s  ({:3.0} %)  ",
-                    p.sim_time_s,
-                    s.duration_s,
-                    100.0 * p.tick as f64 / p.ticks_total.max(1) as f64
-                );
+            } else {
+                // A bar once the run has gone on for a few seconds (crate::progress).
+                if ticking_since.is_none() {
+                    ticking_since = Some(Instant::now());
+                }
+                if !bar_started && ticking_since.is_some_and(|t| t.elapsed() >= BAR_AFTER) {
+                    bar.start();
+                    bar_started = true;
+                }
+                bar.set(p.tick);
+                bar.message(&format!(
+                    "t = {:.2} s of {:.1} s",
+                    p.sim_time_s, s.duration_s
+                ));
             }
             last_status = Some(p);
         }
@@ -485,6 +596,11 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         if continue_world.is_some_and(|t| Instant::now() >= t) {
             continue_world = None;
             guard.signal("world", libc::SIGCONT);
+        }
+        if restarts.len() != restarts_written {
+            restarts_written = restarts.len();
+            info.agent_pids.clone_from(&agent_pids);
+            info.write(&run, &resolved);
         }
         let ended = guard.reap();
         if ended.iter().any(|e| e.role != "world") {

@@ -8,10 +8,12 @@ mod launcher;
 mod logging;
 mod outputs;
 mod plot;
+mod progress;
 #[cfg(test)]
 mod protocol_props;
 mod sim;
 mod summary;
+mod view;
 
 #[global_allocator]
 static ALLOC: vtolflock_planner::alloc::CountingAlloc = vtolflock_planner::alloc::CountingAlloc;
@@ -155,6 +157,51 @@ enum Command {
         #[command(flatten)]
         output: Output,
     },
+    /// Read a recording back: `info` (channels, counts, duration, scenario; the default),
+    /// `--verify` (re-run the embedded scenario in-process, compare every state hash, name
+    /// the first tick that differs, exit 1 on a mismatch), `--plots DIR` (Figs 3-7).
+    /// JSON: {"info": {file, bytes, complete, cut, scenario, seed, agents, rate_hz, runner,
+    /// version, record_rate, first_tick, last_tick, duration_s, messages, outcome,
+    /// final_state_hash, channels: [{topic, schema, messages}]}, "verify": {file, scenario,
+    /// hashes, first_tick, last_tick, mismatch: null | {tick, at_s, recorded, simulated}},
+    /// "plots": ["<path>", ...]}, each key present when asked for.
+    #[command(display_order = 6)]
+    Replay {
+        #[command(flatten)]
+        args: cmd::replay::Args,
+        #[command(flatten)]
+        output: Output,
+    },
+    /// Watch a running run in the browser: serves one page on localhost (assets in the
+    /// binary) fed by Server-Sent Events at 25 Hz; prints its URL. The newest run if RUN is
+    /// omitted; ends with the run.
+    #[command(display_order = 7)]
+    View(cmd::introspect::ViewArgs),
+    /// The running runs: scenario, pids, tick, real-time factor, agents alive.
+    /// JSON: [{run_id, scenario, scenario_path, mode, launcher_pid, world_pid, agent_pids,
+    /// planner_pid, agents, agents_alive, phase, tick, ticks_total, sim_time_s,
+    /// real_time_factor, record, view, run_dir}].
+    #[command(display_order = 8)]
+    Ps {
+        #[command(flatten)]
+        args: cmd::introspect::PsArgs,
+        #[command(flatten)]
+        output: Output,
+    },
+    /// Print a run's topic as it goes, one JSON object per message (JSON Lines, whatever
+    /// --format). Topics: status, snapshot, command, fault, sense/ID, neighbour/ID, scan,
+    /// waypoint.
+    #[command(display_order = 9)]
+    Echo(cmd::introspect::EchoArgs),
+    /// The rate of a run's topic, every --window-s.
+    /// JSON: one {topic, window_s, messages, hz} per line (JSON Lines).
+    #[command(display_order = 9)]
+    Hz {
+        #[command(flatten)]
+        args: cmd::introspect::HzArgs,
+        #[command(flatten)]
+        output: Output,
+    },
     /// Benchmarks that print figures (see docs/benchmarks.md).
     #[command(display_order = 20)]
     Bench {
@@ -204,6 +251,8 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
                 resolved: None,
                 agent_args: Vec::new(),
                 rt: cmd::roles::RtArgs::default(),
+                record: cmd::flock::RecordArgs::default(),
+                view: cmd::flock::ViewArgs::default(),
                 verify: false,
             },
             cli.output.format,
@@ -222,6 +271,11 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
         Some(Command::Bench { command, output }) => cmd::bench::execute(command, output.format),
         Some(Command::Chaos { args, output }) => cmd::chaos::execute(args, output.format),
         Some(Command::Sweep { args, output }) => cmd::sweep::execute(args, output.format),
+        Some(Command::Replay { args, output }) => cmd::replay::execute(args, output.format),
+        Some(Command::View(a)) => cmd::introspect::view(a),
+        Some(Command::Ps { args, output }) => cmd::introspect::ps(args, output.format),
+        Some(Command::Echo(a)) => cmd::introspect::echo(a),
+        Some(Command::Hz { args, output }) => cmd::introspect::hz(args, output.format),
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
         Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),

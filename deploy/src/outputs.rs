@@ -49,7 +49,9 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
         Command::Run { args: a, .. } | Command::Sim { args: a, .. } => vec![
             file("--summary-json", &a.summary_json),
             dir("--plots", &a.plots),
+            file("--record", &a.record.record),
         ],
+        Command::Replay { args: a, .. } => vec![dir("--plots", &a.plots)],
         Command::Plot { args: a, .. } => vec![Some(Output {
             flag: "--out",
             path: &a.out,
@@ -80,6 +82,10 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
             ..
         }
         | Command::Scenario(_)
+        | Command::View(_)
+        | Command::Ps { .. }
+        | Command::Echo(_)
+        | Command::Hz { .. }
         | Command::Sweep { .. }
         | Command::Plan { .. }
         | Command::PlanBench { .. }
