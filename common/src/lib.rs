@@ -12,5 +12,6 @@ pub mod rt;
 pub mod run;
 pub mod scenario;
 pub mod services;
+pub mod transport;
 pub mod vehicle;
 pub mod wake;

@@ -265,6 +265,19 @@ fn run_base() -> PathBuf {
         .unwrap_or_else(|| PathBuf::from("/tmp/vtolflock"))
 }
 
+/// glibc keeps a named POSIX semaphore `/<name>` as `/dev/shm/sem.<name>`.
+const NAMED_SEMAPHORE_PREFIX: &str = "sem.";
+
+/// The shm name of a `/dev/shm` entry: the file name, less glibc's `sem.` for a named
+/// semaphore, so that a run's semaphores count as its files (none of iceoryx2 0.10's
+/// service types creates one: the semaphore event is unnamed, inside a segment; but a
+/// leaked `sem.*` file is the classic leak, and removal by prefix should catch it too).
+fn shm_name(file_name: &str) -> &str {
+    file_name
+        .strip_prefix(NAMED_SEMAPHORE_PREFIX)
+        .unwrap_or(file_name)
+}
+
 fn shm_files_with_prefix(prefix: &str) -> Vec<PathBuf> {
     let Ok(entries) = std::fs::read_dir(SHM_DIR) else {
         return Vec::new();
@@ -274,7 +287,7 @@ fn shm_files_with_prefix(prefix: &str) -> Vec<PathBuf> {
         .filter(|e| {
             e.file_name()
                 .to_str()
-                .is_some_and(|n| n.starts_with(prefix))
+                .is_some_and(|n| shm_name(n).starts_with(prefix))
         })
         .map(|e| e.path())
         .collect();
@@ -305,7 +318,7 @@ fn runs_on_disk(pick: impl Fn(&RunId) -> bool) -> Vec<RunId> {
             if let Some((id, _)) = e
                 .file_name()
                 .to_str()
-                .and_then(|n| n.strip_prefix(SHM_PREFIX_BASE))
+                .and_then(|n| shm_name(n).strip_prefix(SHM_PREFIX_BASE))
                 .and_then(|rest| rest.split_once('_'))
             {
                 consider(id);
@@ -341,7 +354,7 @@ pub fn belongs_to(id: &RunId, path: &StdPath) -> bool {
         || path
             .file_name()
             .and_then(|n| n.to_str())
-            .is_some_and(|n| n.starts_with(&id.shm_prefix()))
+            .is_some_and(|n| shm_name(n).starts_with(&id.shm_prefix()))
 }
 
 #[cfg(test)]
@@ -368,6 +381,27 @@ mod tests {
         let err = check_socket_room(&long, &prefix).expect_err("too long");
         assert!(matches!(err, NamespaceError::PathTooLong { .. }));
         assert!(err.to_string().contains(RUN_BASE_ENV));
+    }
+
+    /// A named semaphore of the run (`/dev/shm/sem.<prefix>…`) is the run's file: listed as
+    /// a leftover, removed with the rest, and found as a stale run's.
+    #[test]
+    fn named_semaphores_of_a_run_are_its_files() {
+        let id = RunId::fresh();
+        let name = std::ffi::CString::new(format!("/{}probe", id.shm_prefix())).expect("name");
+        // SAFETY: a valid NUL-terminated name; the returned handle is closed below.
+        let sem = unsafe { libc::sem_open(name.as_ptr(), libc::O_CREAT | libc::O_EXCL, 0o600, 0) };
+        assert_ne!(sem, libc::SEM_FAILED, "{}", std::io::Error::last_os_error());
+        // SAFETY: `sem` is the open semaphore from above.
+        unsafe { libc::sem_close(sem) };
+        let file = PathBuf::from(format!("{SHM_DIR}/sem.{}probe", id.shm_prefix()));
+        assert!(file.exists(), "{}", file.display());
+        assert_eq!(id.leftovers(), vec![file.clone()]);
+        assert!(belongs_to(&id, &file));
+        assert!(runs_launched_by(std::process::id()).contains(&id));
+        assert_eq!(id.remove_all(), vec![file.clone()]);
+        assert!(!file.exists());
+        assert!(id.leftovers().is_empty());
     }
 
     #[test]

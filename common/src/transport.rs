@@ -1,0 +1,205 @@
+//! The iceoryx2 service types a run can use, named in one place.
+//!
+//! - [`Ipc`] is iceoryx2's own `ipc::Service`: every notification is a unix datagram, a
+//!   `sendto` on one side and a `recvfrom` on the other, on top of the context switch.
+//! - [`IpcFutex`] is the same service type with one associated type changed: its `Event` is
+//!   iceoryx2-cal's `SemaphoreShmCountingBitSet`, an unnamed POSIX semaphore (`sem_init` with
+//!   `pshared`) inside the event's own shared-memory segment. A notify sets a bit in that
+//!   segment and posts the semaphore: an atomic, plus a futex wake only when the listener
+//!   sleeps. Everything else (payload segments, connections, monitoring, the static and
+//!   dynamic configs, naming) is `ipc::Service`'s, so both kinds share one namespace layout,
+//!   one cleanup path and one per-run isolation ([`crate::run::RunId::iceoryx_config`]).
+//!
+//! Processes must agree on the kind: a listener of one kind and a notifier of the other find
+//! each other's management segment (same name) but read it as another layout. The kind is a
+//! scenario setting (`[transport] kind`), handed to every child with the scenario.
+//!
+//! # What the futex kind does differently (checked in this module's tests)
+//!
+//! - `Listener::try_wait` and `Listener::blocking_wait` work as with datagrams; `blocking_wait`
+//!   is a `sem_wait`, a real futex sleep, and returns `ListenerWaitError::InterruptSignal` when
+//!   SIGINT/SIGTERM arrive.
+//! - `Listener::timed_wait` is **not** a futex sleep. iceoryx2-bb-posix implements a timed wait on
+//!   a monotonic-clock semaphore as an adaptive poll (`AdaptiveWait`): up to 10 000
+//!   `sched_yield`s, then 100 sleeps of 100 µs, then sleeps of 10 ms, calling `sem_trywait`
+//!   in between. A waiter therefore keeps a CPU busy for the first few ms of every timed
+//!   wait, and one woken late in the wait may sleep up to 10 ms past its notification. In a
+//!   lockstep with more processes than CPUs, block with `blocking_wait`; use `timed_wait` only
+//!   where a short spin is what the caller wants anyway (a deadline a few hundred µs away).
+//!   A zero timeout returns at once (the datagram kind would block forever on one; see
+//!   [`crate::services::wait_events`], which polls instead for both).
+//! - No WaitSet: a WaitSet multiplexes file descriptors (epoll), and a semaphore has none, so
+//!   `WaitSet::attach_notification` / `attach_deadline` do not accept such a listener: the
+//!   listener type does not implement `SynchronousMultiplexing`, and the call does not compile:
+//!
+//!   ```compile_fail
+//!   use iceoryx2::prelude::*;
+//!   use vtolflock_common::transport::IpcFutex;
+//!   fn attach(listener: &iceoryx2::port::listener::Listener<IpcFutex>) {
+//!       let waitset = WaitSetBuilder::new().create::<IpcFutex>().unwrap();
+//!       let _guard = waitset.attach_notification(listener);
+//!   }
+//!   ```
+//!
+//!   (The same function with [`Ipc`] compiles: see the test
+//!   `a_datagram_listener_attaches_to_a_waitset`.) The project does not use WaitSets: each
+//!   process waits on exactly one listener (the world on its wake-up event, an agent on its
+//!   own), with `blocking_wait` or a bounded `timed_wait`, and reads its subscribers after
+//!   every wake-up. SIGINT/SIGTERM interrupt both waits. Interval and deadline timers, which a
+//!   WaitSet would provide, are the wait's timeout.
+//! - Dead notifiers: `notifier_dead_event` reaches the listener when someone runs
+//!   dead-node cleanup (`Node::try_cleanup_dead_nodes`, or opening the service), exactly as with
+//!   datagrams, and the cleanup frees the dead process's ports.
+//! - Files: no named semaphore exists (no `/dev/shm/sem.*`); the semaphore lives in the
+//!   listener's `…_mgmt` segment, `/dev/shm/<prefix>…`, removed with the listener or by the
+//!   run's prefix ([`crate::run::RunId::remove_all`], which also removes `sem.<prefix>*`).
+//!   The datagram kind's sockets in `<root>/` are not created at all.
+
+use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
+use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
+use iceoryx2_cal::{
+    arc_sync_policy, bag, dynamic_storage, event, hash, monitoring, reactor,
+    resizable_shared_memory, serialize, shared_memory, static_storage, zero_copy_connection,
+};
+use serde::{Deserialize, Serialize};
+use std::fmt::Debug;
+
+/// iceoryx2's default inter-process service type: unix-datagram events.
+pub type Ipc = iceoryx2::service::ipc::Service;
+
+/// `ipc::Service` with semaphore-in-shared-memory events (see the module doc).
+#[derive(Debug, Clone)]
+pub struct IpcFutex {}
+
+// The associated types of iceoryx2 0.10.0's `ipc::Service` (src/service/ipc.rs), but `Event`.
+impl iceoryx2::service::Service for IpcFutex {
+    type StaticStorage = static_storage::recommended::Ipc;
+    type ConfigSerializer = serialize::recommended::Recommended;
+    type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+        dynamic_storage::recommended::PersistentIpc<T>;
+    type Bag = bag::recommended::Recommended;
+    type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+        dynamic_storage::recommended::Ipc<T>;
+    type ServiceNameHasher = hash::recommended::Recommended;
+    type SharedMemory = shared_memory::recommended::Ipc<PoolAllocator>;
+    type ResizableSharedMemory = resizable_shared_memory::recommended::Ipc<PoolAllocator>;
+    type Connection = zero_copy_connection::recommended::Ipc;
+    type Event = event::SemaphoreShmCountingBitSet;
+    type Monitoring = monitoring::recommended::Ipc;
+    type Reactor = reactor::recommended::Ipc;
+    type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> =
+        arc_sync_policy::single_threaded::SingleThreaded<T>;
+    type BlackboardMgmt<KeyType: Send + Sync + Debug + ZeroCopySend + 'static> =
+        dynamic_storage::recommended::Ipc<KeyType>;
+    type BlackboardPayload = shared_memory::recommended::Ipc<BumpAllocator>;
+    type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
+}
+
+// Hidden but public in iceoryx2 0.10: every service type needs it, with the defaults.
+impl iceoryx2::service::internal::ServiceInternal<IpcFutex> for IpcFutex {}
+
+/// A service type the project runs on, with the [`TransportKind`] that names it (services
+/// carry the kind as an attribute, so processes of different kinds refuse each other).
+pub trait TransportService: iceoryx2::service::Service {
+    const KIND: TransportKind;
+}
+
+impl TransportService for Ipc {
+    const KIND: TransportKind = TransportKind::Ipc;
+}
+
+impl TransportService for IpcFutex {
+    const KIND: TransportKind = TransportKind::IpcFutex;
+}
+
+/// Which service type a run's processes use. Changes speed, never results.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TransportKind {
+    /// [`Ipc`]: unix-datagram events.
+    #[default]
+    Ipc,
+    /// [`IpcFutex`]: semaphore events in shared memory.
+    IpcFutex,
+}
+
+impl TransportKind {
+    /// Both kinds, in the order tables show them.
+    pub const ALL: [Self; 2] = [Self::Ipc, Self::IpcFutex];
+
+    /// The name in scenarios, on the command line and in JSON.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Ipc => "ipc",
+            Self::IpcFutex => "ipc-futex",
+        }
+    }
+
+    /// What the kind's wake-ups are, for tables.
+    #[must_use]
+    pub fn event_mechanism(self) -> &'static str {
+        match self {
+            Self::Ipc => "unix datagram",
+            Self::IpcFutex => "semaphore in shm (futex)",
+        }
+    }
+}
+
+impl std::fmt::Display for TransportKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// A name that is not a [`TransportKind`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown transport {value:?}: expected \"ipc\" or \"ipc-futex\"")]
+pub struct UnknownTransport {
+    pub value: String,
+}
+
+impl std::str::FromStr for TransportKind {
+    type Err = UnknownTransport;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| UnknownTransport {
+                value: s.to_string(),
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kinds_have_one_name_each_way() {
+        for k in TransportKind::ALL {
+            assert_eq!(k.as_str().parse::<TransportKind>(), Ok(k));
+            assert_eq!(k.to_string(), k.as_str());
+            let json = serde_json_like(k);
+            assert_eq!(json, format!("\"{}\"", k.as_str()));
+        }
+        assert_eq!(TransportKind::default(), TransportKind::Ipc);
+        let err = "futex".parse::<TransportKind>().expect_err("unknown");
+        assert!(err.to_string().contains("\"futex\""), "{err}");
+    }
+
+    /// The serde name, through TOML (the crate has no JSON dependency).
+    fn serde_json_like(k: TransportKind) -> String {
+        #[derive(Serialize, Deserialize)]
+        struct W {
+            kind: TransportKind,
+        }
+        let text = toml::to_string(&W { kind: k }).expect("toml");
+        let back: W = toml::from_str(&text).expect("back");
+        assert_eq!(back.kind, k);
+        text.trim().trim_start_matches("kind = ").to_string()
+    }
+}
