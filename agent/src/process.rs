@@ -11,6 +11,7 @@ use vtolflock_common::messages::{
     CommandMsg, CommandStatus, NeighbourMsg, REMOVED_WORDS, SENSE_FLAG_REMOVED, SENSE_FLAG_STOP,
     SENSE_FLAG_WELCOME, WaypointMsg, is_removed, monotonic_ns,
 };
+use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
 use vtolflock_common::vehicle::VehicleState;
@@ -77,13 +78,14 @@ pub fn run(
     opts: &AgentOptions,
 ) -> Result<(AgentExit, AgentCounters), AgentProcessError> {
     let id = opts.id;
-    let node = services::node(run, &format!("agent-{id}"))?;
+    let node = services::node::<services::Ipc>(run, Role::Agent(id))?;
     // Installs iceoryx2's SIGINT/SIGTERM handler before anything can block.
     let _ = node.wait(Duration::ZERO);
     let (scenario, _bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
     let mut core = AgentCore::new(&scenario, id)?;
     let sizing = Sizing::of(&scenario);
-    let world_pid = services::node_pid(&node, "world").ok_or(AgentProcessError::NoWorld { id })?;
+    let world_pid =
+        services::node_pid(&node, Role::World).ok_or(AgentProcessError::NoWorld { id })?;
     let index = scenario
         .index_of(id)
         .ok_or(AgentCoreError::UnknownId { id })?;

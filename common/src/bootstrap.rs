@@ -3,7 +3,7 @@
 
 use crate::events::Signal;
 use crate::scenario::Scenario;
-use crate::services::{self, Ipc, ServiceError, port_err};
+use crate::services::{self, Ipc, ServiceError, TransportService, port_err};
 use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
 
@@ -21,11 +21,11 @@ pub enum BootstrapError {
 
 /// A child's link back to the launcher, kept for the run: `announce` tells it this process's
 /// own ports are up.
-pub struct Bootstrap {
-    hello: iceoryx2::port::notifier::Notifier<Ipc>,
+pub struct Bootstrap<S: TransportService = Ipc> {
+    hello: iceoryx2::port::notifier::Notifier<S>,
 }
 
-impl Bootstrap {
+impl<S: TransportService> Bootstrap<S> {
     /// Tells the launcher this process's ports exist (the world sends this before the agents
     /// are spawned, so that no agent's first message can precede the world's subscriber).
     ///
@@ -51,10 +51,10 @@ impl Bootstrap {
 ///
 /// # Errors
 /// [`BootstrapError`]: no launcher, a timeout, undecodable bytes or a termination signal.
-pub fn receive_scenario(
-    node: &Node<Ipc>,
+pub fn receive_scenario<S: TransportService>(
+    node: &Node<S>,
     timeout: Duration,
-) -> Result<(Scenario, Bootstrap), BootstrapError> {
+) -> Result<(Scenario, Bootstrap<S>), BootstrapError> {
     let (config, hello, ready) = services::bootstrap_open(node)?;
     let subscriber = config
         .subscriber_builder()

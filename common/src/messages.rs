@@ -1,6 +1,7 @@
 //! The payloads that cross process boundaries: `#[repr(C)]`, fixed size, zero-copy.
 //! Every one carries the tick it belongs to and its sender.
 
+use crate::scenario::{FaultKind, FaultTarget};
 use iceoryx2::prelude::ZeroCopySend;
 
 /// [`SenseMsg::flags`]: the run is over; the agent exits after reading this.
@@ -217,12 +218,214 @@ pub struct FaultRequestMsg {
     /// Numbers the requests of a run, from 1; the launcher acknowledges the latest.
     pub seq: u64,
     pub tick: u64,
-    /// `kill`, `stop`, `cont`, `restart` as 0..=3.
+    /// A [`FaultCode`]: `kill`, `stop`, `cont`, `restart` as 0..=3.
     pub kind: u32,
-    /// 0 an agent (`agent_id`), 1 the world, 2 the planner.
+    /// A [`TargetCode`]: 0 an agent (`agent_id`), 1 the world, 2 the planner.
     pub target: u32,
     pub agent_id: u32,
     pub _reserved: u32,
     /// A stopped world: continue it after this long, ms (0: not at all).
     pub wall_ms: u64,
+}
+
+impl FaultRequestMsg {
+    /// Request number `seq`, at `tick`: do `kind` to `target`.
+    #[must_use]
+    pub fn new(seq: u64, tick: u64, kind: FaultCode, target: FaultTarget, wall_ms: u64) -> Self {
+        Self {
+            seq,
+            tick,
+            kind: kind.into(),
+            target: TargetCode::of(target).into(),
+            agent_id: target.agent_id().unwrap_or(0),
+            _reserved: 0,
+            wall_ms,
+        }
+    }
+
+    /// What to do, decoded.
+    ///
+    /// # Errors
+    /// [`UnknownCode`] for a code this build does not know (a sender of another build).
+    pub fn fault_code(&self) -> Result<FaultCode, UnknownCode> {
+        FaultCode::try_from(self.kind)
+    }
+
+    /// To whom, decoded (with `agent_id` for an agent).
+    ///
+    /// # Errors
+    /// [`UnknownCode`] for a target code this build does not know.
+    pub fn fault_target(&self) -> Result<FaultTarget, UnknownCode> {
+        Ok(match TargetCode::try_from(self.target)? {
+            TargetCode::Agent => FaultTarget::Agent(self.agent_id),
+            TargetCode::World => FaultTarget::World,
+            TargetCode::Planner => FaultTarget::Planner,
+        })
+    }
+}
+
+/// A wire code that no variant of this build has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {field} code {value}")]
+pub struct UnknownCode {
+    /// The field: `fault kind` or `fault target`.
+    pub field: &'static str,
+    pub value: u32,
+}
+
+/// [`FaultRequestMsg::kind`]: the process faults, as the launcher carries them out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum FaultCode {
+    /// SIGKILL.
+    Kill = 0,
+    /// SIGSTOP.
+    Stop = 1,
+    /// SIGCONT.
+    Cont = 2,
+    /// SIGKILL, then a fresh process.
+    Restart = 3,
+}
+
+impl FaultCode {
+    pub const ALL: [Self; 4] = [Self::Kill, Self::Stop, Self::Cont, Self::Restart];
+
+    /// The scenario's name of the fault.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        FaultKind::from(self).as_str()
+    }
+}
+
+impl From<FaultCode> for u32 {
+    fn from(c: FaultCode) -> Self {
+        c as u32
+    }
+}
+
+impl TryFrom<u32> for FaultCode {
+    type Error = UnknownCode;
+
+    fn try_from(value: u32) -> Result<Self, Self::Error> {
+        Self::ALL
+            .into_iter()
+            .find(|c| *c as u32 == value)
+            .ok_or(UnknownCode {
+                field: "fault kind",
+                value,
+            })
+    }
+}
+
+impl From<FaultCode> for FaultKind {
+    fn from(c: FaultCode) -> Self {
+        match c {
+            FaultCode::Kill => Self::Kill,
+            FaultCode::Stop => Self::Stop,
+            FaultCode::Cont => Self::Cont,
+            FaultCode::Restart => Self::Restart,
+        }
+    }
+}
+
+/// Only process faults have a wire code; a link fault (`drop`, `delay`) is the error.
+impl TryFrom<FaultKind> for FaultCode {
+    type Error = FaultKind;
+
+    fn try_from(k: FaultKind) -> Result<Self, Self::Error> {
+        match k {
+            FaultKind::Kill => Ok(Self::Kill),
+            FaultKind::Stop => Ok(Self::Stop),
+            FaultKind::Cont => Ok(Self::Cont),
+            FaultKind::Restart => Ok(Self::Restart),
+            FaultKind::Drop | FaultKind::Delay => Err(k),
+        }
+    }
+}
+
+/// [`FaultRequestMsg::target`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum TargetCode {
+    /// The agent in [`FaultRequestMsg::agent_id`].
+    Agent = 0,
+    World = 1,
+    Planner = 2,
+}
+
+impl TargetCode {
+    pub const ALL: [Self; 3] = [Self::Agent, Self::World, Self::Planner];
+
+    #[must_use]
+    pub fn of(target: FaultTarget) -> Self {
+        match target {
+            FaultTarget::Agent(_) => Self::Agent,
+            FaultTarget::World => Self::World,
+            FaultTarget::Planner => Self::Planner,
+        }
+    }
+}
+
+impl From<TargetCode> for u32 {
+    fn from(c: TargetCode) -> Self {
+        c as u32
+    }
+}
+
+impl TryFrom<u32> for TargetCode {
+    type Error = UnknownCode;
+
+    fn try_from(value: u32) -> Result<Self, Self::Error> {
+        Self::ALL
+            .into_iter()
+            .find(|c| *c as u32 == value)
+            .ok_or(UnknownCode {
+                field: "fault target",
+                value,
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The codes are wire format: their values must not move.
+    #[test]
+    fn fault_codes_are_fixed_and_round_trip() {
+        let codes: Vec<u32> = FaultCode::ALL.iter().map(|&c| c.into()).collect();
+        assert_eq!(codes, [0, 1, 2, 3]);
+        let targets: Vec<u32> = TargetCode::ALL.iter().map(|&c| c.into()).collect();
+        assert_eq!(targets, [0, 1, 2]);
+        for c in FaultCode::ALL {
+            assert_eq!(FaultCode::try_from(u32::from(c)), Ok(c));
+            assert_eq!(FaultCode::try_from(FaultKind::from(c)), Ok(c));
+        }
+        assert_eq!(
+            FaultCode::try_from(4),
+            Err(UnknownCode {
+                field: "fault kind",
+                value: 4
+            })
+        );
+        assert_eq!(FaultCode::try_from(FaultKind::Drop), Err(FaultKind::Drop));
+        assert!(TargetCode::try_from(3).is_err());
+        for target in [
+            FaultTarget::Agent(7),
+            FaultTarget::World,
+            FaultTarget::Planner,
+        ] {
+            let m = FaultRequestMsg::new(1, 2, FaultCode::Restart, target, 0);
+            assert_eq!(m.fault_target(), Ok(target));
+            assert_eq!(m.fault_code(), Ok(FaultCode::Restart));
+        }
+        let bad = FaultRequestMsg {
+            kind: 9,
+            ..FaultRequestMsg::new(1, 2, FaultCode::Kill, FaultTarget::World, 0)
+        };
+        assert_eq!(
+            bad.fault_code().map_err(|e| e.to_string()),
+            Err("unknown fault kind code 9".into())
+        );
+    }
 }

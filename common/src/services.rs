@@ -1,24 +1,42 @@
 //! The only place that names services and sets their QoS. Every process opens every port
 //! through these functions: iceoryx2 keeps the creator's settings, so one definition keeps
-//! all sides in agreement. Each service carries the protocol version as an attribute, so a
-//! binary of another protocol fails at open instead of misreading payloads.
+//! all sides in agreement. Each service carries the protocol version and the transport kind
+//! as attributes, so a binary of another protocol, or a process of the other
+//! [`TransportKind`], fails at open instead of misreading payloads or event segments.
+//!
+//! Every function is generic over the service type `S` ([`Ipc`] or [`IpcFutex`], see
+//! [`crate::transport`]); ports and factories carry it in their types.
 
 use crate::events::Signal;
 use crate::messages::{
-    CommandMsg, FaultRequestMsg, NeighbourMsg, ScanMsg, SenseMsg, StatusMsg, WaypointMsg,
+    CommandMsg, FaultRequestMsg, NeighbourMsg, ScanMsg, SenseMsg, StatusMsg,
+    WaypointMsg,
 };
+use crate::role::Role;
 use crate::run::{NamespaceError, RunId};
 use crate::scenario::Scenario;
+use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::prelude::*;
+use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+use iceoryx2::service::builder::event::{EventCreateError, EventOpenError, EventOpenOrCreateError};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeCreateError, PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
 use iceoryx2::service::port_factory::{event, publish_subscribe};
+use iceoryx2::service::service_name::ServiceNameError;
 
-pub type Ipc = ipc::Service;
-pub type PubSub<T> = publish_subscribe::PortFactory<Ipc, T, ()>;
-pub type Event = event::PortFactory<Ipc>;
+pub use crate::transport::{Ipc, IpcFutex, TransportKind, TransportService};
+
+/// A publish-subscribe service of service type `S` with payload `T`.
+pub type PubSub<S, T> = publish_subscribe::PortFactory<S, T, ()>;
+/// An event service of service type `S`.
+pub type Event<S> = event::PortFactory<S>;
 
 /// Bumped whenever a payload layout or the tick protocol changes.
 pub const PROTOCOL_VERSION: &str = "1";
 const PROTOCOL_KEY: &str = "vtolflock.protocol";
+/// The attribute naming the service type ([`TransportKind::as_str`]).
+const TRANSPORT_KEY: &str = "vtolflock.transport";
 
 /// Spare ports per service beyond the steady state: room for a restarted process to
 /// connect before its predecessor's dead node is cleaned up.
@@ -28,22 +46,160 @@ const SPARE: usize = 2;
 pub enum ServiceError {
     #[error(transparent)]
     Namespace(#[from] NamespaceError),
-    #[error("cannot create iceoryx2 node {node:?}: {detail}")]
-    Node { node: String, detail: String },
-    #[error("cannot open service {service:?}: {detail}{}", hint(detail))]
-    Open { service: String, detail: String },
-    #[error("cannot create a port on {service:?}: {detail}")]
-    Port { service: String, detail: String },
+    #[error("{text:?} is not a valid iceoryx2 service name")]
+    ServiceName {
+        text: String,
+        #[source]
+        source: ServiceNameError,
+    },
+    #[error("{text:?} is not a valid iceoryx2 node name")]
+    NodeName {
+        text: String,
+        #[source]
+        source: SemanticStringError,
+    },
+    #[error("cannot create iceoryx2 node {node:?}")]
+    Node {
+        node: String,
+        #[source]
+        source: NodeCreationFailure,
+    },
+    #[error("cannot open service {service:?}{}", if source.is_incompatible() {
+        " (a process of another vtolflock build, protocol version or transport kind opened this run's services)"
+    } else { "" })]
+    Open {
+        service: String,
+        #[source]
+        source: OpenFailure,
+    },
+    #[error("iceoryx2 port on {service:?} failed")]
+    Port {
+        service: String,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync + 'static>,
+    },
 }
 
-fn hint(detail: &str) -> &'static str {
-    if detail.contains("IncompatibleTypes")
-        || detail.contains("IncompatibleAttributes")
-        || detail.contains("Incompatible")
-    {
-        " (a process of another vtolflock build or protocol version opened this run's services)"
-    } else {
-        ""
+impl ServiceError {
+    /// The open failure, when this is one (for callers that branch on iceoryx2's variant).
+    #[must_use]
+    pub fn open_failure(&self) -> Option<&OpenFailure> {
+        match self {
+            Self::Open { source, .. } => Some(source),
+            _ => None,
+        }
+    }
+}
+
+/// Why iceoryx2 refused to open or create a service: its own error, unchanged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum OpenFailure {
+    #[error(transparent)]
+    PubSub(#[from] PublishSubscribeOpenOrCreateError),
+    #[error(transparent)]
+    PubSubCreate(#[from] PublishSubscribeCreateError),
+    #[error(transparent)]
+    PubSubOpen(#[from] PublishSubscribeOpenError),
+    #[error(transparent)]
+    Event(#[from] EventOpenOrCreateError),
+    #[error(transparent)]
+    EventCreate(#[from] EventCreateError),
+    #[error(transparent)]
+    EventOpen(#[from] EventOpenError),
+}
+
+impl OpenFailure {
+    /// Whether the failure only means that another process is creating or removing the same
+    /// service right now, so that trying again shortly succeeds (seen with 256 agents
+    /// starting at once: `DoesNotExist` from an `open_or_create`, when the service was removed
+    /// between the attempt to open and the attempt to create).
+    #[must_use]
+    pub fn is_transient(&self) -> bool {
+        use EventCreateError as Ec;
+        use EventOpenError as Eo;
+        use PublishSubscribeCreateError as Pc;
+        use PublishSubscribeOpenError as Po;
+        let pubsub_open = |e: &Po| {
+            matches!(
+                e,
+                Po::DoesNotExist
+                    | Po::ServiceInCorruptedState
+                    | Po::HangsInCreation
+                    | Po::IsMarkedForDestruction
+            )
+        };
+        let pubsub_create = |e: &Pc| {
+            matches!(
+                e,
+                Pc::ServiceInCorruptedState
+                    | Pc::IsBeingCreatedByAnotherInstance
+                    | Pc::HangsInCreation
+            )
+        };
+        let event_open = |e: &Eo| {
+            matches!(
+                e,
+                Eo::DoesNotExist
+                    | Eo::ServiceInCorruptedState
+                    | Eo::HangsInCreation
+                    | Eo::IsMarkedForDestruction
+            )
+        };
+        let event_create = |e: &Ec| {
+            matches!(
+                e,
+                Ec::ServiceInCorruptedState | Ec::IsBeingCreatedByAnotherInstance
+            )
+        };
+        match self {
+            Self::PubSub(PublishSubscribeOpenOrCreateError::SystemInFlux)
+            | Self::Event(EventOpenOrCreateError::SystemInFlux) => true,
+            Self::PubSub(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(e))
+            | Self::PubSubOpen(e) => pubsub_open(e),
+            Self::PubSub(PublishSubscribeOpenOrCreateError::PublishSubscribeCreateError(e))
+            | Self::PubSubCreate(e) => pubsub_create(e),
+            Self::Event(EventOpenOrCreateError::EventOpenError(e)) | Self::EventOpen(e) => {
+                event_open(e)
+            }
+            Self::Event(EventOpenOrCreateError::EventCreateError(e)) | Self::EventCreate(e) => {
+                event_create(e)
+            }
+        }
+    }
+
+    /// Whether the service exists with settings this process does not accept: another
+    /// payload type, other attributes (protocol version, transport kind) or other event
+    /// options, which means another build or a misconfigured run.
+    #[must_use]
+    pub fn is_incompatible(&self) -> bool {
+        use EventOpenError as Eo;
+        use PublishSubscribeOpenError as Po;
+        let pubsub = |e: &Po| {
+            matches!(
+                e,
+                Po::IncompatibleTypes
+                    | Po::IncompatibleMessagingPattern
+                    | Po::IncompatibleAttributes
+                    | Po::IncompatibleOverflowBehavior
+            )
+        };
+        let event = |e: &Eo| {
+            matches!(
+                e,
+                Eo::IncompatibleMessagingPattern
+                    | Eo::IncompatibleAttributes
+                    | Eo::IncompatibleDeadline
+                    | Eo::IncompatibleNotifierCreatedEvent
+                    | Eo::IncompatibleNotifierDroppedEvent
+                    | Eo::IncompatibleNotifierDeadEvent
+            )
+        };
+        match self {
+            Self::PubSub(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(e))
+            | Self::PubSubOpen(e) => pubsub(e),
+            Self::Event(EventOpenOrCreateError::EventOpenError(e)) | Self::EventOpen(e) => event(e),
+            _ => false,
+        }
     }
 }
 
@@ -69,47 +225,75 @@ impl Sizing {
 }
 
 fn name(text: &str) -> Result<ServiceName, ServiceError> {
-    text.try_into().map_err(|e| ServiceError::Open {
-        service: text.to_string(),
-        detail: format!("{e:?}"),
+    text.try_into().map_err(|source| ServiceError::ServiceName {
+        text: text.to_string(),
+        source,
     })
 }
 
-fn protocol() -> AttributeVerifier {
-    // Key and value are short literals well inside iceoryx2's attribute limits.
-    let key = AttributeKey::new(PROTOCOL_KEY.as_bytes());
-    let value = AttributeValue::new(PROTOCOL_VERSION.as_bytes());
-    match (key, value) {
-        (Ok(k), Ok(v)) => AttributeVerifier::new().require(&k, &v).unwrap_or_default(),
-        _ => AttributeVerifier::new(),
-    }
+/// The attribute pairs of every service of this build and service type: the protocol
+/// version and the transport kind. Keys and values are short literals, well inside
+/// iceoryx2's limits, so the conversions cannot fail.
+fn attribute_pairs<S: TransportService>() -> Option<[(AttributeKey, AttributeValue); 2]> {
+    let pair = |k: &str, v: &str| {
+        AttributeKey::new(k.as_bytes())
+            .ok()
+            .zip(AttributeValue::new(v.as_bytes()).ok())
+    };
+    Some([
+        pair(PROTOCOL_KEY, PROTOCOL_VERSION)?,
+        pair(TRANSPORT_KEY, S::KIND.as_str())?,
+    ])
 }
 
-use iceoryx2::service::attribute::{AttributeKey, AttributeValue};
+/// What an opener requires; an `open_or_create` that creates the service defines these.
+fn attributes<S: TransportService>() -> AttributeVerifier {
+    attribute_pairs::<S>()
+        .and_then(|[(pk, pv), (tk, tv)]| {
+            AttributeVerifier::new()
+                .require(&pk, &pv)
+                .and_then(|v| v.require(&tk, &tv))
+                .ok()
+        })
+        .unwrap_or_default()
+}
 
-/// A node of this run, named for its role (`world`, `agent-3`, `launcher`).
+/// What a creator defines: the same pairs as [`attributes`].
+fn specifier<S: TransportService>() -> AttributeSpecifier {
+    attribute_pairs::<S>()
+        .and_then(|[(pk, pv), (tk, tv)]| {
+            AttributeSpecifier::new()
+                .define(&pk, &pv)
+                .and_then(|s| s.define(&tk, &tv))
+                .ok()
+        })
+        .unwrap_or_default()
+}
+
+/// A node of this run for `role`, named [`Role::node_name`].
 ///
 /// # Errors
-/// [`ServiceError::Node`] or [`ServiceError::Namespace`].
-pub fn node(run: &RunId, role: &str) -> Result<Node<Ipc>, ServiceError> {
+/// [`ServiceError::Node`], [`ServiceError::NodeName`] or [`ServiceError::Namespace`].
+pub fn node<S: TransportService>(run: &RunId, role: Role) -> Result<Node<S>, ServiceError> {
     let mut cfg = run.iceoryx_config()?;
     if let Some(slots) = expired_connection_slots(role) {
         cfg.defaults
             .publish_subscribe
             .subscriber_expired_connection_buffer = slots;
     }
-    let node_name: NodeName = role.try_into().map_err(|e| ServiceError::Node {
-        node: role.to_string(),
-        detail: format!("{e:?}"),
-    })?;
+    let text = role.node_name();
+    let node_name: NodeName =
+        text.as_str()
+            .try_into()
+            .map_err(|source| ServiceError::NodeName {
+                text: text.clone(),
+                source,
+            })?;
     NodeBuilder::new()
         .name(&node_name)
         .config(&cfg)
-        .create::<Ipc>()
-        .map_err(|e| ServiceError::Node {
-            node: role.to_string(),
-            detail: format!("{e:?}"),
-        })
+        .create::<S>()
+        .map_err(|source| ServiceError::Node { node: text, source })
 }
 
 /// How many connections to publishers that have gone (with samples still unread) each
@@ -124,18 +308,18 @@ pub fn node(run: &RunId, role: &str) -> Result<Node<Ipc>, ServiceError> {
 /// is also at least iceoryx2's floor, the service's `subscriber_max_borrowed_samples` (2).
 /// The world subscribes to the command service of all N agents and the launcher does not
 /// know N when it creates its node, so both keep the default.
-fn expired_connection_slots(role: &str) -> Option<usize> {
-    (role.starts_with("agent-") || role == "planner").then_some(1 + SPARE)
+fn expired_connection_slots(role: Role) -> Option<usize> {
+    matches!(role, Role::Agent(_) | Role::Planner).then_some(1 + SPARE)
 }
 
-fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
-    node: &Node<Ipc>,
+fn pubsub<S: TransportService, T: std::fmt::Debug + ZeroCopySend>(
+    node: &Node<S>,
     service: &str,
     publishers: usize,
     subscribers: usize,
     buffer: usize,
     history: usize,
-) -> Result<PubSub<T>, ServiceError> {
+) -> Result<PubSub<S, T>, ServiceError> {
     let service_name = name(service)?;
     with_retry(service, || {
         node.service_builder(&service_name)
@@ -146,38 +330,27 @@ fn pubsub<T: std::fmt::Debug + ZeroCopySend>(
             .subscriber_max_buffer_size(buffer)
             .history_size(history)
             .enable_safe_overflow(true)
-            .open_or_create_with_attributes(&protocol())
+            .open_or_create_with_attributes(&attributes::<S>())
     })
 }
 
-/// Runs an `open_or_create` until it succeeds, retrying the failures that only mean another
-/// process is creating or removing the same service right now (seen with 256 agents
-/// starting at once: `DoesNotExist` from an `open_or_create`).
-fn with_retry<T, E: std::fmt::Debug>(
+/// Runs an `open_or_create` until it succeeds, retrying while iceoryx2's error is one that
+/// [`OpenFailure::is_transient`] calls transient, for up to 10 s.
+fn with_retry<T, E: Into<OpenFailure>>(
     service: &str,
     mut attempt: impl FnMut() -> Result<T, E>,
 ) -> Result<T, ServiceError> {
-    const TRANSIENT: [&str; 6] = [
-        "DoesNotExist",
-        "SystemInFlux",
-        "IsMarkedForDestruction",
-        "InCorruptedState",
-        "IsBeingCreatedByAnotherInstance",
-        "HangsInCreation",
-    ];
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
     let mut backoff = std::time::Duration::from_micros(200);
     loop {
         match attempt() {
             Ok(v) => return Ok(v),
             Err(e) => {
-                let detail = format!("{e:?}");
-                if !TRANSIENT.iter().any(|t| detail.contains(t))
-                    || std::time::Instant::now() > deadline
-                {
+                let source: OpenFailure = e.into();
+                if !source.is_transient() || std::time::Instant::now() > deadline {
                     return Err(ServiceError::Open {
                         service: service.to_string(),
-                        detail,
+                        source,
                     });
                 }
                 std::thread::sleep(backoff);
@@ -187,13 +360,13 @@ fn with_retry<T, E: std::fmt::Debug>(
     }
 }
 
-fn event_service(
-    node: &Node<Ipc>,
+fn event_service<S: TransportService>(
+    node: &Node<S>,
     service: &str,
     notifiers: usize,
     listeners: usize,
     dead: bool,
-) -> Result<Event, ServiceError> {
+) -> Result<Event<S>, ServiceError> {
     let service_name = name(service)?;
     with_retry(service, || {
         let b = node
@@ -210,7 +383,7 @@ fn event_service(
         };
         b.disable_notifier_created_event()
             .disable_notifier_dropped_event()
-            .open_or_create_with_attributes(&protocol())
+            .open_or_create_with_attributes(&attributes::<S>())
     })
 }
 
@@ -218,7 +391,11 @@ fn event_service(
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn sense(node: &Node<Ipc>, _s: Sizing, id: u32) -> Result<PubSub<SenseMsg>, ServiceError> {
+pub fn sense<S: TransportService>(
+    node: &Node<S>,
+    _s: Sizing,
+    id: u32,
+) -> Result<PubSub<S, SenseMsg>, ServiceError> {
     pubsub(node, &format!("vtolflock/sense/{id}"), 1, 1, 2, 0)
 }
 
@@ -226,11 +403,11 @@ pub fn sense(node: &Node<Ipc>, _s: Sizing, id: u32) -> Result<PubSub<SenseMsg>, 
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn neighbour(
-    node: &Node<Ipc>,
+pub fn neighbour<S: TransportService>(
+    node: &Node<S>,
     s: Sizing,
     id: u32,
-) -> Result<PubSub<NeighbourMsg>, ServiceError> {
+) -> Result<PubSub<S, NeighbourMsg>, ServiceError> {
     pubsub(
         node,
         &format!("vtolflock/neighbour/{id}"),
@@ -245,7 +422,10 @@ pub fn neighbour(
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn command(node: &Node<Ipc>, s: Sizing) -> Result<PubSub<CommandMsg>, ServiceError> {
+pub fn command<S: TransportService>(
+    node: &Node<S>,
+    s: Sizing,
+) -> Result<PubSub<S, CommandMsg>, ServiceError> {
     pubsub(node, "vtolflock/command", s.agents, 1, 4, 0)
 }
 
@@ -253,7 +433,7 @@ pub fn command(node: &Node<Ipc>, s: Sizing) -> Result<PubSub<CommandMsg>, Servic
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn status(node: &Node<Ipc>) -> Result<PubSub<StatusMsg>, ServiceError> {
+pub fn status<S: TransportService>(node: &Node<S>) -> Result<PubSub<S, StatusMsg>, ServiceError> {
     pubsub(node, "vtolflock/status", 1, 1, 2, 1)
 }
 
@@ -261,7 +441,11 @@ pub fn status(node: &Node<Ipc>) -> Result<PubSub<StatusMsg>, ServiceError> {
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn agent_wake(node: &Node<Ipc>, _s: Sizing, id: u32) -> Result<Event, ServiceError> {
+pub fn agent_wake<S: TransportService>(
+    node: &Node<S>,
+    _s: Sizing,
+    id: u32,
+) -> Result<Event<S>, ServiceError> {
     event_service(node, &format!("vtolflock/agent/{id}/wake"), 2, 1, false)
 }
 
@@ -269,7 +453,10 @@ pub fn agent_wake(node: &Node<Ipc>, _s: Sizing, id: u32) -> Result<Event, Servic
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn world_wake(node: &Node<Ipc>, s: Sizing) -> Result<Event, ServiceError> {
+pub fn world_wake<S: TransportService>(
+    node: &Node<S>,
+    s: Sizing,
+) -> Result<Event<S>, ServiceError> {
     event_service(node, "vtolflock/world/wake", s.agents + 2, 1, true)
 }
 
@@ -277,7 +464,7 @@ pub fn world_wake(node: &Node<Ipc>, s: Sizing) -> Result<Event, ServiceError> {
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn scan(node: &Node<Ipc>) -> Result<PubSub<ScanMsg>, ServiceError> {
+pub fn scan<S: TransportService>(node: &Node<S>) -> Result<PubSub<S, ScanMsg>, ServiceError> {
     pubsub(node, "vtolflock/scan", 1, 1, 2, 0)
 }
 
@@ -286,7 +473,10 @@ pub fn scan(node: &Node<Ipc>) -> Result<PubSub<ScanMsg>, ServiceError> {
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn waypoint(node: &Node<Ipc>, s: Sizing) -> Result<PubSub<WaypointMsg>, ServiceError> {
+pub fn waypoint<S: TransportService>(
+    node: &Node<S>,
+    s: Sizing,
+) -> Result<PubSub<S, WaypointMsg>, ServiceError> {
     pubsub(node, "vtolflock/waypoint", 1, s.agents + 1, 4, 1)
 }
 
@@ -294,7 +484,7 @@ pub fn waypoint(node: &Node<Ipc>, s: Sizing) -> Result<PubSub<WaypointMsg>, Serv
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn planner_wake(node: &Node<Ipc>) -> Result<Event, ServiceError> {
+pub fn planner_wake<S: TransportService>(node: &Node<S>) -> Result<Event<S>, ServiceError> {
     event_service(node, "vtolflock/planner/wake", 1, 1, false)
 }
 
@@ -302,9 +492,14 @@ pub fn planner_wake(node: &Node<Ipc>) -> Result<Event, ServiceError> {
 ///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn fault_request(node: &Node<Ipc>) -> Result<PubSub<FaultRequestMsg>, ServiceError> {
+pub fn fault_request<S: TransportService>(
+    node: &Node<S>,
+) -> Result<PubSub<S, FaultRequestMsg>, ServiceError> {
     pubsub(node, "vtolflock/fault", 1, 1, 4, 0)
 }
+
+/// The bootstrap's services: the config bytes, the children's hello, the config-ready event.
+pub type BootstrapServices<S> = (PubSub<S, [u8]>, Event<S>, Event<S>);
 
 const CONFIG: &str = "vtolflock/bootstrap/config";
 const HELLO: &str = "vtolflock/bootstrap/hello";
@@ -313,16 +508,20 @@ const CONFIG_READY: &str = "vtolflock/bootstrap/config-ready";
 /// The launcher's side of the bootstrap: the config bytes (history 1) and the two events.
 /// Sized for `children` processes.
 ///
+/// A child learns the run's [`TransportKind`] only from these bytes, so a child opens the
+/// bootstrap with a kind it knows beforehand (the launcher's, [`Ipc`], unless it is told
+/// otherwise): in a run of another kind the bootstrap is the one exchange on a second node.
+///
 /// # Errors
 /// [`ServiceError::Open`].
-pub fn bootstrap_create(
-    node: &Node<Ipc>,
+pub fn bootstrap_create<S: TransportService>(
+    node: &Node<S>,
     children: usize,
-) -> Result<(PubSub<[u8]>, Event, Event), ServiceError> {
+) -> Result<BootstrapServices<S>, ServiceError> {
     let open_err = |service: &'static str| {
-        move |e: &dyn std::fmt::Debug| ServiceError::Open {
+        move |e: OpenFailure| ServiceError::Open {
             service: service.to_string(),
-            detail: format!("{e:?}"),
+            source: e,
         }
     };
     let config = node
@@ -333,8 +532,8 @@ pub fn bootstrap_create(
         .max_nodes(children + 1 + SPARE)
         .history_size(1)
         .subscriber_max_buffer_size(1)
-        .create_with_attributes(&AttributeSpecifier::new())
-        .map_err(|e| open_err(CONFIG)(&e))?;
+        .create_with_attributes(&specifier::<S>())
+        .map_err(|e| open_err(CONFIG)(e.into()))?;
     let hello = node
         .service_builder(&name(HELLO)?)
         .event()
@@ -342,8 +541,8 @@ pub fn bootstrap_create(
         .max_listeners(1)
         .max_nodes(children + 1 + SPARE)
         .event_id_max_value(Signal::MAX_ID)
-        .create()
-        .map_err(|e| open_err(HELLO)(&e))?;
+        .create_with_attributes(&specifier::<S>())
+        .map_err(|e| open_err(HELLO)(e.into()))?;
     let ready = node
         .service_builder(&name(CONFIG_READY)?)
         .event()
@@ -351,8 +550,8 @@ pub fn bootstrap_create(
         .max_listeners(children + SPARE)
         .max_nodes(children + 1 + SPARE)
         .event_id_max_value(Signal::MAX_ID)
-        .create()
-        .map_err(|e| open_err(CONFIG_READY)(&e))?;
+        .create_with_attributes(&specifier::<S>())
+        .map_err(|e| open_err(CONFIG_READY)(e.into()))?;
     Ok((config, hello, ready))
 }
 
@@ -360,51 +559,62 @@ pub fn bootstrap_create(
 /// the scenario yet).
 ///
 /// # Errors
-/// [`ServiceError::Open`], typically because no launcher created this run.
-pub fn bootstrap_open(node: &Node<Ipc>) -> Result<(PubSub<[u8]>, Event, Event), ServiceError> {
-    let open_err = |service: &str, e: &dyn std::fmt::Debug| ServiceError::Open {
+/// [`ServiceError::Open`], typically because no launcher created this run
+/// ([`PublishSubscribeOpenError::DoesNotExist`] in its source).
+pub fn bootstrap_open<S: TransportService>(
+    node: &Node<S>,
+) -> Result<BootstrapServices<S>, ServiceError> {
+    let open_err = |service: &str, source: OpenFailure| ServiceError::Open {
         service: service.to_string(),
-        detail: format!("{e:?} (is the launcher of this run alive?)"),
+        source,
     };
     let config = node
         .service_builder(&name(CONFIG)?)
         .publish_subscribe::<[u8]>()
-        .open()
-        .map_err(|e| open_err(CONFIG, &e))?;
+        .open_with_attributes(&attributes::<S>())
+        .map_err(|e| open_err(CONFIG, e.into()))?;
     let hello = node
         .service_builder(&name(HELLO)?)
         .event()
-        .open()
-        .map_err(|e| open_err(HELLO, &e))?;
+        .open_with_attributes(&attributes::<S>())
+        .map_err(|e| open_err(HELLO, e.into()))?;
     let ready = node
         .service_builder(&name(CONFIG_READY)?)
         .event()
-        .open()
-        .map_err(|e| open_err(CONFIG_READY, &e))?;
+        .open_with_attributes(&attributes::<S>())
+        .map_err(|e| open_err(CONFIG_READY, e.into()))?;
     Ok((config, hello, ready))
 }
 
-/// Maps any port-creation error into [`ServiceError::Port`].
-pub fn port_err(service: &str) -> impl Fn(&dyn std::fmt::Debug) -> ServiceError + '_ {
+/// Maps an iceoryx2 port error (creating a port, loaning, sending, receiving, notifying,
+/// waiting) into [`ServiceError::Port`], keeping the error itself as the source.
+pub fn port_err<E>(service: &str) -> impl Fn(&E) -> ServiceError + '_
+where
+    E: std::error::Error + Clone + Send + Sync + 'static,
+{
     move |e| ServiceError::Port {
         service: service.to_string(),
-        detail: format!("{e:?}"),
+        source: Box::new(e.clone()),
     }
 }
 
-/// `listener.timed_wait`, except that a signal interrupting the wait is not an error: the
-/// caller's loop then sees the termination request on its next check.
+/// `listener.timed_wait`, except that a signal interrupting the wait is not an error (the
+/// caller's loop then sees the termination request on its next check) and that a zero
+/// timeout polls once: the kernel reads a zero socket timeout as "block forever", so the
+/// datagram kind would never return from one.
+///
+/// On [`IpcFutex`], `timed_wait` polls adaptively rather than sleeping in the kernel (see
+/// [`crate::transport`]); use [`block_events`] where no deadline is needed.
 ///
 /// # Errors
 /// [`ServiceError::Port`] for real listener failures.
-pub fn wait_events<F: FnMut(EventActivation)>(
-    listener: &iceoryx2::port::listener::Listener<Ipc>,
+pub fn wait_events<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
+    listener: &iceoryx2::port::listener::Listener<S>,
     callback: F,
     timeout: std::time::Duration,
     service: &str,
 ) -> Result<(), ServiceError> {
     use iceoryx2::port::listener::ListenerWaitError;
-    // A zero socket timeout means "block forever" to the kernel: poll instead.
     let waited = if timeout.is_zero() {
         listener.try_wait(callback)
     } else {
@@ -416,14 +626,45 @@ pub fn wait_events<F: FnMut(EventActivation)>(
     }
 }
 
+/// How a blocking wait ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[must_use]
+pub enum Woken {
+    /// Notifications arrived: this many (0 is possible, for coalesced wake-ups).
+    Events(u64),
+    /// A signal interrupted the wait; ask the node (`node.wait(Duration::ZERO)`) whether it
+    /// was a termination request.
+    Signal,
+}
+
+/// `listener.blocking_wait`: sleeps until a notification or a signal. On [`IpcFutex`] this
+/// is a futex sleep (`sem_wait`), on [`Ipc`] a blocking `recv`. A signal ends the wait only
+/// once iceoryx2's handler is installed (the node's first `wait`) and only in the thread it
+/// is delivered to: wait on the main thread, or block SIGINT/SIGTERM in the others.
+///
+/// # Errors
+/// [`ServiceError::Port`] for real listener failures.
+pub fn block_events<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
+    listener: &iceoryx2::port::listener::Listener<S>,
+    callback: F,
+    service: &str,
+) -> Result<Woken, ServiceError> {
+    use iceoryx2::port::listener::ListenerWaitError;
+    match listener.blocking_wait(callback) {
+        Ok(n) => Ok(Woken::Events(n)),
+        Err(ListenerWaitError::InterruptSignal) => Ok(Woken::Signal),
+        Err(e) => Err(port_err(service)(&e)),
+    }
+}
+
 /// Like [`wait_events`], but first polls the listener for up to `spin`, yielding the CPU
 /// between polls: on one CPU the process being waited for then runs without a full
 /// sleep/wake-up cycle. Returns the number of events seen.
 ///
 /// # Errors
 /// [`ServiceError::Port`] for real listener failures.
-pub fn spin_then_wait<F: FnMut(EventActivation)>(
-    listener: &iceoryx2::port::listener::Listener<Ipc>,
+pub fn spin_then_wait<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
+    listener: &iceoryx2::port::listener::Listener<S>,
     mut callback: F,
     spin: std::time::Duration,
     timeout: std::time::Duration,
@@ -461,17 +702,18 @@ pub fn spin_then_wait<F: FnMut(EventActivation)>(
     Ok(seen)
 }
 
-/// The pid of the live node named `role` in this run (waits up to 5 s for it to appear).
+/// The pid of the live node of `role` in this run (waits up to 5 s for it to appear).
 #[must_use]
-pub fn node_pid(node: &Node<Ipc>, role: &str) -> Option<i32> {
+pub fn node_pid<S: iceoryx2::service::Service>(node: &Node<S>, role: Role) -> Option<i32> {
     use iceoryx2::node::NodeView;
+    let wanted = role.node_name();
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
     loop {
         let mut pid = None;
-        let _ = Node::<Ipc>::list(node.config(), |state| {
+        let _ = Node::<S>::list(node.config(), |state| {
             if let NodeState::Alive(view) = &state
                 && let Some(d) = view.details()
-                && d.name().as_str() == role
+                && d.name().as_str() == wanted
             {
                 pid = Some(d.process_id().value());
                 return CallbackProgression::Stop;
@@ -499,12 +741,11 @@ mod tests {
 
     /// A zero timeout must return at once: the kernel reads a zero socket timeout as
     /// "forever", which once hung a real-time world whose tick budget had just run out.
-    #[test]
-    fn zero_timeout_waits_return_at_once() {
+    fn zero_timeout_waits_return_at_once<S: TransportService>() {
         let run = RunId::fresh();
         run.create_dir().expect("run dir");
         let result = (|| -> Result<(), ServiceError> {
-            let node = node(&run, "test")?;
+            let node = node::<S>(&run, Role::Tool("test"))?;
             let listener = planner_wake(&node)?
                 .listener_builder()
                 .create()
@@ -528,6 +769,96 @@ mod tests {
         })();
         let _ = run.remove_all();
         result.expect("iceoryx2 set-up");
+        assert!(run.leftovers().is_empty());
+    }
+
+    #[test]
+    fn zero_timeout_waits_return_at_once_on_datagrams() {
+        zero_timeout_waits_return_at_once::<Ipc>();
+    }
+
+    #[test]
+    fn zero_timeout_waits_return_at_once_on_futexes() {
+        zero_timeout_waits_return_at_once::<IpcFutex>();
+    }
+
+    /// Retries follow iceoryx2's variants, not the text of their `Debug` output.
+    #[test]
+    fn transient_and_incompatible_failures_are_told_apart_by_variant() {
+        use PublishSubscribeOpenOrCreateError as P;
+        let transient = [
+            OpenFailure::PubSub(P::SystemInFlux),
+            OpenFailure::PubSub(P::PublishSubscribeOpenError(
+                PublishSubscribeOpenError::DoesNotExist,
+            )),
+            OpenFailure::PubSub(P::PublishSubscribeCreateError(
+                PublishSubscribeCreateError::IsBeingCreatedByAnotherInstance,
+            )),
+            OpenFailure::Event(EventOpenOrCreateError::EventOpenError(
+                EventOpenError::IsMarkedForDestruction,
+            )),
+            OpenFailure::EventCreate(EventCreateError::ServiceInCorruptedState),
+        ];
+        for f in transient {
+            assert!(f.is_transient(), "{f:?}");
+            assert!(!f.is_incompatible(), "{f:?}");
+        }
+        let incompatible = [
+            OpenFailure::PubSub(P::PublishSubscribeOpenError(
+                PublishSubscribeOpenError::IncompatibleTypes,
+            )),
+            OpenFailure::EventOpen(EventOpenError::IncompatibleAttributes),
+        ];
+        for f in incompatible {
+            assert!(!f.is_transient(), "{f:?}");
+            assert!(f.is_incompatible(), "{f:?}");
+        }
+        let neither =
+            OpenFailure::PubSubCreate(PublishSubscribeCreateError::InsufficientPermissions);
+        assert!(!neither.is_transient() && !neither.is_incompatible());
+    }
+
+    /// A process of the other transport kind is refused at open, with the hint, and the
+    /// error keeps iceoryx2's variant as its source.
+    #[test]
+    fn the_other_transport_kind_is_refused_at_open() {
+        let run = RunId::fresh();
+        run.create_dir().expect("run dir");
+        let result = (|| -> Result<ServiceError, ServiceError> {
+            let datagram = node::<Ipc>(&run, Role::Tool("datagram"))?;
+            let futex = node::<IpcFutex>(&run, Role::Tool("futex"))?;
+            let sizing = Sizing {
+                agents: 2,
+                max_degree: 1,
+            };
+            let _event = world_wake(&datagram, sizing)?;
+            let _pubsub = command(&datagram, sizing)?;
+            let Err(e) = world_wake(&futex, sizing) else {
+                panic!("a futex node opened a datagram event service");
+            };
+            assert!(matches!(
+                e.open_failure(),
+                Some(OpenFailure::Event(EventOpenOrCreateError::EventOpenError(
+                    EventOpenError::IncompatibleAttributes
+                )))
+            ));
+            let Err(e) = command(&futex, sizing) else {
+                panic!("a futex node opened a datagram pub/sub service");
+            };
+            Ok(e)
+        })();
+        let _ = run.remove_all();
+        let e = result.expect("iceoryx2 set-up");
+        let text = e.to_string();
+        assert!(
+            text.contains("vtolflock/command") && text.contains("transport kind"),
+            "{text}"
+        );
+        let source = std::error::Error::source(&e).expect("source");
+        assert!(
+            source.to_string().contains("IncompatibleAttributes"),
+            "{source}"
+        );
         assert!(run.leftovers().is_empty());
     }
 }

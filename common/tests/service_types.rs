@@ -2,6 +2,7 @@
 //! at start-up with an error that names the service, not with a crash or a silent mismatch.
 
 use iceoryx2::prelude::*;
+use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::services::{self, Sizing};
@@ -13,7 +14,7 @@ fn a_service_of_another_payload_type_is_refused_clearly() {
     unsafe { std::env::set_var("VTOLFLOCK_RUN_BASE", &base) };
     let run = RunId::fresh();
     run.create_dir().expect("run dir");
-    let node = services::node(&run, "intruder").expect("node");
+    let node = services::node::<services::Ipc>(&run, Role::Tool("intruder")).expect("node");
     // Another build's idea of the command service: a bare u64 payload.
     let name: ServiceName = "vtolflock/command".try_into().expect("name");
     let _foreign = node

@@ -10,10 +10,11 @@ use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use vtolflock_common::events::Signal;
-use vtolflock_common::messages::{FaultRequestMsg, RunPhase, StatusMsg};
+use vtolflock_common::messages::{FaultCode, FaultRequestMsg, RunPhase, StatusMsg};
+use vtolflock_common::role::Role;
 use vtolflock_common::run::{RunId, stale_runs};
-use vtolflock_common::scenario::FaultKind;
 use vtolflock_common::scenario::Scenario;
+use vtolflock_common::scenario::{FaultKind, FaultTarget};
 use vtolflock_common::services::{self, port_err};
 use vtolflock_world::event_log::{LoggedEvent, read_events};
 use vtolflock_world::report::{Outcome, RunReport};
@@ -78,7 +79,7 @@ pub struct Restart {
 
 /// One child process and what it takes to start it again.
 struct ChildProc {
-    role: String,
+    role: Role,
     args: Vec<String>,
     child: Child,
     /// Starts after the first, by the restart policy or a scripted restart.
@@ -94,11 +95,11 @@ struct RunGuard {
 }
 
 impl RunGuard {
-    fn spawn(&mut self, role: &str, args: &[String]) -> Result<u32> {
+    fn spawn(&mut self, role: Role, args: &[String]) -> Result<u32> {
         self.spawn_again(role, args, 0)
     }
 
-    fn spawn_again(&mut self, role: &str, args: &[String], restarts: u32) -> Result<u32> {
+    fn spawn_again(&mut self, role: Role, args: &[String], restarts: u32) -> Result<u32> {
         let exe = std::env::current_exe().context("locating the vtolflock executable")?;
         let mut cmd = Command::new(&exe);
         cmd.args(args).args(&self.child_args).stdin(Stdio::null());
@@ -117,7 +118,7 @@ impl RunGuard {
             .with_context(|| format!("spawning {role} ({})", exe.display()))?;
         let pid = child.id();
         self.children.push(ChildProc {
-            role: role.to_string(),
+            role,
             args: args.to_vec(),
             child,
             restarts,
@@ -126,11 +127,11 @@ impl RunGuard {
         Ok(pid)
     }
 
-    fn find(&mut self, role: &str) -> Option<&mut ChildProc> {
+    fn find(&mut self, role: Role) -> Option<&mut ChildProc> {
         self.children.iter_mut().find(|c| c.role == role)
     }
 
-    fn signal(&mut self, role: &str, sig: i32) -> Option<u32> {
+    fn signal(&mut self, role: Role, sig: i32) -> Option<u32> {
         let c = self.find(role)?;
         // SAFETY: a pid of our own unreaped child, so it cannot have been reused.
         unsafe { libc::kill(c.child.id() as i32, sig) };
@@ -153,7 +154,7 @@ impl RunGuard {
 
     /// Kills `role` and waits for it, then starts it again with the same arguments (and
     /// `extra`). Returns (old pid, new pid).
-    fn restart(&mut self, role: &str, extra: &[&str]) -> Result<Option<(u32, u32)>> {
+    fn restart(&mut self, role: Role, extra: &[&str]) -> Result<Option<(u32, u32)>> {
         let Some(at) = self.children.iter().position(|c| c.role == role) else {
             return Ok(None);
         };
@@ -176,7 +177,7 @@ impl RunGuard {
         self.children.retain_mut(|c| match c.child.try_wait() {
             Ok(Some(status)) => {
                 ended.push(Ended {
-                    role: c.role.clone(),
+                    role: c.role,
                     pid: c.child.id(),
                     status,
                     args: std::mem::take(&mut c.args),
@@ -192,7 +193,7 @@ impl RunGuard {
 
 /// A child that has ended.
 struct Ended {
-    role: String,
+    role: Role,
     pid: u32,
     status: ExitStatus,
     args: Vec<String>,
@@ -270,7 +271,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         children: Vec::new(),
         child_args: opts.child_args.clone(),
     };
-    let node = services::node(&run, "launcher")?;
+    let node = services::node::<services::Ipc>(&run, Role::Launcher)?;
     let _ = node.wait(Duration::ZERO);
     // The run's first node has just made iceoryx2's world-writable node counter.
     run.restrict_shm_permissions().map_err(|(file, e)| {
@@ -356,7 +357,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     };
 
     let world_pid = guard.spawn(
-        "world",
+        Role::World,
         &["world".into(), "--run-id".into(), run.to_string()],
     )?;
     let deadline = Instant::now() + STARTUP_TIMEOUT;
@@ -371,7 +372,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     }
     let planner_pid = if s.mission.is_some() {
         Some(guard.spawn(
-            "planner",
+            Role::Planner,
             &["planner".into(), "--run-id".into(), run.to_string()],
         )?)
     } else {
@@ -387,7 +388,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             a.id.to_string(),
         ];
         args.extend(opts.agent_args.iter().cloned());
-        agent_pids.push(guard.spawn(&format!("agent {}", a.id), &args)?);
+        agent_pids.push(guard.spawn(Role::Agent(a.id), &args)?);
     }
 
     let draw = opts.progress && std::io::stderr().is_terminal();
@@ -441,30 +442,45 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             .map_err(|e| port_err("fault")(&e))?
         {
             let req = *req.payload();
-            let before = restarts.len();
-            injected.push(Injected {
-                tick: req.tick,
-                at_s: vtolflock_common::math::tick_time(req.tick, s.rate_hz),
-                kind: fault_kind(req.kind).map_or("unknown", FaultKind::as_str),
-                target: target_role(&req).replace(' ', ":"),
-                pid: guard.find(&target_role(&req)).map(|c| c.child.id()),
-            });
-            let done = carry_out(&mut guard, &node, &req, started, &mut restarts)?;
-            for r in &restarts[before..] {
-                if let Some(at) = s
-                    .agents
-                    .iter()
-                    .position(|a| r.role == format!("agent {}", a.id))
-                {
-                    agent_pids[at] = r.new_pid;
+            let decoded = req
+                .fault_code()
+                .and_then(|code| Ok((code, req.fault_target()?)));
+            let done = match decoded {
+                Ok((code, target)) => {
+                    let role = role_of(target);
+                    let before = restarts.len();
+                    injected.push(Injected {
+                        tick: req.tick,
+                        at_s: vtolflock_common::math::tick_time(req.tick, s.rate_hz),
+                        kind: code.as_str(),
+                        target: target.to_string(),
+                        pid: guard.find(role).map(|c| c.child.id()),
+                    });
+                    let done =
+                        carry_out(&mut guard, &node, &req, code, role, started, &mut restarts)?;
+                    for r in &restarts[before..] {
+                        if let Some(at) = s
+                            .agents
+                            .iter()
+                            .position(|a| r.role == Role::Agent(a.id).to_string())
+                        {
+                            agent_pids[at] = r.new_pid;
+                        }
+                    }
+                    if target == FaultTarget::World && code == FaultCode::Kill {
+                        world_killed_at = Some(req.tick);
+                    }
+                    if target == FaultTarget::World && code == FaultCode::Stop && req.wall_ms > 0 {
+                        continue_world = Some(Instant::now() + Duration::from_millis(req.wall_ms));
+                    }
+                    done
                 }
-            }
-            if req.target == 1 && req.kind == FaultKind::Kill as u32 {
-                world_killed_at = Some(req.tick);
-            }
-            if req.target == 1 && req.kind == FaultKind::Stop as u32 && req.wall_ms > 0 {
-                continue_world = Some(Instant::now() + Duration::from_millis(req.wall_ms));
-            }
+                Err(e) => {
+                    // Acknowledged all the same, so that the world does not wait for it.
+                    tracing::warn!(seq = req.seq, tick = req.tick, "fault request ignored: {e}");
+                    true
+                }
+            };
             if done {
                 world_wake
                     .notify_with_custom_event_id(Signal::FaultDone.id())
@@ -473,17 +489,17 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         }
         if continue_world.is_some_and(|t| Instant::now() >= t) {
             continue_world = None;
-            guard.signal("world", libc::SIGCONT);
+            guard.signal(Role::World, libc::SIGCONT);
         }
         let ended = guard.reap();
-        if ended.iter().any(|e| e.role != "world") {
+        if ended.iter().any(|e| e.role != Role::World) {
             // iceoryx2's dead-node cleanup: it releases the dead process's ports and sends the
             // world a NotifierDead event, so that it looks at once.
             let cleaned = node.try_cleanup_dead_nodes();
             tracing::debug!(?cleaned, "launcher: dead nodes cleaned");
         }
         for e in ended {
-            if e.role == "world" {
+            if e.role == Role::World {
                 world_status = Some(e.status);
                 continue;
             }
@@ -502,7 +518,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
                 tracing::error!("{cause}");
                 failure = Some(cause);
                 guard.continue_all();
-                guard.signal("world", libc::SIGTERM);
+                guard.signal(Role::World, libc::SIGTERM);
                 continue;
             }
             if restart {
@@ -534,19 +550,15 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             let (_, e) = backoff.remove(i);
             let _ = node.try_cleanup_dead_nodes();
             let mut args = e.args.clone();
-            if e.role == "planner" && !args.iter().any(|a| a == "--restarted") {
+            if e.role == Role::Planner && !args.iter().any(|a| a == "--restarted") {
                 args.push("--restarted".into());
             }
-            let new_pid = guard.spawn_again(&e.role, &args, e.restarts + 1)?;
-            if let Some(at) = s
-                .agents
-                .iter()
-                .position(|a| e.role == format!("agent {}", a.id))
-            {
+            let new_pid = guard.spawn_again(e.role, &args, e.restarts + 1)?;
+            if let Some(at) = s.agents.iter().position(|a| e.role == Role::Agent(a.id)) {
                 agent_pids[at] = new_pid;
             }
             restarts.push(Restart {
-                role: e.role.clone(),
+                role: e.role.to_string(),
                 old_pid: e.pid,
                 new_pid,
                 reason: "policy",
@@ -563,7 +575,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         if interrupted() && !sent_term {
             tracing::warn!("interrupted: stopping the world and the agents");
             guard.continue_all();
-            guard.signal("world", libc::SIGTERM);
+            guard.signal(Role::World, libc::SIGTERM);
             sent_term = true;
         }
     }
@@ -766,51 +778,43 @@ fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
     }
 }
 
-/// Carries out one fault request of the world. Returns whether to acknowledge it (not for a
-/// killed or stopped world: it is not there to read it; a stopped one gets it when continued).
+/// Carries out fault `code` on `role`; returns whether the world should be told it is done
+/// (not for a killed or stopped world: it is not there to read it; a stopped one gets it when continued).
 fn carry_out(
     guard: &mut RunGuard,
     node: &iceoryx2::node::Node<services::Ipc>,
     req: &FaultRequestMsg,
+    code: FaultCode,
+    role: Role,
     started: Instant,
     restarts: &mut Vec<Restart>,
 ) -> Result<bool> {
-    let role = target_role(req);
-    let kind = fault_kind(req.kind);
-    tracing::info!(
-        tick = req.tick,
-        kind = kind.map_or("unknown", FaultKind::as_str),
-        role,
-        "carrying out a scripted fault"
-    );
-    match kind {
-        Some(FaultKind::Kill) => {
-            guard.signal(&role, libc::SIGKILL);
+    tracing::info!(tick = req.tick, kind = code.as_str(), %role, "carrying out a scripted fault");
+    match code {
+        FaultCode::Kill => {
+            guard.signal(role, libc::SIGKILL);
         }
-        Some(FaultKind::Stop) => {
-            guard.signal(&role, libc::SIGSTOP);
+        FaultCode::Stop => {
+            guard.signal(role, libc::SIGSTOP);
         }
-        Some(FaultKind::Cont) => {
-            guard.signal(&role, libc::SIGCONT);
+        FaultCode::Cont => {
+            guard.signal(role, libc::SIGCONT);
         }
-        Some(FaultKind::Restart) => {
+        FaultCode::Restart => {
             // The old process is reaped here, so the policy never sees it end.
-            let extra: &[&str] = if role == "planner" {
+            let extra: &[&str] = if role == Role::Planner {
                 &["--restarted"]
             } else {
                 &[]
             };
-            let old = guard.find(&role).map(|c| c.child.id());
-            if old.is_some() {
-                if let Some(c) = guard.find(&role) {
-                    let _ = c.child.kill();
-                    let _ = c.child.wait();
-                }
+            if let Some(c) = guard.find(role) {
+                let _ = c.child.kill();
+                let _ = c.child.wait();
                 let _ = node.try_cleanup_dead_nodes();
             }
-            if let Some((old_pid, new_pid)) = guard.restart(&role, extra)? {
+            if let Some((old_pid, new_pid)) = guard.restart(role, extra)? {
                 restarts.push(Restart {
-                    role: role.clone(),
+                    role: role.to_string(),
                     old_pid,
                     new_pid,
                     reason: "scripted",
@@ -818,29 +822,17 @@ fn carry_out(
                 });
             }
         }
-        _ => tracing::warn!(kind = req.kind, "unknown fault request ignored"),
     }
-    Ok(req.target != 1 || !matches!(kind, Some(FaultKind::Kill)))
+    Ok(role != Role::World || code != FaultCode::Kill)
 }
 
-/// The launcher's name of the process a fault request targets.
-fn target_role(req: &FaultRequestMsg) -> String {
-    match req.target {
-        0 => format!("agent {}", req.agent_id),
-        1 => "world".to_string(),
-        _ => "planner".to_string(),
+/// The launcher's child that a fault target names.
+fn role_of(target: FaultTarget) -> Role {
+    match target {
+        FaultTarget::Agent(id) => Role::Agent(id),
+        FaultTarget::World => Role::World,
+        FaultTarget::Planner => Role::Planner,
     }
-}
-
-fn fault_kind(code: u32) -> Option<FaultKind> {
-    [
-        FaultKind::Kill,
-        FaultKind::Stop,
-        FaultKind::Cont,
-        FaultKind::Restart,
-    ]
-    .into_iter()
-    .find(|k| *k as u32 == code)
 }
 
 /// Resident set of process `pid`, KiB (0 if it is gone).

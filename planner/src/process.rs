@@ -10,6 +10,7 @@ use vtolflock_common::events::Signal;
 use vtolflock_common::map::{MapFileError, Pose2};
 use vtolflock_common::messages::{SCAN_FLAG_RESYNC, WaypointMsg, monotonic_ns};
 use vtolflock_common::reference::Reference;
+use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::{Mission, Scenario};
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
@@ -87,7 +88,7 @@ pub fn mission_planner(
 /// # Errors
 /// [`PlannerProcessError`] for set-up failures.
 pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerProcessError> {
-    let node = services::node(run, "planner")?;
+    let node = services::node::<services::Ipc>(run, Role::Planner)?;
     let _ = node.wait(Duration::ZERO);
     let (scenario, _bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
     let m = scenario
@@ -103,7 +104,7 @@ pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerPro
         Some(mission_planner(&scenario, &m, start)?)
     };
     let sizing = Sizing::of(&scenario);
-    let world_pid = services::node_pid(&node, "world").ok_or(PlannerProcessError::NoWorld)?;
+    let world_pid = services::node_pid(&node, Role::World).ok_or(PlannerProcessError::NoWorld)?;
 
     let scans = services::scan(&node)?
         .subscriber_builder()

@@ -16,11 +16,12 @@ use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::latency::{HopRecorder, LatencyError};
 use vtolflock_common::messages::{
-    CommandStatus, FaultRequestMsg, MAX_BEAMS, RunPhase, SENSE_FLAG_STOP, SENSE_FLAG_WELCOME,
-    ScanMsg, SenseMsg, StatusMsg, is_removed, monotonic_ns,
+    CommandStatus, FaultCode, FaultRequestMsg, MAX_BEAMS, RunPhase, SENSE_FLAG_STOP,
+    SENSE_FLAG_WELCOME, ScanMsg, SenseMsg, StatusMsg, is_removed, monotonic_ns,
 };
+use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
-use vtolflock_common::scenario::{FaultTarget, Mode};
+use vtolflock_common::scenario::Mode;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
 use vtolflock_common::vehicle::Inputs;
 use vtolflock_common::wake::{WakePlan, pin_to_cpu};
@@ -85,7 +86,7 @@ pub enum WorldError {
 /// # Errors
 /// [`WorldError`]; a diverged run is not an error (it is the report's outcome).
 pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
-    let node = services::node(run, "world")?;
+    let node = services::node::<services::Ipc>(run, Role::World)?;
     let _ = node.wait(Duration::ZERO);
     let (scenario, bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
     let realtime = scenario.mode == Mode::Realtime;
@@ -284,22 +285,13 @@ pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldError> {
         for f in scenario.process_faults_at(k) {
             fault_seq += 1;
             tracing::info!(tick = k, kind = f.kind.as_str(), target = %f.target, "fault");
-            let request = FaultRequestMsg {
-                seq: fault_seq,
-                tick: k,
-                kind: f.kind as u32,
-                target: match f.target {
-                    FaultTarget::Agent(_) => 0,
-                    FaultTarget::World => 1,
-                    FaultTarget::Planner => 2,
-                },
-                agent_id: match f.target {
-                    FaultTarget::Agent(id) => id,
-                    _ => 0,
-                },
-                _reserved: 0,
-                wall_ms: f.wall_ms.unwrap_or(0),
+            // `process_faults_at` yields process faults only, and each has a code.
+            let Ok(code) = FaultCode::try_from(f.kind) else {
+                tracing::error!(tick = k, kind = f.kind.as_str(), "not a process fault");
+                continue;
             };
+            let request =
+                FaultRequestMsg::new(fault_seq, k, code, f.target, f.wall_ms.unwrap_or(0));
             fault_requests
                 .send_copy(request)
                 .map_err(|e| port_err("fault")(&e))?;

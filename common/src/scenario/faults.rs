@@ -54,6 +54,15 @@ pub enum FaultTarget {
 }
 
 impl FaultTarget {
+    /// The agent's id, for an agent.
+    #[must_use]
+    pub fn agent_id(self) -> Option<u32> {
+        match self {
+            Self::Agent(id) => Some(id),
+            _ => None,
+        }
+    }
+
     /// `agent:N`, `world` or `planner`.
     #[must_use]
     pub fn parse(text: &str) -> Option<Self> {

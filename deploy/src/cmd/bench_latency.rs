@@ -37,6 +37,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use vtolflock_common::latency::{HopRecorder, HopStats};
 use vtolflock_common::messages::monotonic_ns;
+use vtolflock_common::role::Role;
 use vtolflock_common::rt;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, Ipc, port_err};
@@ -614,7 +615,7 @@ fn iceoryx_initiator(
     record: &mut impl FnMut(u64, u64, &Ping, u64),
 ) -> Result<()> {
     let event = transport == Transport::Iceoryx2Event;
-    let node = services::node(&guard.run, "bench-initiator")?;
+    let node = services::node::<Ipc>(&guard.run, Role::Tool("bench-initiator"))?;
     let ports = iox_ports(&node, (PING_SERVICE, PING_WAKE), (PONG_SERVICE, PONG_WAKE))?;
     guard.spawn_peer(transport, cpus.map(|c| c[1]))?;
     let ready = ports.receive(true, || guard.check_peer())?;
@@ -744,7 +745,7 @@ pub fn peer(args: PeerArgs) -> Result<u8> {
     match args.transport {
         Transport::Iceoryx2Event | Transport::Iceoryx2Poll => {
             let event = args.transport == Transport::Iceoryx2Event;
-            let node = services::node(&run, "bench-peer")?;
+            let node = services::node::<Ipc>(&run, Role::Tool("bench-peer"))?;
             let ports = iox_ports(&node, (PONG_SERVICE, PONG_WAKE), (PING_SERVICE, PING_WAKE))?;
             ports.send(
                 Ping {
