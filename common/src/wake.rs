@@ -25,6 +25,9 @@ pub enum WakeStrategy {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TransportParams {
+    /// The iceoryx2 service type: `ipc` (unix-datagram events) or `ipc-futex` (semaphore
+    /// events in shared memory), see [`crate::transport`]. Default `ipc`.
+    pub kind: crate::transport::TransportKind,
     /// Default `auto`.
     pub wake: WakeStrategy,
     /// Number of chains; 0 picks by N (see [`WakePlan::auto_chains`]). Default 0.
@@ -74,6 +77,7 @@ impl TransportParams {
 impl Default for TransportParams {
     fn default() -> Self {
         Self {
+            kind: crate::transport::TransportKind::Ipc,
             wake: WakeStrategy::Auto,
             chains: 0,
             pin_cpus: true,
@@ -253,6 +257,7 @@ mod tests {
                     pin_cpus: true,
                     cpus: 2,
                     spin_us: None,
+                    ..TransportParams::default()
                 },
             );
             let mut woken = vec![0; n];

@@ -327,3 +327,32 @@ fn actuator_limits_and_supervisor_are_read() {
     let (_, key, _) = invalid(&bad);
     assert_eq!(key, "vehicle.thrust_limits");
 }
+
+#[test]
+fn transport_kind_is_ipc_by_default_and_ipc_futex_on_request() {
+    use vtolflock_common::transport::TransportKind;
+    let s = Scenario::paper().expect("embedded scenario");
+    assert_eq!(s.transport.kind, TransportKind::Ipc);
+    let text = format!("{PAPER_TOML}\n[transport]\nkind = \"ipc-futex\"\n");
+    let s = Scenario::from_toml_str(&text, "test.toml").expect("ipc-futex");
+    assert_eq!(s.transport.kind, TransportKind::IpcFutex);
+}
+
+#[test]
+fn an_unknown_transport_kind_names_line_and_choices() {
+    let text = format!("{PAPER_TOML}\n[transport]\nkind = \"futex\"\n");
+    match Scenario::from_toml_str(&text, "test.toml") {
+        Err(e @ ScenarioError::Syntax { .. }) => {
+            let msg = e.to_string();
+            let ScenarioError::Syntax { line, .. } = e else {
+                unreachable!()
+            };
+            assert_eq!(line, line_of(&text, "kind = \"futex\""));
+            assert!(
+                msg.contains("futex") && msg.contains("ipc-futex") && msg.contains("`ipc`"),
+                "{msg}"
+            );
+        }
+        other => panic!("expected Syntax, got {other:?}"),
+    }
+}

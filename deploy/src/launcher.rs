@@ -16,6 +16,7 @@ use vtolflock_common::run::{RunId, stale_runs};
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::scenario::{FaultKind, FaultTarget};
 use vtolflock_common::services::{self, port_err};
+use vtolflock_common::transport::TransportKind;
 use vtolflock_world::event_log::{LoggedEvent, read_events};
 use vtolflock_world::report::{Outcome, RunReport};
 
@@ -50,6 +51,8 @@ pub struct Launched {
     pub injected: Vec<Injected>,
     /// Wall time from the launch to the world's tick 0, s (None if it never got there).
     pub startup_s: Option<f64>,
+    /// The service type the processes ran on (not yet always the scenario's: see `launch`).
+    pub transport: TransportKind,
 }
 
 /// A scripted process fault as the launcher carried it out.
@@ -250,6 +253,13 @@ fn raise_fd_limit(agents: usize) -> Result<()> {
 /// # Errors
 /// Start-up failures, a child that fails, or a world that ends without a report.
 pub fn launch(s: &Scenario, opts: &LaunchOptions) -> Result<Launched> {
+    if s.transport.kind != TransportKind::Ipc {
+        // Issue 9: the drivers that take the service type from the scenario are not in yet.
+        tracing::warn!(
+            "[transport] kind = \"{}\" is not wired into the process drivers yet; this run uses \"ipc\"",
+            s.transport.kind
+        );
+    }
     clean_stale_runs();
     raise_fd_limit(s.agents.len())?;
     let run = RunId::fresh();
@@ -642,6 +652,8 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         restarts,
         injected,
         startup_s,
+        // Issue 9: the process drivers run on `ipc` until they take the scenario's kind.
+        transport: TransportKind::Ipc,
     })
 }
 

@@ -95,6 +95,7 @@ fn main() -> ExitCode {
                 rate_hz: None,
                 seed: None,
                 mode: None,
+                transport: None,
                 summary_json: None,
                 plots: None,
                 resolved: None,
@@ -144,6 +145,11 @@ mod tests {
         );
         assert!(Cli::try_parse_from(["vtolflock", "sim", "x.toml", "--mode", "lockstep"]).is_ok());
         assert!(Cli::try_parse_from(["vtolflock", "run", "--mode", "fast"]).is_err());
+        for kind in ["ipc", "ipc-futex"] {
+            assert!(Cli::try_parse_from(["vtolflock", "run", "--transport", kind]).is_ok());
+            assert!(Cli::try_parse_from(["vtolflock", "sim", "--transport", kind]).is_ok());
+        }
+        assert!(Cli::try_parse_from(["vtolflock", "run", "--transport", "futex"]).is_err());
         assert!(
             Cli::try_parse_from(["vtolflock", "agent", "--run-id", "p1t2"]).is_err(),
             "agent needs --id"

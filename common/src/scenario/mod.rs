@@ -338,6 +338,9 @@ impl Scenario {
         if let Some(v) = o.seed {
             self.seed = v;
         }
+        if let Some(v) = o.transport {
+            self.transport.kind = v;
+        }
         validate::check_runtime(&self, "<command line>")?;
         Ok(self)
     }
@@ -364,4 +367,6 @@ pub struct Overrides {
     pub rate_hz: Option<f64>,
     pub mode: Option<Mode>,
     pub seed: Option<u64>,
+    /// `[transport] kind`.
+    pub transport: Option<crate::transport::TransportKind>,
 }

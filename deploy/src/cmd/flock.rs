@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::time::Instant;
 use vtolflock_common::scenario::{Mode, Overrides, Scenario};
+use vtolflock_common::transport::TransportKind;
 use vtolflock_world::report::{Outcome, RunReport};
 
 #[derive(Debug, clap::Args)]
@@ -26,6 +27,11 @@ pub struct FlockArgs {
     /// Override `mode`.
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
+    /// Override `[transport] kind`: `ipc` (unix-datagram events) or `ipc-futex` (semaphore
+    /// events in shared memory). `sim` has no IPC and only records it. Not yet wired into the
+    /// process drivers: `run` warns and uses `ipc` for any other kind.
+    #[arg(long, value_name = "ipc|ipc-futex")]
+    pub transport: Option<TransportKind>,
     /// Write the summary as JSON to this file (the same document `--format json` prints).
     #[arg(long, value_name = "PATH")]
     pub summary_json: Option<PathBuf>,
@@ -68,6 +74,7 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
             ModeArg::Lockstep => Mode::Lockstep,
             ModeArg::Realtime => Mode::Realtime,
         }),
+        transport: args.transport,
     };
     Ok(s.with_overrides(&o)?)
 }
