@@ -264,6 +264,25 @@ impl FaultRequestMsg {
     }
 }
 
+/// `bench lockstep`'s bare skeleton: the world's sample to an agent and the agent's answer,
+/// 64 bytes like a small sense sample. No law reads it; it only has to cross.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vtolflock::SkeletonMsg")]
+#[repr(C)]
+pub struct SkeletonMsg {
+    /// The tick; [`SKELETON_READY`] in an agent's first answer.
+    pub tick: u64,
+    pub agent_id: u32,
+    /// [`SKELETON_FLAG_STOP`] ends the agent.
+    pub flags: u32,
+    pub state: [f64; 6],
+}
+
+/// [`SkeletonMsg::tick`] of an agent's first answer: its ports are up.
+pub const SKELETON_READY: u64 = u64::MAX;
+/// [`SkeletonMsg::flags`]: the run is over.
+pub const SKELETON_FLAG_STOP: u32 = 1;
+
 /// A wire code that no variant of this build has.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 #[error("unknown {field} code {value}")]

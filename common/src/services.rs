@@ -9,7 +9,7 @@
 
 use crate::events::Signal;
 use crate::messages::{
-    CommandMsg, FaultRequestMsg, NeighbourMsg, ScanMsg, SenseMsg, StatusMsg,
+    CommandMsg, FaultRequestMsg, NeighbourMsg, ScanMsg, SenseMsg, SkeletonMsg, StatusMsg,
     WaypointMsg,
 };
 use crate::role::Role;
@@ -496,6 +496,58 @@ pub fn fault_request<S: TransportService>(
     node: &Node<S>,
 ) -> Result<PubSub<S, FaultRequestMsg>, ServiceError> {
     pubsub(node, "vtolflock/fault", 1, 1, 4, 0)
+}
+
+/// `bench lockstep`'s bare skeleton (not the flock's protocol): world → agent `id`, one
+/// sample per tick.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn skeleton_sense<S: TransportService>(
+    node: &Node<S>,
+    id: u32,
+) -> Result<PubSub<S, SkeletonMsg>, ServiceError> {
+    pubsub(node, &format!("vtolflock/skeleton/sense/{id}"), 1, 1, 2, 0)
+}
+
+/// The skeleton's `agents` agents → the world: one answer each per tick, one shared service.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn skeleton_answer<S: TransportService>(
+    node: &Node<S>,
+    agents: usize,
+) -> Result<PubSub<S, SkeletonMsg>, ServiceError> {
+    pubsub(node, "vtolflock/skeleton/answer", agents, 1, 2, 0)
+}
+
+/// Wakes skeleton agent `id` (world: Tick).
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn skeleton_agent_wake<S: TransportService>(
+    node: &Node<S>,
+    id: u32,
+) -> Result<Event<S>, ServiceError> {
+    event_service(
+        node,
+        &format!("vtolflock/skeleton/agent/{id}/wake"),
+        1,
+        1,
+        false,
+    )
+}
+
+/// Wakes the skeleton's world (agents: Ready, Command; iceoryx2: NotifierDead; one more
+/// notifier for the bench's watchdog).
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn skeleton_world_wake<S: TransportService>(
+    node: &Node<S>,
+    agents: usize,
+) -> Result<Event<S>, ServiceError> {
+    event_service(node, "vtolflock/skeleton/world/wake", agents + 1, 1, true)
 }
 
 /// The bootstrap's services: the config bytes, the children's hello, the config-ready event.

@@ -1,20 +1,45 @@
 //! `bench lockstep`: real-time factor and tick rate of multi-process lockstep runs by N;
 //! `bench scale`: the scaling curves; `bench latency` lives in `bench_latency`.
 
+use super::bench_floor::Handoff;
 use crate::Format;
 use crate::launcher::{LaunchOptions, launch};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use std::path::PathBuf;
+use vtolflock_common::latency::HopStats;
 use vtolflock_common::scenario::Scenario;
+use vtolflock_common::transport::TransportKind;
 use vtolflock_common::wake::WakeStrategy;
+use vtolflock_world::report::Outcome;
 
 #[derive(Debug, clap::Subcommand)]
 pub enum BenchCommand {
-    /// Lockstep real-time factor (simulated s per wall s) and ticks/s for several N, each
-    /// flock on a ring graph at 1 kHz, every agent its own process; the median of `--repeat`
-    /// runs, tick loop only (start-up excluded). Prints a markdown table.
-    /// JSON: [{"agents", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s", "real_time_factor", "ticks_per_s"}].
+    /// Lockstep ticks/s of the framework beside its floors, measured in one run.
+    ///
+    /// The floors: a raw hand-off (two processes passing a turn back and forth through one
+    /// futex word, and through a pipe each way as `perf bench sched pipe`; one-way µs, both
+    /// pinned to one CPU, and across two CPUs for reference), and two bare
+    /// lockstep skeletons with the same N agent processes on raw iceoryx2: each tick the world
+    /// publishes one sample to every agent and wakes it, every agent answers with one sample
+    /// and wakes the world, all waits blocking; one on `ipc` (unix-datagram events), one on
+    /// `ipc-futex` (semaphore events). The framework: a flock on a ring graph at 1 kHz,
+    /// every agent its own process, tick loop only (start-up excluded). Each figure is the
+    /// median of `--repeat` runs, framework and skeletons taking turns. The per-agent tick
+    /// cost is the framework's tick wall time ÷ N, in same-CPU hand-offs (p50; futex and
+    /// pipe). Prints the hand-off floors and a markdown table.
+    ///
+    /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "load_1min": [at start, at end],
+    /// "repeat", "handoff": [{"mechanism", "placement", "cpus", "one_way"}], "skeletons": [{"agents",
+    /// "transport", "ticks", "loop_wall_s", "ticks_per_s"}], "rows": [{"agents", "transport",
+    /// "transport_used", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s",
+    /// "real_time_factor", "ticks_per_s", "tick_wall_us", "vs_datagram_skeleton",
+    /// "vs_futex_skeleton", "tick_cost_per_agent_handoffs", "tick_cost_per_agent_pipe_handoffs"}]},
+    /// where "mechanism" is "futex" | "pipe", "placement" is "same-cpu" | "across-cpus",
+    /// "cpus" is [this process, peer], "one_way" is {"count",
+    /// "p50_us", "p90_us", "p99_us", "p999_us", "max_us"}, "transport" is "ipc" | "ipc-futex"
+    /// ("transport_used": what the framework's processes ran on), and the ratios are null when
+    /// their floor failed.
     Lockstep(LockstepArgs),
     /// Scaling curves by N: the lockstep real-time factor at 1 kHz, the real-time miss rate at
     /// 100 Hz and 1 kHz, and the largest agent resident set; prints a markdown table and draws
@@ -45,6 +70,12 @@ pub enum BenchCommand {
     /// [internal] The peer process of a `bench latency` baseline.
     #[command(hide = true)]
     LatencyPeer(super::bench_latency::PeerArgs),
+    /// [internal] The peer process of `bench lockstep`'s hand-off floor.
+    #[command(hide = true)]
+    HandoffPeer(super::bench_floor::HandoffPeerArgs),
+    /// [internal] An agent process of `bench lockstep`'s bare skeletons.
+    #[command(hide = true)]
+    SkeletonAgent(super::bench_floor::SkeletonAgentArgs),
 }
 
 #[derive(Debug, clap::Args)]
@@ -191,24 +222,57 @@ fn scale(args: ScaleArgs, format: Format) -> Result<u8> {
 
 #[derive(Debug, clap::Args)]
 pub struct LockstepArgs {
-    /// Flock sizes to run.
-    #[arg(long, value_delimiter = ',', default_values_t = [5, 20, 100, 256])]
+    /// Flock sizes to run (framework rows and skeletons alike).
+    #[arg(long, value_delimiter = ',', default_values_t = [5, 20, 100])]
     pub agents: Vec<usize>,
-    /// Wake-up strategies to compare, side by side in this one run.
+    /// Wake-up strategies of the framework rows, side by side in this one run.
     #[arg(long, value_delimiter = ',', default_values_t = [String::from("auto")])]
     pub wake: Vec<String>,
     /// Ticks per run at the smallest N; larger N run proportionally fewer (at least 500).
+    /// The skeletons run the same ticks as the framework at each N.
     #[arg(long, default_value_t = 10_000)]
     pub ticks: u64,
     /// Spin-before-block budgets to compare, µs (0: block at once); default: the automatic one.
     #[arg(long, value_delimiter = ',')]
     pub spin_us: Vec<u64>,
-    /// Runs per configuration; the row reports the median loop time.
+    /// Runs per configuration and per skeleton; every figure is the median.
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
-    /// Also write the rows as JSON here.
+    /// Service type of the framework rows. Until the process drivers take it from the
+    /// scenario they run on `ipc` whatever is asked; the table and JSON then say so
+    /// ("transport_used").
+    #[arg(long, value_enum, default_value_t = TransportChoice::Ipc)]
+    pub transport: TransportChoice,
+    /// Round trips of the hand-off floor per placement (two one-way samples each).
+    #[arg(long, default_value_t = 20_000)]
+    pub handoff_samples: u64,
+    /// Round trips before the hand-off floor records.
+    #[arg(long, default_value_t = 2_000)]
+    pub handoff_warmup: u64,
+    /// Only the floors (hand-off and skeletons): no framework rows.
+    #[arg(long)]
+    pub floors_only: bool,
+    /// Also write the document as JSON here (the shape in the command's help).
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
+}
+
+/// `--transport` of `bench lockstep`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum TransportChoice {
+    Ipc,
+    IpcFutex,
+    Both,
+}
+
+impl TransportChoice {
+    fn kinds(self) -> Vec<TransportKind> {
+        match self {
+            Self::Ipc => vec![TransportKind::Ipc],
+            Self::IpcFutex => vec![TransportKind::IpcFutex],
+            Self::Both => TransportKind::ALL.to_vec(),
+        }
+    }
 }
 
 /// How a benchmark run's processes were woken, as the tables and the JSON report it.
@@ -231,29 +295,116 @@ impl TransportInfo {
             spin_us: t.spin_us.unwrap_or(0),
         }
     }
+
+    /// "broadcast, spin 50 µs" or "2 chains, pinned, spin 0 µs".
+    fn label(&self) -> String {
+        if self.wake == "chain" {
+            format!(
+                "{} chain{}, {}, spin {} µs",
+                self.chains,
+                if self.chains == 1 { "" } else { "s" },
+                if self.pinned { "pinned" } else { "unpinned" },
+                self.spin_us
+            )
+        } else {
+            format!("{}, spin {} µs", self.wake, self.spin_us)
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+struct HandoffRow {
+    mechanism: Handoff,
+    placement: &'static str,
+    cpus: [usize; 2],
+    one_way: HopStats,
+}
+
+#[derive(Debug, Serialize)]
+struct SkeletonRow {
+    agents: usize,
+    transport: TransportKind,
+    ticks: u64,
+    /// Median over the repeats.
+    loop_wall_s: f64,
+    ticks_per_s: f64,
 }
 
 #[derive(Debug, Serialize)]
 struct Row {
     agents: usize,
+    /// Asked for.
+    transport: TransportKind,
+    /// What the processes ran on.
+    transport_used: TransportKind,
     #[serde(flatten)]
-    transport: TransportInfo,
+    info: TransportInfo,
     ticks: u64,
     loop_wall_s: f64,
     real_time_factor: f64,
     ticks_per_s: f64,
+    /// Wall time of one tick, µs.
+    tick_wall_us: f64,
+    vs_datagram_skeleton: Option<f64>,
+    vs_futex_skeleton: Option<f64>,
+    /// Tick wall time ÷ N ÷ the same-CPU futex hand-off's p50.
+    tick_cost_per_agent_handoffs: Option<f64>,
+    /// The same in same-CPU pipe hand-offs (`perf bench sched pipe`'s unit).
+    tick_cost_per_agent_pipe_handoffs: Option<f64>,
 }
 
-fn swarm(n: usize, wake: &str, spin_us: Option<u64>, ticks: u64) -> Result<Scenario> {
+#[derive(Debug, Serialize)]
+struct LockstepDoc {
+    machine: super::bench_latency::Machine,
+    load_1min: [f64; 2],
+    repeat: usize,
+    handoff: Vec<HandoffRow>,
+    skeletons: Vec<SkeletonRow>,
+    rows: Vec<Row>,
+}
+
+fn swarm(
+    n: usize,
+    wake: &str,
+    spin_us: Option<u64>,
+    kind: TransportKind,
+    ticks: u64,
+) -> Result<Scenario> {
     let spin = spin_us.map_or(String::new(), |s| format!("spin_us = {s}\n"));
     let duration = ticks as f64 / 1000.0;
     let text = format!(
         "name = \"bench-{n}\"\nrate_hz = 1000.0\nduration_s = {duration}\nseed = 1\nmax_agents = {n}\n\
          [reference]\nkind = \"hover\"\nposition = [0.0, 10.0]\n[graph]\nkind = \"ring\"\n\
          [swarm]\ncount = {n}\nformation = \"circle\"\nstart_center = [0.0, 10.0]\n\
-         [transport]\nwake = \"{wake}\"\n{spin}"
+         [transport]\nkind = \"{kind}\"\nwake = \"{wake}\"\n{spin}"
     );
     Ok(Scenario::from_toml_str(&text, "<bench>")?)
+}
+
+/// The 1-minute load average, as the report states the load it ran under.
+fn load_1min() -> f64 {
+    std::fs::read_to_string("/proc/loadavg")
+        .ok()
+        .and_then(|t| t.split_whitespace().next().and_then(|v| v.parse().ok()))
+        .unwrap_or(f64::NAN)
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
+
+/// One framework configuration of the table, and its walls so far.
+struct FrameworkConfig {
+    kind: TransportKind,
+    wake: String,
+    spin_us: Option<u64>,
+    scenario: Scenario,
+    walls: Vec<f64>,
+    last: Option<crate::launcher::Launched>,
 }
 
 pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
@@ -262,90 +413,302 @@ pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
         BenchCommand::Scale(a) => return scale(a, format),
         BenchCommand::Latency(a) => return super::bench_latency::execute(a, format),
         BenchCommand::LatencyPeer(a) => return super::bench_latency::peer(a),
+        BenchCommand::HandoffPeer(a) => return super::bench_floor::handoff_peer(a),
+        BenchCommand::SkeletonAgent(a) => return super::bench_floor::skeleton_agent(a),
     };
-    let smallest = args.agents.iter().copied().min().unwrap_or(1).max(1);
-    let mut rows = Vec::new();
+    lockstep(&args, format)
+}
+
+fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
+    let load_start = load_1min();
     let mut failures = 0u8;
+    let repeat = args.repeat.max(1);
+
+    // The hand-off floors first, on a machine not yet busy with this benchmark.
+    let allowed = vtolflock_common::rt::allowed_cpus().context("reading this process's CPUs")?;
+    let mut placements = vec![("same-cpu", [allowed[0], allowed[0]])];
+    if let Some(&second) = allowed.get(1) {
+        placements.push(("across-cpus", [allowed[0], second]));
+    } else {
+        tracing::warn!("only one CPU available: no across-CPUs hand-off");
+    }
+    let mut handoff = Vec::new();
+    for mechanism in Handoff::ALL {
+        for &(placement, cpus) in &placements {
+            match super::bench_floor::handoff(
+                mechanism,
+                cpus,
+                args.handoff_warmup,
+                args.handoff_samples,
+            ) {
+                Ok(one_way) => handoff.push(HandoffRow {
+                    mechanism,
+                    placement,
+                    cpus,
+                    one_way,
+                }),
+                Err(e) => {
+                    tracing::error!("{} hand-off, {placement}: {e:#}", mechanism.as_str());
+                    failures += 1;
+                }
+            }
+        }
+    }
+    let same_cpu = |m: Handoff| {
+        handoff
+            .iter()
+            .find(|h| h.mechanism == m && h.placement == "same-cpu")
+            .map(|h| h.one_way.p50_us)
+    };
+    let (futex_us, pipe_us) = (same_cpu(Handoff::Futex), same_cpu(Handoff::Pipe));
+
+    let smallest = args.agents.iter().copied().min().unwrap_or(1).max(1);
+    let spins: Vec<Option<u64>> = if args.spin_us.is_empty() {
+        vec![None]
+    } else {
+        args.spin_us.iter().copied().map(Some).collect()
+    };
+    let mut rows = Vec::new();
+    let mut skeletons = Vec::new();
     for &n in &args.agents {
         let ticks = (args.ticks * smallest as u64 / n.max(1) as u64).max(500);
-        let spins: Vec<Option<u64>> = if args.spin_us.is_empty() {
-            vec![None]
-        } else {
-            args.spin_us.iter().copied().map(Some).collect()
-        };
-        for (wake, spin_us) in args
-            .wake
+        let mut configs = Vec::new();
+        if !args.floors_only {
+            for kind in args.transport.kinds() {
+                for wake in &args.wake {
+                    for &spin_us in &spins {
+                        let scenario = swarm(n, wake, spin_us, kind, ticks).with_context(|| {
+                            format!("bench scenario N = {n}, wake = {wake}, transport = {kind}")
+                        })?;
+                        configs.push(FrameworkConfig {
+                            kind,
+                            wake: wake.clone(),
+                            spin_us,
+                            scenario,
+                            walls: Vec::new(),
+                            last: None,
+                        });
+                    }
+                }
+            }
+        }
+        let mut skeleton_walls: Vec<(TransportKind, Vec<f64>)> = TransportKind::ALL
             .iter()
-            .flat_map(|w| spins.iter().map(move |s| (w, *s)))
-        {
-            let s = swarm(n, wake, spin_us, ticks)
-                .with_context(|| format!("bench scenario N = {n}, wake = {wake}"))?;
-            let t = s.transport.resolved(n);
-            let mut walls = Vec::with_capacity(args.repeat.max(1));
-            let mut last = None;
-            for _ in 0..args.repeat.max(1) {
-                match launch(
-                    &s,
-                    &LaunchOptions {
-                        progress: false,
-                        agent_args: Vec::new(),
-                        child_args: Vec::new(),
-                    },
-                ) {
+            .map(|&k| (k, Vec::new()))
+            .collect();
+        let warmup = (ticks / 10).min(100);
+        for r in 0..repeat {
+            for c in &mut configs {
+                let quiet = LaunchOptions {
+                    progress: false,
+                    agent_args: Vec::new(),
+                    child_args: Vec::new(),
+                };
+                match launch(&c.scenario, &quiet) {
+                    Ok(run) if run.report.outcome == Outcome::Interrupted => {
+                        bail!(super::bench_floor::Interrupted);
+                    }
                     Ok(run) => {
-                        walls.push(run.report.tick_loop_wall_s.max(1e-9));
-                        last = Some(run);
+                        c.walls.push(run.report.tick_loop_wall_s.max(1e-9));
+                        c.last = Some(run);
                     }
                     Err(e) => {
                         // One failed size must not cost the whole table.
-                        tracing::error!("N = {n}, wake = {wake}: {e:#}");
+                        tracing::error!(
+                            "N = {n}, wake = {}, transport = {}: {e:#}",
+                            c.wake,
+                            c.kind
+                        );
                         failures += 1;
                     }
                 }
             }
-            let Some(run) = last else { continue };
-            walls.sort_by(f64::total_cmp);
-            let median_wall = walls[walls.len() / 2];
+            // The skeletons take turns in which goes first, so that a drifting load
+            // favours neither.
+            let order: Vec<usize> = if r % 2 == 0 { vec![0, 1] } else { vec![1, 0] };
+            for i in order {
+                let kind = skeleton_walls[i].0;
+                match super::bench_floor::skeleton(kind, n, ticks, warmup) {
+                    Ok(wall) => skeleton_walls[i].1.push(wall.as_secs_f64().max(1e-9)),
+                    Err(e)
+                        if e.downcast_ref::<super::bench_floor::Interrupted>()
+                            .is_some() =>
+                    {
+                        return Err(e);
+                    }
+                    Err(e) => {
+                        tracing::error!("skeleton N = {n}, {kind}: {e:#}");
+                        failures += 1;
+                    }
+                }
+            }
+        }
+        let mut skeleton_rate = [None, None];
+        for (i, (kind, walls)) in skeleton_walls.into_iter().enumerate() {
+            let Some(wall) = median(walls) else { continue };
+            let row = SkeletonRow {
+                agents: n,
+                transport: kind,
+                ticks,
+                loop_wall_s: wall,
+                ticks_per_s: ticks as f64 / wall,
+            };
+            skeleton_rate[i] = Some(row.ticks_per_s);
+            skeletons.push(row);
+        }
+        for c in configs {
+            let (Some(wall), Some(run)) = (median(c.walls), c.last) else {
+                continue;
+            };
             let r = &run.report;
-            let wall = median_wall;
+            let ticks_per_s = r.ticks as f64 / wall;
+            let tick_wall_us = 1e6 / ticks_per_s;
+            let t = c.scenario.transport.resolved(n);
             let row = Row {
                 agents: n,
-                transport: TransportInfo::of(&t, n),
+                transport: c.kind,
+                transport_used: run.transport,
+                info: TransportInfo::of(&t, n),
                 ticks: r.ticks,
                 loop_wall_s: wall,
                 real_time_factor: r.sim_time_s / wall,
-                ticks_per_s: r.ticks as f64 / wall,
+                ticks_per_s,
+                tick_wall_us,
+                vs_datagram_skeleton: skeleton_rate[0].map(|s| ticks_per_s / s),
+                vs_futex_skeleton: skeleton_rate[1].map(|s| ticks_per_s / s),
+                tick_cost_per_agent_handoffs: futex_us
+                    .map(|h| tick_wall_us / n.max(1) as f64 / h.max(1e-9)),
+                tick_cost_per_agent_pipe_handoffs: pipe_us
+                    .map(|h| tick_wall_us / n.max(1) as f64 / h.max(1e-9)),
             };
-            tracing::info!(n, wake = %wake, rtf = row.real_time_factor, "bench run done");
+            tracing::info!(n, wake = %c.wake, spin = ?c.spin_us, rtf = row.real_time_factor, "bench run done");
             rows.push(row);
         }
+        tracing::info!(n, "bench size done");
     }
+    let doc = LockstepDoc {
+        machine: super::bench_latency::machine(),
+        load_1min: [load_start, load_1min()],
+        repeat,
+        handoff,
+        skeletons,
+        rows,
+    };
     if let Some(p) = &args.json {
-        std::fs::write(p, serde_json::to_string_pretty(&rows)?)
+        std::fs::write(p, serde_json::to_string_pretty(&doc)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
     match format {
-        Format::Json => println!("{}", serde_json::to_string_pretty(&rows)?),
-        Format::Text => {
-            println!(
-                "| N | wake | chains | pinned | spin µs | ticks | loop wall (s) | real-time factor | ticks/s |"
-            );
-            println!("|---:|---|---:|---|---:|---:|---:|---:|---:|");
-            for r in &rows {
-                println!(
-                    "| {} | {} | {} | {} | {} | {} | {:.3} | {:.2} | {:.0} |",
-                    r.agents,
-                    r.transport.wake,
-                    r.transport.chains,
-                    r.transport.pinned,
-                    r.transport.spin_us,
-                    r.ticks,
-                    r.loop_wall_s,
-                    r.real_time_factor,
-                    r.ticks_per_s
-                );
-            }
-        }
+        Format::Json => println!("{}", serde_json::to_string_pretty(&doc)?),
+        Format::Text => print!("{}", lockstep_table(&doc)),
     }
     Ok(u8::from(failures > 0))
+}
+
+fn fmt_opt(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
+    v.map_or_else(|| "—".to_string(), f)
+}
+
+/// The hand-off lines and the markdown table.
+fn lockstep_table(doc: &LockstepDoc) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "machine: {} CPUs, {}, kernel {}; 1-minute load {:.2} at the start, {:.2} at the end; medians of {} runs",
+        doc.machine.cpus,
+        doc.machine.cpu_model,
+        doc.machine.kernel,
+        doc.load_1min[0],
+        doc.load_1min[1],
+        doc.repeat
+    );
+    for h in &doc.handoff {
+        let _ = writeln!(
+            out,
+            "hand-off floor ({} ping-pong between two processes, one-way), {} (CPUs {}, {}): p50 {:.2} µs, p99 {:.2} µs ({} samples)",
+            h.mechanism.as_str(),
+            h.placement.replace('-', " "),
+            h.cpus[0],
+            h.cpus[1],
+            h.one_way.p50_us,
+            h.one_way.p99_us,
+            h.one_way.count
+        );
+    }
+    let _ = writeln!(out);
+    let skeleton = |n: usize, kind: TransportKind| {
+        doc.skeletons
+            .iter()
+            .find(|s| s.agents == n && s.transport == kind)
+            .map(|s| s.ticks_per_s)
+    };
+    let _ = writeln!(
+        out,
+        "| N | transport | wake | framework ticks/s | datagram skeleton ticks/s | futex skeleton ticks/s | framework ÷ datagram | framework ÷ futex | futex ÷ datagram | per-agent tick cost (futex / pipe hand-offs) |"
+    );
+    let _ = writeln!(out, "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    let mut sizes: Vec<usize> = doc.skeletons.iter().map(|s| s.agents).collect();
+    sizes.extend(doc.rows.iter().map(|r| r.agents));
+    sizes.sort_unstable();
+    sizes.dedup();
+    let rate = |v: f64| format!("{v:.0}");
+    let ratio = |v: f64| format!("{v:.2}×");
+    let mut not_wired = false;
+    for n in sizes {
+        let (d, f) = (
+            skeleton(n, TransportKind::Ipc),
+            skeleton(n, TransportKind::IpcFutex),
+        );
+        let floors = |out: &mut String, lead: String| {
+            let _ = writeln!(
+                out,
+                "{lead} {} | {} | — | — | {} | — |",
+                fmt_opt(d, rate),
+                fmt_opt(f, rate),
+                fmt_opt(d.zip(f).map(|(d, f)| f / d), ratio)
+            );
+        };
+        let rows: Vec<&Row> = doc.rows.iter().filter(|r| r.agents == n).collect();
+        if rows.is_empty() {
+            floors(&mut out, format!("| {n} | — | — | — |"));
+        }
+        for r in rows {
+            let transport = if r.transport == r.transport_used {
+                r.transport.to_string()
+            } else {
+                not_wired = true;
+                format!("{} (ran {})*", r.transport, r.transport_used)
+            };
+            let _ = writeln!(
+                out,
+                "| {n} | {transport} | {} | {:.0} | {} | {} | {} | {} | {} | {} |",
+                r.info.label(),
+                r.ticks_per_s,
+                fmt_opt(d, rate),
+                fmt_opt(f, rate),
+                fmt_opt(r.vs_datagram_skeleton, ratio),
+                fmt_opt(r.vs_futex_skeleton, ratio),
+                fmt_opt(d.zip(f).map(|(d, f)| f / d), ratio),
+                match (
+                    r.tick_cost_per_agent_handoffs,
+                    r.tick_cost_per_agent_pipe_handoffs
+                ) {
+                    (None, None) => "—".to_string(),
+                    (f, p) => format!(
+                        "{} / {}",
+                        fmt_opt(f, |v| format!("{v:.1}")),
+                        fmt_opt(p, |v| format!("{v:.1}"))
+                    ),
+                },
+            );
+        }
+    }
+    if not_wired {
+        let _ = writeln!(
+            out,
+            "\n* the process drivers do not take `[transport] kind` yet: these rows ran on ipc."
+        );
+    }
+    out
 }

@@ -205,10 +205,10 @@ struct BaselineRow {
 }
 
 #[derive(Debug, Serialize)]
-struct Machine {
-    cpus: usize,
-    cpu_model: String,
-    kernel: String,
+pub(crate) struct Machine {
+    pub(crate) cpus: usize,
+    pub(crate) cpu_model: String,
+    pub(crate) kernel: String,
 }
 
 #[derive(Debug, Serialize)]
@@ -223,7 +223,7 @@ struct LatencyDoc {
     baselines: Vec<BaselineRow>,
 }
 
-fn machine() -> Machine {
+pub(crate) fn machine() -> Machine {
     let cpu_model = std::fs::read_to_string("/proc/cpuinfo")
         .unwrap_or_default()
         .lines()

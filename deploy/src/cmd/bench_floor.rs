@@ -1,0 +1,862 @@
+//! The floors `bench lockstep` prints beside the framework: what a lockstep tick costs with
+//! nothing of vtolflock in it.
+//!
+//! - **Hand-off**: two processes pass a turn back and forth through one futex word in a
+//!   shared-memory file; each pass is a store, a `FUTEX_WAKE` and the other side's return
+//!   from `FUTEX_WAIT`, i.e. one context switch. Pinned to one CPU, that is the cheapest
+//!   possible wake-up of another process; across two CPUs, for reference. One-way figures are
+//!   timestamp-based (the receiver's CLOCK_MONOTONIC minus the sender's stamp in the cell).
+//! - **Skeletons**: the bench process plays the world and spawns N agent processes (hidden
+//!   `bench skeleton-agent`, the same executable). Each tick the world publishes one
+//!   [`SkeletonMsg`] to every agent and wakes it; every agent answers with one sample and wakes
+//!   the world; the world blocks until all N answers are in. No law, no metrics, no
+//!   membership: the naive design on raw iceoryx2, once per [`TransportKind`], both with
+//!   blocking waits (`blocking_wait`: a socket `recv` for datagrams, `sem_wait` for futexes).
+//!
+//! Every run gets its own namespace (`RunId::fresh`); a guard kills its peers by pid if they
+//! are still there, reaps them, restores this process's CPU affinity and removes the
+//! namespace, on success, error and Ctrl-C alike. The world blocks without a timeout, so a
+//! watchdog thread stands in for a timeout: when a peer exits early (checked with
+//! `waitid(WNOWAIT)`, which leaves it to the guard to reap) it runs iceoryx2's dead-node
+//! cleanup, whose `NotifierDead` event wakes the world; past the run's deadline it kills the
+//! peers first. This is how a process with a futex listener routes around the missing
+//! WaitSet: one blocking listener, and someone else's cleanup to wake it.
+
+use anyhow::{Context, Result, anyhow, bail};
+use iceoryx2::prelude::*;
+use std::os::unix::process::CommandExt;
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use vtolflock_common::events::Signal;
+use vtolflock_common::latency::{HopRecorder, HopStats};
+use vtolflock_common::messages::{SKELETON_FLAG_STOP, SKELETON_READY, SkeletonMsg, monotonic_ns};
+use vtolflock_common::role::Role;
+use vtolflock_common::rt;
+use vtolflock_common::run::RunId;
+use vtolflock_common::services::{
+    self, Ipc, IpcFutex, TransportKind, TransportService, Woken, port_err,
+};
+
+/// A floor stopped by SIGINT/SIGTERM: the whole benchmark stops, not just this row.
+#[derive(Debug)]
+pub struct Interrupted;
+
+impl std::fmt::Display for Interrupted {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("interrupted by a termination signal")
+    }
+}
+
+impl std::error::Error for Interrupted {}
+
+/// How long a peer may stay silent (or a skeleton take to start) before the bench gives up.
+const PEER_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// The hidden peer of the hand-off floor.
+#[derive(Debug, clap::Args)]
+pub struct HandoffPeerArgs {
+    #[arg(long)]
+    pub run_id: String,
+    #[arg(long, value_enum)]
+    pub mechanism: Handoff,
+    /// Pin the peer to this CPU.
+    #[arg(long)]
+    pub cpu: Option<usize>,
+}
+
+/// How the hand-off floor passes the turn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Handoff {
+    /// A futex word in shared memory: a store and `FUTEX_WAKE`, the other side in
+    /// `FUTEX_WAIT`. The cheapest wake-up of another process; what a semaphore event costs
+    /// at the bottom.
+    Futex,
+    /// A pipe each way, 8 and 16 bytes: `write` and the other side's blocking `read`, as
+    /// `perf bench sched pipe` measures.
+    Pipe,
+}
+
+impl Handoff {
+    pub const ALL: [Self; 2] = [Self::Futex, Self::Pipe];
+
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Futex => "futex",
+            Self::Pipe => "pipe",
+        }
+    }
+}
+
+/// A hidden agent of a skeleton.
+#[derive(Debug, clap::Args)]
+pub struct SkeletonAgentArgs {
+    #[arg(long)]
+    pub run_id: String,
+    #[arg(long, value_name = "ipc|ipc-futex")]
+    pub transport: TransportKind,
+    #[arg(long)]
+    pub id: u32,
+    /// Agents in the skeleton (sizes the shared services).
+    #[arg(long)]
+    pub agents: usize,
+}
+
+/// Owns one floor's namespace, peers and this process's affinity (see the module doc).
+struct FloorGuard {
+    run: RunId,
+    peers: Vec<Child>,
+    affinity: Vec<usize>,
+}
+
+impl FloorGuard {
+    fn new() -> Result<Self> {
+        let run = RunId::fresh();
+        run.create_dir()?;
+        Ok(Self {
+            run,
+            peers: Vec::new(),
+            affinity: rt::allowed_cpus().context("reading this process's CPUs")?,
+        })
+    }
+
+    /// Starts `vtolflock bench <args>` as a peer: own process group (a terminal's Ctrl-C
+    /// reaches only this process, which then stops the peers), killed if this process dies.
+    fn spawn(&mut self, args: &[String]) -> Result<u32> {
+        self.spawn_with(args, Stdio::null(), Stdio::null())
+    }
+
+    fn spawn_with(&mut self, args: &[String], stdin: Stdio, stdout: Stdio) -> Result<u32> {
+        let exe = std::env::current_exe().context("locating the vtolflock executable")?;
+        let mut cmd = Command::new(exe);
+        cmd.arg("bench")
+            .args(args)
+            .stdin(stdin)
+            .stdout(stdout)
+            .process_group(0);
+        // SAFETY: prctl is async-signal-safe and touches only the child's own state.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("spawning bench peer {args:?}"))?;
+        let pid = child.id();
+        self.peers.push(child);
+        Ok(pid)
+    }
+
+    /// Fails if a peer has exited.
+    fn check_peers(&mut self) -> Result<()> {
+        for p in &mut self.peers {
+            if let Some(st) = p.try_wait().ok().flatten() {
+                bail!("bench peer (pid {}) exited early: {st}", p.id());
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits up to `limit` for every peer to exit on its own; fails on a failed one.
+    fn wait_peers(&mut self, limit: Duration) -> Result<()> {
+        let deadline = Instant::now() + limit;
+        while let Some(p) = self.peers.last_mut() {
+            match p.try_wait()? {
+                Some(st) if st.success() => {
+                    self.peers.pop();
+                }
+                Some(st) => bail!("bench peer (pid {}) ended with {st}", p.id()),
+                None if Instant::now() > deadline => {
+                    bail!("bench peer (pid {}) did not stop within {limit:?}", p.id())
+                }
+                None => std::thread::sleep(Duration::from_millis(2)),
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Drop for FloorGuard {
+    fn drop(&mut self) {
+        for p in &mut self.peers {
+            if matches!(p.try_wait(), Ok(None)) {
+                // Child::kill signals this child's own pid, not reusable before the reap.
+                let _ = p.kill();
+            }
+            let _ = p.wait();
+        }
+        if let Err(e) = rt::set_affinity(&self.affinity) {
+            tracing::warn!("cannot restore this process's CPUs: {e}");
+        }
+        let _ = self.run.remove_all();
+        let left = self.run.leftovers();
+        if !left.is_empty() {
+            tracing::warn!("files of bench run {} remain: {left:?}", self.run);
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Hand-off floor
+// ---------------------------------------------------------------------------------------
+
+/// The shared cell of the hand-off: `turn` is the futex word. 1: the peer is up; then even
+/// values are pings (the initiator's hand-off), odd ones pongs; [`STOP`] ends the peer.
+#[repr(C)]
+struct HandoffCell {
+    turn: AtomicU32,
+    _pad: u32,
+    /// CLOCK_MONOTONIC of the last hand-off, ns.
+    sent_ns: AtomicU64,
+    /// The peer's one-way measurement of the last ping, ns.
+    echo_ns: AtomicU64,
+}
+
+const STOP: u32 = u32::MAX;
+const CELL_BYTES: usize = std::mem::size_of::<HandoffCell>();
+
+/// The cell's file: in `/dev/shm` under the run's prefix, so the namespace's removal takes it.
+fn cell_path(run: &RunId) -> std::path::PathBuf {
+    std::path::PathBuf::from(format!("/dev/shm/{}handoff", run.shm_prefix()))
+}
+
+/// A mapping of the cell; unmapped on drop (the file goes with the namespace).
+struct CellMap {
+    ptr: *mut HandoffCell,
+}
+
+impl CellMap {
+    /// Maps the cell file, creating it (0600, zeroed) when `create`.
+    fn open(path: &std::path::Path, create: bool) -> Result<Self> {
+        use std::os::unix::fs::OpenOptionsExt;
+        use std::os::unix::io::AsRawFd;
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create_new(create)
+            .mode(0o600)
+            .open(path)
+            .with_context(|| format!("opening {}", path.display()))?;
+        file.set_len(CELL_BYTES as u64)
+            .with_context(|| format!("sizing {}", path.display()))?;
+        // SAFETY: a shared mapping of a file of CELL_BYTES we just opened read-write; the
+        // mapping outlives the fd, and is unmapped in Drop.
+        let ptr = unsafe {
+            libc::mmap(
+                std::ptr::null_mut(),
+                CELL_BYTES,
+                libc::PROT_READ | libc::PROT_WRITE,
+                libc::MAP_SHARED,
+                file.as_raw_fd(),
+                0,
+            )
+        };
+        if ptr == libc::MAP_FAILED {
+            return Err(std::io::Error::last_os_error())
+                .with_context(|| format!("mapping {}", path.display()));
+        }
+        Ok(Self {
+            ptr: ptr.cast::<HandoffCell>(),
+        })
+    }
+
+    fn cell(&self) -> &HandoffCell {
+        // SAFETY: the mapping is page-aligned, CELL_BYTES long, zero-initialised by the
+        // file (a valid HandoffCell: all atomics), and lives as long as `self`.
+        unsafe { &*self.ptr }
+    }
+}
+
+impl Drop for CellMap {
+    fn drop(&mut self) {
+        // SAFETY: the mapping made in `open`, not used after this.
+        unsafe { libc::munmap(self.ptr.cast(), CELL_BYTES) };
+    }
+}
+
+/// Sleeps in the kernel while `word` is `value`, at most `timeout`.
+fn futex_wait(word: &AtomicU32, value: u32, timeout: Duration) {
+    let ts = libc::timespec {
+        tv_sec: timeout.as_secs() as libc::time_t,
+        tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
+    };
+    // SAFETY: FUTEX_WAIT on a valid, aligned u32 in a shared mapping, with a valid timeout;
+    // it only reads the word. EAGAIN/EINTR/ETIMEDOUT all mean "look again".
+    unsafe {
+        libc::syscall(
+            libc::SYS_futex,
+            word.as_ptr(),
+            libc::FUTEX_WAIT,
+            value,
+            &ts as *const libc::timespec,
+            std::ptr::null::<u32>(),
+            0,
+        );
+    }
+}
+
+/// Wakes the other side sleeping on `word`.
+fn futex_wake(word: &AtomicU32) {
+    // SAFETY: FUTEX_WAKE on a valid, aligned u32; it does not touch the word.
+    unsafe {
+        libc::syscall(
+            libc::SYS_futex,
+            word.as_ptr(),
+            libc::FUTEX_WAKE,
+            1,
+            std::ptr::null::<libc::timespec>(),
+            std::ptr::null::<u32>(),
+            0,
+        );
+    }
+}
+
+/// Waits until `word` is no longer `value`; `alive` is asked between sleeps.
+fn wait_change(word: &AtomicU32, value: u32, mut alive: impl FnMut() -> Result<()>) -> Result<u32> {
+    let started = Instant::now();
+    loop {
+        let now = word.load(Ordering::Acquire);
+        if now != value {
+            return Ok(now);
+        }
+        futex_wait(word, value, Duration::from_millis(100));
+        if word.load(Ordering::Acquire) == value {
+            alive()?;
+            if started.elapsed() > PEER_TIMEOUT {
+                bail!("no hand-off within {PEER_TIMEOUT:?}");
+            }
+        }
+    }
+}
+
+/// The hand-off floor by `mechanism` with this process on `cpus[0]` and the peer on
+/// `cpus[1]`: one-way stats over `samples` round trips (two one-way samples each) after
+/// `warmup`.
+///
+/// # Errors
+/// Set-up failures, pinning, or a peer that exits or goes silent.
+pub fn handoff(
+    mechanism: Handoff,
+    cpus: [usize; 2],
+    warmup: u64,
+    samples: u64,
+) -> Result<HopStats> {
+    let mut guard = FloorGuard::new()?;
+    // Only for its signal handling: with iceoryx2's SIGINT/SIGTERM handler installed, Ctrl-C
+    // ends the loop below through `interrupted` (and the guard cleans up) instead of killing
+    // this process past its guard.
+    let node = services::node::<Ipc>(&guard.run, Role::Tool("bench-handoff"))?;
+    let interrupted = || -> Result<()> {
+        if node.wait(Duration::ZERO).is_err() {
+            return Err(anyhow::Error::new(Interrupted).context("hand-off floor"));
+        }
+        Ok(())
+    };
+    interrupted()?;
+    let mut one_way = HopRecorder::new()?;
+    let mut record = |round: u64, echo_ns: u64, sent_ns: u64, t1: u64| {
+        if round >= warmup {
+            one_way.record_since(0, echo_ns.max(1));
+            one_way.record_since(sent_ns, t1);
+        }
+    };
+    let peer_args = |run: &RunId| -> Vec<String> {
+        vec![
+            "handoff-peer".into(),
+            "--run-id".into(),
+            run.to_string(),
+            "--mechanism".into(),
+            mechanism.as_str().into(),
+            "--cpu".into(),
+            cpus[1].to_string(),
+        ]
+    };
+    match mechanism {
+        Handoff::Futex => {
+            let map = CellMap::open(&cell_path(&guard.run), true)?;
+            let cell = map.cell();
+            let args = peer_args(&guard.run);
+            guard.spawn(&args)?;
+            wait_change(&cell.turn, 0, || {
+                interrupted()?;
+                guard.check_peers()
+            })?;
+            rt::set_affinity(&[cpus[0]]).with_context(|| format!("pinning to CPU {}", cpus[0]))?;
+            let mut turn = 1;
+            for round in 0..warmup + samples {
+                if round % 1024 == 0 {
+                    interrupted()?;
+                }
+                cell.sent_ns.store(monotonic_ns(), Ordering::Relaxed);
+                cell.turn.store(turn + 1, Ordering::Release);
+                futex_wake(&cell.turn);
+                turn = wait_change(&cell.turn, turn + 1, || {
+                    interrupted()?;
+                    guard.check_peers()
+                })?;
+                let t1 = monotonic_ns();
+                record(
+                    round,
+                    cell.echo_ns.load(Ordering::Relaxed),
+                    cell.sent_ns.load(Ordering::Relaxed),
+                    t1,
+                );
+            }
+            cell.turn.store(STOP, Ordering::Release);
+            futex_wake(&cell.turn);
+        }
+        Handoff::Pipe => {
+            use std::io::{Read, Write};
+            let (to_peer_r, mut to_peer) = std::io::pipe().context("creating a pipe")?;
+            let (mut from_peer, from_peer_w) = std::io::pipe().context("creating a pipe")?;
+            let args = peer_args(&guard.run);
+            guard.spawn_with(&args, to_peer_r.into(), from_peer_w.into())?;
+            let mut pong = [0u8; 16];
+            // The peer's first answer: it is up (and pinned).
+            from_peer
+                .read_exact(&mut pong)
+                .context("waiting for the pipe peer")?;
+            rt::set_affinity(&[cpus[0]]).with_context(|| format!("pinning to CPU {}", cpus[0]))?;
+            for round in 0..warmup + samples {
+                if round % 1024 == 0 {
+                    interrupted()?;
+                }
+                to_peer
+                    .write_all(&monotonic_ns().to_ne_bytes())
+                    .context("writing a ping")?;
+                from_peer
+                    .read_exact(&mut pong)
+                    .context("reading a pong (did the peer die?)")?;
+                let t1 = monotonic_ns();
+                let word = |i: usize| {
+                    let mut w = [0u8; 8];
+                    w.copy_from_slice(&pong[i * 8..i * 8 + 8]);
+                    u64::from_ne_bytes(w)
+                };
+                record(round, word(0), word(1), t1);
+            }
+            // EOF ends the peer.
+            drop(to_peer);
+        }
+    }
+    guard.wait_peers(Duration::from_secs(5))?;
+    Ok(one_way.stats())
+}
+
+/// `vtolflock bench handoff-peer`: answers every hand-off until STOP (futex) or EOF (pipe).
+///
+/// # Errors
+/// Set-up failures, or a silent initiator.
+pub fn handoff_peer(args: HandoffPeerArgs) -> Result<u8> {
+    let run = RunId::parse(&args.run_id)?;
+    if let Some(cpu) = args.cpu {
+        rt::set_affinity(&[cpu]).with_context(|| format!("pinning the peer to CPU {cpu}"))?;
+    }
+    if args.mechanism == Handoff::Pipe {
+        use std::io::{Read, Write};
+        let (mut input, mut output) = (std::io::stdin().lock(), std::io::stdout().lock());
+        let mut ping = [0u8; 8];
+        let mut pong = [0u8; 16];
+        output
+            .write_all(&pong)
+            .context("announcing the pipe peer")?;
+        output.flush()?;
+        loop {
+            match input.read_exact(&mut ping) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => return Ok(0),
+                Err(e) => return Err(e).context("reading a ping"),
+            }
+            let now = monotonic_ns();
+            let echo = now.saturating_sub(u64::from_ne_bytes(ping));
+            pong[..8].copy_from_slice(&echo.to_ne_bytes());
+            pong[8..].copy_from_slice(&now.to_ne_bytes());
+            output.write_all(&pong).context("writing a pong")?;
+            output.flush()?;
+        }
+    }
+    let map = CellMap::open(&cell_path(&run), false)?;
+    let cell = map.cell();
+    cell.turn.store(1, Ordering::Release);
+    futex_wake(&cell.turn);
+    let mut seen = 1;
+    loop {
+        let turn = wait_change(&cell.turn, seen, || Ok(()))?;
+        if turn == STOP {
+            return Ok(0);
+        }
+        let now = monotonic_ns();
+        let sent = cell.sent_ns.load(Ordering::Relaxed);
+        cell.echo_ns
+            .store(now.saturating_sub(sent), Ordering::Relaxed);
+        cell.sent_ns.store(now, Ordering::Relaxed);
+        seen = turn + 1;
+        cell.turn.store(seen, Ordering::Release);
+        futex_wake(&cell.turn);
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Bare lockstep skeletons
+// ---------------------------------------------------------------------------------------
+
+/// Runs the skeleton once on `kind` with `n` agents: the wall time of `ticks` ticks after
+/// `warmup` untimed ones (start-up excluded).
+///
+/// # Errors
+/// Set-up failures, a peer that dies, an answer out of order, or an interruption.
+pub fn skeleton(kind: TransportKind, n: usize, ticks: u64, warmup: u64) -> Result<Duration> {
+    match kind {
+        TransportKind::Ipc => skeleton_world::<Ipc>(n, ticks, warmup),
+        TransportKind::IpcFutex => skeleton_world::<IpcFutex>(n, ticks, warmup),
+    }
+}
+
+fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Result<Duration> {
+    let n32 = u32::try_from(n).map_err(|_| anyhow!("{n} skeleton agents are too many"))?;
+    let mut guard = FloorGuard::new()?;
+    let node = services::node::<S>(&guard.run, Role::World)?;
+    // Installs iceoryx2's SIGINT/SIGTERM handler, so that Ctrl-C ends the blocking waits.
+    let _ = node.wait(Duration::ZERO);
+    let answers = services::skeleton_answer(&node, n)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err("skeleton answer")(&e))?;
+    let listener = services::skeleton_world_wake(&node, n)?
+        .listener_builder()
+        .create()
+        .map_err(|e| port_err("skeleton world wake")(&e))?;
+    for id in 0..n32 {
+        guard.spawn(&[
+            "skeleton-agent".into(),
+            "--run-id".into(),
+            guard.run.to_string(),
+            "--transport".into(),
+            S::KIND.to_string(),
+            "--id".into(),
+            id.to_string(),
+            "--agents".into(),
+            n.to_string(),
+        ])?;
+    }
+    // Start-up: every agent's READY answer (timed waits: start-up is not measured).
+    let mut ready = vec![false; n];
+    let started = Instant::now();
+    while ready.iter().any(|r| !r) {
+        services::wait_events(
+            &listener,
+            |_| {},
+            Duration::from_millis(20),
+            "skeleton world wake",
+        )?;
+        while let Some(a) = answers
+            .receive()
+            .map_err(|e| port_err("skeleton answer")(&e))?
+        {
+            let m = a.payload();
+            match ready.get_mut(m.agent_id as usize) {
+                Some(r) if m.tick == SKELETON_READY => *r = true,
+                _ => bail!("skeleton start-up: unexpected answer {m:?}"),
+            }
+        }
+        guard.check_peers()?;
+        if node.wait(Duration::ZERO).is_err() {
+            return Err(anyhow::Error::new(Interrupted).context("skeleton start-up"));
+        }
+        if started.elapsed() > PEER_TIMEOUT {
+            bail!(
+                "{} of {n} skeleton agents not up within {PEER_TIMEOUT:?}",
+                ready.iter().filter(|r| !**r).count()
+            );
+        }
+    }
+    let mut senses = Vec::with_capacity(n);
+    let mut wakes = Vec::with_capacity(n);
+    for id in 0..n32 {
+        senses.push(
+            services::skeleton_sense(&node, id)?
+                .publisher_builder()
+                .create()
+                .map_err(|e| port_err("skeleton sense")(&e))?,
+        );
+        wakes.push(
+            services::skeleton_agent_wake(&node, id)?
+                .notifier_builder()
+                .create()
+                .map_err(|e| port_err("skeleton agent wake")(&e))?,
+        );
+    }
+    for p in &senses {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        p.update_connections()
+            .map_err(|e| anyhow!("connecting a skeleton sense publisher: {e:?}"))?;
+    }
+
+    let pids: Vec<i32> = guard.peers.iter().map(|c| c.id() as i32).collect();
+    let deadline = Duration::from_secs(60) + Duration::from_millis(ticks + warmup) * 10;
+    let watchdog = Watchdog::start::<S>(guard.run.clone(), n, pids, deadline);
+    let result = tick_loop(&node, &listener, &answers, &senses, &wakes, ticks, warmup);
+    let peer_died = watchdog.stop();
+    let wall = match (result, peer_died) {
+        (Ok(wall), None) => wall,
+        (Ok(_), Some(why)) | (Err(_), Some(why)) => bail!("skeleton: {why}"),
+        (Err(e), None) => return Err(e),
+    };
+    let stop = SkeletonMsg {
+        tick: warmup + ticks,
+        agent_id: 0,
+        flags: SKELETON_FLAG_STOP,
+        state: [0.0; 6],
+    };
+    for (p, w) in senses.iter().zip(&wakes) {
+        p.send_copy(stop)
+            .map_err(|e| port_err("skeleton sense")(&e))?;
+        w.notify_with_custom_event_id(Signal::Tick.id())
+            .map_err(|e| port_err("skeleton agent wake")(&e))?;
+    }
+    guard.wait_peers(Duration::from_secs(10))?;
+    Ok(wall)
+}
+
+type Publisher<S> = iceoryx2::port::publisher::Publisher<S, SkeletonMsg, ()>;
+type Subscriber<S> = iceoryx2::port::subscriber::Subscriber<S, SkeletonMsg, ()>;
+
+/// The timed part: per tick one sample and one wake-up to each agent, then block until all
+/// answers are in. Returns the wall time of the `ticks` ticks after `warmup`.
+fn tick_loop<S: TransportService>(
+    node: &Node<S>,
+    listener: &iceoryx2::port::listener::Listener<S>,
+    answers: &Subscriber<S>,
+    senses: &[Publisher<S>],
+    wakes: &[iceoryx2::port::notifier::Notifier<S>],
+    ticks: u64,
+    warmup: u64,
+) -> Result<Duration> {
+    let n = senses.len();
+    let mut t0 = Instant::now();
+    for k in 0..warmup + ticks {
+        if k == warmup {
+            t0 = Instant::now();
+        }
+        // A signal that lands outside the blocking wait does not interrupt it: look now and
+        // then (one syscall per 1024 ticks).
+        if k % 1024 == 0 && node.wait(Duration::ZERO).is_err() {
+            return Err(anyhow::Error::new(Interrupted).context(format!("skeleton tick {k}")));
+        }
+        for (i, (p, w)) in senses.iter().zip(wakes).enumerate() {
+            let mut state = [0.0; 6];
+            state[0] = k as f64;
+            p.loan_uninit()
+                .map_err(|e| port_err("skeleton sense")(&e))?
+                .write_payload(SkeletonMsg {
+                    tick: k,
+                    agent_id: i as u32,
+                    flags: 0,
+                    state,
+                })
+                .send()
+                .map_err(|e| port_err("skeleton sense")(&e))?;
+            let woken = w
+                .notify_with_custom_event_id(Signal::Tick.id())
+                .map_err(|e| port_err("skeleton agent wake")(&e))?;
+            if woken == 0 {
+                bail!("tick {k}: agent {i}'s wake-up reached no listener (file descriptors out?)");
+            }
+        }
+        let mut got = 0;
+        while got < n {
+            let mut dead = false;
+            let woken = services::block_events(
+                listener,
+                |e| dead |= Signal::from(e.id) == Signal::NotifierDead,
+                "skeleton world wake",
+            )?;
+            if dead {
+                bail!("tick {k}: an agent died");
+            }
+            if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
+                return Err(anyhow::Error::new(Interrupted).context(format!("skeleton tick {k}")));
+            }
+            while let Some(a) = answers
+                .receive()
+                .map_err(|e| port_err("skeleton answer")(&e))?
+            {
+                if a.payload().tick != k {
+                    bail!(
+                        "tick {k}: answer of tick {} from agent {}",
+                        a.payload().tick,
+                        a.payload().agent_id
+                    );
+                }
+                got += 1;
+            }
+        }
+    }
+    Ok(t0.elapsed())
+}
+
+/// The skeleton world's stand-in for a timeout (see the module doc).
+struct Watchdog {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<Option<String>>>,
+}
+
+impl Watchdog {
+    fn start<S: TransportService>(
+        run: RunId,
+        n: usize,
+        pids: Vec<i32>,
+        deadline: Duration,
+    ) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&stop);
+        let thread = std::thread::spawn(move || {
+            // SIGINT/SIGTERM must reach the main thread, whose blocking wait they end.
+            // SAFETY: a set built with sigemptyset/sigaddset, applied to this thread only.
+            unsafe {
+                let mut set = std::mem::zeroed::<libc::sigset_t>();
+                libc::sigemptyset(&mut set);
+                libc::sigaddset(&mut set, libc::SIGINT);
+                libc::sigaddset(&mut set, libc::SIGTERM);
+                libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
+            }
+            let node = services::node::<S>(&run, Role::Tool("bench-watchdog")).ok()?;
+            let wake = services::skeleton_world_wake(&node, n)
+                .ok()?
+                .notifier_builder()
+                .create()
+                .ok()?;
+            let started = Instant::now();
+            let mut why = None;
+            while !flag.load(Ordering::Acquire) {
+                if why.is_none() && started.elapsed() > deadline {
+                    why = Some(format!("no progress within {deadline:?}; peers killed"));
+                    for &p in &pids {
+                        // SAFETY: pids of this process's unreaped children.
+                        unsafe { libc::kill(p, libc::SIGKILL) };
+                    }
+                }
+                if let Some(pid) = exited_child() {
+                    let why =
+                        why.unwrap_or_else(|| format!("agent process {pid} exited during the run"));
+                    // Delivers NotifierDead to the world's listener.
+                    let _ = node.try_cleanup_dead_nodes();
+                    let _ = wake.notify_with_custom_event_id(Signal::NotifierDead.id());
+                    return Some(why);
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            None
+        });
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    /// Stops the watchdog; what it saw go wrong, if anything.
+    fn stop(mut self) -> Option<String> {
+        self.stop.store(true, Ordering::Release);
+        self.thread.take().and_then(|t| t.join().ok().flatten())
+    }
+}
+
+impl Drop for Watchdog {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The pid of a child of this process that has exited, left unreaped (`WNOWAIT`).
+fn exited_child() -> Option<i32> {
+    // SAFETY: a zeroed siginfo_t is valid output space for waitid.
+    let mut info = unsafe { std::mem::zeroed::<libc::siginfo_t>() };
+    // SAFETY: waitid with a valid out-pointer; WNOWAIT leaves the child waitable.
+    let r = unsafe {
+        libc::waitid(
+            libc::P_ALL,
+            0,
+            &mut info,
+            libc::WEXITED | libc::WNOHANG | libc::WNOWAIT,
+        )
+    };
+    // SAFETY: si_pid is valid to read after a successful waitid on Linux (0: no child).
+    let pid = unsafe { info.si_pid() };
+    (r == 0 && pid != 0).then_some(pid)
+}
+
+/// `vtolflock bench skeleton-agent`: answers every tick until STOP.
+///
+/// # Errors
+/// Set-up failures or port errors.
+pub fn skeleton_agent(args: SkeletonAgentArgs) -> Result<u8> {
+    let run = RunId::parse(&args.run_id)?;
+    match args.transport {
+        TransportKind::Ipc => agent_loop::<Ipc>(&run, args.id, args.agents),
+        TransportKind::IpcFutex => agent_loop::<IpcFutex>(&run, args.id, args.agents),
+    }
+}
+
+fn agent_loop<S: TransportService>(run: &RunId, id: u32, agents: usize) -> Result<u8> {
+    let node = services::node::<S>(run, Role::Agent(id))?;
+    let _ = node.wait(Duration::ZERO);
+    let sense = services::skeleton_sense(&node, id)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| port_err("skeleton sense")(&e))?;
+    let listener = services::skeleton_agent_wake(&node, id)?
+        .listener_builder()
+        .create()
+        .map_err(|e| port_err("skeleton agent wake")(&e))?;
+    let answer = services::skeleton_answer(&node, agents)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port_err("skeleton answer")(&e))?;
+    let world = services::skeleton_world_wake(&node, agents)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| port_err("skeleton world wake")(&e))?;
+    answer
+        .send_copy(SkeletonMsg {
+            tick: SKELETON_READY,
+            agent_id: id,
+            flags: 0,
+            state: [0.0; 6],
+        })
+        .map_err(|e| port_err("skeleton answer")(&e))?;
+    world
+        .notify_with_custom_event_id(Signal::Ready.id())
+        .map_err(|e| port_err("skeleton world wake")(&e))?;
+    loop {
+        let woken = services::block_events(&listener, |_| {}, "skeleton agent wake")?;
+        if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
+            return Ok(0);
+        }
+        while let Some(s) = sense
+            .receive()
+            .map_err(|e| port_err("skeleton sense")(&e))?
+        {
+            let m = *s.payload();
+            if m.flags & SKELETON_FLAG_STOP != 0 {
+                return Ok(0);
+            }
+            answer
+                .loan_uninit()
+                .map_err(|e| port_err("skeleton answer")(&e))?
+                .write_payload(SkeletonMsg { agent_id: id, ..m })
+                .send()
+                .map_err(|e| port_err("skeleton answer")(&e))?;
+            world
+                .notify_with_custom_event_id(Signal::Command.id())
+                .map_err(|e| port_err("skeleton world wake")(&e))?;
+        }
+    }
+}

@@ -1,0 +1,249 @@
+//! `vtolflock bench lockstep` as a real process, small (N = 2, short runs): the hand-off
+//! floors, both bare skeletons and the framework row are there and tick, the table has its
+//! shape, and no peer, skeleton agent or namespace is left afterwards, also after Ctrl-C.
+//! No timing assertions: the figures depend on the machine.
+
+mod support;
+
+use std::time::{Duration, Instant};
+use support::{Sandbox, json};
+
+fn positive(what: &str, v: &serde_json::Value) -> f64 {
+    let x = v
+        .as_f64()
+        .unwrap_or_else(|| panic!("{what}: not a number: {v}"));
+    assert!(x.is_finite() && x > 0.0, "{what}: {x}");
+    x
+}
+
+/// Processes still running with an argument naming a run of `pid` (`--run-id p<pid>t…`):
+/// peers left behind would have been re-parented, so `children_of` would miss them.
+fn processes_of_runs_of(pid: u32) -> Vec<(u32, Vec<String>)> {
+    let tag = format!("p{pid}t");
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let args = support::cmdline(p);
+        if args.iter().any(|a| a.starts_with(&tag)) && support::is_our_process(p) {
+            out.push((p, args));
+        }
+    }
+    out
+}
+
+fn shm_files_of(pid: u32) -> Vec<String> {
+    let prefix = format!("vtf_p{pid}t");
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with(&prefix) || n.starts_with(&format!("sem.{prefix}")))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn assert_nothing_left(sb: &Sandbox, pid: u32) {
+    sb.assert_empty();
+    assert!(
+        shm_files_of(pid).is_empty(),
+        "left in /dev/shm: {:?}",
+        shm_files_of(pid)
+    );
+    let procs = processes_of_runs_of(pid);
+    assert!(procs.is_empty(), "processes left: {procs:?}");
+}
+
+#[test]
+fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
+    let sb = Sandbox::new("benchlock");
+    let out_json = sb.files.join("lockstep.json");
+    let child = sb
+        .command(&[
+            "bench",
+            "lockstep",
+            "--agents",
+            "2",
+            "--ticks",
+            "300",
+            "--repeat",
+            "1",
+            "--handoff-samples",
+            "300",
+            "--handoff-warmup",
+            "30",
+            "--format",
+            "json",
+            "--json",
+            out_json.to_str().expect("utf8 path"),
+        ])
+        .spawn()
+        .expect("spawn");
+    let pid = child.id();
+    let out = support::wait_with_timeout(child, Duration::from_secs(180));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "stderr:\n{stderr}");
+    let doc = json(&out);
+    let file: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&out_json).expect("--json file")).expect("JSON");
+    assert_eq!(file, doc);
+
+    assert!(doc["machine"]["cpus"].as_u64().unwrap_or(0) >= 1, "{doc}");
+    assert_eq!(doc["load_1min"].as_array().map(Vec::len), Some(2));
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let placements: &[&str] = if cpus > 1 {
+        &["same-cpu", "across-cpus"]
+    } else {
+        &["same-cpu"]
+    };
+    let handoff = doc["handoff"].as_array().expect("handoff rows");
+    assert_eq!(handoff.len(), 2 * placements.len(), "{doc}");
+    for mechanism in ["futex", "pipe"] {
+        for placement in placements {
+            let h = handoff
+                .iter()
+                .find(|h| h["mechanism"] == mechanism && h["placement"] == *placement)
+                .unwrap_or_else(|| panic!("no {mechanism} {placement} hand-off in {doc}"));
+            assert_eq!(h["one_way"]["count"], 600, "{h}");
+            let p50 = positive("p50", &h["one_way"]["p50_us"]);
+            assert!(p50 <= positive("p99", &h["one_way"]["p99_us"]), "{h}");
+        }
+    }
+
+    let skeletons = doc["skeletons"].as_array().expect("skeleton rows");
+    assert_eq!(skeletons.len(), 2, "{doc}");
+    for transport in ["ipc", "ipc-futex"] {
+        let s = skeletons
+            .iter()
+            .find(|s| s["transport"] == transport)
+            .unwrap_or_else(|| panic!("no {transport} skeleton in {doc}"));
+        assert_eq!(s["agents"], 2);
+        // At least 500 ticks, whatever --ticks asks.
+        assert!(s["ticks"].as_u64().unwrap_or(0) >= 500, "{s}");
+        positive("skeleton ticks/s", &s["ticks_per_s"]);
+        positive("skeleton wall", &s["loop_wall_s"]);
+    }
+
+    let rows = doc["rows"].as_array().expect("framework rows");
+    assert_eq!(rows.len(), 1, "{doc}");
+    let r = &rows[0];
+    assert_eq!(r["agents"], 2);
+    assert_eq!(r["transport"], "ipc");
+    assert_eq!(r["transport_used"], "ipc");
+    for k in [
+        "ticks_per_s",
+        "tick_wall_us",
+        "vs_datagram_skeleton",
+        "vs_futex_skeleton",
+        "tick_cost_per_agent_handoffs",
+        "tick_cost_per_agent_pipe_handoffs",
+    ] {
+        positive(k, &r[k]);
+    }
+    assert_nothing_left(&sb, pid);
+
+    // Text mode: the floors above one table, a row per transport asked for, equal cells.
+    let text_child = sb
+        .command(&[
+            "bench",
+            "lockstep",
+            "--agents",
+            "2",
+            "--ticks",
+            "300",
+            "--repeat",
+            "1",
+            "--handoff-samples",
+            "50",
+            "--handoff-warmup",
+            "5",
+            "--transport",
+            "both",
+        ])
+        .spawn()
+        .expect("spawn");
+    let text_pid = text_child.id();
+    let text = support::wait_with_timeout(text_child, Duration::from_secs(180));
+    assert!(
+        text.status.success(),
+        "{}",
+        String::from_utf8_lossy(&text.stderr)
+    );
+    let table = String::from_utf8_lossy(&text.stdout).to_string();
+    assert_eq!(
+        table
+            .lines()
+            .filter(|l| l.starts_with("hand-off floor"))
+            .count(),
+        2 * placements.len(),
+        "{table}"
+    );
+    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| ")).collect();
+    assert_eq!(rows.len(), 1 + 2, "{table}");
+    let cells = rows[0].matches('|').count();
+    assert!(
+        rows.iter().all(|r| r.matches('|').count() == cells),
+        "{table}"
+    );
+    assert!(rows.iter().any(|r| r.contains("| ipc-futex")), "{table}");
+    assert_nothing_left(&sb, text_pid);
+}
+
+/// Ctrl-C in the middle of a skeleton: the bench stops, its agents are gone and so is the
+/// namespace.
+#[test]
+fn an_interrupted_bench_leaves_nothing() {
+    let sb = Sandbox::new("benchint");
+    let mut child = sb
+        .command(&[
+            "bench",
+            "lockstep",
+            "--agents",
+            "4",
+            "--ticks",
+            "100000000",
+            "--repeat",
+            "1",
+            "--handoff-samples",
+            "10",
+            "--handoff-warmup",
+            "1",
+            "--floors-only",
+        ])
+        .spawn()
+        .expect("spawn");
+    let pid = child.id();
+    // Wait until the first skeleton's agents are up and ticking.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let agents = support::children_of(pid)
+            .into_iter()
+            .filter(|&c| support::cmdline(c).iter().any(|a| a == "skeleton-agent"))
+            .count();
+        if agents == 4 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the skeleton's agents did not start"
+        );
+        assert!(
+            child.try_wait().expect("try_wait").is_none(),
+            "bench ended early"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    // SAFETY: the pid of our own unreaped child.
+    unsafe { libc::kill(pid as i32, libc::SIGINT) };
+    let out = support::wait_with_timeout(child, Duration::from_secs(30));
+    assert!(
+        !out.status.success(),
+        "an interrupted bench reported success"
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    assert_nothing_left(&sb, pid);
+}
