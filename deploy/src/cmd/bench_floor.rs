@@ -619,7 +619,13 @@ fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Res
         w.notify_with_custom_event_id(Signal::Tick.id())
             .map_err(|e| port_err("skeleton agent wake")(&e))?;
     }
-    guard.wait_peers(Duration::from_secs(10))?;
+    // The measurement is done; exiting is not part of it. Hundreds of agents leaving at once
+    // each clean up after the others (iceoryx2 removes dead nodes on node drop), which takes
+    // seconds on a loaded machine: wait generously, then let the guard kill the rest.
+    let limit = Duration::from_secs(10) + Duration::from_millis(200) * n32;
+    if let Err(e) = guard.wait_peers(limit) {
+        tracing::warn!("skeleton N = {n}, {}: {e:#}; the rest are killed", S::KIND);
+    }
     Ok(wall)
 }
 
