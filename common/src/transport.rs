@@ -3,32 +3,44 @@
 //! - [`Ipc`] is iceoryx2's own `ipc::Service`: every notification is a unix datagram, a
 //!   `sendto` on one side and a `recvfrom` on the other, on top of the context switch.
 //! - [`IpcFutex`] is the same service type with one associated type changed: its `Event` is
-//!   iceoryx2-cal's `SemaphoreShmCountingBitSet`, an unnamed POSIX semaphore (`sem_init` with
-//!   `pshared`) inside the event's own shared-memory segment. A notify sets a bit in that
-//!   segment and posts the semaphore: an atomic, plus a futex wake only when the listener
-//!   sleeps. Everything else (payload segments, connections, monitoring, the static and
-//!   dynamic configs, naming) is `ipc::Service`'s, so both kinds share one namespace layout,
-//!   one cleanup path and one per-run isolation ([`crate::run::RunId::iceoryx_config`]).
+//!   [`FutexShmCountingBitSet`], iceoryx2-cal's event (a bit set of event ids in the event's
+//!   shared-memory segment) with a futex word in that segment as its trigger. A notify sets a
+//!   bit and adds to the word: an atomic, plus a `FUTEX_WAKE` only when the listener sleeps.
+//!   Everything else (payload segments, connections, monitoring, the static and dynamic
+//!   configs, naming) is `ipc::Service`'s, so both kinds share one namespace layout, one
+//!   cleanup path and one per-run isolation ([`crate::run::RunId::iceoryx_config`]).
 //!
-//! Processes must agree on the kind: a listener of one kind and a notifier of the other find
-//! each other's management segment (same name) but read it as another layout. The kind is a
-//! scenario setting (`[transport] kind`), handed to every child with the scenario.
+//! Processes must agree on the kind: a listener of one kind and a notifier of the other would
+//! find each other's management segment (same name) but read it as another layout. Every
+//! service carries the kind as an attribute ([`crate::services`]), so a process of the other
+//! kind is refused at open. The kind is a scenario setting (`[transport] kind`).
 //!
-//! # What the futex kind does differently (checked in this module's tests)
+//! # Why not iceoryx2-cal's semaphore event
 //!
-//! - `Listener::try_wait` and `Listener::blocking_wait` work as with datagrams; `blocking_wait`
-//!   is a `sem_wait`, a real futex sleep, and returns `ListenerWaitError::InterruptSignal` when
-//!   SIGINT/SIGTERM arrive.
-//! - `Listener::timed_wait` is **not** a futex sleep. iceoryx2-bb-posix implements a timed wait on
-//!   a monotonic-clock semaphore as an adaptive poll (`AdaptiveWait`): up to 10 000
-//!   `sched_yield`s, then 100 sleeps of 100 µs, then sleeps of 10 ms, calling `sem_trywait`
-//!   in between. A waiter therefore keeps a CPU busy for the first few ms of every timed
-//!   wait, and one woken late in the wait may sleep up to 10 ms past its notification. In a
-//!   lockstep with more processes than CPUs, block with `blocking_wait`; use `timed_wait` only
-//!   where a short spin is what the caller wants anyway (a deadline a few hundred µs away).
-//!   A zero timeout returns at once (the datagram kind would block forever on one; see
-//!   [`crate::services::wait_events`], which polls instead for both).
-//! - No WaitSet: a WaitSet multiplexes file descriptors (epoll), and a semaphore has none, so
+//! iceoryx2-cal has `SemaphoreShmCountingBitSet` (an unnamed process-shared POSIX semaphore
+//! in the segment), and `IpcFutex` was first built on it. Its blocking wait is a `sem_wait`,
+//! a futex sleep; but its **timed wait is not**: the semaphore uses the monotonic clock,
+//! POSIX has no monotonic `sem_timedwait`, and iceoryx2-bb-posix polls `sem_trywait` with an
+//! adaptive wait instead: up to 10 000 `sched_yield`s, then 100 sleeps of 100 µs, then sleeps
+//! of 10 ms. Measured here (the `transport_futex` test prints it): a 20 ms timed wait with
+//! nothing arriving burned 4.4 ms of CPU and returned after 30 ms; a notification arriving
+//! late in a wait is seen up to 10 ms late. The project's loops wait with timeouts (liveness
+//! deadlines, real-time budgets), so [`FutexShmCountingBitSet`] waits on its futex word with
+//! `FUTEX_WAIT`, whose relative timeout sleeps in the kernel on the monotonic clock; the rest
+//! of the event (bit set, notification state, segment) is iceoryx2-cal's `EventImpl`.
+//!
+//! # What the futex kind does differently (checked in `common/tests/transport_futex.rs`)
+//!
+//! - `Listener::try_wait`, `timed_wait` and `blocking_wait` work as with datagrams; the two
+//!   waits are futex sleeps. A zero timeout returns at once (the datagram kind would block
+//!   forever on one; [`crate::services::wait_events`] polls instead for both).
+//! - Signals: SIGINT/SIGTERM end either wait (`ListenerWaitError::InterruptSignal`, which
+//!   [`crate::services::block_events`] reports as `Woken::Signal`) once iceoryx2's handler is
+//!   installed (by the node's first `wait`) and when the signal reaches the waiting thread:
+//!   wait on the main thread, or block those signals in the others. A signal that lands
+//!   outside the wait does not shorten the next one: check `node.wait(Duration::ZERO)` now
+//!   and then.
+//! - No WaitSet: a WaitSet multiplexes file descriptors (epoll), and a futex has none, so
 //!   `WaitSet::attach_notification` / `attach_deadline` do not accept such a listener: the
 //!   listener type does not implement `SynchronousMultiplexing`, and the call does not compile:
 //!
@@ -42,26 +54,32 @@
 //!   ```
 //!
 //!   (The same function with [`Ipc`] compiles: see the test
-//!   `a_datagram_listener_attaches_to_a_waitset`.) The project does not use WaitSets: each
-//!   process waits on exactly one listener (the world on its wake-up event, an agent on its
-//!   own), with `blocking_wait` or a bounded `timed_wait`, and reads its subscribers after
-//!   every wake-up. SIGINT/SIGTERM interrupt both waits. Interval and deadline timers, which a
-//!   WaitSet would provide, are the wait's timeout.
+//!   `a_datagram_listener_attaches_to_a_waitset`; a WaitSet of the futex type still serves
+//!   intervals.) The project does not use WaitSets: each process waits on exactly one
+//!   listener (the world on its wake-up event, an agent on its own), with `blocking_wait` or
+//!   a bounded `timed_wait`, and reads its subscribers after every wake-up. Interval and
+//!   deadline timers, which a WaitSet would provide, are the wait's timeout; a peer's death
+//!   wakes a blocked listener through `notifier_dead_event` when someone (the launcher, which
+//!   reaps the children) runs dead-node cleanup.
 //! - Dead notifiers: `notifier_dead_event` reaches the listener when someone runs
-//!   dead-node cleanup (`Node::try_cleanup_dead_nodes`, or opening the service), exactly as with
-//!   datagrams, and the cleanup frees the dead process's ports.
-//! - Files: no named semaphore exists (no `/dev/shm/sem.*`); the semaphore lives in the
-//!   listener's `…_mgmt` segment, `/dev/shm/<prefix>…`, removed with the listener or by the
-//!   run's prefix ([`crate::run::RunId::remove_all`], which also removes `sem.<prefix>*`).
-//!   The datagram kind's sockets in `<root>/` are not created at all.
+//!   dead-node cleanup (`Node::try_cleanup_dead_nodes`, or opening the service), exactly as
+//!   with datagrams, and the cleanup frees the dead process's ports.
+//! - Files: the futex word lives in the listener's `…event_mgmt` segment in
+//!   `/dev/shm/<prefix>…`, removed with the listener or by the run's prefix
+//!   ([`crate::run::RunId::remove_all`]); no named semaphore (`/dev/shm/sem.*`) and no event
+//!   socket in the run's root directory exist.
+
+mod futex_event;
+
+pub use futex_event::FutexShmCountingBitSet;
 
 use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
 use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
 use iceoryx2_cal::{
-    arc_sync_policy, bag, dynamic_storage, event, hash, monitoring, reactor,
-    resizable_shared_memory, serialize, shared_memory, static_storage, zero_copy_connection,
+    arc_sync_policy, bag, dynamic_storage, hash, monitoring, reactor, resizable_shared_memory,
+    serialize, shared_memory, static_storage, zero_copy_connection,
 };
 use serde::{Deserialize, Serialize};
 use std::fmt::Debug;
@@ -69,7 +87,7 @@ use std::fmt::Debug;
 /// iceoryx2's default inter-process service type: unix-datagram events.
 pub type Ipc = iceoryx2::service::ipc::Service;
 
-/// `ipc::Service` with semaphore-in-shared-memory events (see the module doc).
+/// `ipc::Service` with futex-word events in shared memory (see the module doc).
 #[derive(Debug, Clone)]
 pub struct IpcFutex {}
 
@@ -86,7 +104,7 @@ impl iceoryx2::service::Service for IpcFutex {
     type SharedMemory = shared_memory::recommended::Ipc<PoolAllocator>;
     type ResizableSharedMemory = resizable_shared_memory::recommended::Ipc<PoolAllocator>;
     type Connection = zero_copy_connection::recommended::Ipc;
-    type Event = event::SemaphoreShmCountingBitSet;
+    type Event = FutexShmCountingBitSet;
     type Monitoring = monitoring::recommended::Ipc;
     type Reactor = reactor::recommended::Ipc;
     type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> =
@@ -121,7 +139,7 @@ pub enum TransportKind {
     /// [`Ipc`]: unix-datagram events.
     #[default]
     Ipc,
-    /// [`IpcFutex`]: semaphore events in shared memory.
+    /// [`IpcFutex`]: futex-word events in shared memory.
     IpcFutex,
 }
 
@@ -143,7 +161,7 @@ impl TransportKind {
     pub fn event_mechanism(self) -> &'static str {
         match self {
             Self::Ipc => "unix datagram",
-            Self::IpcFutex => "semaphore in shm (futex)",
+            Self::IpcFutex => "futex word in shm",
         }
     }
 }

@@ -552,10 +552,11 @@ fn a_datagram_listener_attaches_to_a_waitset() -> Result<(), ServiceError> {
     Ok(())
 }
 
-/// What a timed wait on the futex type costs in CPU while nothing arrives (printed, not
-/// asserted: it depends on the machine and its load). `cargo test -- --nocapture` shows it.
+/// A timed wait on the futex type sleeps in the kernel: it costs next to no CPU while nothing
+/// arrives (iceoryx2-cal's semaphore event spent 4–5 ms of CPU on a 20 ms wait here, yielding
+/// in a loop). The figures of both kinds are printed (`cargo test -- --nocapture`).
 #[test]
-fn timed_wait_cpu_cost_is_reported() {
+fn a_timed_wait_sleeps_in_the_kernel() {
     fn thread_cpu() -> Duration {
         let mut t = libc::timespec {
             tv_sec: 0,
@@ -594,6 +595,14 @@ fn timed_wait_cpu_cost_is_reported() {
         let (dgram_cpu, dgram_wall) = (thread_cpu() - c0, t0.elapsed());
         eprintln!(
             "timed_wait({wait:?}) with nothing: futex {futex_cpu:?} CPU in {futex_wall:?}; datagram {dgram_cpu:?} CPU in {dgram_wall:?}"
+        );
+        assert!(
+            futex_wall >= wait,
+            "returned early: {futex_wall:?} < {wait:?}"
+        );
+        assert!(
+            futex_cpu < Duration::from_millis(2),
+            "a {wait:?} timed wait spent {futex_cpu:?} of CPU"
         );
     }
 }
