@@ -712,3 +712,147 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::{CommandFactory, Parser};
+
+    #[derive(Debug, Parser)]
+    struct Cli {
+        #[command(subcommand)]
+        bench: BenchCommand,
+    }
+
+    #[test]
+    fn lockstep_help_states_the_json_shape_and_flags_parse() {
+        let mut cmd = Cli::command();
+        cmd.build();
+        let help = cmd
+            .find_subcommand_mut("lockstep")
+            .expect("lockstep")
+            .render_long_help()
+            .to_string();
+        for text in [
+            "JSON: {\"machine\"",
+            "\"skeletons\"",
+            "\"tick_cost_per_agent_handoffs\"",
+            "--transport",
+            "--floors-only",
+            "--handoff-samples",
+        ] {
+            assert!(help.contains(text), "{text}: {help}");
+        }
+        for ok in [
+            &["t", "lockstep"][..],
+            &["t", "lockstep", "--transport", "both", "--agents", "2,5"],
+            &["t", "lockstep", "--transport", "ipc-futex", "--floors-only"],
+        ] {
+            assert!(Cli::try_parse_from(ok).is_ok(), "{ok:?}");
+        }
+        for bad in [
+            &["t", "lockstep", "--transport", "futex"][..],
+            &["t", "lockstep", "--handoff-samples", "many"],
+        ] {
+            assert!(Cli::try_parse_from(bad).is_err(), "{bad:?}");
+        }
+        // The hidden peers parse what the floors pass them.
+        assert!(
+            Cli::try_parse_from([
+                "t",
+                "skeleton-agent",
+                "--run-id",
+                "p1t2",
+                "--transport",
+                "ipc-futex",
+                "--id",
+                "3",
+                "--agents",
+                "5"
+            ])
+            .is_ok()
+        );
+        assert!(
+            Cli::try_parse_from([
+                "t",
+                "handoff-peer",
+                "--run-id",
+                "p1t2",
+                "--mechanism",
+                "pipe"
+            ])
+            .is_ok()
+        );
+    }
+
+    #[test]
+    fn the_table_marks_rows_that_ran_on_another_transport() {
+        let stats = HopStats {
+            count: 2,
+            p50_us: 2.0,
+            p90_us: 3.0,
+            p99_us: 4.0,
+            p999_us: 5.0,
+            max_us: 6.0,
+        };
+        let row = |kind| Row {
+            agents: 5,
+            transport: kind,
+            transport_used: TransportKind::Ipc,
+            info: TransportInfo {
+                wake: "broadcast".into(),
+                chains: 5,
+                pinned: false,
+                spin_us: 50,
+            },
+            ticks: 10,
+            loop_wall_s: 0.001,
+            real_time_factor: 10.0,
+            ticks_per_s: 10_000.0,
+            tick_wall_us: 100.0,
+            vs_datagram_skeleton: Some(0.5),
+            vs_futex_skeleton: Some(0.25),
+            tick_cost_per_agent_handoffs: Some(10.0),
+            tick_cost_per_agent_pipe_handoffs: None,
+        };
+        let doc = LockstepDoc {
+            machine: super::super::bench_latency::machine(),
+            load_1min: [1.0, 2.0],
+            repeat: 1,
+            handoff: vec![HandoffRow {
+                mechanism: Handoff::Futex,
+                placement: "same-cpu",
+                cpus: [0, 0],
+                one_way: stats,
+            }],
+            skeletons: vec![
+                SkeletonRow {
+                    agents: 5,
+                    transport: TransportKind::Ipc,
+                    ticks: 10,
+                    loop_wall_s: 0.0005,
+                    ticks_per_s: 20_000.0,
+                },
+                SkeletonRow {
+                    agents: 5,
+                    transport: TransportKind::IpcFutex,
+                    ticks: 10,
+                    loop_wall_s: 0.00025,
+                    ticks_per_s: 40_000.0,
+                },
+            ],
+            rows: vec![row(TransportKind::Ipc), row(TransportKind::IpcFutex)],
+        };
+        let t = lockstep_table(&doc);
+        let rows: Vec<&str> = t.lines().filter(|l| l.starts_with("| ")).collect();
+        assert_eq!(rows.len(), 3, "{t}");
+        let cells = rows[0].matches('|').count();
+        assert!(rows.iter().all(|r| r.matches('|').count() == cells), "{t}");
+        assert!(t.contains("| 5 | ipc | broadcast, spin 50 µs | 10000 | 20000 | 40000 | 0.50× | 0.25× | 2.00× | 10.0 / — |"), "{t}");
+        assert!(
+            t.contains("ipc-futex (ran ipc)*") && t.contains("\n* the process drivers"),
+            "{t}"
+        );
+        assert!(t.contains("hand-off floor (futex ping-pong"), "{t}");
+    }
+}
