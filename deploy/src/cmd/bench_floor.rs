@@ -521,8 +521,12 @@ fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Res
     let n32 = u32::try_from(n).map_err(|_| anyhow!("{n} skeleton agents are too many"))?;
     let mut guard = FloorGuard::new()?;
     let node = services::node::<S>(&guard.run, Role::World)?;
-    // Installs iceoryx2's SIGINT/SIGTERM handler, so that Ctrl-C ends the blocking waits.
-    let _ = node.wait(Duration::ZERO);
+    // Installs iceoryx2's SIGINT/SIGTERM handler, so that Ctrl-C ends the blocking waits. The
+    // call also consumes a termination request already pending (iceoryx2 resets it when
+    // asked), so it must not be ignored.
+    if node.wait(Duration::ZERO).is_err() {
+        return Err(anyhow::Error::new(Interrupted).context("skeleton set-up"));
+    }
     let answers = services::skeleton_answer(&node, n)?
         .subscriber_builder()
         .create()
@@ -598,7 +602,9 @@ fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Res
     }
 
     let pids: Vec<i32> = guard.peers.iter().map(|c| c.id() as i32).collect();
-    let deadline = Duration::from_secs(60) + Duration::from_millis(ticks + warmup) * 10;
+    // Only against a hang: a tick of N agents takes well under N ms even on a loaded machine.
+    let deadline =
+        Duration::from_secs(60) + Duration::from_millis(ticks + warmup).saturating_mul(10 + n32);
     let watchdog = Watchdog::start::<S>(guard.run.clone(), n, pids, deadline);
     let result = tick_loop(&node, &listener, &answers, &senses, &wakes, ticks, warmup);
     let peer_died = watchdog.stop();
@@ -813,7 +819,10 @@ pub fn skeleton_agent(args: SkeletonAgentArgs) -> Result<u8> {
 
 fn agent_loop<S: TransportService>(run: &RunId, id: u32, agents: usize) -> Result<u8> {
     let node = services::node::<S>(run, Role::Agent(id))?;
-    let _ = node.wait(Duration::ZERO);
+    // Installs the signal handler; a termination request already pending ends the agent.
+    if node.wait(Duration::ZERO).is_err() {
+        return Ok(0);
+    }
     let sense = services::skeleton_sense(&node, id)?
         .subscriber_builder()
         .create()
