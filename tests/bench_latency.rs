@@ -5,7 +5,7 @@
 mod support;
 
 use std::time::Duration;
-use support::{Sandbox, children_of, json};
+use support::{DescendantWatch, Sandbox, json};
 
 fn assert_stats(what: &str, s: &serde_json::Value) {
     let get = |k: &str| {
@@ -27,6 +27,11 @@ fn assert_stats(what: &str, s: &serde_json::Value) {
 
 #[test]
 fn bench_latency_reports_every_row_and_leaves_nothing() {
+    // Orphans of the benches' processes (a peer's or an agent's child left behind) are
+    // reparented here instead of to init, so the check at the end finds them however briefly
+    // their parent lived. This binary has this one test, so every child is the benches'.
+    // SAFETY: prctl with PR_SET_CHILD_SUBREAPER only sets a flag of this process.
+    assert_eq!(unsafe { libc::prctl(libc::PR_SET_CHILD_SUBREAPER, 1) }, 0);
     let sb = Sandbox::new("benchlat");
     let out_json = sb.files.join("latency.json");
     let child = sb
@@ -49,7 +54,9 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
         .spawn()
         .expect("spawn");
     let pid = child.id();
+    let watch = DescendantWatch::start(pid);
     let out = support::wait_with_timeout(child, Duration::from_secs(120));
+    let mut started = watch.finish();
     let stderr = String::from_utf8_lossy(&out.stderr).to_string();
     assert!(out.status.success(), "stderr:\n{stderr}");
     let doc = json(&out);
@@ -59,9 +66,17 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
     assert_eq!(file, doc);
 
     let framework = doc["framework"].as_array().expect("framework rows");
-    assert_eq!(framework.len(), 2, "{doc}");
-    for (row, n) in framework.iter().zip([1u64, 5]) {
+    assert_eq!(framework.len(), 4, "{doc}");
+    let runs = [
+        (1u64, "blocking", 0),
+        (1, "spinning", 50),
+        (5, "blocking", 0),
+        (5, "spinning", 50),
+    ];
+    for (row, (n, wait, spin)) in framework.iter().zip(runs) {
         assert_eq!(row["agents"], n);
+        assert_eq!(row["wait"], wait, "{row}");
+        assert_eq!(row["spin_us"], spin, "{row}");
         for hop in ["sense", "command", "tick"] {
             assert_stats(&format!("N={n} {hop}"), &row["hops"][hop]);
         }
@@ -92,6 +107,23 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
             assert_eq!(row["one_way"]["count"], 600, "{what}");
             let ratio = row["neighbour_ratio"]["5"].as_f64().expect("ratio to N=5");
             assert!(ratio.is_finite() && ratio > 0.0, "{what}: {ratio}");
+            // Like with like: the N = 5 run that waits as this baseline does.
+            let wait = if transport == "iceoryx2-poll" {
+                "spinning"
+            } else {
+                "blocking"
+            };
+            assert_eq!(row["wait"], wait, "{what}");
+            let same = framework
+                .iter()
+                .find(|f| f["agents"] == 5 && f["wait"] == wait)
+                .expect("N = 5 run");
+            let want = same["hops"]["neighbour"]["p50_us"].as_f64().expect("p50")
+                / row["one_way"]["p50_us"].as_f64().expect("p50");
+            assert!(
+                (ratio - want).abs() <= 1e-9 * want,
+                "{what}: {ratio} vs {want}"
+            );
             assert_eq!(row["cpus"].is_null(), *placement == "unpinned", "{what}");
         }
     }
@@ -114,7 +146,9 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
         .spawn()
         .expect("spawn");
     let text_pid = text_child.id();
+    let watch = DescendantWatch::start(text_pid);
     let text = support::wait_with_timeout(text_child, Duration::from_secs(120));
+    started.extend(watch.finish());
     assert!(
         text.status.success(),
         "{}",
@@ -122,21 +156,29 @@ fn bench_latency_reports_every_row_and_leaves_nothing() {
     );
     let table = String::from_utf8_lossy(&text.stdout).to_string();
     let rows = table.lines().filter(|l| l.starts_with("| ")).count();
-    assert_eq!(rows, 1 + 4 + 3 * placements.len(), "{table}");
+    // Header, 4 hops for each of the two waits, the baselines; every row names its wait.
+    assert_eq!(rows, 1 + 2 * 4 + 3 * placements.len(), "{table}");
+    assert!(
+        table.contains("| framework N=5 | blocking | neighbour")
+            && table.contains("| framework N=5 | spin 50 µs, then block | neighbour")
+            && table.contains("| iceoryx2 publish, busy-poll | busy-poll (yield) | one-way"),
+        "{table}"
+    );
     // Not a terminal: no progress bar.
     assert!(!String::from_utf8_lossy(&text.stderr).contains('\r'));
 
-    // Nothing left: no namespace, no shm file of either run, no peer or role process.
+    // Nothing left: no namespace, no shm file of either run, no peer or role process. The
+    // processes were recorded while the benches ran: the benches have been reaped by now, so
+    // whatever they left would have been reparented and is no child of theirs any more.
     sb.assert_empty();
     for p in [pid, text_pid] {
         let left = shm_files_of(p);
         assert!(left.is_empty(), "left in /dev/shm: {left:?}");
-        assert!(
-            children_of(p).is_empty(),
-            "processes left: {:?}",
-            children_of(p)
-        );
     }
+    // Both benches start worlds, agents and ping-pong peers.
+    assert!(started.len() >= 2 * 4, "seen: {started:?}");
+    support::assert_gone(&started);
+    support::assert_no_orphans();
 }
 
 /// `/dev/shm` files of the runs launched by process `pid` (run ids are `p<pid>t<hex>`).

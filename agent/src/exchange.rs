@@ -24,11 +24,26 @@ pub enum ExchangeError {
     },
 }
 
+/// A neighbour whose message of a tick is not there, and was not refused either.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MissingMessage {
+    /// Its position in the sorted neighbour list.
+    pub neighbour: usize,
+    /// The tick whose message is missing.
+    pub tick: u64,
+    /// The newest tick seen from it.
+    pub last: Option<u64>,
+}
+
 /// Two slots per neighbour: enough, since at tick k only ticks k−1 and k can be unread.
 #[derive(Debug, Clone)]
 pub struct NeighbourSlots {
     slots: Vec<[Option<Received>; 2]>,
+    /// Per neighbour, the newest tick whose message arrived and was refused (non-finite).
+    refused: Vec<Option<u64>>,
     gathered: Vec<ErrorTerms>,
+    /// The tick of each message in `gathered` (what the protocol's invariants are checked on).
+    gathered_ticks: Vec<u64>,
 }
 
 impl NeighbourSlots {
@@ -36,7 +51,9 @@ impl NeighbourSlots {
     pub fn new(neighbours: usize) -> Self {
         Self {
             slots: vec![[None, None]; neighbours],
+            refused: vec![None; neighbours],
             gathered: Vec::with_capacity(neighbours),
+            gathered_ticks: Vec::with_capacity(neighbours),
         }
     }
 
@@ -44,13 +61,15 @@ impl NeighbourSlots {
     pub fn remove(&mut self, neighbour: usize) {
         if neighbour < self.slots.len() {
             self.slots.remove(neighbour);
+            self.refused.remove(neighbour);
         }
     }
 
     /// Makes room for a neighbour that (re)joined at position `neighbour`; it has sent nothing.
     pub fn insert(&mut self, neighbour: usize) {
-        self.slots
-            .insert(neighbour.min(self.slots.len()), [None, None]);
+        let at = neighbour.min(self.slots.len());
+        self.slots.insert(at, [None, None]);
+        self.refused.insert(at, None);
     }
 
     /// Stores a message from neighbour number `neighbour` (its position in the sorted
@@ -73,6 +92,31 @@ impl NeighbourSlots {
         pair[older] = Some(msg);
     }
 
+    /// Neighbour number `neighbour`'s message of `tick` came and was refused.
+    pub fn refuse(&mut self, neighbour: usize, tick: u64) {
+        if let Some(r) = self.refused.get_mut(neighbour) {
+            *r = Some(r.map_or(tick, |t| t.max(tick)));
+        }
+    }
+
+    /// The first neighbour whose tick-(k−1) message is neither in nor refused.
+    #[must_use]
+    pub fn first_missing_unrefused(&self, tick: u64) -> Option<MissingMessage> {
+        let want = tick.wrapping_sub(1);
+        self.slots
+            .iter()
+            .zip(&self.refused)
+            .enumerate()
+            .find(|(_, (pair, refused))| {
+                !pair.iter().flatten().any(|m| m.tick == want) && **refused != Some(want)
+            })
+            .map(|(neighbour, (pair, _))| MissingMessage {
+                neighbour,
+                tick: want,
+                last: pair.iter().flatten().map(|m| m.tick).max(),
+            })
+    }
+
     /// Whether every neighbour's tick-(k−1) message is in.
     #[must_use]
     pub fn complete(&self, tick: u64) -> bool {
@@ -89,9 +133,13 @@ impl NeighbourSlots {
     pub fn gather(&mut self, tick: u64) -> Result<&[ErrorTerms], ExchangeError> {
         let want = tick.wrapping_sub(1);
         self.gathered.clear();
+        self.gathered_ticks.clear();
         for (neighbour, pair) in self.slots.iter().enumerate() {
             match pair.iter().flatten().find(|m| m.tick == want) {
-                Some(m) => self.gathered.push(m.terms),
+                Some(m) => {
+                    self.gathered.push(m.terms);
+                    self.gathered_ticks.push(m.tick);
+                }
                 None => {
                     let last = pair.iter().flatten().map(|m| m.tick).max();
                     return Err(ExchangeError::Missing {
@@ -110,6 +158,7 @@ impl NeighbourSlots {
     /// message on).
     pub fn gather_latest(&mut self, tick: u64) -> &[ErrorTerms] {
         self.gathered.clear();
+        self.gathered_ticks.clear();
         for pair in &self.slots {
             if let Some(m) = pair
                 .iter()
@@ -118,9 +167,16 @@ impl NeighbourSlots {
                 .max_by_key(|m| m.tick)
             {
                 self.gathered.push(m.terms);
+                self.gathered_ticks.push(m.tick);
             }
         }
         &self.gathered
+    }
+
+    /// The ticks of the messages the last gather used, in neighbour order.
+    #[must_use]
+    pub fn gathered_ticks(&self) -> &[u64] {
+        &self.gathered_ticks
     }
 }
 
@@ -176,6 +232,36 @@ mod tests {
         assert_eq!(
             s.gather(11).expect("tick 10 kept")[0].position_error[0],
             10.0
+        );
+    }
+
+    #[test]
+    fn a_refused_message_is_told_apart_from_a_missing_one() {
+        let mut s = NeighbourSlots::new(2);
+        s.accept(0, msg(3, 3.0));
+        s.accept(1, msg(3, 30.0));
+        s.accept(0, msg(4, 4.0));
+        s.refuse(1, 4); // neighbour 1's tick-4 message came as NaN
+        assert!(!s.complete(5));
+        assert_eq!(s.first_missing_unrefused(5), None);
+        // At tick 6 neither neighbour has sent tick 5, and nothing was refused.
+        assert_eq!(
+            s.first_missing_unrefused(6),
+            Some(MissingMessage {
+                neighbour: 0,
+                tick: 5,
+                last: Some(4)
+            })
+        );
+        s.remove(0);
+        assert_eq!(
+            s.first_missing_unrefused(6),
+            Some(MissingMessage {
+                neighbour: 0,
+                tick: 5,
+                last: Some(3)
+            }),
+            "the refusal record moves with its neighbour"
         );
     }
 

@@ -10,13 +10,13 @@ use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use vtolflock_common::events::Signal;
-use vtolflock_common::messages::{FaultCode, FaultRequestMsg, RunPhase, StatusMsg};
+use vtolflock_common::messages::{RunPhase, StatusMsg};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::{RunId, stale_runs};
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::scenario::{FaultKind, FaultTarget};
 use vtolflock_common::services::{self, port_err};
-use vtolflock_common::transport::TransportKind;
+use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 use vtolflock_world::event_log::{LoggedEvent, read_events};
 use vtolflock_world::report::{Outcome, RunReport};
 
@@ -49,9 +49,7 @@ pub struct Launched {
     /// Process faults the launcher carried out, in order: what happened, not what was planned
     /// (a fault planned after the world's death never happens).
     pub injected: Vec<Injected>,
-    /// Wall time from the launch to the world's tick 0, s (None if it never got there).
-    pub startup_s: Option<f64>,
-    /// The service type the processes ran on (not yet always the scenario's: see `launch`).
+    /// The service type the processes ran on.
     pub transport: TransportKind,
 }
 
@@ -253,17 +251,13 @@ fn raise_fd_limit(agents: usize) -> Result<()> {
 /// # Errors
 /// Start-up failures, a child that fails, or a world that ends without a report.
 pub fn launch(s: &Scenario, opts: &LaunchOptions) -> Result<Launched> {
-    if s.transport.kind != TransportKind::Ipc {
-        // Issue 9: the drivers that take the service type from the scenario are not in yet.
-        tracing::warn!(
-            "[transport] kind = \"{}\" is not wired into the process drivers yet; this run uses \"ipc\"",
-            s.transport.kind
-        );
-    }
     clean_stale_runs();
     raise_fd_limit(s.agents.len())?;
     let run = RunId::fresh();
-    let launched = launch_in(s, opts, &run);
+    let launched = match s.transport.kind {
+        TransportKind::Ipc => launch_in::<Ipc>(s, opts, &run),
+        TransportKind::IpcFutex => launch_in::<IpcFutex>(s, opts, &run),
+    };
     // Everything of the run is dropped by now, the guard last.
     let left = run.leftovers();
     if !left.is_empty() {
@@ -272,16 +266,24 @@ pub fn launch(s: &Scenario, opts: &LaunchOptions) -> Result<Launched> {
     launched
 }
 
-fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched> {
+fn launch_in<S: TransportService>(
+    s: &Scenario,
+    opts: &LaunchOptions,
+    run: &RunId,
+) -> Result<Launched> {
     let started = Instant::now();
     run.create_dir()?;
     let run = run.clone();
     let mut guard = RunGuard {
         run: run.clone(),
         children: Vec::new(),
-        child_args: opts.child_args.clone(),
+        child_args: [
+            opts.child_args.clone(),
+            vec!["--transport".into(), S::KIND.to_string()],
+        ]
+        .concat(),
     };
-    let node = services::node::<services::Ipc>(&run, Role::Launcher)?;
+    let node = services::node::<S>(&run, Role::Launcher)?;
     let _ = node.wait(Duration::ZERO);
     // The run's first node has just made iceoryx2's world-writable node counter.
     run.restrict_shm_permissions().map_err(|(file, e)| {
@@ -405,7 +407,6 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     let mut progress = StartupProgress::new(started, draw);
     let mut phase = RunPhase::StartingUp;
     let mut last_status: Option<StatusMsg> = None;
-    let mut startup_s = None;
     let mut injected: Vec<Injected> = Vec::new();
     // Why the run cannot go on, as the launcher saw it (the world is then stopped).
     let mut failure: Option<String> = None;
@@ -427,7 +428,6 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             let now = RunPhase::try_from(p.phase).unwrap_or(RunPhase::Finished);
             if now >= RunPhase::Ticking && phase == RunPhase::StartingUp {
                 let took = started.elapsed().as_secs_f64();
-                startup_s = Some(took);
                 progress.done();
                 tracing::info!(
                     "start-up done in {took:.2} s: {} processes ready; ticking",
@@ -452,45 +452,45 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             .map_err(|e| port_err("fault")(&e))?
         {
             let req = *req.payload();
-            let decoded = req
-                .fault_code()
-                .and_then(|code| Ok((code, req.fault_target()?)));
-            let done = match decoded {
-                Ok((code, target)) => {
-                    let role = role_of(target);
-                    let before = restarts.len();
-                    injected.push(Injected {
-                        tick: req.tick,
-                        at_s: vtolflock_common::math::tick_time(req.tick, s.rate_hz),
-                        kind: code.as_str(),
-                        target: target.to_string(),
-                        pid: guard.find(role).map(|c| c.child.id()),
-                    });
-                    let done =
-                        carry_out(&mut guard, &node, &req, code, role, started, &mut restarts)?;
-                    for r in &restarts[before..] {
-                        if let Some(at) = s
-                            .agents
-                            .iter()
-                            .position(|a| r.role == Role::Agent(a.id).to_string())
-                        {
-                            agent_pids[at] = r.new_pid;
-                        }
-                    }
-                    if target == FaultTarget::World && code == FaultCode::Kill {
-                        world_killed_at = Some(req.tick);
-                    }
-                    if target == FaultTarget::World && code == FaultCode::Stop && req.wall_ms > 0 {
-                        continue_world = Some(Instant::now() + Duration::from_millis(req.wall_ms));
-                    }
-                    done
-                }
-                Err(e) => {
-                    // Acknowledged all the same, so that the world does not wait for it.
-                    tracing::warn!(seq = req.seq, tick = req.tick, "fault request ignored: {e}");
-                    true
-                }
+            let Ok((kind, target)) = req.decode() else {
+                bail!(
+                    "the world asked for a fault this launcher does not know (kind {}, target {})",
+                    req.kind,
+                    req.target
+                );
             };
+            let before = restarts.len();
+            injected.push(Injected {
+                tick: req.tick,
+                at_s: vtolflock_common::math::tick_time(req.tick, s.rate_hz),
+                kind: kind.as_str(),
+                target: target.to_string(),
+                pid: guard.find(target_role(target)).map(|c| c.child.id()),
+            });
+            let done = carry_out(
+                &mut guard,
+                &node,
+                kind,
+                target,
+                req.tick,
+                started,
+                &mut restarts,
+            )?;
+            for r in &restarts[before..] {
+                if let Some(at) = s
+                    .agents
+                    .iter()
+                    .position(|a| r.role == Role::Agent(a.id).to_string())
+                {
+                    agent_pids[at] = r.new_pid;
+                }
+            }
+            if target == FaultTarget::World && kind == FaultKind::Kill {
+                world_killed_at = Some(req.tick);
+            }
+            if target == FaultTarget::World && kind == FaultKind::Stop && req.wall_ms > 0 {
+                continue_world = Some(Instant::now() + Duration::from_millis(req.wall_ms));
+            }
             if done {
                 world_wake
                     .notify_with_custom_event_id(Signal::FaultDone.id())
@@ -506,7 +506,11 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             // iceoryx2's dead-node cleanup: it releases the dead process's ports and sends the
             // world a NotifierDead event, so that it looks at once.
             let cleaned = node.try_cleanup_dead_nodes();
-            tracing::debug!(?cleaned, "launcher: dead nodes cleaned");
+            tracing::debug!(
+                cleanups = cleaned.cleanups,
+                failed = cleaned.failed_cleanups,
+                "launcher: dead nodes cleaned"
+            );
         }
         for e in ended {
             if e.role == Role::World {
@@ -534,10 +538,11 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             if restart {
                 let wait = s.supervisor.backoff(e.restarts);
                 tracing::warn!(
-                    "{} (pid {}) ended with {}; restarting it in {wait:?}",
+                    "{} (pid {}) {}; restarting it in {} ms",
                     e.role,
                     e.pid,
-                    e.status
+                    describe_exit(e.status),
+                    wait.as_millis()
                 );
                 backoff.push((Instant::now() + wait, e));
             } else if failed {
@@ -651,9 +656,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         run_id: run,
         restarts,
         injected,
-        startup_s,
-        // Issue 9: the process drivers run on `ipc` until they take the scenario's kind.
-        transport: TransportKind::Ipc,
+        transport: s.transport.kind,
     })
 }
 
@@ -792,27 +795,33 @@ fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
 
 /// Carries out fault `code` on `role`; returns whether the world should be told it is done
 /// (not for a killed or stopped world: it is not there to read it; a stopped one gets it when continued).
-fn carry_out(
+fn carry_out<S: TransportService>(
     guard: &mut RunGuard,
-    node: &iceoryx2::node::Node<services::Ipc>,
-    req: &FaultRequestMsg,
-    code: FaultCode,
-    role: Role,
+    node: &iceoryx2::node::Node<S>,
+    kind: FaultKind,
+    target: FaultTarget,
+    tick: u64,
     started: Instant,
     restarts: &mut Vec<Restart>,
 ) -> Result<bool> {
-    tracing::info!(tick = req.tick, kind = code.as_str(), %role, "carrying out a scripted fault");
-    match code {
-        FaultCode::Kill => {
+    let role = target_role(target);
+    tracing::info!(
+        tick,
+        kind = %kind.as_str(),
+        role = %role,
+        "carrying out a scripted fault"
+    );
+    match kind {
+        FaultKind::Kill => {
             guard.signal(role, libc::SIGKILL);
         }
-        FaultCode::Stop => {
+        FaultKind::Stop => {
             guard.signal(role, libc::SIGSTOP);
         }
-        FaultCode::Cont => {
+        FaultKind::Cont => {
             guard.signal(role, libc::SIGCONT);
         }
-        FaultCode::Restart => {
+        FaultKind::Restart => {
             // The old process is reaped here, so the policy never sees it end.
             let extra: &[&str] = if role == Role::Planner {
                 &["--restarted"]
@@ -834,12 +843,18 @@ fn carry_out(
                 });
             }
         }
+        FaultKind::Drop | FaultKind::Delay => {
+            tracing::warn!(
+                kind = %kind.as_str(),
+                "a link fault is no process fault; ignored"
+            );
+        }
     }
-    Ok(role != Role::World || code != FaultCode::Kill)
+    Ok(!(target == FaultTarget::World && kind == FaultKind::Kill))
 }
 
-/// The launcher's child that a fault target names.
-fn role_of(target: FaultTarget) -> Role {
+/// The launcher's name of the process a fault targets.
+fn target_role(target: FaultTarget) -> Role {
     match target {
         FaultTarget::Agent(id) => Role::Agent(id),
         FaultTarget::World => Role::World,

@@ -33,10 +33,16 @@ pub struct Summary {
     pub rate_hz: f64,
     pub ticks: u64,
     pub sim_time_s: f64,
+    /// The whole command, start-up and clean-up included, s.
     pub wall_time_s: f64,
-    /// Wall time from the launch to the world's tick 0, s (null in-process, or if the run
-    /// never got there).
-    pub startup_wall_s: Option<f64>,
+    /// The tick loop alone, from the first tick to the last, s.
+    pub tick_loop_wall_s: f64,
+    /// Outside the tick loop: start-up (spawning, scenario hand-over, waiting for every
+    /// process to be ready) and the end (reaping, clean-up): wall_time_s − tick_loop_wall_s, s.
+    pub startup_wall_s: f64,
+    /// sim_time_s / tick_loop_wall_s: how much faster than real time the ticks ran (null
+    /// when the loop took no measurable time).
+    pub real_time_factor: Option<f64>,
     pub lambda2: f64,
     /// `completed`, `diverged`, `interrupted` or `failed`.
     pub outcome: &'static str,
@@ -51,7 +57,7 @@ pub struct Summary {
     pub formation_error_at: BTreeMap<String, f64>,
     pub centroid_error_final: Option<f64>,
     pub velocity_disagreement_final: f64,
-    /// Keys "0.05" and "0.01" (metres): seconds, or null if never for good.
+    /// Keys "0.05", "0.01" and "0.001" (metres): seconds, or null if never for good.
     pub time_to_formation: BTreeMap<String, Option<f64>>,
     /// Null for a failed run (no final states).
     pub final_state_hash: Option<String>,
@@ -73,14 +79,24 @@ pub struct Summary {
     /// process fault, pid null).
     pub injected_faults: Vec<crate::launcher::Injected>,
     /// {dropped_non_finite, ignored_strangers, link_dropped, link_delayed,
-    /// rejoin_requests}, summed over the agents (processes: from the agents that exited
-    /// cleanly), and clamped_commands: commands the actuator limits clamped.
+    /// rejoin_requests, stale_neighbour_ticks}, summed over the agents (processes: from the
+    /// agents that exited cleanly), and clamped_commands: commands the actuator limits clamped.
     pub counters: CountersSummary,
     /// Per hop (`sense`, `neighbour`, `command`, `tick`): {count, p50_us, p90_us, p99_us,
     /// p999_us, max_us}; null in-process.
     pub latency: Option<vtolflock_world::report::LatencyReport>,
     /// Real-time runs: {misses (per agent id), total_misses, miss_rate, overruns}; else null.
     pub realtime: Option<RealtimeSummary>,
+    /// `run --verify`: {sim_final_state_hash, matches}, the in-process simulator's run of the
+    /// same scenario beside this one; null otherwise.
+    pub verify: Option<VerifySummary>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct VerifySummary {
+    pub sim_final_state_hash: String,
+    /// Final-state hash and every final state bit-identical.
+    pub matches: bool,
 }
 
 #[derive(Debug, Serialize)]
@@ -108,7 +124,6 @@ pub struct RunContext {
     pub planner_pid: Option<u32>,
     pub run_id: Option<String>,
     pub wall_time_s: f64,
-    pub startup_wall_s: Option<f64>,
     pub restarts: Vec<crate::launcher::Restart>,
     pub injected: Vec<crate::launcher::Injected>,
 }
@@ -138,7 +153,9 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         ticks: r.ticks,
         sim_time_s: r.sim_time_s,
         wall_time_s: ctx.wall_time_s,
-        startup_wall_s: ctx.startup_wall_s,
+        tick_loop_wall_s: r.tick_loop_wall_s,
+        startup_wall_s: (ctx.wall_time_s - r.tick_loop_wall_s).max(0.0),
+        real_time_factor: (r.tick_loop_wall_s > 0.0).then(|| r.sim_time_s / r.tick_loop_wall_s),
         lambda2: s.graph.algebraic_connectivity(),
         outcome,
         failure,
@@ -183,6 +200,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
             clamped_commands: r.clamped_commands.iter().sum(),
         },
         latency: r.latency.clone(),
+        verify: None,
         realtime: r.realtime.as_ref().map(|rt| {
             let total: u64 = rt.misses.iter().sum();
             RealtimeSummary {
@@ -224,15 +242,18 @@ impl Summary {
                 .map(|d| format!(": {d}"))
                 .unwrap_or_default()
         );
-        let speed = if self.wall_time_s > 0.0 {
-            self.sim_time_s / self.wall_time_s
-        } else {
-            f64::INFINITY
-        };
+        let speed = self
+            .real_time_factor
+            .map_or("unmeasured".to_string(), |f| format!("{f:.1}x real time"));
         let _ = writeln!(
             o,
-            "time           {:.3} s simulated in {:.3} s wall ({speed:.1}x real time), {} ticks",
-            self.sim_time_s, self.wall_time_s, self.ticks
+            "time           {:.3} s simulated in {:.3} s of tick loop ({speed}), {} ticks",
+            self.sim_time_s, self.tick_loop_wall_s, self.ticks
+        );
+        let _ = writeln!(
+            o,
+            "                 start-up and clean-up {:.3} s, {:.3} s wall in all",
+            self.startup_wall_s, self.wall_time_s
         );
         let _ = writeln!(o, "graph          lambda2 = {:.4}", self.lambda2);
         if self.formation_error_final.is_finite() {
@@ -314,7 +335,7 @@ impl Summary {
         for f in &self.planner_faults {
             let _ = writeln!(
                 o,
-                "fault          planner {:?} at t = {:.3} s (tick {}), detected in {:.1} ms",
+                "fault          planner {} at t = {:.3} s (tick {}), detected in {:.1} ms",
                 f.cause, f.at_s, f.tick, f.detection_ms
             );
         }
@@ -340,13 +361,14 @@ impl Summary {
         if c.agents != vtolflock_world::report::AgentCounters::default() || c.clamped_commands > 0 {
             let _ = writeln!(
                 o,
-                "counters       {} non-finite dropped, {} from strangers, {} lost and {} delayed by link faults, {} clamped commands, {} rejoin requests",
+                "counters       {} non-finite dropped, {} from strangers, {} lost and {} delayed by link faults, {} clamped commands, {} rejoin requests, {} stale neighbour ticks",
                 c.agents.dropped_non_finite,
                 c.agents.ignored_strangers,
                 c.agents.link_dropped,
                 c.agents.link_delayed,
                 c.clamped_commands,
-                c.agents.rejoin_requests
+                c.agents.rejoin_requests,
+                c.agents.stale_neighbour_ticks
             );
         }
         if let Some(m) = &self.mission {
@@ -380,6 +402,62 @@ impl Summary {
                     "hash {h}"
                 ))
         );
+        if let Some(v) = &self.verify {
+            let _ = writeln!(
+                o,
+                "verify         vtolflock sim gives hash {}: {}",
+                v.sim_final_state_hash,
+                if v.matches {
+                    "bit-identical"
+                } else {
+                    "MISMATCH"
+                }
+            );
+        }
         o
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use vtolflock_common::scenario::Overrides;
+
+    /// Issue 14, item 8: the real-time factor is the tick loop's; start-up is reported
+    /// beside it (it was folded in: "0.0x real time" for a short run with a long start-up).
+    #[test]
+    fn the_real_time_factor_is_the_tick_loops_and_start_up_is_reported_apart() {
+        let s = Scenario::paper()
+            .expect("paper")
+            .with_overrides(&Overrides {
+                duration_s: Some(0.5),
+                ..Default::default()
+            })
+            .expect("0.5 s");
+        let mut report = crate::sim::simulate(&s, |_| {}).expect("simulate");
+        // 0.5 s simulated in 0.25 s of tick loop, inside 10.25 s of wall time.
+        report.tick_loop_wall_s = 0.25;
+        let summary = build(
+            &s,
+            &report,
+            RunContext {
+                runner: "processes",
+                agent_pids: vec![1; s.agents.len()],
+                world_pid: 1,
+                planner_pid: None,
+                run_id: None,
+                wall_time_s: 10.25,
+                restarts: Vec::new(),
+                injected: Vec::new(),
+            },
+        );
+        let text = summary.to_text();
+        assert!(text.contains("(2.0x real time)"), "{text}");
+        assert!(text.contains("start-up and clean-up 10.000 s"), "{text}");
+        let json = serde_json::to_value(&summary).expect("json");
+        assert_eq!(json["real_time_factor"], 2.0, "{json}");
+        assert_eq!(json["tick_loop_wall_s"], 0.25, "{json}");
+        assert_eq!(json["startup_wall_s"], 10.0, "{json}");
+        assert_eq!(json["wall_time_s"], 10.25, "{json}");
     }
 }

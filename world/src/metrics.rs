@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 use vtolflock_common::vehicle::VehicleState;
 
 /// The thresholds whose time to formation the summary reports, m.
-pub const FORMATION_THRESHOLDS_M: [f64; 2] = [0.05, 0.01];
+pub const FORMATION_THRESHOLDS_M: [f64; 3] = [0.05, 0.01, 0.001];
 /// The instants whose formation error the summary reports, s.
 pub const FORMATION_SAMPLE_TIMES_S: [f64; 3] = [5.0, 10.0, 20.0];
 
@@ -173,7 +173,7 @@ mod tests {
     #[test]
     fn time_to_formation_is_the_last_entry_below() {
         let mut log = MetricsLog::new(10.0);
-        for (k, e) in [1.0, 0.04, 0.2, 0.04, 0.03, 0.005, 0.004]
+        for (k, e) in [1.0, 0.04, 0.2, 0.04, 0.03, 0.005, 0.004, 0.0009]
             .iter()
             .enumerate()
         {
@@ -188,8 +188,8 @@ mod tests {
         let s = log.summary();
         assert_eq!(
             s.time_to_formation,
-            vec![(0.05, Some(0.3)), (0.01, Some(0.5))]
+            vec![(0.05, Some(0.3)), (0.01, Some(0.5)), (0.001, Some(0.7))]
         );
-        assert_eq!(s.formation_error_final, 0.004);
+        assert_eq!(s.formation_error_final, 0.0009);
     }
 }

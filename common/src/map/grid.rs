@@ -238,13 +238,13 @@ impl OccupancyGrid {
 
     /// Integer column and row counted from the bottom, possibly off the map; `None` for NaN.
     fn column_and_row_up(&self, p: Point2<f64>) -> Option<(i64, i64)> {
-        let u = ((p.x - self.origin_m.x) / self.resolution_m).floor();
-        let v = ((p.y - self.origin_m.y) / self.resolution_m).floor();
+        let u = (p.x - self.origin_m.x) / self.resolution_m;
+        let v = (p.y - self.origin_m.y) / self.resolution_m;
         if !(u.is_finite() && v.is_finite()) {
             return None;
         }
-        // Saturating casts; anything this far out is off the map either way.
-        Some((u as i64, v as i64))
+        // Saturating; anything this far out is off the map either way.
+        Some((floor_i64(u), floor_i64(v)))
     }
 
     /// Blocked test on (column, row counted from the bottom), off-map = blocked.
@@ -276,10 +276,28 @@ impl OccupancyGrid {
     /// ```
     #[must_use]
     pub fn cast_ray(&self, origin: Point2<f64>, dir: Vector2<f64>, max_toi: f64) -> Option<f64> {
-        let Some((mut col, mut row_up)) = self.column_and_row_up(origin) else {
+        self.cast_ray_after(origin, dir, max_toi, 0.0)
+    }
+
+    /// [`OccupancyGrid::cast_ray`] with the traversal started at `t_start` instead of 0, for a
+    /// caller that already knows the ray meets no blocked cell before `t_start` (the skipping
+    /// laser, [`super::laser::scan_skipping`]). The traversal is resumed in exactly the state
+    /// the full one reaches at `t_start` (every boundary crossing before `t_start` taken, each
+    /// crossing computed by the same formula), so, when that promise holds, the answer is the
+    /// same as `cast_ray`'s, bit for bit. An origin inside a blocked cell or off the map still
+    /// gives `Some(0.0)`.
+    #[must_use]
+    pub fn cast_ray_after(
+        &self,
+        origin: Point2<f64>,
+        dir: Vector2<f64>,
+        max_toi: f64,
+        t_start: f64,
+    ) -> Option<f64> {
+        let Some((col0, row0)) = self.column_and_row_up(origin) else {
             return Some(0.0);
         };
-        if self.blocked_up(col, row_up) {
+        if self.blocked_up(col0, row0) {
             return Some(0.0);
         }
         let r = self.resolution_m;
@@ -305,6 +323,16 @@ impl OccupancyGrid {
         };
         let step_x: i64 = if dir.x > 0.0 { 1 } else { -1 };
         let step_y: i64 = if dir.y > 0.0 { 1 } else { -1 };
+        let (mut col, mut row_up) = (col0, row0);
+        if t_start > 0.0 && t_start.is_finite() {
+            // Crossings come in non-decreasing t (each formula is monotone in its index), so the
+            // crossings before t_start are a prefix of the full traversal: count them per axis.
+            let at = origin + dir * t_start;
+            if let Some((c, r_up)) = self.column_and_row_up(at) {
+                col = resume_index(c, col0, step_x, dir.x != 0.0, &next_x, t_start);
+                row_up = resume_index(r_up, row0, step_y, dir.y != 0.0, &next_y, t_start);
+            }
+        }
         let mut t_x = next_x(col);
         let mut t_y = next_y(row_up);
         loop {
@@ -336,6 +364,45 @@ impl OccupancyGrid {
     }
 }
 
+/// `⌊x⌋` for a finite `x`, saturating at the `i64` range: the same as `x.floor() as i64`,
+/// without the library call that `floor` is on the baseline x86-64 target (no SSE4.1).
+fn floor_i64(x: f64) -> i64 {
+    let t = x as i64;
+    if (t as f64) > x {
+        t.saturating_sub(1)
+    } else {
+        t
+    }
+}
+
+/// The index (column, or row from the bottom) a traversal along one axis has reached once it has
+/// taken every crossing `next(i) < t`, starting at `start` and stepping by `step`; `guess` is the
+/// index of the point at `t`, which rounding may put one off.
+fn resume_index(
+    guess: i64,
+    start: i64,
+    step: i64,
+    moves: bool,
+    next: &impl Fn(i64) -> f64,
+    t: f64,
+) -> i64 {
+    if !moves {
+        return start;
+    }
+    let mut i = if (guess - start) * step < 0 {
+        start
+    } else {
+        guess
+    };
+    while next(i) < t {
+        i += step;
+    }
+    while i != start && next(i - step) >= t {
+        i -= step;
+    }
+    i
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -355,6 +422,28 @@ mod tests {
         assert_eq!(g.cell_at(Point2::new(-0.1, 1.0)), None);
         assert_eq!(g.cell_at(Point2::new(1.0, 3.0)), None);
         assert_eq!(g.cell_at(Point2::new(f64::NAN, 1.0)), None);
+    }
+
+    #[test]
+    fn floor_matches_the_library_floor() {
+        for x in [
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.0,
+            -1.0,
+            2.999_999,
+            -2.999_999,
+            1e300,
+            -1e300,
+            9.3e18,
+            -9.3e18,
+            4503599627370497.0,
+            -4503599627370497.5,
+        ] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
     }
 
     #[test]

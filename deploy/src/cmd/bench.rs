@@ -40,32 +40,39 @@ pub enum BenchCommand {
     /// "p50_us", "p90_us", "p99_us", "p999_us", "max_us"}, "transport" is "ipc" | "ipc-futex"
     /// ("transport_used": what the framework's processes ran on), and the ratios are null when
     /// their floor failed.
+    #[command(mut_args = super::negative_numbers)]
     Lockstep(LockstepArgs),
     /// Scaling curves by N: the lockstep real-time factor at 1 kHz, the real-time miss rate at
     /// 100 Hz and 1 kHz, and the largest agent resident set; prints a markdown table and draws
     /// PNGs into --out. JSON: [{"agents", "lockstep_real_time_factor", "lockstep_ticks_per_s",
     /// "realtime_miss_rate_100hz", "realtime_miss_rate_1khz", "agent_rss_mib"}].
+    #[command(mut_args = super::negative_numbers)]
     Scale(ScaleArgs),
     /// Per-hop latency of the framework beside raw two-process baselines, measured in one run.
     ///
-    /// The framework: a lockstep run (1 kHz, hovering ring flock) for each N of --agents, its
+    /// The framework: two lockstep runs (1 kHz, hovering ring flock) for each N of --agents,
+    /// one with blocking waits (spin_us = 0) and one spinning up to 50 µs before blocking; their
     /// sense, neighbour and command hops and the whole tick. The baselines, between this
     /// process and a peer of the same executable:
     /// iceoryx2 publish + event (blocking listener), iceoryx2 busy-poll (spin on receive(),
-    /// yielding), and a Unix datagram socket; each unpinned, both on one CPU, and across two
-    /// CPUs. One-way figures are timestamp-based (receiver's CLOCK_MONOTONIC minus the
-    /// sender's stamp), as the framework's hops; RTT/2 is shown beside them. The ratio
-    /// columns divide the framework's neighbour-hop p50 by each baseline's one-way p50.
-    /// Prints one markdown table; a progress bar on stderr when it is a terminal.
+    /// yielding), and a Unix datagram socket (blocking recv); each unpinned, both on one CPU,
+    /// and across two CPUs. One-way figures are timestamp-based (receiver's CLOCK_MONOTONIC
+    /// minus the sender's stamp), as the framework's hops; RTT/2 is shown beside them. The
+    /// ratio columns compare like with like: the neighbour-hop p50 of the framework run that
+    /// waits as the baseline does (blocking or spinning) over the baseline's one-way p50.
+    /// Every row says how it waits. Prints one markdown table; a progress bar on stderr when it
+    /// is a terminal.
     ///
     /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "ticks", "samples", "warmup",
-    /// "one_way", "framework": [{"agents", "wake", "chains", "pinned", "spin_us", "ticks",
-    /// "hops": {"sense", "neighbour", "command", "tick"}}], "baselines": [{"transport",
-    /// "placement", "cpus", "one_way", "rtt_half", "neighbour_ratio": {"<N>": x}}]}, where each
+    /// "one_way", "framework": [{"agents", "wait", "wake", "chains", "pinned", "spin_us",
+    /// "ticks", "hops": {"sense", "neighbour", "command", "tick"}}], "baselines":
+    /// [{"transport", "wait", "placement", "cpus", "one_way", "rtt_half", "neighbour_ratio":
+    /// {"<N>": x}}]}, "wait" being "blocking" | "spinning", where each
     /// hop, "one_way" and "rtt_half" is {"count", "p50_us", "p90_us", "p99_us", "p999_us",
     /// "max_us"} (a hop is null where it has no samples, e.g. N = 1 has no neighbours),
     /// "transport" is "iceoryx2-event" | "iceoryx2-poll" | "unix-datagram", "placement" is
     /// "unpinned" | "same-cpu" | "across-cpus" and "cpus" is [this process, peer] or null.
+    #[command(mut_args = super::negative_numbers, mut_arg("agents", |a| a.num_args(1..)))]
     Latency(super::bench_latency::LatencyArgs),
     /// [internal] The peer process of a `bench latency` baseline.
     #[command(hide = true)]
@@ -80,17 +87,19 @@ pub enum BenchCommand {
 
 #[derive(Debug, clap::Args)]
 pub struct ScaleArgs {
-    #[arg(long, value_delimiter = ',', default_values_t = [1, 5, 20, 50, 100, 256])]
+    /// Flock sizes, each one point of every curve (`5 20` or `5,20`).
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [1, 5, 20, 50, 100, 256])]
     pub agents: Vec<usize>,
     /// Simulated seconds of each real-time run (also its wall time).
-    #[arg(long, default_value_t = 5.0)]
+    #[arg(long, default_value_t = 5.0, value_parser = super::positive_seconds)]
     pub realtime_s: f64,
     /// Lockstep ticks at N = 1; larger N run proportionally fewer (at least 500).
     #[arg(long, default_value_t = 10_000)]
     pub ticks: u64,
-    /// Directory for the PNG curves.
-    #[arg(long, default_value = "bench-scale")]
+    /// Directory for the PNG curves (created if missing).
+    #[arg(long, value_name = "DIR", default_value = "bench-scale")]
     pub out: PathBuf,
+    /// Also write the rows as JSON to this file (the shape in the command's help).
     #[arg(long, value_name = "PATH")]
     pub json: Option<PathBuf>,
 }
@@ -222,26 +231,24 @@ fn scale(args: ScaleArgs, format: Format) -> Result<u8> {
 
 #[derive(Debug, clap::Args)]
 pub struct LockstepArgs {
-    /// Flock sizes to run (framework rows and skeletons alike).
-    #[arg(long, value_delimiter = ',', default_values_t = [5, 20, 100])]
+    /// Flock sizes to run, framework rows and skeletons alike (`5 20` or `5,20`).
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [5, 20, 100])]
     pub agents: Vec<usize>,
     /// Wake-up strategies of the framework rows, side by side in this one run.
-    #[arg(long, value_delimiter = ',', default_values_t = [String::from("auto")])]
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [String::from("auto")])]
     pub wake: Vec<String>,
     /// Ticks per run at the smallest N; larger N run proportionally fewer (at least 500).
     /// The skeletons run the same ticks as the framework at each N.
     #[arg(long, default_value_t = 10_000)]
     pub ticks: u64,
     /// Spin-before-block budgets to compare, µs (0: block at once); default: the automatic one.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, num_args = 1.., value_delimiter = ',')]
     pub spin_us: Vec<u64>,
     /// Runs per configuration and per skeleton; every figure is the median.
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
-    /// Service type of the framework rows. Until the process drivers take it from the
-    /// scenario they run on `ipc` whatever is asked; the table and JSON then say so
-    /// ("transport_used").
-    #[arg(long, value_enum, default_value_t = TransportChoice::Ipc)]
+    /// Service type of the framework rows (`both`: a row of each, side by side).
+    #[arg(long, value_enum, default_value_t = TransportChoice::Both)]
     pub transport: TransportChoice,
     /// Round trips of the hand-off floor per placement (two one-way samples each).
     #[arg(long, default_value_t = 20_000)]

@@ -11,25 +11,48 @@ use vtolflock_common::scenario::{Mode, Overrides, Scenario};
 use vtolflock_common::transport::TransportKind;
 use vtolflock_world::report::{Outcome, RunReport};
 
-#[derive(Debug, clap::Args)]
-pub struct FlockArgs {
-    /// Scenario file (TOML). Without one, the embedded paper scenario runs.
-    pub scenario: Option<PathBuf>,
+/// The scenario fields a command line may override (`run`, `sim`, `plot`); re-checked by the
+/// scenario's rules, so `--duration-s -1` is read as a value and then refused by name.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct OverrideArgs {
     /// Override `duration_s`, s.
     #[arg(long)]
     pub duration_s: Option<f64>,
     /// Override `rate_hz`, Hz.
     #[arg(long)]
     pub rate_hz: Option<f64>,
-    /// Override `seed`.
+    /// Override `seed` (it places a [swarm]).
     #[arg(long)]
     pub seed: Option<u64>,
+}
+
+impl OverrideArgs {
+    /// `s` with these overrides (and `mode`), re-checked.
+    ///
+    /// # Errors
+    /// The scenario rule an override breaks, naming its flag.
+    pub fn apply(&self, s: Scenario, mode: Option<Mode>) -> Result<Scenario> {
+        let o = Overrides {
+            duration_s: self.duration_s,
+            rate_hz: self.rate_hz,
+            seed: self.seed,
+            mode,
+        };
+        Ok(s.with_overrides(&o)?)
+    }
+}
+
+#[derive(Debug, clap::Args)]
+pub struct FlockArgs {
+    /// Scenario file (TOML). Without one, the embedded paper scenario runs.
+    pub scenario: Option<PathBuf>,
+    #[command(flatten)]
+    pub overrides: OverrideArgs,
     /// Override `mode`.
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
-    /// Override `[transport] kind`: `ipc` (unix-datagram events) or `ipc-futex` (semaphore
-    /// events in shared memory). `sim` has no IPC and only records it. Not yet wired into the
-    /// process drivers: `run` warns and uses `ipc` for any other kind.
+    /// Override `[transport] kind`: `ipc` (unix-datagram wake-ups) or `ipc-futex` (a futex
+    /// word in shared memory). Results are bit-identical either way; `sim` has no IPC.
     #[arg(long, value_name = "ipc|ipc-futex")]
     pub transport: Option<TransportKind>,
     /// Write the summary as JSON to this file (the same document `--format json` prints).
@@ -47,6 +70,10 @@ pub struct FlockArgs {
     /// Real-time scheduling of the spawned processes (`run` only; `sim` ignores it).
     #[command(flatten)]
     pub rt: RtArgs,
+    /// `run` only: afterwards run the same scenario in this process (`vtolflock sim`) and
+    /// compare the final states bit for bit; exit status 4 if they differ. Lockstep only.
+    #[arg(long)]
+    pub verify: bool,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -66,18 +93,19 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
         (Some(p), None) => Scenario::from_path(p)?,
         (None, None) => Scenario::paper()?,
     };
-    let o = Overrides {
-        duration_s: args.duration_s,
-        rate_hz: args.rate_hz,
-        seed: args.seed,
-        mode: args.mode.map(|m| match m {
-            ModeArg::Lockstep => Mode::Lockstep,
-            ModeArg::Realtime => Mode::Realtime,
-        }),
-        transport: args.transport,
-    };
-    Ok(s.with_overrides(&o)?)
+    let mode = args.mode.map(|m| match m {
+        ModeArg::Lockstep => Mode::Lockstep,
+        ModeArg::Realtime => Mode::Realtime,
+    });
+    let mut s = args.overrides.apply(s, mode)?;
+    if let Some(kind) = args.transport {
+        s.transport.kind = kind;
+    }
+    Ok(s)
 }
+
+/// Exit status of `run --verify` when the processes and the simulator disagree.
+pub const VERIFY_MISMATCH: u8 = 4;
 
 /// Exit status of a finished run: 0 completed, 1 failed, 3 diverged, 130 interrupted.
 pub fn exit_code(r: &RunReport) -> u8 {
@@ -101,7 +129,7 @@ fn finish(
         std::fs::write(p, &json).with_context(|| format!("writing {}", p.display()))?;
     }
     if let Some(dir) = &args.plots {
-        let files = plot::flock_figures(s, &report.series, dir)?;
+        let files = plot::flock_figures(s, &report.series, &report.faults, dir)?;
         tracing::info!("wrote {} figures to {}", files.len(), dir.display());
     }
     match format {
@@ -127,11 +155,18 @@ fn finish(
 }
 
 /// The child arguments for `--rt`/`--rt-cpus`, after probing once here what the system
-/// allows: a refused part gets one warning and is left out, so the children neither fail nor
-/// each warn again. With a CPU set, the wake plan is made for that many CPUs.
-fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
+/// allows. A refused SCHED_FIFO gets one warning and is left out, so the children neither
+/// fail nor each warn again: whether it is allowed depends on the machine's rights, not on
+/// what the user wrote. A CPU list the process cannot have (a CPU it is not allowed, or
+/// that does not exist) is an error before anything starts. With a CPU set, the wake plan is
+/// made for that many CPUs.
+///
+/// # Errors
+/// `--rt-cpus` naming a CPU outside this process's allowed set, or an affinity the kernel
+/// refuses.
+fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Result<Vec<String>> {
     let Some(mut req) = rt.request() else {
-        return Vec::new();
+        return Ok(Vec::new());
     };
     for problem in vtolflock_common::rt::probe(&req) {
         match problem {
@@ -140,9 +175,13 @@ fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
                 tracing::warn!("--rt: {problem}; running on the normal scheduler");
                 req.fifo_priority = None;
             }
-            _ => {
-                tracing::warn!("--rt-cpus: {problem}; leaving the CPUs unrestricted");
-                req.cpus = None;
+            vtolflock_common::rt::RtError::CpuUnavailable { .. }
+            | vtolflock_common::rt::RtError::Affinity { .. } => {
+                let list = req
+                    .cpus
+                    .as_deref()
+                    .map_or(String::new(), vtolflock_common::rt::format_cpu_list);
+                anyhow::bail!("--rt-cpus {list}: {problem}");
             }
         }
     }
@@ -163,7 +202,7 @@ fn rt_child_args(rt: &RtArgs, s: &mut Scenario) -> Vec<String> {
                 .map_or("all".to_string(), vtolflock_common::rt::format_cpu_list)
         );
     }
-    RtArgs::to_child_args(&req)
+    Ok(RtArgs::to_child_args(&req))
 }
 
 /// Beyond this initial formation error (m), a real-time run gets a warning: the paper's
@@ -174,13 +213,18 @@ const REALTIME_TRANSIENT_WARN_M: f64 = 1.0;
 
 pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
     let mut s = load(&args)?;
+    if args.verify && s.mode == Mode::Realtime {
+        anyhow::bail!(
+            "--verify compares a lockstep run with `vtolflock sim`; real-time runs are not reproducible"
+        );
+    }
     let start_error = s.initial_formation_error();
     if s.mode == Mode::Realtime && start_error > REALTIME_TRANSIENT_WARN_M {
         tracing::warn!(
             "real time: the flock starts {start_error:.1} m from its formation; the transient to come needs every command on time, and on a loaded machine held commands can make it diverge (deploy/scenarios/paper-realtime.toml starts in formation)"
         );
     }
-    let child_args = rt_child_args(&args.rt, &mut s);
+    let child_args = rt_child_args(&args.rt, &mut s)?;
     let launched = launch(
         &s,
         &LaunchOptions {
@@ -189,7 +233,7 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             child_args,
         },
     )?;
-    let summary = summary::build(
+    let mut summary = summary::build(
         &s,
         &launched.report,
         RunContext {
@@ -199,18 +243,59 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             planner_pid: launched.planner_pid,
             run_id: Some(launched.run_id.to_string()),
             wall_time_s: launched.wall_time.as_secs_f64(),
-            startup_wall_s: launched.startup_s,
             restarts: launched.restarts.clone(),
             injected: launched.injected.clone(),
         },
     );
-    finish(&s, &args, &launched.report, &summary, format)
+    if !args.verify {
+        return finish(&s, &args, &launched.report, &summary, format);
+    }
+    let reference = sim::simulate(&s, |_| {}).context("--verify: the in-process run")?;
+    let matches = reference.final_state_hash() == launched.report.final_state_hash()
+        && reference.final_states.len() == launched.report.final_states.len()
+        && reference
+            .final_states
+            .iter()
+            .zip(&launched.report.final_states)
+            .all(|((a, x), (b, y))| {
+                a == b && x.to_array().map(f64::to_bits) == y.to_array().map(f64::to_bits)
+            });
+    summary.verify = Some(summary::VerifySummary {
+        sim_final_state_hash: reference.final_state_hash(),
+        matches,
+    });
+    let code = finish(&s, &args, &launched.report, &summary, format)?;
+    if matches {
+        return Ok(code);
+    }
+    let unscripted = launched.restarts.iter().any(|r| r.reason == "policy")
+        || launched.report.faults.iter().any(|f| {
+            !s.faults
+                .iter()
+                .any(|sf| sf.target == vtolflock_common::scenario::FaultTarget::Agent(f.agent_id))
+        });
+    eprintln!(
+        "error: --verify: the processes ended with final-state hash {}, `vtolflock sim` with {}{}",
+        launched.report.final_state_hash(),
+        reference.final_state_hash(),
+        if unscripted {
+            " (the run had faults the scenario does not script — a kill from outside, a restart by the policy — which land on wall-time ticks the simulator cannot reproduce)"
+        } else {
+            ""
+        }
+    );
+    Ok(VERIFY_MISMATCH)
 }
 
 pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
     let s = load(&args)?;
     if args.rt.request().is_some() {
         tracing::warn!("`sim` runs in this one process; --rt and --rt-cpus apply to `run` only");
+    }
+    if args.verify {
+        tracing::warn!(
+            "`sim` is what `run --verify` compares with; --verify applies to `run` only"
+        );
     }
     if s.mode == Mode::Realtime {
         anyhow::bail!("`sim` runs in lockstep only; use `run` for mode = \"realtime\"");
@@ -228,7 +313,6 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
             planner_pid: None,
             run_id: None,
             wall_time_s: started.elapsed().as_secs_f64(),
-            startup_wall_s: None,
             restarts: Vec::new(),
             injected: crate::launcher::Injected::scripted(&s),
         },

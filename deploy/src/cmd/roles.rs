@@ -4,6 +4,7 @@ use anyhow::Result;
 use std::time::Duration;
 use vtolflock_common::rt::{self, RtRequest};
 use vtolflock_common::run::RunId;
+use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind};
 
 /// Real-time scheduling of the processes `run` spawns (SCHED_FIFO, CPU set). `run` takes
 /// these and hands them to every child; each role applies them before it starts.
@@ -20,7 +21,8 @@ pub struct RtArgs {
     pub rt_priority: i32,
     /// Keep the world, agents and planner on these CPUs, e.g. `1` or `0-1` (as `taskset -c`).
     /// The wake plan's per-chain pinning then counts inside this set: chain c on its c-th CPU.
-    /// Also allowed without --rt (pinning only). Default: all CPUs.
+    /// Also allowed without --rt (pinning only). A CPU this process may not use is an error.
+    /// Default: all CPUs.
     #[arg(long, value_name = "LIST", value_parser = parse_cpus)]
     pub rt_cpus: Option<CpuList>,
 }
@@ -93,6 +95,10 @@ pub struct RoleArgs {
     /// Run id chosen by the launcher (names the iceoryx2 namespace: shm prefix and root).
     #[arg(long)]
     pub run_id: String,
+    /// The run's iceoryx2 service type (`[transport] kind`); every process of a run must use
+    /// the same one.
+    #[arg(long, value_name = "ipc|ipc-futex", default_value = "ipc")]
+    pub transport: TransportKind,
 }
 
 impl RoleArgs {
@@ -133,6 +139,9 @@ pub struct AgentArgs {
     /// Test hook: wait this long before reporting ready (a slow start-up), ms.
     #[arg(long, default_value_t = 0, hide = true)]
     pub test_startup_delay_ms: u64,
+    /// Test hook: publish nothing to the neighbours at this tick (a lost message).
+    #[arg(long, hide = true)]
+    pub test_silent_at_tick: Option<u64>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -157,8 +166,16 @@ pub fn planner(args: PlannerArgs) -> Result<()> {
         watchdog: Duration::from_millis(args.watchdog_ms),
         restarted: args.restarted,
     };
-    let exit = vtolflock_planner::process::run(&run, &opts)?;
-    tracing::debug!(?exit, "planner done");
+    let exit = match args.role.transport {
+        TransportKind::Ipc => vtolflock_planner::process::run::<Ipc>(&run, &opts)?,
+        TransportKind::IpcFutex => vtolflock_planner::process::run::<IpcFutex>(&run, &opts)?,
+    };
+    tracing::debug!(
+        frames = exit.frames,
+        refused_steps = exit.refused_steps,
+        world_gone = exit.world_gone,
+        "planner done"
+    );
     if exit.world_gone {
         anyhow::bail!("the world vanished after {} frames", exit.frames);
     }
@@ -173,7 +190,10 @@ pub fn world(args: WorldArgs) -> Result<()> {
         ready_timeout: Duration::from_secs(60),
         tick_timeout: Duration::from_millis(args.tick_timeout_ms),
     };
-    let report = vtolflock_world::process::run(&run, &opts)?;
+    let report = match args.role.transport {
+        TransportKind::Ipc => vtolflock_world::process::run::<Ipc>(&run, &opts)?,
+        TransportKind::IpcFutex => vtolflock_world::process::run::<IpcFutex>(&run, &opts)?,
+    };
     tracing::debug!(ticks = report.ticks, "world done");
     Ok(())
 }
@@ -188,9 +208,27 @@ pub fn agent(args: AgentArgs) -> Result<()> {
         test_delay: Duration::from_micros(args.test_delay_us),
         test_nan_tick: args.test_nan_at_tick,
         test_startup_delay: Duration::from_millis(args.test_startup_delay_ms),
+        test_silent_tick: args.test_silent_at_tick,
     };
-    let (exit, counters) = vtolflock_agent::process::run(&run, &opts)?;
-    tracing::debug!(?exit, ?counters, "agent {} done", args.id);
+    let (exit, counters) = match args.role.transport {
+        TransportKind::Ipc => vtolflock_agent::process::run::<Ipc>(&run, &opts)?,
+        TransportKind::IpcFutex => vtolflock_agent::process::run::<IpcFutex>(&run, &opts)?,
+    };
+    let (how, ticks) = match exit {
+        vtolflock_agent::process::AgentExit::Stopped { ticks } => ("stopped by the world", ticks),
+        vtolflock_agent::process::AgentExit::Terminated { ticks } => {
+            ("terminated by a signal", ticks)
+        }
+    };
+    tracing::debug!(
+        ticks,
+        dropped_non_finite = counters.dropped_non_finite,
+        ignored_strangers = counters.ignored_strangers,
+        skipped_ticks = counters.skipped_ticks,
+        rejoins = counters.rejoins,
+        "agent {} done: {how}",
+        args.id
+    );
     if counters.dropped_non_finite + counters.ignored_strangers > 0 {
         tracing::warn!(
             dropped = counters.dropped_non_finite,
