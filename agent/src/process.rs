@@ -8,8 +8,10 @@ use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::latency::{AgentExitFile, HopRecorder, LatencyError};
 use vtolflock_common::messages::{CommandMsg, NeighbourMsg, monotonic_ns};
+use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::transport::TransportService;
 use vtolflock_common::wake::pin_to_cpu;
 
 #[derive(Debug, Clone)]
@@ -58,18 +60,19 @@ pub enum AgentProcessError {
 ///
 /// # Errors
 /// [`AgentProcessError`] for set-up failures, protocol errors and a vanished world.
-pub fn run(
+pub fn run<S: TransportService>(
     run: &RunId,
     opts: &AgentOptions,
 ) -> Result<(AgentExit, AgentCounters), AgentProcessError> {
     let id = opts.id;
-    let node = services::node(run, &format!("agent-{id}"))?;
+    let node = services::node::<S>(run, Role::Agent(id))?;
     // Installs iceoryx2's SIGINT/SIGTERM handler before anything can block.
     let _ = node.wait(Duration::ZERO);
     let (scenario, _bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
     let mut machine = AgentMachine::new(&scenario, id, std::process::id())?;
     let sizing = Sizing::of(&scenario);
-    let world_pid = services::node_pid(&node, "world").ok_or(AgentProcessError::NoWorld { id })?;
+    let world_pid =
+        services::node_pid(&node, Role::World).ok_or(AgentProcessError::NoWorld { id })?;
     let index = scenario
         .index_of(id)
         .ok_or(AgentCoreError::UnknownId { id })?;
@@ -122,8 +125,7 @@ pub fn run(
         .map_err(|e| port_err("world wake")(&e))?;
     // Notifiers of the chain members after this one, made when first needed: normally only
     // the next; a later one once the members between are out of the flock.
-    let mut successors: Vec<(usize, iceoryx2::port::notifier::Notifier<services::Ipc>)> =
-        Vec::with_capacity(1);
+    let mut successors: Vec<(usize, iceoryx2::port::notifier::Notifier<S>)> = Vec::with_capacity(1);
     let publish_command = |msg: CommandMsg| -> Result<(), ServiceError> {
         command
             .loan_uninit()

@@ -346,9 +346,9 @@ pub struct FaultRequestMsg {
     /// Numbers the requests of a run, from 1; the launcher acknowledges the latest.
     pub seq: u64,
     pub tick: u64,
-    /// `kill`, `stop`, `cont`, `restart` as 0..=3.
+    /// A [`FaultCode`]: `kill`, `stop`, `cont`, `restart` as 0..=3.
     pub kind: u32,
-    /// 0 an agent (`agent_id`), 1 the world, 2 the planner.
+    /// A [`TargetCode`]: 0 an agent (`agent_id`), 1 the world, 2 the planner.
     pub target: u32,
     pub agent_id: u32,
     pub _reserved: u32,
@@ -375,3 +375,22 @@ impl FaultRequestMsg {
         Ok((kind, target))
     }
 }
+
+/// `bench lockstep`'s bare skeleton: the world's sample to an agent and the agent's answer,
+/// 64 bytes like a small sense sample. No law reads it; it only has to cross.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("vtolflock::SkeletonMsg")]
+#[repr(C)]
+pub struct SkeletonMsg {
+    /// The tick; [`SKELETON_READY`] in an agent's first answer.
+    pub tick: u64,
+    pub agent_id: u32,
+    /// [`SKELETON_FLAG_STOP`] ends the agent.
+    pub flags: u32,
+    pub state: [f64; 6],
+}
+
+/// [`SkeletonMsg::tick`] of an agent's first answer: its ports are up.
+pub const SKELETON_READY: u64 = u64::MAX;
+/// [`SkeletonMsg::flags`]: the run is over.
+pub const SKELETON_FLAG_STOP: u32 = 1;

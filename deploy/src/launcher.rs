@@ -11,10 +11,12 @@ use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::{RunPhase, StatusMsg};
+use vtolflock_common::role::Role;
 use vtolflock_common::run::{RunId, stale_runs};
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::scenario::{FaultKind, FaultTarget};
 use vtolflock_common::services::{self, port_err};
+use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 use vtolflock_world::event_log::{LoggedEvent, read_events};
 use vtolflock_world::report::{Outcome, RunReport};
 
@@ -58,6 +60,8 @@ pub struct Launched {
     /// Process faults the launcher carried out, in order: what happened, not what was planned
     /// (a fault planned after the world's death never happens).
     pub injected: Vec<Injected>,
+    /// The service type the processes ran on.
+    pub transport: TransportKind,
 }
 
 /// A scripted process fault as the launcher carried it out.
@@ -87,7 +91,7 @@ pub struct Restart {
 
 /// One child process and what it takes to start it again.
 struct ChildProc {
-    role: String,
+    role: Role,
     args: Vec<String>,
     child: Child,
     /// Starts after the first, by the restart policy or a scripted restart.
@@ -103,11 +107,11 @@ struct RunGuard {
 }
 
 impl RunGuard {
-    fn spawn(&mut self, role: &str, args: &[String]) -> Result<u32> {
+    fn spawn(&mut self, role: Role, args: &[String]) -> Result<u32> {
         self.spawn_again(role, args, 0)
     }
 
-    fn spawn_again(&mut self, role: &str, args: &[String], restarts: u32) -> Result<u32> {
+    fn spawn_again(&mut self, role: Role, args: &[String], restarts: u32) -> Result<u32> {
         let exe = std::env::current_exe().context("locating the vtolflock executable")?;
         let mut cmd = Command::new(&exe);
         cmd.args(args).args(&self.child_args).stdin(Stdio::null());
@@ -126,7 +130,7 @@ impl RunGuard {
             .with_context(|| format!("spawning {role} ({})", exe.display()))?;
         let pid = child.id();
         self.children.push(ChildProc {
-            role: role.to_string(),
+            role,
             args: args.to_vec(),
             child,
             restarts,
@@ -135,11 +139,11 @@ impl RunGuard {
         Ok(pid)
     }
 
-    fn find(&mut self, role: &str) -> Option<&mut ChildProc> {
+    fn find(&mut self, role: Role) -> Option<&mut ChildProc> {
         self.children.iter_mut().find(|c| c.role == role)
     }
 
-    fn signal(&mut self, role: &str, sig: i32) -> Option<u32> {
+    fn signal(&mut self, role: Role, sig: i32) -> Option<u32> {
         let c = self.find(role)?;
         // SAFETY: a pid of our own unreaped child, so it cannot have been reused.
         unsafe { libc::kill(c.child.id() as i32, sig) };
@@ -162,7 +166,7 @@ impl RunGuard {
 
     /// Kills `role` and waits for it, then starts it again with the same arguments (and
     /// `extra`). Returns (old pid, new pid).
-    fn restart(&mut self, role: &str, extra: &[&str]) -> Result<Option<(u32, u32)>> {
+    fn restart(&mut self, role: Role, extra: &[&str]) -> Result<Option<(u32, u32)>> {
         let Some(at) = self.children.iter().position(|c| c.role == role) else {
             return Ok(None);
         };
@@ -185,7 +189,7 @@ impl RunGuard {
         self.children.retain_mut(|c| match c.child.try_wait() {
             Ok(Some(status)) => {
                 ended.push(Ended {
-                    role: c.role.clone(),
+                    role: c.role,
                     pid: c.child.id(),
                     status,
                     args: std::mem::take(&mut c.args),
@@ -256,7 +260,7 @@ impl RunInfo {
 
 /// A child that has ended.
 struct Ended {
-    role: String,
+    role: Role,
     pid: u32,
     status: ExitStatus,
     args: Vec<String>,
@@ -316,7 +320,10 @@ pub fn launch(s: &Scenario, opts: &LaunchOptions) -> Result<Launched> {
     clean_stale_runs();
     raise_fd_limit(s.agents.len())?;
     let run = RunId::fresh();
-    let launched = launch_in(s, opts, &run);
+    let launched = match s.transport.kind {
+        TransportKind::Ipc => launch_in::<Ipc>(s, opts, &run),
+        TransportKind::IpcFutex => launch_in::<IpcFutex>(s, opts, &run),
+    };
     // Everything of the run is dropped by now, the guard last.
     let left = run.leftovers();
     if !left.is_empty() {
@@ -325,16 +332,24 @@ pub fn launch(s: &Scenario, opts: &LaunchOptions) -> Result<Launched> {
     launched
 }
 
-fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched> {
+fn launch_in<S: TransportService>(
+    s: &Scenario,
+    opts: &LaunchOptions,
+    run: &RunId,
+) -> Result<Launched> {
     let started = Instant::now();
     run.create_dir()?;
     let run = run.clone();
     let mut guard = RunGuard {
         run: run.clone(),
         children: Vec::new(),
-        child_args: opts.child_args.clone(),
+        child_args: [
+            opts.child_args.clone(),
+            vec!["--transport".into(), S::KIND.to_string()],
+        ]
+        .concat(),
     };
-    let node = services::node(&run, "launcher")?;
+    let node = services::node::<S>(&run, Role::Launcher)?;
     let _ = node.wait(Duration::ZERO);
     // The run's first node has just made iceoryx2's world-writable node counter.
     run.restrict_shm_permissions().map_err(|(file, e)| {
@@ -421,7 +436,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
 
     let mut world_args: Vec<String> = vec!["world".into(), "--run-id".into(), run.to_string()];
     world_args.extend(opts.world_args.iter().cloned());
-    let world_pid = guard.spawn("world", &world_args)?;
+    let world_pid = guard.spawn(Role::World, &world_args)?;
     let deadline = Instant::now() + STARTUP_TIMEOUT;
     while !serve(Duration::from_millis(50))? {
         fail_on_exit(&mut guard)?;
@@ -434,7 +449,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     }
     let planner_pid = if s.mission.is_some() {
         Some(guard.spawn(
-            "planner",
+            Role::Planner,
             &["planner".into(), "--run-id".into(), run.to_string()],
         )?)
     } else {
@@ -450,7 +465,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             a.id.to_string(),
         ];
         args.extend(opts.agent_args.iter().cloned());
-        agent_pids.push(guard.spawn(&format!("agent {}", a.id), &args)?);
+        agent_pids.push(guard.spawn(Role::Agent(a.id), &args)?);
     }
 
     let info = RunInfo {
@@ -561,7 +576,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
                 at_s: vtolflock_common::math::tick_time(req.tick, s.rate_hz),
                 kind: kind.as_str(),
                 target: target.to_string(),
-                pid: guard.find(&target_role(target)).map(|c| c.child.id()),
+                pid: guard.find(target_role(target)).map(|c| c.child.id()),
             });
             let done = carry_out(
                 &mut guard,
@@ -576,7 +591,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
                 if let Some(at) = s
                     .agents
                     .iter()
-                    .position(|a| r.role == format!("agent {}", a.id))
+                    .position(|a| r.role == Role::Agent(a.id).to_string())
                 {
                     agent_pids[at] = r.new_pid;
                 }
@@ -595,7 +610,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         }
         if continue_world.is_some_and(|t| Instant::now() >= t) {
             continue_world = None;
-            guard.signal("world", libc::SIGCONT);
+            guard.signal(Role::World, libc::SIGCONT);
         }
         if restarts.len() != restarts_written {
             restarts_written = restarts.len();
@@ -603,7 +618,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             info.write(&run, &resolved);
         }
         let ended = guard.reap();
-        if ended.iter().any(|e| e.role != "world") {
+        if ended.iter().any(|e| e.role != Role::World) {
             // iceoryx2's dead-node cleanup: it releases the dead process's ports and sends the
             // world a NotifierDead event, so that it looks at once.
             let cleaned = node.try_cleanup_dead_nodes();
@@ -614,7 +629,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             );
         }
         for e in ended {
-            if e.role == "world" {
+            if e.role == Role::World {
                 world_status = Some(e.status);
                 continue;
             }
@@ -633,7 +648,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
                 tracing::error!("{cause}");
                 failure = Some(cause);
                 guard.continue_all();
-                guard.signal("world", libc::SIGTERM);
+                guard.signal(Role::World, libc::SIGTERM);
                 continue;
             }
             if restart {
@@ -666,19 +681,15 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             let (_, e) = backoff.remove(i);
             let _ = node.try_cleanup_dead_nodes();
             let mut args = e.args.clone();
-            if e.role == "planner" && !args.iter().any(|a| a == "--restarted") {
+            if e.role == Role::Planner && !args.iter().any(|a| a == "--restarted") {
                 args.push("--restarted".into());
             }
-            let new_pid = guard.spawn_again(&e.role, &args, e.restarts + 1)?;
-            if let Some(at) = s
-                .agents
-                .iter()
-                .position(|a| e.role == format!("agent {}", a.id))
-            {
+            let new_pid = guard.spawn_again(e.role, &args, e.restarts + 1)?;
+            if let Some(at) = s.agents.iter().position(|a| e.role == Role::Agent(a.id)) {
                 agent_pids[at] = new_pid;
             }
             restarts.push(Restart {
-                role: e.role.clone(),
+                role: e.role.to_string(),
                 old_pid: e.pid,
                 new_pid,
                 reason: "policy",
@@ -695,7 +706,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         if interrupted() && !sent_term {
             tracing::warn!("interrupted: stopping the world and the agents");
             guard.continue_all();
-            guard.signal("world", libc::SIGTERM);
+            guard.signal(Role::World, libc::SIGTERM);
             sent_term = true;
         }
     }
@@ -761,6 +772,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         run_id: run,
         restarts,
         injected,
+        transport: s.transport.kind,
     })
 }
 
@@ -897,11 +909,11 @@ fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
     }
 }
 
-/// Carries out one fault request of the world. Returns whether to acknowledge it (not for a
-/// killed or stopped world: it is not there to read it; a stopped one gets it when continued).
-fn carry_out(
+/// Carries out fault `code` on `role`; returns whether the world should be told it is done
+/// (not for a killed or stopped world: it is not there to read it; a stopped one gets it when continued).
+fn carry_out<S: TransportService>(
     guard: &mut RunGuard,
-    node: &iceoryx2::node::Node<services::Ipc>,
+    node: &iceoryx2::node::Node<S>,
     kind: FaultKind,
     target: FaultTarget,
     tick: u64,
@@ -917,32 +929,29 @@ fn carry_out(
     );
     match kind {
         FaultKind::Kill => {
-            guard.signal(&role, libc::SIGKILL);
+            guard.signal(role, libc::SIGKILL);
         }
         FaultKind::Stop => {
-            guard.signal(&role, libc::SIGSTOP);
+            guard.signal(role, libc::SIGSTOP);
         }
         FaultKind::Cont => {
-            guard.signal(&role, libc::SIGCONT);
+            guard.signal(role, libc::SIGCONT);
         }
         FaultKind::Restart => {
             // The old process is reaped here, so the policy never sees it end.
-            let extra: &[&str] = if role == "planner" {
+            let extra: &[&str] = if role == Role::Planner {
                 &["--restarted"]
             } else {
                 &[]
             };
-            let old = guard.find(&role).map(|c| c.child.id());
-            if old.is_some() {
-                if let Some(c) = guard.find(&role) {
-                    let _ = c.child.kill();
-                    let _ = c.child.wait();
-                }
+            if let Some(c) = guard.find(role) {
+                let _ = c.child.kill();
+                let _ = c.child.wait();
                 let _ = node.try_cleanup_dead_nodes();
             }
-            if let Some((old_pid, new_pid)) = guard.restart(&role, extra)? {
+            if let Some((old_pid, new_pid)) = guard.restart(role, extra)? {
                 restarts.push(Restart {
-                    role: role.clone(),
+                    role: role.to_string(),
                     old_pid,
                     new_pid,
                     reason: "scripted",
@@ -961,11 +970,11 @@ fn carry_out(
 }
 
 /// The launcher's name of the process a fault targets.
-fn target_role(target: FaultTarget) -> String {
+fn target_role(target: FaultTarget) -> Role {
     match target {
-        FaultTarget::Agent(id) => format!("agent {id}"),
-        FaultTarget::World => "world".to_string(),
-        FaultTarget::Planner => "planner".to_string(),
+        FaultTarget::Agent(id) => Role::Agent(id),
+        FaultTarget::World => Role::World,
+        FaultTarget::Planner => Role::Planner,
     }
 }
 

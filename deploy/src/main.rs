@@ -246,6 +246,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
                 scenario: None,
                 overrides: cmd::flock::OverrideArgs::default(),
                 mode: None,
+                transport: None,
                 summary_json: None,
                 plots: None,
                 resolved: None,
@@ -301,6 +302,11 @@ mod tests {
         );
         assert!(Cli::try_parse_from(["vtolflock", "sim", "x.toml", "--mode", "lockstep"]).is_ok());
         assert!(Cli::try_parse_from(["vtolflock", "run", "--mode", "fast"]).is_err());
+        for kind in ["ipc", "ipc-futex"] {
+            assert!(Cli::try_parse_from(["vtolflock", "run", "--transport", kind]).is_ok());
+            assert!(Cli::try_parse_from(["vtolflock", "sim", "--transport", kind]).is_ok());
+        }
+        assert!(Cli::try_parse_from(["vtolflock", "run", "--transport", "futex"]).is_err());
         assert!(
             Cli::try_parse_from(["vtolflock", "agent", "--run-id", "p1t2"]).is_err(),
             "agent needs --id"
@@ -388,7 +394,7 @@ mod tests {
             .and_then(|b| b.find_subcommand_mut("lockstep"))
             .map(|c| c.render_help().to_string())
             .unwrap_or_default();
-        assert!(help.contains("[default: 5 20 100 256]"), "{help}");
+        assert!(help.contains("[default: 5 20 100]"), "{help}");
     }
 
     /// Issue 14, item 7: `--duration-s -1` is a value, refused by the scenario's rule with

@@ -78,7 +78,10 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
             ..
         } => vec![file("--json", &a.json)],
         Command::Bench {
-            command: BenchCommand::LatencyPeer(_),
+            command:
+                BenchCommand::LatencyPeer(_)
+                | BenchCommand::HandoffPeer(_)
+                | BenchCommand::SkeletonAgent(_),
             ..
         }
         | Command::Scenario(_)

@@ -6,8 +6,10 @@ use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::{WaypointMsg, monotonic_ns};
+use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::transport::TransportService;
 
 pub use crate::protocol::mission_planner;
 
@@ -46,13 +48,16 @@ pub struct PlannerExit {
 ///
 /// # Errors
 /// [`PlannerProcessError`] for set-up failures.
-pub fn run(run: &RunId, opts: &PlannerOptions) -> Result<PlannerExit, PlannerProcessError> {
-    let node = services::node(run, "planner")?;
+pub fn run<S: TransportService>(
+    run: &RunId,
+    opts: &PlannerOptions,
+) -> Result<PlannerExit, PlannerProcessError> {
+    let node = services::node::<S>(run, Role::Planner)?;
     let _ = node.wait(Duration::ZERO);
     let (scenario, _bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
     let mut machine = PlannerMachine::new(&scenario, std::process::id(), opts.restarted)?;
     let sizing = Sizing::of(&scenario);
-    let world_pid = services::node_pid(&node, "world").ok_or(PlannerProcessError::NoWorld)?;
+    let world_pid = services::node_pid(&node, Role::World).ok_or(PlannerProcessError::NoWorld)?;
 
     let scans = services::scan(&node)?
         .subscriber_builder()

@@ -11,8 +11,10 @@ use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::monotonic_ns;
+use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::transport::TransportService;
 use vtolflock_common::wake::pin_to_cpu;
 
 #[derive(Debug, Clone)]
@@ -47,8 +49,11 @@ pub enum WorldProcessError {
 ///
 /// # Errors
 /// [`WorldProcessError`]; a diverged run is not an error (it is the report's outcome).
-pub fn run(run: &RunId, opts: &WorldOptions) -> Result<RunReport, WorldProcessError> {
-    let node = services::node(run, "world")?;
+pub fn run<S: TransportService>(
+    run: &RunId,
+    opts: &WorldOptions,
+) -> Result<RunReport, WorldProcessError> {
+    let node = services::node::<S>(run, Role::World)?;
     let _ = node.wait(Duration::ZERO);
     let (scenario, bootstrap) = receive_scenario(&node, opts.bootstrap_timeout)?;
     let sizing = Sizing::of(&scenario);
@@ -330,12 +335,8 @@ fn step(
 }
 
 /// Publishes a snapshot; a failure costs the viewers a frame, never the run.
-fn publish_snapshot(
-    port: &iceoryx2::port::publisher::Publisher<
-        services::Ipc,
-        vtolflock_common::messages::SnapshotMsg,
-        (),
-    >,
+fn publish_snapshot<S: TransportService>(
+    port: &iceoryx2::port::publisher::Publisher<S, vtolflock_common::messages::SnapshotMsg, ()>,
     msg: &vtolflock_common::messages::SnapshotMsg,
 ) {
     if let Ok(sample) = port.loan_uninit() {

@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::time::Instant;
 use vtolflock_common::scenario::{Mode, Overrides, Scenario};
+use vtolflock_common::transport::TransportKind;
 use vtolflock_world::report::{Outcome, RunReport};
 
 /// The scenario fields a command line may override (`run`, `sim`, `plot`); re-checked by the
@@ -50,6 +51,10 @@ pub struct FlockArgs {
     /// Override `mode`.
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
+    /// Override `[transport] kind`: `ipc` (unix-datagram wake-ups) or `ipc-futex` (a futex
+    /// word in shared memory). Results are bit-identical either way; `sim` has no IPC.
+    #[arg(long, value_name = "ipc|ipc-futex")]
+    pub transport: Option<TransportKind>,
     /// Write the summary as JSON to this file (the same document `--format json` prints).
     #[arg(long, value_name = "PATH")]
     pub summary_json: Option<PathBuf>,
@@ -152,7 +157,11 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
         ModeArg::Lockstep => Mode::Lockstep,
         ModeArg::Realtime => Mode::Realtime,
     });
-    args.overrides.apply(s, mode)
+    let mut s = args.overrides.apply(s, mode)?;
+    if let Some(kind) = args.transport {
+        s.transport.kind = kind;
+    }
+    Ok(s)
 }
 
 fn log_recording(path: &std::path::Path) {

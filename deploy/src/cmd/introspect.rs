@@ -17,9 +17,11 @@ use vtolflock_common::messages::{
     CommandMsg, FaultRequestMsg, NeighbourMsg, ScanMsg, SenseMsg, SnapshotMsg, StatusMsg,
     WaypointMsg,
 };
+use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Scenario;
-use vtolflock_common::services::{self, Ipc, Sizing};
+use vtolflock_common::services::{self, Sizing};
+use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 
 #[derive(Debug, clap::Args)]
 pub struct ViewArgs {
@@ -91,15 +93,34 @@ pub fn view(args: ViewArgs) -> Result<u8> {
     let v = crate::view::ViewServer::start(&run, &s, args.addr)?;
     println!("{}", v.url());
     tracing::info!("live view of run {run} ({}) at {}", s.name, v.url());
-    let node = services::node(&run, "view-main")?;
-    v.wait_for_end(&|| node.wait(Duration::ZERO).is_err());
+    // A node of the run's own service type, for iceoryx2's termination signal handling.
+    match s.transport.kind {
+        TransportKind::Ipc => {
+            let node = services::node::<Ipc>(&run, Role::Tool("view-main"))?;
+            v.wait_for_end(&|| node.wait(Duration::ZERO).is_err());
+        }
+        TransportKind::IpcFutex => {
+            let node = services::node::<IpcFutex>(&run, Role::Tool("view-main"))?;
+            v.wait_for_end(&|| node.wait(Duration::ZERO).is_err());
+        }
+    }
     tracing::info!("run {run} is over");
     Ok(0)
 }
 
 /// The newest snapshot of `run`, if its world publishes one within `timeout`.
 fn latest_snapshot(run: &RunId, timeout: Duration) -> Result<Option<SnapshotMsg>> {
-    let node = services::node(run, "ps")?;
+    match scenario_of(run)?.transport.kind {
+        TransportKind::Ipc => latest_snapshot_on::<Ipc>(run, timeout),
+        TransportKind::IpcFutex => latest_snapshot_on::<IpcFutex>(run, timeout),
+    }
+}
+
+fn latest_snapshot_on<S: TransportService>(
+    run: &RunId,
+    timeout: Duration,
+) -> Result<Option<SnapshotMsg>> {
+    let node = services::node::<S>(run, Role::Tool("ps"))?;
     let sub = services::snapshot(&node)?
         .subscriber_builder()
         .create()
@@ -249,13 +270,26 @@ impl ToJson for SnapshotMsg {
 fn subscribe(
     run: &RunId,
     topic: &str,
-    role: &str,
+    role: &'static str,
     each: &mut dyn FnMut(Option<serde_json::Value>) -> Result<bool>,
 ) -> Result<()> {
     let s = scenario_of(run)?;
-    let sizing = Sizing::of(&s);
-    let node = services::node(run, role)?;
-    let known = services::topic_names(&s);
+    match s.transport.kind {
+        TransportKind::Ipc => subscribe_on::<Ipc>(run, &s, topic, role, each),
+        TransportKind::IpcFutex => subscribe_on::<IpcFutex>(run, &s, topic, role, each),
+    }
+}
+
+fn subscribe_on<S: TransportService>(
+    run: &RunId,
+    s: &Scenario,
+    topic: &str,
+    role: &'static str,
+    each: &mut dyn FnMut(Option<serde_json::Value>) -> Result<bool>,
+) -> Result<()> {
+    let sizing = Sizing::of(s);
+    let node = services::node::<S>(run, Role::Tool(role))?;
+    let known = services::topic_names(s);
     if !known.iter().any(|t| t == topic) {
         bail!(
             "topic {topic:?}: run {run} has {}",
@@ -268,9 +302,9 @@ fn subscribe(
                 + if known.len() > 12 { ", ..." } else { "" }
         );
     }
-    fn pump<T: std::fmt::Debug + ZeroCopySend + ToJson + 'static>(
-        node: &Node<Ipc>,
-        port: services::PubSub<T>,
+    fn pump<S: TransportService, T: std::fmt::Debug + ZeroCopySend + ToJson + 'static>(
+        node: &Node<S>,
+        port: services::PubSub<S, T>,
         run: &RunId,
         each: &mut dyn FnMut(Option<serde_json::Value>) -> Result<bool>,
     ) -> Result<()> {

@@ -4,6 +4,7 @@ use anyhow::Result;
 use std::time::Duration;
 use vtolflock_common::rt::{self, RtRequest};
 use vtolflock_common::run::RunId;
+use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind};
 
 /// Real-time scheduling of the processes `run` spawns (SCHED_FIFO, CPU set). `run` takes
 /// these and hands them to every child; each role applies them before it starts.
@@ -94,6 +95,10 @@ pub struct RoleArgs {
     /// Run id chosen by the launcher (names the iceoryx2 namespace: shm prefix and root).
     #[arg(long)]
     pub run_id: String,
+    /// The run's iceoryx2 service type (`[transport] kind`); every process of a run must use
+    /// the same one.
+    #[arg(long, value_name = "ipc|ipc-futex", default_value = "ipc")]
+    pub transport: TransportKind,
 }
 
 impl RoleArgs {
@@ -190,7 +195,10 @@ pub fn planner(args: PlannerArgs) -> Result<()> {
         watchdog: Duration::from_millis(args.watchdog_ms),
         restarted: args.restarted,
     };
-    let exit = vtolflock_planner::process::run(&run, &opts)?;
+    let exit = match args.role.transport {
+        TransportKind::Ipc => vtolflock_planner::process::run::<Ipc>(&run, &opts)?,
+        TransportKind::IpcFutex => vtolflock_planner::process::run::<IpcFutex>(&run, &opts)?,
+    };
     tracing::debug!(
         frames = exit.frames,
         refused_steps = exit.refused_steps,
@@ -220,7 +228,10 @@ pub fn world(args: WorldArgs) -> Result<()> {
             None => None,
         },
     };
-    let report = vtolflock_world::process::run(&run, &opts)?;
+    let report = match args.role.transport {
+        TransportKind::Ipc => vtolflock_world::process::run::<Ipc>(&run, &opts)?,
+        TransportKind::IpcFutex => vtolflock_world::process::run::<IpcFutex>(&run, &opts)?,
+    };
     tracing::debug!(ticks = report.ticks, "world done");
     Ok(())
 }
@@ -237,7 +248,10 @@ pub fn agent(args: AgentArgs) -> Result<()> {
         test_startup_delay: Duration::from_millis(args.test_startup_delay_ms),
         test_silent_tick: args.test_silent_at_tick,
     };
-    let (exit, counters) = vtolflock_agent::process::run(&run, &opts)?;
+    let (exit, counters) = match args.role.transport {
+        TransportKind::Ipc => vtolflock_agent::process::run::<Ipc>(&run, &opts)?,
+        TransportKind::IpcFutex => vtolflock_agent::process::run::<IpcFutex>(&run, &opts)?,
+    };
     let (how, ticks) = match exit {
         vtolflock_agent::process::AgentExit::Stopped { ticks } => ("stopped by the world", ticks),
         vtolflock_agent::process::AgentExit::Terminated { ticks } => {

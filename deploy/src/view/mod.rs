@@ -24,9 +24,11 @@ use vtolflock_common::messages::{
     RunPhase, SNAPSHOT_AGENTS, SNAPSHOT_EVENTS, SNAPSHOT_FLAG_REFERENCE, SNAPSHOT_FLAG_SCAN,
     SNAPSHOT_FLAG_WAYPOINT, SNAPSHOT_PLANNER, SnapshotMsg,
 };
+use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::services;
+use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 use vtolflock_world::record::snapshot::cause_name;
 
 /// Frames per second of the stream.
@@ -68,10 +70,16 @@ impl ViewServer {
         {
             let (run, stop, latest) = (run.clone(), stop.clone(), latest.clone());
             let ids: Vec<u32> = s.agents.iter().map(|a| a.id).collect();
+            let kind = s.transport.kind;
             threads.push(
                 std::thread::Builder::new()
                     .name("view-reader".into())
-                    .spawn(move || read_snapshots(&run, &ids, &stop, &latest))?,
+                    .spawn(move || match kind {
+                        TransportKind::Ipc => read_snapshots::<Ipc>(&run, &ids, &stop, &latest),
+                        TransportKind::IpcFutex => {
+                            read_snapshots::<IpcFutex>(&run, &ids, &stop, &latest);
+                        }
+                    })?,
             );
         }
         {
@@ -198,9 +206,14 @@ pub fn snapshot_json(m: &SnapshotMsg) -> serde_json::Value {
     })
 }
 
-fn read_snapshots(run: &RunId, ids: &[u32], stop: &AtomicBool, latest: &Mutex<Latest>) {
+fn read_snapshots<S: TransportService>(
+    run: &RunId,
+    ids: &[u32],
+    stop: &AtomicBool,
+    latest: &Mutex<Latest>,
+) {
     let result = (|| -> Result<()> {
-        let node = services::node(run, "view")?;
+        let node = services::node::<S>(run, Role::Tool("view"))?;
         let sub = services::snapshot(&node)?
             .subscriber_builder()
             .create()
