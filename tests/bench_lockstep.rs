@@ -126,21 +126,23 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         positive("skeleton wall", &s["loop_wall_s"]);
     }
 
+    // By default a framework row per transport, each run on the transport it names.
     let rows = doc["rows"].as_array().expect("framework rows");
-    assert_eq!(rows.len(), 1, "{doc}");
-    let r = &rows[0];
-    assert_eq!(r["agents"], 2);
-    assert_eq!(r["transport"], "ipc");
-    assert_eq!(r["transport_used"], "ipc");
-    for k in [
-        "ticks_per_s",
-        "tick_wall_us",
-        "vs_datagram_skeleton",
-        "vs_futex_skeleton",
-        "tick_cost_per_agent_handoffs",
-        "tick_cost_per_agent_pipe_handoffs",
-    ] {
-        positive(k, &r[k]);
+    assert_eq!(rows.len(), 2, "{doc}");
+    for (r, transport) in rows.iter().zip(["ipc", "ipc-futex"]) {
+        assert_eq!(r["agents"], 2);
+        assert_eq!(r["transport"], transport);
+        assert_eq!(r["transport_used"], transport);
+        for k in [
+            "ticks_per_s",
+            "tick_wall_us",
+            "vs_datagram_skeleton",
+            "vs_futex_skeleton",
+            "tick_cost_per_agent_handoffs",
+            "tick_cost_per_agent_pipe_handoffs",
+        ] {
+            positive(k, &r[k]);
+        }
     }
     assert_nothing_left(&sb, pid);
 

@@ -85,6 +85,48 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
     assert_eq!(sim["final_states"], first["final_states"]);
 }
 
+/// Issue 9: the futex-word transport changes the wake-ups, never a number. The paper run
+/// with agent 5 killed at 8 s (a fault, a removal, the survivors' graph) ends bit-identical
+/// on `ipc-futex`, on `ipc` and in the simulator, and leaves nothing behind either way.
+#[test]
+fn both_transports_give_the_simulators_hash_faults_included() {
+    let sb = Sandbox::new("transports");
+    let kill5 = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-kill5.toml");
+    let args = |t: &'static str| {
+        [
+            "run",
+            kill5,
+            "--duration-s",
+            "10",
+            "--transport",
+            t,
+            "--format",
+            "json",
+        ]
+    };
+    let futex = support::success_json(sb.run(&args("ipc-futex"), LONG));
+    let datagram = support::success_json(sb.run(&args("ipc"), LONG));
+    let sim = json(&sb.run(
+        &["sim", kill5, "--duration-s", "10", "--format", "json"],
+        LONG,
+    ));
+    assert_eq!(futex["transport"], "ipc-futex");
+    assert_eq!(datagram["transport"], "ipc");
+    assert_eq!(sim["transport"], serde_json::Value::Null);
+    for s in [&futex, &datagram] {
+        assert_eq!(
+            s["final_state_hash"], sim["final_state_hash"],
+            "{}",
+            s["transport"]
+        );
+        assert_eq!(s["final_states"], sim["final_states"], "{}", s["transport"]);
+        let faults = s["faults"].as_array().expect("faults");
+        assert_eq!(faults.len(), 1, "{}", s["faults"]);
+        assert_eq!(faults[0]["agent_id"], 5);
+        assert_clean(&sb, s);
+    }
+}
+
 /// `run --verify` runs `vtolflock sim` beside the processes and compares the final states bit
 /// for bit: equal on the paper scenario; a run whose agents drop a NaN from their neighbours
 /// at tick 1000 (so tick 1001 runs on older values, which the simulator never does) differs,

@@ -22,6 +22,8 @@ pub struct Summary {
     pub mode: &'static str,
     /// `processes` (vtolflock run) or `in-process` (vtolflock sim).
     pub runner: &'static str,
+    /// The iceoryx2 service type the processes ran on (`ipc` or `ipc-futex`); null in-process.
+    pub transport: Option<&'static str>,
     pub agents: usize,
     /// One per agent, ascending id; in-process runs repeat the simulator's own pid.
     pub agent_pids: Vec<u32>,
@@ -144,6 +146,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         scenario: s.name.clone(),
         mode: s.mode.as_str(),
         runner: ctx.runner,
+        transport: (ctx.runner == "processes").then(|| s.transport.kind.as_str()),
         agents: s.agents.len(),
         agent_pids: ctx.agent_pids,
         world_pid: ctx.world_pid,
@@ -229,8 +232,15 @@ impl Summary {
         };
         let _ = writeln!(
             o,
-            "scenario       {} ({}, {}, {} agents, {} Hz)",
-            self.scenario, self.mode, self.runner, self.agents, self.rate_hz
+            "scenario       {} ({}, {}{}, {} agents, {} Hz)",
+            self.scenario,
+            self.mode,
+            self.runner,
+            self.transport
+                .map(|t| format!(" on {t}"))
+                .unwrap_or_default(),
+            self.agents,
+            self.rate_hz
         );
         let _ = writeln!(
             o,
