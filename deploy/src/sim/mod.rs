@@ -6,14 +6,19 @@
 //! runs on virtual time: when nothing can move, the clock jumps to the world's next
 //! deadline, so watchdogs and liveness deadlines fire as they would, in no wall time.
 //!
+//! [`routing`] is the in-memory transport, [`faults`] the launcher's part of scripted faults.
+//!
 //! A lockstep multi-process run ends bit-identical to this, scripted faults included.
 //! Restart policies are not simulated: when a process restarts after an unscripted failure
 //! depends on wall time.
 
+mod faults;
+mod routing;
+
 use std::collections::VecDeque;
 use vtolflock_agent::protocol::{AgentAction, AgentInput, AgentMachine};
-use vtolflock_common::messages::{CommandMsg, FaultRequestMsg, ScanMsg, WaypointMsg};
-use vtolflock_common::scenario::{FaultKind, FaultTarget, Scenario};
+use vtolflock_common::messages::{CommandMsg, ScanMsg, WaypointMsg};
+use vtolflock_common::scenario::Scenario;
 use vtolflock_planner::protocol::{PlannerMachine, PlannerStep};
 use vtolflock_world::protocol::{Wait, WorldAction, WorldInput, WorldMachine, WorldTimeouts};
 use vtolflock_world::record::Recorder;
@@ -241,118 +246,6 @@ impl<'a> Sim<'a> {
         self.route_agent_actions(i);
     }
 
-    fn route_world_actions(&mut self, progress: &mut impl FnMut(u64)) -> anyhow::Result<()> {
-        let mut actions = std::mem::take(&mut self.world_out);
-        for action in actions.drain(..) {
-            match action {
-                WorldAction::Sense { index, msg } => {
-                    if let Some(m) = &mut self.agents[index].machine {
-                        m.handle(AgentInput::Sense(&msg), &mut self.agent_out)?;
-                    }
-                }
-                WorldAction::WakeAgent { index } => {
-                    if self.agents[index].machine.is_some() {
-                        self.agents[index].tokens += 1;
-                    }
-                }
-                WorldAction::Scan => {
-                    let frame = *self.world.scan();
-                    if let Some(p) = self.planner.as_mut().filter(|p| p.proc.machine.is_some()) {
-                        if p.frames.len() >= SCAN_DEPTH {
-                            p.frames.pop_front();
-                        }
-                        p.frames.push_back(frame);
-                    }
-                }
-                WorldAction::WakePlanner => {
-                    if let Some(p) = self.planner.as_mut().filter(|p| p.proc.machine.is_some()) {
-                        p.proc.tokens += 1;
-                    }
-                }
-                WorldAction::FaultRequest(req) => {
-                    self.carry_out(&req)?;
-                    self.fault_done = true;
-                }
-                WorldAction::Status(m) => progress(m.tick),
-                WorldAction::CleanupDeadNodes | WorldAction::Log(_) => {}
-            }
-        }
-        // Nothing above makes world actions; keep the buffer's capacity.
-        self.world_out = actions;
-        Ok(())
-    }
-
-    /// The launcher's part of a scripted process fault, on the simulated processes.
-    fn carry_out(&mut self, req: &FaultRequestMsg) -> anyhow::Result<()> {
-        let (kind, target) = req.decode().map_err(|code| {
-            anyhow::anyhow!("the world asked for a fault this build does not know (code {code})")
-        })?;
-        match target {
-            FaultTarget::World => anyhow::bail!(
-                "the scripted {} fault on the world at tick {} ends the run without a report",
-                kind.as_str(),
-                req.tick
-            ),
-            FaultTarget::Agent(id) => {
-                let Some(i) = self.s.index_of(id) else {
-                    return Ok(());
-                };
-                match kind {
-                    FaultKind::Kill => self.agents[i].machine = None,
-                    FaultKind::Stop => self.agents[i].frozen = true,
-                    FaultKind::Cont => self.agents[i].frozen = false,
-                    FaultKind::Restart => {
-                        let pid = self.fresh_pid();
-                        self.agents[i] = Proc {
-                            machine: Some(AgentMachine::new(self.s, id, pid as u32)?),
-                            pid,
-                            frozen: false,
-                            tokens: 0,
-                        };
-                        self.agent_ready(i);
-                    }
-                    FaultKind::Drop | FaultKind::Delay => {}
-                }
-            }
-            FaultTarget::Planner => {
-                let fresh = (kind == FaultKind::Restart).then(|| self.fresh_pid());
-                let Some(p) = &mut self.planner else {
-                    return Ok(());
-                };
-                match kind {
-                    FaultKind::Kill => p.proc.machine = None,
-                    FaultKind::Stop => p.proc.frozen = true,
-                    FaultKind::Cont => {
-                        p.proc.frozen = false;
-                        // Its wake-ups arrived while it was stopped.
-                        if !p.frames.is_empty() {
-                            p.proc.tokens += 1;
-                        }
-                    }
-                    FaultKind::Restart => {
-                        let pid = fresh.unwrap_or(0);
-                        let m = PlannerMachine::new(self.s, pid as u32, true)?;
-                        self.waypoints.push_back(m.ready());
-                        p.proc = Proc {
-                            machine: Some(m),
-                            pid,
-                            frozen: false,
-                            tokens: 0,
-                        };
-                        p.frames.clear();
-                    }
-                    FaultKind::Drop | FaultKind::Delay => {}
-                }
-            }
-        }
-        Ok(())
-    }
-
-    fn fresh_pid(&mut self) -> i32 {
-        self.next_pid += 1;
-        self.next_pid - 1
-    }
-
     /// Runs every process that has been woken, in index order, until none is; returns
     /// whether any ran.
     fn run_processes(
@@ -400,45 +293,6 @@ impl<'a> Sim<'a> {
             }
             moved = true;
         }
-    }
-
-    fn route_agent_actions(&mut self, from: usize) {
-        let mut actions = std::mem::take(&mut self.agent_out);
-        for action in actions.drain(..) {
-            match action {
-                AgentAction::Neighbour(msg) => {
-                    for &(to, slot) in &self.listeners[from] {
-                        if let Some(m) = &mut self.agents[to].machine {
-                            // A neighbour message is only queued: it causes no action.
-                            let _ = m.handle(
-                                AgentInput::Neighbour { slot, msg: &msg },
-                                &mut self.agent_out,
-                            );
-                        }
-                    }
-                }
-                AgentAction::Command(c) => self.commands.push_back(c),
-                AgentAction::WakeAgent { index } => {
-                    if self.agents[index].machine.is_some() {
-                        self.agents[index].tokens += 1;
-                    }
-                }
-                AgentAction::WakeWorld(_) => {}
-                AgentAction::Stop => {
-                    if let Some(m) = self.agents[from].machine.take() {
-                        let c = m.counters();
-                        let link = m.core().link_counters();
-                        self.counters.dropped_non_finite += c.dropped_non_finite;
-                        self.counters.ignored_strangers += c.ignored_strangers;
-                        self.counters.rejoin_requests += c.rejoins;
-                        self.counters.link_dropped += link.dropped;
-                        self.counters.link_delayed += link.delayed;
-                        self.counters.stale_neighbour_ticks += m.core().stale_ticks();
-                    }
-                }
-            }
-        }
-        self.agent_out = actions;
     }
 
     /// One input to the world's machine, shown to the recorder.
