@@ -236,7 +236,12 @@ impl RunInfo {
             let cfg = toml::to_string_pretty(&run.iceoryx_config()?)?;
             let path = run.iceoryx_config_file();
             if let Some(dir) = path.parent() {
-                std::fs::create_dir_all(dir)?;
+                // Private like every other file of the run (0700, not the umask's 0755).
+                use std::os::unix::fs::DirBuilderExt;
+                std::fs::DirBuilder::new()
+                    .recursive(true)
+                    .mode(0o700)
+                    .create(dir)?;
             }
             vtolflock_common::run::write_private(&path, cfg.as_bytes())?;
             Ok(())
