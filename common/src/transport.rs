@@ -133,13 +133,17 @@ impl TransportService for IpcFutex {
 }
 
 /// Which service type a run's processes use. Changes speed, never results.
+///
+/// The default is [`Self::IpcFutex`]: `bench lockstep` measured it 1.2–1.4× faster than
+/// datagram wake-ups at N = 5 to 100 in one run (docs/benchmarks.md), and nothing the project
+/// uses needs the datagram kind (no WaitSet on file descriptors).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum TransportKind {
     /// [`Ipc`]: unix-datagram events.
-    #[default]
     Ipc,
     /// [`IpcFutex`]: futex-word events in shared memory.
+    #[default]
     IpcFutex,
 }
 
@@ -204,7 +208,7 @@ mod tests {
             let json = serde_json_like(k);
             assert_eq!(json, format!("\"{}\"", k.as_str()));
         }
-        assert_eq!(TransportKind::default(), TransportKind::Ipc);
+        assert_eq!(TransportKind::default(), TransportKind::IpcFutex);
         let err = "futex".parse::<TransportKind>().expect_err("unknown");
         assert!(err.to_string().contains("\"futex\""), "{err}");
     }

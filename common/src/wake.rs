@@ -25,8 +25,8 @@ pub enum WakeStrategy {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct TransportParams {
-    /// The iceoryx2 service type: `ipc` (unix-datagram events) or `ipc-futex` (semaphore
-    /// events in shared memory), see [`crate::transport`]. Default `ipc`.
+    /// The iceoryx2 service type: `ipc` (unix-datagram events) or `ipc-futex` (a futex word
+    /// in shared memory), see [`crate::transport`]. Default `ipc-futex`.
     pub kind: crate::transport::TransportKind,
     /// Default `auto`.
     pub wake: WakeStrategy,
@@ -77,7 +77,7 @@ impl TransportParams {
 impl Default for TransportParams {
     fn default() -> Self {
         Self {
-            kind: crate::transport::TransportKind::Ipc,
+            kind: crate::transport::TransportKind::IpcFutex,
             wake: WakeStrategy::Auto,
             chains: 0,
             pin_cpus: true,

@@ -436,13 +436,13 @@ fn filter_sampling_is_read_validated_and_handed_on() {
 }
 
 #[test]
-fn transport_kind_is_ipc_by_default_and_ipc_futex_on_request() {
+fn transport_kind_is_ipc_futex_by_default_and_ipc_on_request() {
     use vtolflock_common::transport::TransportKind;
     let s = Scenario::paper().expect("embedded scenario");
-    assert_eq!(s.transport.kind, TransportKind::Ipc);
-    let text = format!("{PAPER_TOML}\n[transport]\nkind = \"ipc-futex\"\n");
-    let s = Scenario::from_toml_str(&text, "test.toml").expect("ipc-futex");
     assert_eq!(s.transport.kind, TransportKind::IpcFutex);
+    let text = format!("{PAPER_TOML}\n[transport]\nkind = \"ipc\"\n");
+    let s = Scenario::from_toml_str(&text, "test.toml").expect("ipc");
+    assert_eq!(s.transport.kind, TransportKind::Ipc);
 }
 
 #[test]

@@ -97,7 +97,7 @@ pub struct RoleArgs {
     pub run_id: String,
     /// The run's iceoryx2 service type (`[transport] kind`); every process of a run must use
     /// the same one.
-    #[arg(long, value_name = "ipc|ipc-futex", default_value = "ipc")]
+    #[arg(long, value_name = "ipc|ipc-futex", default_value = "ipc-futex")]
     pub transport: TransportKind,
 }
 
