@@ -40,7 +40,8 @@ pub struct TransportParams {
     /// plan.
     pub cpus: usize,
     /// Before blocking on a wake-up, poll for it this long (yielding between polls), µs.
-    /// Default: 50 up to 64 agents, 0 above (spinning processes crowd out the working ones).
+    /// Default: 0 on `ipc-futex`; on `ipc` 50 up to 64 agents, 0 above (spinning processes
+    /// crowd out the working ones).
     pub spin_us: Option<u64>,
 }
 
@@ -68,7 +69,16 @@ impl TransportParams {
             self.chains = WakePlan::auto_chains(n, self.cpus);
         }
         if self.spin_us.is_none() {
-            self.spin_us = Some(if n <= 64 { 50 } else { 0 });
+            // Futex wake-ups are cheap enough to block at once, and spinning with
+            // sched_yield hands the CPU to any other runnable task for its whole slice: on a
+            // loaded 2-CPU machine, 50 µs of spin made N = 5 3.8× and N = 20 6× slower in
+            // `bench lockstep` (docs/benchmarks.md). Datagram wake-ups keep their measured
+            // default.
+            self.spin_us = Some(match self.kind {
+                crate::transport::TransportKind::IpcFutex => 0,
+                crate::transport::TransportKind::Ipc if n <= 64 => 50,
+                crate::transport::TransportKind::Ipc => 0,
+            });
         }
         self
     }
@@ -286,11 +296,17 @@ mod tests {
             cpus: 2,
             ..TransportParams::default()
         };
-        // Small flocks: broadcast, unpinned, spinning.
+        // Small flocks: broadcast, unpinned; spinning only on datagram wake-ups.
         let small = WakePlan::new(5, &auto);
         assert_eq!(small.heads(), vec![0, 1, 2, 3, 4]);
         assert_eq!(small.world_cpu(), None);
-        assert_eq!(auto.resolved(5).spin_us, Some(50));
+        assert_eq!(auto.resolved(5).spin_us, Some(0));
+        let datagram = TransportParams {
+            kind: crate::transport::TransportKind::Ipc,
+            ..auto
+        };
+        assert_eq!(datagram.resolved(5).spin_us, Some(50));
+        assert_eq!(datagram.resolved(100).spin_us, Some(0));
         // Large flocks: a pinned chain per CPU, no spinning.
         let big = WakePlan::new(100, &auto);
         assert_eq!(big.heads(), vec![0, 50]);
