@@ -512,3 +512,74 @@ fn ps_echo_and_hz_see_a_live_run() {
     let out = sb.run(&["ps", "--format", "json"], Duration::from_secs(30));
     assert_eq!(json(&out), serde_json::json!([]));
 }
+
+/// `plan-bench` draws a bar on a terminal (a pty from `script`, with the logs quietened to
+/// `warn`, which must not hide it) and the tables still print whole; piped, or with `--format
+/// json`, it draws none.
+#[test]
+fn plan_bench_shows_a_bar_on_a_terminal_and_none_when_piped() {
+    let sb = Sandbox::new("pb");
+    let run_in = |args: &[&str]| {
+        let child = sb
+            .command(args)
+            .current_dir(&sb.files)
+            .spawn()
+            .expect("spawn vtolflock");
+        support::wait_with_timeout(child, Duration::from_secs(240))
+    };
+    let out = run_in(&["plan-bench", "--seeds", "1", "--out", "piped"]);
+    assert!(out.status.success());
+    let (o, e) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(o.contains("| astar | 1/1 |"), "{o}");
+    assert!(
+        !o.contains("planner runs") && !e.contains("planner runs"),
+        "{e}"
+    );
+    let out = run_in(&[
+        "plan-bench",
+        "--seeds",
+        "1",
+        "--out",
+        "json",
+        "--format",
+        "json",
+    ]);
+    assert!(out.status.success());
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("planner runs"));
+    json(&out);
+
+    let Some(script) = which("script") else {
+        eprintln!("`script` (util-linux) is missing: the bar on a terminal is not checked");
+        return;
+    };
+    let cmd = format!("{} plan-bench --seeds 1 --out tty", support::BIN);
+    let child = std::process::Command::new(script)
+        .args(["-qec", &cmd, "/dev/null"])
+        .current_dir(&sb.files)
+        .env("VTOLFLOCK_RUN_BASE", &sb.base)
+        .env("RUST_LOG", "warn")
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn script");
+    let out = support::wait_with_timeout(child, Duration::from_secs(240));
+    assert!(out.status.success(), "{out:?}");
+    let tty = String::from_utf8_lossy(&out.stdout);
+    assert!(tty.contains(" planner runs"), "{tty}");
+    // Both tables, each row on a line of its own: the bar printed around them.
+    for room in ["### room1:", "### room2:"] {
+        assert!(tty.contains(room), "{tty}");
+    }
+    assert_eq!(
+        tty.lines()
+            .filter(|l| l.starts_with("| astar | 1/1 |"))
+            .count(),
+        2,
+        "{tty}"
+    );
+    sb.assert_empty();
+}

@@ -13,6 +13,11 @@ use tracing_subscriber::util::SubscriberInitExt;
 
 pub fn init() {
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    // The bars are info spans of crate::progress: a quieter RUST_LOG (`warn`) keeps them.
+    let filter = match "vtolflock::progress=info".parse() {
+        Ok(d) => filter.add_directive(d),
+        Err(_) => filter,
+    };
     let ansi = colour(
         std::io::stderr().is_terminal(),
         std::env::var_os("NO_COLOR").as_deref(),

@@ -1,4 +1,4 @@
-//! Progress bars for long work (`run`, `chaos`, `bench scale`), drawn through
+//! Progress bars for long work (`run`, `chaos`, `bench scale`, `plan-bench`), drawn through
 //! `tracing-indicatif` so that log lines print above the bar instead of through it.
 //!
 //! A bar is drawn only when both stdout and stderr are terminals and the output format is
@@ -67,4 +67,10 @@ impl Bar {
 /// Prints a line on stdout without breaking a bar.
 pub fn println(line: &str) {
     tracing_indicatif::suspend_tracing_indicatif(|| println!("{line}"));
+}
+
+/// Runs `f` (which prints to stdout or stderr) with the bars taken off the terminal, and
+/// puts them back after.
+pub fn suspend<R>(f: impl FnOnce() -> R) -> R {
+    tracing_indicatif::suspend_tracing_indicatif(f)
 }

@@ -265,6 +265,13 @@ pub fn execute(args: Args, format: Format) -> Result<()> {
                 .map_or_else(|| "unknown".to_owned(), |l| format!("{l:.2}"))
         );
     }
+    // One step per planner run: every planner, every seed, both rooms.
+    let bar = crate::progress::Bar::new(
+        (ROOMS.len() * planners.len()) as u64 * args.seeds,
+        "planner runs",
+        crate::progress::enabled(format),
+    );
+    bar.start();
     let mut rooms = Vec::new();
     for (room, s_yx, g_yx) in ROOMS {
         let (grid, source) = load_room(args.maps.as_deref(), room)?;
@@ -289,7 +296,9 @@ pub fn execute(args: Args, format: Format) -> Result<()> {
         let mut runs = Vec::new();
         for seed in 0..args.seeds {
             for p in &planners {
+                bar.message(&format!("{room}, seed {seed}, {}", p.name()));
                 let r = run(p.as_ref(), &checker, &problem, seed);
+                bar.inc();
                 anyhow::ensure!(
                     r.first_colliding_segment.is_none(),
                     "{room}: {} seed {seed} returned a path in collision",
@@ -315,7 +324,7 @@ pub fn execute(args: Args, format: Format) -> Result<()> {
             problem.start,
             problem.goal,
         )?;
-        eprintln!("wrote {}", png.display());
+        crate::progress::suspend(|| eprintln!("wrote {}", png.display()));
         let result = RoomResult {
             room,
             map: source,
@@ -329,7 +338,7 @@ pub fn execute(args: Args, format: Format) -> Result<()> {
             png: png.display().to_string(),
         };
         if format == Format::Text {
-            print_table(&result, args.seeds, args.robot_radius_m);
+            crate::progress::suspend(|| print_table(&result, args.seeds, args.robot_radius_m));
         }
         rooms.push(result);
     }
@@ -343,6 +352,7 @@ pub fn execute(args: Args, format: Format) -> Result<()> {
     };
     let text = serde_json::to_string_pretty(&doc)?;
     std::fs::write(&json, &text).with_context(|| format!("writing {}", json.display()))?;
+    drop(bar);
     eprintln!("wrote {}", json.display());
     if format == Format::Json {
         println!("{text}");
