@@ -738,7 +738,11 @@ impl Recorder {
             }
             for s in [&states[i], &states[j]] {
                 comma(&mut self.buf, &mut first);
-                let _ = write!(self.buf, r#"{{"x":{:.4},"y":{:.4},"z":0}}"#, s.x, s.y);
+                self.buf.push_str(r#"{"x":"#);
+                num(&mut self.buf, s.x, 4);
+                self.buf.push_str(r#","y":"#);
+                num(&mut self.buf, s.y, 4);
+                self.buf.push_str(r#","z":0}"#);
             }
         }
         self.buf.push_str(r#"]}],"texts":["#);
@@ -900,12 +904,46 @@ fn sphere(buf: &mut String, x: f64, y: f64, d: f64, (r, g, b, a): (f64, f64, f64
     );
 }
 
-/// A number with `decimals` decimals, `null` if not finite (JSON has no NaN).
+/// A number with `decimals` (at most 9) decimals, `null` if not finite (JSON has no NaN).
+///
+/// Written as the integer `round(v · 10^decimals)` with the point put in: the view frames'
+/// coordinates are most of what a recording formats, and `{v:.4}` (exact decimal expansion,
+/// often its slow bignum fallback) took a seventh of `sim --record`'s time. Halfway cases
+/// may round the other way than `{v:.4}` would; the state hashes and the exact states
+/// (`num_exact`) are not formatted here.
 fn num(buf: &mut String, v: f64, decimals: usize) {
-    if v.is_finite() {
-        let _ = write!(buf, "{v:.decimals$}");
-    } else {
+    const SCALE: [u64; 10] = [
+        1,
+        10,
+        100,
+        1_000,
+        10_000,
+        100_000,
+        1_000_000,
+        10_000_000,
+        100_000_000,
+        1_000_000_000,
+    ];
+    if !v.is_finite() {
         buf.push_str("null");
+        return;
+    }
+    let Some(&scale) = SCALE.get(decimals) else {
+        let _ = write!(buf, "{v:.decimals$}");
+        return;
+    };
+    let x = (v.abs() * scale as f64).round();
+    if x >= 9.0e15 {
+        let _ = write!(buf, "{v:.decimals$}");
+        return;
+    }
+    let n = x as u64;
+    if v < 0.0 && n != 0 {
+        buf.push('-');
+    }
+    let _ = write!(buf, "{}", n / scale);
+    if decimals > 0 {
+        let _ = write!(buf, ".{:0decimals$}", n % scale);
     }
 }
 
@@ -941,6 +979,50 @@ fn base64(buf: &mut String, bytes: &[u8]) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn num_writes_what_fixed_precision_formatting_does() {
+        let mut rng = 0x2545_f491_4f6c_dd1d_u64;
+        let mut next = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            rng
+        };
+        let mut cases = vec![
+            0.0, -0.0, 1.0, -1.0, 0.5, 12.345_678, -0.000_01, 1e-7, 99.999_99,
+        ];
+        for _ in 0..20_000 {
+            let m = (next() >> 11) as f64 / (1u64 << 53) as f64;
+            let e = (next() % 16) as i32 - 8;
+            let sign = if next() % 2 == 0 { 1.0 } else { -1.0 };
+            cases.push(sign * m * 10f64.powi(e));
+        }
+        for v in cases {
+            for d in [0, 1, 3, 4, 5, 9] {
+                let mut got = String::new();
+                num(&mut got, v, d);
+                let want = format!("{v:.d$}");
+                if got == want || want == format!("-{got}") {
+                    continue; // the same, or `{:.d}`'s negative zero ("-0.000")
+                }
+                // Else one unit of the last decimal apart at most: a halfway case, or
+                // v · 10^d rounded in binary.
+                let digits = |t: &str| t.replace('.', "").parse::<i128>().unwrap();
+                assert!(
+                    (digits(&got) - digits(&want)).abs() <= 1,
+                    "{v} {d}: {got} vs {want}"
+                );
+                assert_eq!(
+                    got.find('.').map(|i| got.len() - i),
+                    want.find('.').map(|i| want.len() - i)
+                );
+            }
+        }
+        let mut s = String::new();
+        num(&mut s, f64::NAN, 4);
+        assert_eq!(s, "null");
+    }
 
     #[test]
     fn base64_matches_rfc_4648_vectors() {
