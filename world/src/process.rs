@@ -274,38 +274,22 @@ pub fn run<S: TransportService>(
         let now = monotonic_ns();
         // Nothing arrived (or iceoryx2 reported a dead notifier): time for the machine to
         // look at missing processes, its deadlines and termination requests.
-        if (woke == 0 && received == 0) || node_died || now >= until_ns {
-            waits += 1;
-            if node.wait(Duration::ZERO).is_err() {
-                step(
-                    &mut machine,
-                    &mut recorder,
-                    &mut snap,
-                    WorldInput::Terminate,
-                    now,
-                    &mut out,
-                )?;
-                continue;
-            }
+        let idle = (woke == 0 && received == 0) || node_died || now >= until_ns;
+        waits += u64::from(idle);
+        // A termination request is looked for when idle, and every 256 ticks when busy.
+        let terminate =
+            (idle || machine.tick().is_multiple_of(256)) && node.wait(Duration::ZERO).is_err();
+        if terminate || idle {
             gone.clear();
-            gone.extend(machine.watched_pids().filter(|&p| !services::pid_alive(p)));
-            step(
-                &mut machine,
-                &mut recorder,
-                &mut snap,
-                WorldInput::Timeout { gone: &gone },
-                now,
-                &mut out,
-            )?;
-        } else if machine.tick().is_multiple_of(256) && node.wait(Duration::ZERO).is_err() {
-            step(
-                &mut machine,
-                &mut recorder,
-                &mut snap,
-                WorldInput::Terminate,
-                now,
-                &mut out,
-            )?;
+            if !terminate {
+                gone.extend(machine.watched_pids().filter(|&p| !services::pid_alive(p)));
+            }
+            let input = if terminate {
+                WorldInput::Terminate
+            } else {
+                WorldInput::Timeout { gone: &gone }
+            };
+            step(&mut machine, &mut recorder, &mut snap, input, now, &mut out)?;
         }
     }
     tracing::debug!(waits, "world: tick loop done");
