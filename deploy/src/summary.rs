@@ -132,11 +132,10 @@ pub struct RunContext {
 
 #[must_use]
 pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
-    let (outcome, diverged_at_s, divergence) = match &r.outcome {
-        Outcome::Completed => ("completed", None, None),
-        Outcome::Interrupted => ("interrupted", None, None),
-        Outcome::Diverged(d) => ("diverged", Some(d.at_s), Some(d.to_string())),
-        Outcome::Failed(_) => ("failed", None, None),
+    let outcome = r.outcome.name();
+    let (diverged_at_s, divergence) = match &r.outcome {
+        Outcome::Diverged(d) => (Some(d.at_s), Some(d.to_string())),
+        _ => (None, None),
     };
     let failure = match &r.outcome {
         Outcome::Failed(cause) => Some(cause.clone()),
@@ -165,20 +164,10 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         diverged_at_s,
         divergence,
         formation_error_final: r.metrics.formation_error_final,
-        formation_error_at: r
-            .metrics
-            .formation_error_at
-            .iter()
-            .map(|(t, e)| (format!("{t}"), *e))
-            .collect(),
+        formation_error_at: r.metrics.formation_error_at_keyed(),
         centroid_error_final: r.metrics.centroid_error_final,
         velocity_disagreement_final: r.metrics.velocity_disagreement_final,
-        time_to_formation: r
-            .metrics
-            .time_to_formation
-            .iter()
-            .map(|(thr, t)| (format!("{thr}"), *t))
-            .collect(),
+        time_to_formation: r.metrics.time_to_formation_keyed(),
         final_state_hash: (!r.final_states.is_empty()).then(|| r.final_state_hash()),
         final_states: r
             .final_states

@@ -78,6 +78,26 @@ pub struct MetricsSummary {
     pub time_to_formation: Vec<(f64, Option<f64>)>,
 }
 
+impl MetricsSummary {
+    /// [`Self::formation_error_at`] keyed by the time as the summaries write it (`"5"`).
+    #[must_use]
+    pub fn formation_error_at_keyed(&self) -> std::collections::BTreeMap<String, f64> {
+        self.formation_error_at
+            .iter()
+            .map(|(t, e)| (format!("{t}"), *e))
+            .collect()
+    }
+
+    /// [`Self::time_to_formation`] keyed by the threshold as the summaries write it (`"0.05"`).
+    #[must_use]
+    pub fn time_to_formation_keyed(&self) -> std::collections::BTreeMap<String, Option<f64>> {
+        self.time_to_formation
+            .iter()
+            .map(|(thr, t)| (format!("{thr}"), *t))
+            .collect()
+    }
+}
+
 impl MetricsLog {
     #[must_use]
     pub fn new(rate_hz: f64) -> Self {

@@ -51,6 +51,19 @@ pub enum Outcome {
     Failed(String),
 }
 
+impl Outcome {
+    /// The summary's name of the outcome.
+    #[must_use]
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Completed => "completed",
+            Self::Diverged(_) => "diverged",
+            Self::Interrupted => "interrupted",
+            Self::Failed(_) => "failed",
+        }
+    }
+}
+
 /// Decimated history for the figures.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Series {

@@ -10,7 +10,6 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::time::Instant;
 use vtolflock_common::scenario::{FilterSampling, Overrides, Scenario};
-use vtolflock_world::report::Outcome;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -110,24 +109,9 @@ fn sweep(base: &Scenario, args: &Args) -> Result<Doc> {
             let row = Row {
                 sampling: s.controller.filter_sampling.as_str(),
                 rate_hz: rate,
-                outcome: match r.outcome {
-                    Outcome::Completed => "completed",
-                    Outcome::Diverged(_) => "diverged",
-                    Outcome::Interrupted => "interrupted",
-                    Outcome::Failed(_) => "failed",
-                },
-                formation_error_at: r
-                    .metrics
-                    .formation_error_at
-                    .iter()
-                    .map(|(t, e)| (format!("{t}"), *e))
-                    .collect(),
-                time_to_formation: r
-                    .metrics
-                    .time_to_formation
-                    .iter()
-                    .map(|(thr, t)| (format!("{thr}"), *t))
-                    .collect(),
+                outcome: r.outcome.name(),
+                formation_error_at: r.metrics.formation_error_at_keyed(),
+                time_to_formation: r.metrics.time_to_formation_keyed(),
                 centroid_error_final: r.metrics.centroid_error_final,
                 final_turns: r
                     .final_states
