@@ -94,34 +94,10 @@ fn a_recording_round_trips_and_processes_record_what_the_simulator_does() {
         "in-process there are no hops to time"
     );
 
-    let out = sb.run(
-        &[
-            "replay",
-            run_file.to_str().expect("path"),
-            "--verify",
-            "--format",
-            "json",
-        ],
-        Duration::from_secs(120),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v = json(&out);
+    let v = support::success_json(replay(&sb, &run_file, &["--verify", "--format", "json"]));
     assert_eq!(v["verify"]["hashes"], 10_001);
     assert!(v["verify"]["mismatch"].is_null());
-    let info = json(&sb.run(
-        &[
-            "replay",
-            sim_file.to_str().expect("path"),
-            "info",
-            "--format",
-            "json",
-        ],
-        Duration::from_secs(60),
-    ));
+    let info = json(&replay(&sb, &sim_file, &["info", "--format", "json"]));
     assert_eq!(info["info"]["scenario"], "paper-kill5");
     assert_eq!(info["info"]["complete"], true);
     assert_eq!(info["info"]["last_tick"], 10_000);
@@ -143,6 +119,13 @@ fn a_recording_round_trips_and_processes_record_what_the_simulator_does() {
     );
     assert!(std::fs::read_dir(&plots).expect("plots").count() >= 5);
     support::assert_clean(&sb, &run);
+}
+
+/// `vtolflock replay FILE ARGS...` in the sandbox.
+fn replay(sb: &Sandbox, file: &Path, args: &[&str]) -> std::process::Output {
+    let mut argv = vec!["replay", file.to_str().expect("path")];
+    argv.extend_from_slice(args);
+    sb.run(&argv, Duration::from_secs(120))
 }
 
 /// Copies `from` to `to`, changing the state hash of `tick`.
@@ -265,34 +248,10 @@ fn a_recording_cut_by_sigkill_of_the_world_still_reads_and_verifies() {
     let hashes = rec.hashes().expect("hashes");
     assert!(hashes.len() > 1000, "{} hashes", hashes.len());
     assert!(hashes.iter().enumerate().all(|(i, h)| h.0 == i as u64));
-    let out = sb.run(
-        &[
-            "replay",
-            file.to_str().expect("path"),
-            "--verify",
-            "--format",
-            "json",
-        ],
-        Duration::from_secs(120),
-    );
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v = json(&out);
+    let v = support::success_json(replay(&sb, &file, &["--verify", "--format", "json"]));
     assert_eq!(v["verify"]["hashes"], hashes.len());
     assert_eq!(v["info"], serde_json::Value::Null);
-    let info = json(&sb.run(
-        &[
-            "replay",
-            file.to_str().expect("path"),
-            "info",
-            "--format",
-            "json",
-        ],
-        Duration::from_secs(60),
-    ));
+    let info = json(&replay(&sb, &file, &["info", "--format", "json"]));
     assert_eq!(info["info"]["complete"], false);
     sb.assert_empty();
 }
