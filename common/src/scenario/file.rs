@@ -45,6 +45,9 @@ pub struct ScenarioFile {
     pub failsafe: super::Failsafe,
     #[serde(default)]
     pub supervisor: SupervisorSection,
+    /// Several hosts (issue 11); none: one host.
+    #[serde(default)]
+    pub hosts: Vec<super::hosts::HostEntry>,
 }
 
 fn default_liveness_deadline_ms() -> u64 {
@@ -371,6 +374,13 @@ mod tests {
                 restart: RestartPolicy::Never,
                 ..Default::default()
             },
+            hosts: vec![super::super::hosts::HostEntry {
+                name: "a".into(),
+                endpoint: "tcp/10.0.0.1:7447".into(),
+                world: true,
+                agents: Some(vec![1]),
+                agent_count: Some(1),
+            }],
         };
         let text = toml::to_string(&file).expect("serialises");
         let table: toml::Table = toml::from_str(&text).expect("parses back");

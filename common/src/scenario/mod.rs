@@ -6,6 +6,7 @@
 
 mod faults;
 mod file;
+pub mod hosts;
 mod locate;
 mod validate;
 
@@ -249,6 +250,8 @@ pub struct Scenario {
     pub failsafe: Failsafe,
     /// The launcher's restart policy.
     pub supervisor: Supervisor,
+    /// `[[hosts]]`: which host runs which agent (`None`: all on one host).
+    pub hosts: Option<hosts::Hosts>,
 }
 
 impl Scenario {

@@ -85,6 +85,8 @@ pub enum Problem {
     BadTarget { target: String },
     #[error("{target} already has a {other} fault at this tick")]
     FaultClash { target: String, other: &'static str },
+    #[error(transparent)]
+    Host(#[from] super::hosts::HostProblem),
 }
 
 struct Checker<'a> {
@@ -278,6 +280,30 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
     }
     let graph = resolve_graph(c, &raw.graph, &agents)?;
     let faults = resolve_faults(c, &raw, &agents)?;
+    let ids: Vec<u32> = agents.iter().map(|a| a.id).collect();
+    let hosts = super::hosts::resolve(&raw.hosts, &ids, &graph).map_err(|(at, problem)| {
+        let path = match at {
+            Some(i) => vec![Key("hosts"), Seg::Index(i)],
+            None => vec![Key("hosts")],
+        };
+        c.err(&path, Problem::Host(problem))
+    })?;
+    let mut transport = raw.transport;
+    if hosts.is_some() {
+        // A wake-up chain would hand each tick from process to process across the link.
+        match transport.wake {
+            crate::wake::WakeStrategy::Chain => {
+                return Err(c.err(
+                    &[Key("transport"), Key("wake")],
+                    Problem::Host(super::hosts::HostProblem::ChainAcrossHosts),
+                ));
+            }
+            crate::wake::WakeStrategy::Auto => {
+                transport.wake = crate::wake::WakeStrategy::Broadcast;
+            }
+            crate::wake::WakeStrategy::Broadcast => {}
+        }
+    }
     Ok(Scenario {
         name: raw.name,
         mode: raw.mode,
@@ -290,7 +316,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         agents,
         graph,
         divergence_radius_m: raw.divergence_radius_m,
-        transport: raw.transport,
+        transport,
         mission,
         faults,
         liveness_deadline_ms: raw.liveness_deadline_ms.max(1),
@@ -302,6 +328,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
             backoff_initial_ms: raw.supervisor.backoff_initial_ms,
             backoff_max_ms: raw.supervisor.backoff_max_ms,
         },
+        hosts,
     })
 }
 
