@@ -1,1 +1,5 @@
-pub fn _x() {}
+//! The bridge between hosts (issue 11): the pure route plan ([`plan`]) and the process that
+//! carries it out over iceoryx2 on its host and Zenoh between hosts ([`process`]).
+
+pub mod plan;
+pub mod process;

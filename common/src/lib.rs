@@ -8,6 +8,7 @@ pub mod map;
 pub mod math;
 pub mod messages;
 pub mod reference;
+pub mod remote;
 pub mod rt;
 pub mod run;
 pub mod scenario;

@@ -19,9 +19,9 @@ use vtolflock_world::event_log::{LoggedEvent, read_events};
 use vtolflock_world::report::{Outcome, RunReport};
 
 /// How long each start-up phase may take before the run is abandoned.
-const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
+pub(crate) const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 /// After the world ends, how long agents get to exit on their own.
-const AGENT_EXIT_GRACE: Duration = Duration::from_secs(3);
+pub(crate) const AGENT_EXIT_GRACE: Duration = Duration::from_secs(3);
 
 pub struct LaunchOptions {
     /// Progress line on stderr (only drawn on a terminal).
@@ -47,6 +47,8 @@ pub struct Launched {
     /// Process faults the launcher carried out, in order: what happened, not what was planned
     /// (a fault planned after the world's death never happens).
     pub injected: Vec<Injected>,
+    /// `run --host` on the world's host: what the bridge reported.
+    pub bridge: Option<vtolflock_bridge::process::BridgeReport>,
 }
 
 /// A scripted process fault as the launcher carried it out.
@@ -75,7 +77,7 @@ pub struct Restart {
 }
 
 /// One child process and what it takes to start it again.
-struct ChildProc {
+pub(crate) struct ChildProc {
     role: String,
     args: Vec<String>,
     child: Child,
@@ -85,14 +87,14 @@ struct ChildProc {
     stopped: bool,
 }
 
-struct RunGuard {
-    run: RunId,
-    children: Vec<ChildProc>,
-    child_args: Vec<String>,
+pub(crate) struct RunGuard {
+    pub(crate) run: RunId,
+    pub(crate) children: Vec<ChildProc>,
+    pub(crate) child_args: Vec<String>,
 }
 
 impl RunGuard {
-    fn spawn(&mut self, role: &str, args: &[String]) -> Result<u32> {
+    pub(crate) fn spawn(&mut self, role: &str, args: &[String]) -> Result<u32> {
         self.spawn_again(role, args, 0)
     }
 
@@ -128,7 +130,7 @@ impl RunGuard {
         self.children.iter_mut().find(|c| c.role == role)
     }
 
-    fn signal(&mut self, role: &str, sig: i32) -> Option<u32> {
+    pub(crate) fn signal(&mut self, role: &str, sig: i32) -> Option<u32> {
         let c = self.find(role)?;
         // SAFETY: a pid of our own unreaped child, so it cannot have been reused.
         unsafe { libc::kill(c.child.id() as i32, sig) };
@@ -141,7 +143,7 @@ impl RunGuard {
     }
 
     /// Continues every stopped child, so that it can see the end of the run and exit.
-    fn continue_all(&mut self) {
+    pub(crate) fn continue_all(&mut self) {
         for c in self.children.iter_mut().filter(|c| c.stopped) {
             // SAFETY: as in `signal`.
             unsafe { libc::kill(c.child.id() as i32, libc::SIGCONT) };
@@ -169,7 +171,7 @@ impl RunGuard {
     }
 
     /// Reaps exited children; returns those that ended now.
-    fn reap(&mut self) -> Vec<Ended> {
+    pub(crate) fn reap(&mut self) -> Vec<Ended> {
         let mut ended = Vec::new();
         self.children.retain_mut(|c| match c.child.try_wait() {
             Ok(Some(status)) => {
@@ -189,10 +191,10 @@ impl RunGuard {
 }
 
 /// A child that has ended.
-struct Ended {
-    role: String,
-    pid: u32,
-    status: ExitStatus,
+pub(crate) struct Ended {
+    pub(crate) role: String,
+    pub(crate) pid: u32,
+    pub(crate) status: ExitStatus,
     args: Vec<String>,
     restarts: u32,
 }
@@ -220,7 +222,7 @@ pub fn clean_stale_runs() {
 
 /// Raises the soft file-descriptor limit to the hard one: the world holds about 15 per
 /// agent, and iceoryx2 fails silently when they run out.
-fn raise_fd_limit(agents: usize) -> Result<()> {
+pub(crate) fn raise_fd_limit(agents: usize) -> Result<()> {
     let mut lim = libc::rlimit {
         rlim_cur: 0,
         rlim_max: 0,
@@ -250,7 +252,7 @@ pub fn launch(s: &Scenario, opts: &LaunchOptions) -> Result<Launched> {
     clean_stale_runs();
     raise_fd_limit(s.agents.len())?;
     let run = RunId::fresh();
-    let launched = launch_in(s, opts, &run);
+    let launched = launch_in(s, opts, &run, None);
     // Everything of the run is dropped by now, the guard last.
     let left = run.leftovers();
     if !left.is_empty() {
@@ -259,7 +261,32 @@ pub fn launch(s: &Scenario, opts: &LaunchOptions) -> Result<Launched> {
     launched
 }
 
-fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched> {
+/// [`launch`] on the world's host of a multi-host run: this host's agents and a bridge.
+///
+/// # Errors
+/// As [`launch`].
+pub fn launch_world_host(
+    s: &Scenario,
+    opts: &LaunchOptions,
+    host: &crate::far::HostLaunch,
+) -> Result<Launched> {
+    clean_stale_runs();
+    raise_fd_limit(s.agents.len())?;
+    let run = RunId::fresh();
+    let launched = launch_in(s, opts, &run, Some(host));
+    let left = run.leftovers();
+    if !left.is_empty() {
+        tracing::warn!("files of run {run} remain after clean-up: {left:?}");
+    }
+    launched
+}
+
+fn launch_in(
+    s: &Scenario,
+    opts: &LaunchOptions,
+    run: &RunId,
+    host: Option<&crate::far::HostLaunch>,
+) -> Result<Launched> {
     let started = Instant::now();
     run.create_dir()?;
     let run = run.clone();
@@ -277,7 +304,7 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
             file.display()
         )
     })?;
-    let children = s.agents.len() + 2;
+    let children = s.agents.len() + 3;
     let (config, hello, ready) = services::bootstrap_create(&node, children)?;
     // Resolved here once, so every child computes the same wake plan.
     let mut resolved = s.clone();
@@ -375,8 +402,16 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
     } else {
         None
     };
+    if let Some(h) = host {
+        guard.spawn("bridge", &h.bridge_args(&run))?;
+    }
     let mut agent_pids = Vec::with_capacity(s.agents.len());
-    for a in &s.agents {
+    for (i, a) in s.agents.iter().enumerate() {
+        if host.is_some_and(|h| !h.runs_agent(s, i)) {
+            // Runs on another host; its launcher knows the pid.
+            agent_pids.push(0);
+            continue;
+        }
         let mut args = vec![
             "agent".into(),
             "--run-id".into(),
@@ -503,7 +538,9 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
                 continue;
             }
             let failed = !e.status.success();
-            let restart = world_status.is_none() && s.supervisor.restarts(failed, e.restarts);
+            let restart = world_status.is_none()
+                && e.role != "bridge"
+                && s.supervisor.restarts(failed, e.restarts);
             if phase == RunPhase::StartingUp && !restart && failure.is_none() {
                 // The world waits for every agent's Ready; one that is gone will never send
                 // it. Without a restart the run cannot start: say so now, not at the world's
@@ -642,6 +679,10 @@ fn launch_in(s: &Scenario, opts: &LaunchOptions, run: &RunId) -> Result<Launched
         world_pid,
         planner_pid,
         wall_time,
+        bridge: host.and_then(|_| {
+            let bytes = std::fs::read(vtolflock_bridge::process::report_path(&run)).ok()?;
+            postcard::from_bytes(&bytes).ok()
+        }),
         run_id: run,
         restarts,
         injected,
@@ -673,7 +714,7 @@ impl Injected {
 }
 
 /// "was killed by SIGKILL (signal 9)", "exited with status 2", ...
-fn describe_exit(status: ExitStatus) -> String {
+pub(crate) fn describe_exit(status: ExitStatus) -> String {
     use std::os::unix::process::ExitStatusExt;
     if let Some(sig) = status.signal() {
         format!("was killed by {} (signal {sig})", signal_name(sig))

@@ -2,6 +2,7 @@
 //! dispatches; each subcommand lives in `cmd/`.
 
 mod cmd;
+mod far;
 mod fonts;
 mod launcher;
 mod logging;
@@ -96,6 +97,9 @@ enum Command {
     /// [role] One agent process, spawned by `run`.
     #[command(display_order = 101)]
     Agent(cmd::roles::AgentArgs),
+    /// [role] The bridge between hosts over Zenoh, spawned by `run --host`.
+    #[command(display_order = 103)]
+    Bridge(cmd::bridge::BridgeArgs),
 }
 
 fn main() -> ExitCode {
@@ -129,6 +133,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
                 agent_args: Vec::new(),
                 rt: cmd::roles::RtArgs::default(),
                 verify: false,
+                host: None,
             },
             cli.format,
         ),
@@ -145,6 +150,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
         Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),
+        Some(Command::Bridge(a)) => cmd::bridge::execute(a),
     }
 }
 

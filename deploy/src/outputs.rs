@@ -74,7 +74,8 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
         | Command::FceLog(_)
         | Command::World(_)
         | Command::Agent(_)
-        | Command::Planner(_) => Vec::new(),
+        | Command::Planner(_)
+        | Command::Bridge(_) => Vec::new(),
     };
     found.into_iter().flatten().collect()
 }

@@ -90,6 +90,10 @@ pub struct Summary {
     /// `run --verify`: {sim_final_state_hash, matches}, the in-process simulator's run of the
     /// same scenario beside this one; null otherwise.
     pub verify: Option<VerifySummary>,
+    /// Multi-host runs (`run --host`): every agent with its host; null on one host.
+    pub hosts: Option<Vec<AgentHost>>,
+    /// Multi-host runs: the world host's bridge (traffic, network hop, round trip, CPU, RSS).
+    pub bridge: Option<vtolflock_bridge::process::BridgeReport>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -115,6 +119,13 @@ pub struct RealtimeSummary {
     pub miss_rate: f64,
     /// Ticks the world itself started more than a period late.
     pub overruns: u64,
+}
+
+/// Multi-host runs: one agent and the host it ran on.
+#[derive(Debug, Clone, Serialize)]
+pub struct AgentHost {
+    pub id: u32,
+    pub host: String,
 }
 
 pub struct RunContext {
@@ -201,6 +212,8 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         },
         latency: r.latency.clone(),
         verify: None,
+        hosts: None,
+        bridge: None,
         realtime: r.realtime.as_ref().map(|rt| {
             let total: u64 = rt.misses.iter().sum();
             RealtimeSummary {
@@ -393,6 +406,50 @@ impl Summary {
             "processes      world pid {}, agent pids {:?}",
             self.world_pid, self.agent_pids
         );
+        if let Some(hosts) = &self.hosts {
+            let mut names: Vec<&str> = hosts.iter().map(|a| a.host.as_str()).collect();
+            names.dedup();
+            names.sort_unstable();
+            names.dedup();
+            for name in names {
+                let ids: Vec<u32> = hosts
+                    .iter()
+                    .filter(|a| a.host == name)
+                    .map(|a| a.id)
+                    .collect();
+                let _ = writeln!(o, "host           {name}: agents {ids:?}");
+            }
+        }
+        if let Some(b) = &self.bridge {
+            let hop = |h: &Option<vtolflock_common::latency::HopStats>| {
+                h.map_or("-".to_string(), |h| {
+                    format!(
+                        "p50 {:7.1} us  p99 {:8.1} us  ({} samples)",
+                        h.p50_us, h.p99_us, h.count
+                    )
+                })
+            };
+            let _ = writeln!(o, "bridge         network  {}", hop(&b.network));
+            let _ = writeln!(
+                o,
+                "bridge         round trip (sense out, command back) {}",
+                hop(&b.round_trip)
+            );
+            let _ = writeln!(
+                o,
+                "bridge         {} batches out, {} in, {} KiB out, CPU {} ms, max RSS {} KiB{}",
+                b.batches_out,
+                b.batches_in,
+                b.bytes_out / 1024,
+                b.cpu_ms,
+                b.max_rss_kib,
+                if b.lost.is_empty() {
+                    String::new()
+                } else {
+                    format!(", lost hosts {:?}", b.lost)
+                }
+            );
+        }
         let _ = writeln!(
             o,
             "final state    {}",

@@ -69,6 +69,10 @@ pub struct FlockArgs {
     /// compare the final states bit for bit; exit status 4 if they differ. Lockstep only.
     #[arg(long)]
     pub verify: bool,
+    /// `run` only, a scenario with [[hosts]]: start this host's processes and its bridge
+    /// (issue 11). The world's host prints the run's summary; the others a line per host.
+    #[arg(long, value_name = "NAME")]
+    pub host: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -215,15 +219,36 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             "real time: the flock starts {start_error:.1} m from its formation; the transient to come needs every command on time, and on a loaded machine held commands can make it diverge (deploy/scenarios/paper-realtime.toml starts in formation)"
         );
     }
+    // From the scenario as given: every host derives the same Zenoh scope.
+    let host = match &args.host {
+        Some(name) => Some(crate::far::HostLaunch::new(&s, name)?),
+        None => None,
+    };
     let child_args = rt_child_args(&args.rt, &mut s)?;
-    let launched = launch(
-        &s,
-        &LaunchOptions {
-            progress: true,
-            agent_args: args.agent_args.clone(),
-            child_args,
-        },
-    )?;
+    let opts = LaunchOptions {
+        progress: host.is_none(),
+        agent_args: args.agent_args.clone(),
+        child_args,
+    };
+    let launched = match &host {
+        None => launch(&s, &opts)?,
+        Some(h) if h.has_world(&s) => crate::launcher::launch_world_host(&s, &opts, h)?,
+        Some(h) => {
+            let far = crate::far::launch_agent_host(&s, &opts, h)?;
+            let json = serde_json::to_string_pretty(&far)?;
+            if let Some(p) = &args.summary_json {
+                std::fs::write(p, &json).with_context(|| format!("writing {}", p.display()))?;
+            }
+            match format {
+                Format::Json => println!("{json}"),
+                Format::Text => print!("{}", far.to_text()),
+            }
+            if let Some(f) = &far.failure {
+                eprintln!("error: host {:?}: {f}", far.host);
+            }
+            return Ok(u8::from(far.failure.is_some()));
+        }
+    };
     let mut summary = summary::build(
         &s,
         &launched.report,
@@ -238,6 +263,21 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             injected: launched.injected.clone(),
         },
     );
+    if let Some(hosts) = &s.hosts
+        && host.is_some()
+    {
+        summary.hosts = Some(
+            s.agents
+                .iter()
+                .zip(&hosts.host_of)
+                .map(|(a, &h)| summary::AgentHost {
+                    id: a.id,
+                    host: hosts.hosts[h].name.clone(),
+                })
+                .collect(),
+        );
+        summary.bridge = launched.bridge.clone();
+    }
     if !args.verify {
         return finish(&s, &args, &launched.report, &summary, format);
     }

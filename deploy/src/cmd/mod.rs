@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod bench_latency;
+pub mod bridge;
 pub mod chaos;
 pub mod fce_log;
 pub mod flock;

@@ -1,0 +1,854 @@
+//! The bridge process (`vtolflock bridge`): one per host of a multi-host run. It joins the
+//! host's iceoryx2 namespace as an ordinary node and a Zenoh session over TCP to the other
+//! hosts' bridges, and moves what its [`RoutePlan`] names between the two.
+//!
+//! Two threads, each with its own iceoryx2 node (ports are not shared between threads):
+//! - out (this thread): waits on the local listeners, drains the local subscribers whose
+//!   samples cross, and publishes one [`Batch`] per far host;
+//! - in: receives batches and republishes their frames into the local services, in order.
+//!
+//! On an agent host the out node is named `world`: the agents there look up the world's pid
+//! by that name and watch it, so the bridge stands in for the world (it exits when it loses
+//! the world's host, and they stop fail-safe). On the world's host the bridge puts its own
+//! pid in the commands it republishes, so that the world watches the link for liveness: a
+//! killed bridge is every far agent dead at once, a silent link is each of them frozen
+//! after `liveness_deadline_ms`.
+
+use crate::plan::{PlanError, RoutePlan};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
+use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
+use vtolflock_common::events::Signal;
+use vtolflock_common::latency::{HopRecorder, HopStats};
+use vtolflock_common::messages::{CommandMsg, NeighbourMsg, SenseMsg, WaypointMsg, monotonic_ns};
+use vtolflock_common::remote::{self, Batch, Frame, WIRE_VERSION};
+use vtolflock_common::run::RunId;
+use vtolflock_common::scenario::Scenario;
+use vtolflock_common::services::{self, Ipc, ServiceError, Sizing, port_err};
+use zenoh::Wait;
+
+/// Heartbeats on every link this often when nothing else goes out.
+const HEARTBEAT: Duration = Duration::from_millis(50);
+
+#[derive(Debug, Clone)]
+pub struct BridgeOptions {
+    /// This host's name in the scenario's `[[hosts]]`.
+    pub host: String,
+    /// The run's Zenoh scope (the launcher's [`remote::run_scope`]).
+    pub scope: String,
+    pub bootstrap_timeout: Duration,
+    /// How long to wait for every far bridge at start-up.
+    pub connect_timeout: Duration,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum BridgeError {
+    #[error(transparent)]
+    Bootstrap(#[from] BootstrapError),
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    #[error(transparent)]
+    Plan(#[from] PlanError),
+    #[error("host {host:?}: cannot open the Zenoh session listening on {endpoint}: {detail}")]
+    Session {
+        host: String,
+        endpoint: String,
+        detail: String,
+    },
+    #[error("host {host:?}: Zenoh: {detail}")]
+    Zenoh { host: String, detail: String },
+    #[error(
+        "host {host:?} at {endpoint} did not answer within {waited_s:.0} s: unreachable, not started, or started with another scenario or other flags"
+    )]
+    Unreachable {
+        host: String,
+        endpoint: String,
+        waited_s: f64,
+    },
+    #[error(
+        "lost the world's host {host:?} at {endpoint}: nothing heard for {silent_ms} ms (liveness_deadline_ms); stopping this host's agents"
+    )]
+    WorldLost {
+        host: String,
+        endpoint: String,
+        silent_ms: u64,
+    },
+    #[error("the inbound thread failed: {0}")]
+    Inbound(String),
+}
+
+/// What the bridge leaves in the run directory for its launcher.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct BridgeReport {
+    pub host: String,
+    pub batches_out: u64,
+    pub batches_in: u64,
+    pub frames_out: u64,
+    pub frames_in: u64,
+    pub bytes_out: u64,
+    pub bytes_in: u64,
+    /// One way, far bridge's publish → this bridge's receive, from CLOCK_MONOTONIC stamps:
+    /// meaningful only where both hosts share a clock (namespaces of one machine).
+    pub network: Option<HopStats>,
+    /// World's host: a far agent's sense sample out → its command of that tick back in.
+    pub round_trip: Option<HopStats>,
+    /// CPU time of the bridge process, user + system, ms.
+    pub cpu_ms: u64,
+    /// Peak resident set, KiB.
+    pub max_rss_kib: u64,
+    /// Far hosts that fell silent past the liveness deadline (names).
+    pub lost: Vec<String>,
+}
+
+/// Where the bridge of `run` leaves its [`BridgeReport`].
+#[must_use]
+pub fn report_path(run: &RunId) -> std::path::PathBuf {
+    run.dir().join("bridge.postcard")
+}
+
+/// State the two threads share.
+struct Shared {
+    /// Per host index: CLOCK_MONOTONIC of the last batch heard, ns (0: never).
+    last_heard: Vec<AtomicU64>,
+    world_ended: AtomicBool,
+    stop: AtomicBool,
+    /// Hosts cut off by a partition fault: their batches are dropped (bitmask).
+    partitioned: AtomicU64,
+}
+
+struct Inbound {
+    batches: u64,
+    frames: u64,
+    bytes: u64,
+    network: HopRecorder,
+    round_trip: HopRecorder,
+}
+
+/// Runs the bridge until the world ends (or is lost).
+///
+/// # Errors
+/// [`BridgeError`] for set-up failures, an unreachable far host or a lost world.
+pub fn run(run: &RunId, opts: &BridgeOptions) -> Result<BridgeReport, BridgeError> {
+    // The scenario first, from a node whose name does not matter yet.
+    let boot = services::node(run, &format!("bridge-{}", opts.host))?;
+    let _ = boot.wait(Duration::ZERO);
+    let (scenario, bootstrap) = receive_scenario(&boot, opts.bootstrap_timeout)?;
+    let plan = RoutePlan::new(&scenario, &opts.host)?;
+    let hosts = scenario.hosts.clone().ok_or(PlanError::NoHosts)?;
+    let me = &hosts.hosts[plan.me];
+    let node = services::node(run, if plan.world_here { "bridge" } else { "world" })?;
+    let sizing = Sizing::of(&scenario);
+    let zerr = |detail: String| BridgeError::Zenoh {
+        host: opts.host.clone(),
+        detail,
+    };
+
+    let mut config = zenoh::Config::default();
+    let peers_json: Vec<String> = plan
+        .peers
+        .iter()
+        .map(|&h| format!("\"{}\"", hosts.hosts[h].endpoint))
+        .collect();
+    for (key, value) in [
+        ("mode", "\"peer\"".to_string()),
+        ("listen/endpoints", format!("[\"{}\"]", me.endpoint)),
+        ("connect/endpoints", format!("[{}]", peers_json.join(","))),
+        ("scouting/multicast/enabled", "false".to_string()),
+        ("scouting/gossip/enabled", "false".to_string()),
+    ] {
+        config
+            .insert_json5(key, &value)
+            .map_err(|e| zerr(format!("config {key} = {value}: {e}")))?;
+    }
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(|e| BridgeError::Session {
+            host: opts.host.clone(),
+            endpoint: me.endpoint.clone(),
+            detail: e.to_string(),
+        })?;
+    let subscriber = session
+        .declare_subscriber(remote::inbox_key(&opts.scope, &me.name))
+        .wait()
+        .map_err(|e| zerr(e.to_string()))?;
+    let mut publishers = Vec::with_capacity(plan.peers.len());
+    for &h in &plan.peers {
+        let key = remote::link_key(&opts.scope, &hosts.hosts[h].name, &me.name);
+        let p = session
+            .declare_publisher(key)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .express(true)
+            .wait()
+            .map_err(|e| zerr(e.to_string()))?;
+        publishers.push((h, p));
+    }
+
+    let shared = Arc::new(Shared {
+        last_heard: (0..hosts.hosts.len()).map(|_| AtomicU64::new(0)).collect(),
+        world_ended: AtomicBool::new(false),
+        stop: AtomicBool::new(false),
+        partitioned: AtomicU64::new(0),
+    });
+    // Sense samples sent to far agents, for the round trip: (agent id, tick, sent ns).
+    let sent_sense = Arc::new(std::sync::Mutex::new(Vec::<(u32, u64, u64)>::new()));
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<(), String>>();
+    let inbound = {
+        let shared = Arc::clone(&shared);
+        let run = run.clone();
+        let scenario = scenario.clone();
+        let plan = plan.clone();
+        let sent_sense = Arc::clone(&sent_sense);
+        std::thread::Builder::new()
+            .name("bridge-in".into())
+            .spawn(move || {
+                inbound_loop(
+                    &run,
+                    &scenario,
+                    &plan,
+                    &subscriber,
+                    &shared,
+                    &sent_sense,
+                    &ready_tx,
+                )
+                .map_err(|e| e.to_string())
+            })
+            .map_err(|e| BridgeError::Inbound(e.to_string()))?
+    };
+    let stop_inbound = |shared: &Shared| shared.stop.store(true, Ordering::Relaxed);
+    match ready_rx.recv_timeout(Duration::from_secs(30)) {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => return Err(BridgeError::Inbound(e)),
+        Err(e) => {
+            stop_inbound(&shared);
+            return Err(BridgeError::Inbound(format!("no ports after 30 s: {e}")));
+        }
+    }
+
+    // Local ports of the out direction.
+    let out = Outbound::new(&node, sizing, &scenario, &plan)?;
+    let mut seq = 0u64;
+    let mut batches_out = 0u64;
+    let mut frames_out = 0u64;
+    let mut bytes_out = 0u64;
+    let mut send =
+        |frames: &mut Vec<(usize, Frame)>, shared: &Shared| -> Result<bool, BridgeError> {
+            let mut any = false;
+            for (h, p) in &publishers {
+                let cut = shared.partitioned.load(Ordering::Relaxed) & (1 << *h) != 0;
+                let mine: Vec<Frame> = frames
+                    .iter()
+                    .filter(|(to, _)| to == h)
+                    .map(|(_, f)| f.clone())
+                    .collect();
+                if mine.is_empty() || cut {
+                    continue;
+                }
+                let batch = Batch {
+                    version: WIRE_VERSION,
+                    from: plan.me as u32,
+                    seq,
+                    sent_ns: monotonic_ns(),
+                    frames: mine,
+                };
+                seq += 1;
+                let bytes = batch.to_bytes().map_err(|e| zerr(e.to_string()))?;
+                batches_out += 1;
+                frames_out += batch.frames.len() as u64;
+                bytes_out += bytes.len() as u64;
+                p.put(bytes).wait().map_err(|e| zerr(e.to_string()))?;
+                any = true;
+            }
+            frames.clear();
+            Ok(any)
+        };
+
+    // Handshake: heartbeats until every peer has been heard and matches our publisher.
+    let started = Instant::now();
+    let mut frames: Vec<(usize, Frame)> = Vec::with_capacity(64);
+    loop {
+        for &h in &plan.peers {
+            frames.push((h, Frame::Heartbeat));
+        }
+        send(&mut frames, &shared)?;
+        let missing = plan.peers.iter().copied().find(|&h| {
+            shared.last_heard[h].load(Ordering::Relaxed) == 0
+                || !publishers
+                    .iter()
+                    .find(|(p, _)| *p == h)
+                    .is_some_and(|(_, p)| p.matching_status().wait().is_ok_and(|m| m.matching()))
+        });
+        let Some(h) = missing else { break };
+        if started.elapsed() > opts.connect_timeout || node.wait(Duration::ZERO).is_err() {
+            stop_inbound(&shared);
+            let _ = inbound.join();
+            return Err(BridgeError::Unreachable {
+                host: hosts.hosts[h].name.clone(),
+                endpoint: hosts.hosts[h].endpoint.clone(),
+                waited_s: started.elapsed().as_secs_f64(),
+            });
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    tracing::info!(
+        host = %opts.host,
+        peers = plan.peers.len(),
+        waited_ms = started.elapsed().as_millis() as u64,
+        "bridge: every far host answered"
+    );
+    // On an agent host the launcher spawns the agents only now.
+    bootstrap.announce_ready()?;
+    let world_pid = if plan.world_here {
+        services::node_pid(&node, "world")
+    } else {
+        None
+    };
+
+    let deadline_ns = scenario.liveness_deadline_ms.max(1) * 1_000_000;
+    let mut lost: Vec<String> = Vec::new();
+    let mut last_beat = Instant::now();
+    let mut partition = LinkFaults::new(&scenario, &plan);
+    let waitset = iceoryx2::prelude::WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| port_err("bridge waitset")(&e))?;
+    let _guards = out.attach(&waitset)?;
+    let mut scratch = Scratch::default();
+    let result = loop {
+        let _ = waitset.wait_and_process_once_with_timeout(
+            |_| iceoryx2::prelude::CallbackProgression::Continue,
+            Duration::from_millis(10),
+        );
+        let tick = out.collect(&plan, &mut frames, &sent_sense, &mut scratch)?;
+        if let Some(t) = tick {
+            partition.at_tick(t, &shared);
+        }
+        if last_beat.elapsed() >= HEARTBEAT {
+            last_beat = Instant::now();
+            for &h in &plan.peers {
+                frames.push((h, Frame::Heartbeat));
+            }
+        }
+        send(&mut frames, &shared)?;
+        let now = monotonic_ns();
+        let mut world_lost = None;
+        for &h in &plan.peers {
+            let heard = shared.last_heard[h].load(Ordering::Relaxed);
+            let silent = now.saturating_sub(heard);
+            let cut = shared.partitioned.load(Ordering::Relaxed) & (1 << h) != 0;
+            if (silent > deadline_ns || cut) && !lost.contains(&hosts.hosts[h].name) {
+                if cut && silent <= deadline_ns {
+                    continue;
+                }
+                lost.push(hosts.hosts[h].name.clone());
+                if h == plan.world_host {
+                    world_lost = Some(BridgeError::WorldLost {
+                        host: hosts.hosts[h].name.clone(),
+                        endpoint: hosts.hosts[h].endpoint.clone(),
+                        silent_ms: silent / 1_000_000,
+                    });
+                } else {
+                    tracing::warn!(
+                        "bridge: host {:?} at {} silent for {} ms; the world removes its agents",
+                        hosts.hosts[h].name,
+                        hosts.hosts[h].endpoint,
+                        silent / 1_000_000
+                    );
+                }
+            }
+        }
+        if let Some(e) = world_lost {
+            break Err(e);
+        }
+        if plan.world_here {
+            let world_gone = world_pid.is_none_or(|p| !services::pid_alive(p));
+            if world_gone || node.wait(Duration::ZERO).is_err() {
+                // Everything the world published before it ended is out; tell the far hosts.
+                out.collect(&plan, &mut frames, &sent_sense, &mut scratch)?;
+                for &h in &plan.peers {
+                    frames.push((h, Frame::WorldEnded));
+                }
+                send(&mut frames, &shared)?;
+                break Ok(());
+            }
+        } else if shared.world_ended.load(Ordering::Relaxed) {
+            // Let the agents read their STOP samples before the "world" they watch goes.
+            std::thread::sleep(Duration::from_millis(200));
+            break Ok(());
+        } else if node.wait(Duration::ZERO).is_err() {
+            break Ok(());
+        }
+    };
+    stop_inbound(&shared);
+    let inbound = inbound
+        .join()
+        .map_err(|_| BridgeError::Inbound("panicked".into()))?
+        .map_err(BridgeError::Inbound)?;
+    // Give Zenoh a moment to flush the last batch before the session closes.
+    std::thread::sleep(Duration::from_millis(50));
+    drop(publishers);
+    let _ = session.close().wait();
+    let report = BridgeReport {
+        host: opts.host.clone(),
+        batches_out,
+        batches_in: inbound.batches,
+        frames_out,
+        frames_in: inbound.frames,
+        bytes_out,
+        bytes_in: inbound.bytes,
+        network: Some(inbound.network.stats()).filter(|h| h.count > 0),
+        round_trip: Some(inbound.round_trip.stats()).filter(|h| h.count > 0),
+        cpu_ms: cpu_ms(),
+        max_rss_kib: max_rss_kib(),
+        lost,
+    };
+    if let Ok(bytes) = postcard::to_allocvec(&report) {
+        let _ = vtolflock_common::run::write_private(&report_path(run), &bytes);
+    }
+    result.map(|()| report)
+}
+
+/// The link faults of this bridge (world's host only): partitions, by tick.
+struct LinkFaults {
+    /// (host, from tick, until tick or None).
+    partitions: Vec<(usize, u64, Option<u64>)>,
+}
+
+impl LinkFaults {
+    fn new(_s: &Scenario, _plan: &RoutePlan) -> Self {
+        Self {
+            partitions: Vec::new(),
+        }
+    }
+
+    fn at_tick(&mut self, tick: u64, shared: &Shared) {
+        let mut mask = 0u64;
+        for &(h, from, until) in &self.partitions {
+            if tick >= from && until.is_none_or(|u| tick < u) {
+                mask |= 1 << h;
+            }
+        }
+        shared.partitioned.store(mask, Ordering::Relaxed);
+    }
+}
+
+/// The out direction's local ports.
+struct Outbound {
+    /// World's host: far agents' sense subscribers and wake listeners, by `remote_agents`.
+    sense: Vec<(
+        u32,
+        usize,
+        iceoryx2::port::subscriber::Subscriber<Ipc, SenseMsg, ()>,
+    )>,
+    agent_wake: Vec<iceoryx2::port::listener::Listener<Ipc>>,
+    /// Both: world/wake (agent host: the agents' signals; world's host: a local agent has
+    /// published, so its neighbour terms may be waiting).
+    world_wake: iceoryx2::port::listener::Listener<Ipc>,
+    neighbours: Vec<(
+        u32,
+        iceoryx2::port::subscriber::Subscriber<Ipc, NeighbourMsg, ()>,
+    )>,
+    waypoint: Option<iceoryx2::port::subscriber::Subscriber<Ipc, WaypointMsg, ()>>,
+    /// Agent host: the agents' commands.
+    command: Option<iceoryx2::port::subscriber::Subscriber<Ipc, CommandMsg, ()>>,
+}
+
+/// Scratch of [`Outbound::collect`], reused.
+#[derive(Default)]
+struct Scratch {
+    held: Vec<(usize, Frame)>,
+    ticks: Vec<(usize, Frame)>,
+}
+
+impl Outbound {
+    fn new(
+        node: &iceoryx2::node::Node<Ipc>,
+        sizing: Sizing,
+        s: &Scenario,
+        plan: &RoutePlan,
+    ) -> Result<Self, BridgeError> {
+        let mut sense = Vec::new();
+        let mut agent_wake = Vec::new();
+        for &(id, h) in &plan.remote_agents {
+            sense.push((
+                id,
+                h,
+                services::sense(node, sizing, id)?
+                    .subscriber_builder()
+                    .create()
+                    .map_err(|e| port_err("sense")(&e))?,
+            ));
+            agent_wake.push(
+                services::agent_wake(node, sizing, id)?
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| port_err("agent wake")(&e))?,
+            );
+        }
+        let world_wake = services::world_wake(node, sizing)?
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err("world wake")(&e))?;
+        let mut neighbours = Vec::new();
+        for (id, _) in &plan.neighbours_out {
+            neighbours.push((
+                *id,
+                services::neighbour(node, sizing, *id)?
+                    .subscriber_builder()
+                    .create()
+                    .map_err(|e| port_err("neighbour")(&e))?,
+            ));
+        }
+        let waypoint = if plan.world_here && s.mission.is_some() {
+            Some(
+                services::waypoint(node, sizing)?
+                    .subscriber_builder()
+                    .create()
+                    .map_err(|e| port_err("waypoint")(&e))?,
+            )
+        } else {
+            None
+        };
+        let command = if plan.world_here {
+            None
+        } else {
+            Some(
+                services::command(node, sizing)?
+                    .subscriber_builder()
+                    .create()
+                    .map_err(|e| port_err("command")(&e))?,
+            )
+        };
+        Ok(Self {
+            sense,
+            agent_wake,
+            world_wake,
+            neighbours,
+            waypoint,
+            command,
+        })
+    }
+
+    fn attach<'w>(
+        &'w self,
+        ws: &'w iceoryx2::waitset::WaitSet<Ipc>,
+    ) -> Result<Vec<iceoryx2::waitset::WaitSetGuard<'w, 'w, Ipc>>, BridgeError> {
+        let mut guards = Vec::with_capacity(self.agent_wake.len() + 1);
+        guards.push(
+            ws.attach_notification(&self.world_wake)
+                .map_err(|e| port_err("bridge waitset")(&e))?,
+        );
+        for l in &self.agent_wake {
+            guards.push(
+                ws.attach_notification(l)
+                    .map_err(|e| port_err("bridge waitset")(&e))?,
+            );
+        }
+        Ok(guards)
+    }
+
+    /// Reads everything waiting and appends the frames to send, in the order the tick
+    /// protocol needs: what was published first goes first. Returns the newest sense tick
+    /// seen (world's host).
+    ///
+    /// A sample visible now was published before anything published later, so reading the
+    /// later kind first (sense, commands) and the earlier kind after (neighbour terms,
+    /// waypoints) and sending the earlier kind first never lets a tick-k sense sample
+    /// overtake the tick k−1 terms it runs on.
+    fn collect(
+        &self,
+        plan: &RoutePlan,
+        frames: &mut Vec<(usize, Frame)>,
+        sent_sense: &std::sync::Mutex<Vec<(u32, u64, u64)>>,
+        scratch: &mut Scratch,
+    ) -> Result<Option<u64>, BridgeError> {
+        let mut newest = None;
+        // 1. Wake-ups and signals (they follow the samples they announce).
+        for (k, l) in self.agent_wake.iter().enumerate() {
+            let mut count = 0;
+            l.try_wait(|e| {
+                if Signal::from(e.id) == Signal::Tick {
+                    count += e.count;
+                }
+            })
+            .map_err(|e| port_err("agent wake")(&e))?;
+            if count > 0 {
+                let (id, h, _) = &self.sense[k];
+                scratch.ticks.push((
+                    *h,
+                    Frame::Tick {
+                        agent_id: *id,
+                        count: count as u64,
+                    },
+                ));
+            }
+        }
+        let mut signals: Vec<(u32, u64)> = Vec::new();
+        self.world_wake
+            .try_wait(|e| {
+                let id = e.id.as_value() as u32;
+                match signals.iter_mut().find(|(s, _)| *s == id) {
+                    Some((_, c)) => *c += e.count as u64,
+                    None => signals.push((id, e.count as u64)),
+                }
+            })
+            .map_err(|e| port_err("world wake")(&e))?;
+        // 2. The later kind: sense samples (world's host) or commands (agent host).
+        for (id, h, sub) in &self.sense {
+            while let Some(s) = sub.receive().map_err(|e| port_err("sense")(&e))? {
+                let m = s.payload();
+                newest = Some(newest.unwrap_or(0).max(m.tick));
+                if let Ok(mut sent) = sent_sense.lock() {
+                    sent.retain(|(a, _, _)| a != id);
+                    sent.push((*id, m.tick, monotonic_ns()));
+                }
+                scratch.held.push((*h, Frame::Sense(m.into())));
+            }
+        }
+        if let Some(sub) = &self.command {
+            while let Some(c) = sub.receive().map_err(|e| port_err("command")(&e))? {
+                scratch
+                    .held
+                    .push((plan.world_host, Frame::Command(c.payload().into())));
+            }
+        }
+        // 3. The earlier kind, straight out.
+        if let Some(sub) = &self.waypoint {
+            let to = plan.waypoint_targets();
+            while let Some(w) = sub.receive().map_err(|e| port_err("waypoint")(&e))? {
+                for &h in &to {
+                    frames.push((h, Frame::Waypoint(w.payload().into())));
+                }
+            }
+        }
+        for (id, sub) in &self.neighbours {
+            while let Some(n) = sub.receive().map_err(|e| port_err("neighbour")(&e))? {
+                for &h in plan.neighbour_targets(*id) {
+                    frames.push((h, Frame::Neighbour(n.payload().into())));
+                }
+            }
+        }
+        frames.append(&mut scratch.held);
+        frames.append(&mut scratch.ticks);
+        if !plan.world_here {
+            for (id, count) in signals {
+                frames.push((plan.world_host, Frame::WorldSignal { id, count }));
+            }
+        }
+        Ok(newest)
+    }
+}
+
+/// The in direction: batches from Zenoh, republished locally in order.
+fn inbound_loop(
+    run: &RunId,
+    s: &Scenario,
+    plan: &RoutePlan,
+    subscriber: &zenoh::pubsub::Subscriber<
+        zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>,
+    >,
+    shared: &Shared,
+    sent_sense: &std::sync::Mutex<Vec<(u32, u64, u64)>>,
+    ready: &std::sync::mpsc::Sender<Result<(), String>>,
+) -> Result<Inbound, BridgeError> {
+    let made = (|| -> Result<_, BridgeError> {
+        let node = services::node(run, "bridge-in")?;
+        let sizing = Sizing::of(s);
+        let pub_err = |what: &'static str| port_err(what);
+        let mut sense = Vec::new();
+        let mut wake = Vec::new();
+        for &id in &plan.local_agents {
+            sense.push((
+                id,
+                services::sense(&node, sizing, id)?
+                    .publisher_builder()
+                    .create()
+                    .map_err(|e| pub_err("sense")(&e))?,
+            ));
+            wake.push(
+                services::agent_wake(&node, sizing, id)?
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| pub_err("agent wake")(&e))?,
+            );
+        }
+        let mut neighbours = Vec::new();
+        for &id in &plan.neighbours_in {
+            neighbours.push((
+                id,
+                services::neighbour(&node, sizing, id)?
+                    .publisher_builder()
+                    .create()
+                    .map_err(|e| pub_err("neighbour")(&e))?,
+            ));
+        }
+        let command = if plan.world_here {
+            Some(
+                services::command(&node, sizing)?
+                    .publisher_builder()
+                    .create()
+                    .map_err(|e| pub_err("command")(&e))?,
+            )
+        } else {
+            None
+        };
+        let world_wake = if plan.world_here {
+            Some(
+                services::world_wake(&node, sizing)?
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| pub_err("world wake")(&e))?,
+            )
+        } else {
+            None
+        };
+        let waypoint = if !plan.world_here && s.mission.is_some() {
+            Some(
+                services::waypoint(&node, sizing)?
+                    .publisher_builder()
+                    .create()
+                    .map_err(|e| pub_err("waypoint")(&e))?,
+            )
+        } else {
+            None
+        };
+        Ok((node, sense, wake, neighbours, command, world_wake, waypoint))
+    })();
+    let (_node, sense, wake, neighbours, command, world_wake, waypoint) = match made {
+        Ok(v) => {
+            let _ = ready.send(Ok(()));
+            v
+        }
+        Err(e) => {
+            let _ = ready.send(Err(e.to_string()));
+            return Err(e);
+        }
+    };
+    let pid = std::process::id();
+    let mut stats = Inbound {
+        batches: 0,
+        frames: 0,
+        bytes: 0,
+        network: HopRecorder::new().map_err(|e| BridgeError::Inbound(e.to_string()))?,
+        round_trip: HopRecorder::new().map_err(|e| BridgeError::Inbound(e.to_string()))?,
+    };
+    let mut next_seq: Vec<u64> = vec![0; shared.last_heard.len()];
+    while !shared.stop.load(Ordering::Relaxed) {
+        let sample = match subscriber.recv_timeout(Duration::from_millis(20)) {
+            Ok(Some(s)) => s,
+            Ok(None) => continue,
+            Err(e) => return Err(BridgeError::Inbound(e.to_string())),
+        };
+        let now = monotonic_ns();
+        let bytes = sample.payload().to_bytes();
+        let batch = match Batch::from_bytes(&bytes) {
+            Ok(b) => b,
+            Err(e) => {
+                tracing::warn!("bridge: refused a batch on {}: {e}", sample.key_expr());
+                continue;
+            }
+        };
+        let from = batch.from as usize;
+        if from >= shared.last_heard.len()
+            || shared.partitioned.load(Ordering::Relaxed) & (1 << from) != 0
+        {
+            continue;
+        }
+        shared.last_heard[from].store(now, Ordering::Relaxed);
+        if batch.seq != next_seq[from] && next_seq[from] != 0 {
+            tracing::warn!(
+                "bridge: batches {}..{} from host {from} lost",
+                next_seq[from],
+                batch.seq
+            );
+        }
+        next_seq[from] = batch.seq + 1;
+        stats.batches += 1;
+        stats.bytes += bytes.len() as u64;
+        stats.frames += batch.frames.len() as u64;
+        stats.network.record_since(batch.sent_ns, now);
+        for frame in &batch.frames {
+            match frame {
+                Frame::Sense(m) => {
+                    if let Some((_, p)) = sense.iter().find(|(id, _)| *id == m.agent_id) {
+                        p.loan_uninit()
+                            .map_err(|e| port_err("sense")(&e))?
+                            .write_payload(SenseMsg::from(m))
+                            .send()
+                            .map_err(|e| port_err("sense")(&e))?;
+                    }
+                }
+                Frame::Tick { agent_id, count } => {
+                    if let Some(at) = sense.iter().position(|(id, _)| id == agent_id) {
+                        for _ in 0..*count {
+                            wake[at]
+                                .notify_with_custom_event_id(Signal::Tick.id())
+                                .map_err(|e| port_err("agent wake")(&e))?;
+                        }
+                    }
+                }
+                Frame::Neighbour(m) => {
+                    if let Some((_, p)) = neighbours.iter().find(|(id, _)| *id == m.sender_id) {
+                        p.loan_uninit()
+                            .map_err(|e| port_err("neighbour")(&e))?
+                            .write_payload(NeighbourMsg::from(m))
+                            .send()
+                            .map_err(|e| port_err("neighbour")(&e))?;
+                    }
+                }
+                Frame::Command(c) => {
+                    if let Some(p) = &command {
+                        if let Ok(sent) = sent_sense.lock()
+                            && let Some(&(_, _, at)) = sent
+                                .iter()
+                                .find(|(a, t, _)| *a == c.agent_id && *t == c.tick)
+                        {
+                            stats.round_trip.record_since(at, now);
+                        }
+                        p.loan_uninit()
+                            .map_err(|e| port_err("command")(&e))?
+                            .write_payload(c.to_msg(pid))
+                            .send()
+                            .map_err(|e| port_err("command")(&e))?;
+                    }
+                }
+                Frame::WorldSignal { id, count } => {
+                    if let Some(n) = &world_wake {
+                        for _ in 0..*count {
+                            n.notify_with_custom_event_id(iceoryx2::prelude::EventId::new(
+                                *id as usize,
+                            ))
+                            .map_err(|e| port_err("world wake")(&e))?;
+                        }
+                    }
+                }
+                Frame::Waypoint(w) => {
+                    if let Some(p) = &waypoint {
+                        p.loan_uninit()
+                            .map_err(|e| port_err("waypoint")(&e))?
+                            .write_payload(WaypointMsg::from(w))
+                            .send()
+                            .map_err(|e| port_err("waypoint")(&e))?;
+                    }
+                }
+                Frame::Heartbeat => {}
+                Frame::WorldEnded => shared.world_ended.store(true, Ordering::Relaxed),
+            }
+        }
+    }
+    Ok(stats)
+}
+
+fn cpu_ms() -> u64 {
+    // SAFETY: getrusage fills the struct we own.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    let ms = |t: libc::timeval| t.tv_sec as u64 * 1000 + t.tv_usec as u64 / 1000;
+    ms(u.ru_utime) + ms(u.ru_stime)
+}
+
+fn max_rss_kib() -> u64 {
+    // SAFETY: as above.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) };
+    u.ru_maxrss.max(0) as u64
+}

@@ -1,0 +1,116 @@
+#!/usr/bin/env bash
+# Two machines on one (issue 11): runs SCENARIO's [[hosts]] "a" (the world's) and "b" in two
+# network namespaces joined by a veth pair, 10.77.0.1 and 10.77.0.2, each with its own mount
+# namespace and its own tmpfs on /dev/shm and on the run directory, so the two "hosts" share
+# no memory and no socket path: only Zenoh over the veth carries data between them.
+#
+#   deploy/two-hosts.sh SCENARIO [run flags…]
+#
+# Prints the world host's summary on stdout (`--summary-json PATH` and `--format json` as for
+# `run`); the other host's lines go to stderr. Exit status: the world host's. Removes the
+# namespaces and the veth pair it made, on success or failure. Needs root (ip netns, mount).
+#
+# Environment: VTOLFLOCK (the binary; default target/release/vtolflock), NETEM_DELAY_MS (tc
+# netem delay on each side of the veth), HOST_A / HOST_B (host names; default a and b),
+# BRIDGE_OFF=1 (start host b without its network: the check that nothing arrives otherwise),
+# CUT_AFTER_S (take the veth down this long after the start: a link cut), LEFTOVERS (a file
+# that gets each host's leftovers in /dev/shm and the run directory after its launcher ends).
+set -euo pipefail
+
+if [[ $# -lt 1 ]]; then
+    echo "usage: $0 SCENARIO [run flags…]" >&2
+    exit 2
+fi
+scenario=$1
+shift
+bin=${VTOLFLOCK:-target/release/vtolflock}
+host_a=${HOST_A:-a}
+host_b=${HOST_B:-b}
+world_args=("$@")
+# The far host gets the same flags (the same Zenoh scope) without the world's outputs.
+far_args=()
+skip=0
+for arg in "$@"; do
+    if [[ $skip == 1 ]]; then skip=0; continue; fi
+    case $arg in
+        --summary-json) skip=1 ;;
+        --summary-json=*) ;;
+        *) far_args+=("$arg") ;;
+    esac
+done
+
+if [[ $(id -u) != 0 ]]; then
+    echo "$0: needs root (ip netns, mount); skipping" >&2
+    exit 77
+fi
+tag=$$
+ns_a=vtf-a-$tag
+ns_b=vtf-b-$tag
+veth_a=vtfa$tag
+veth_b=vtfb$tag
+pids=()
+cleanup() {
+    for p in "${pids[@]}"; do
+        kill "$p" 2>/dev/null || true
+    done
+    for p in "${pids[@]}"; do
+        wait "$p" 2>/dev/null || true
+    done
+    ip netns del "$ns_a" 2>/dev/null || true
+    ip netns del "$ns_b" 2>/dev/null || true
+    ip link del "$veth_a" 2>/dev/null || true
+}
+trap cleanup EXIT
+trap 'exit 130' INT TERM
+
+ip netns add "$ns_a"
+ip netns add "$ns_b"
+ip link add "$veth_a" type veth peer name "$veth_b"
+ip link set "$veth_a" netns "$ns_a"
+ip link set "$veth_b" netns "$ns_b"
+ip -n "$ns_a" addr add 10.77.0.1/24 dev "$veth_a"
+ip -n "$ns_b" addr add 10.77.0.2/24 dev "$veth_b"
+for ns in "$ns_a" "$ns_b"; do
+    ip -n "$ns" link set lo up
+done
+ip -n "$ns_a" link set "$veth_a" up
+if [[ ${BRIDGE_OFF:-0} != 1 ]]; then
+    ip -n "$ns_b" link set "$veth_b" up
+fi
+if [[ -n ${NETEM_DELAY_MS:-} ]]; then
+    tc -n "$ns_a" qdisc add dev "$veth_a" root netem delay "${NETEM_DELAY_MS}ms"
+    tc -n "$ns_b" qdisc add dev "$veth_b" root netem delay "${NETEM_DELAY_MS}ms"
+fi
+
+# One host: a private mount namespace with fresh tmpfs on /dev/shm and the run base.
+host() {
+    local ns=$1 name=$2
+    shift 2
+    mkdir -p /tmp/vtolflock
+    ip netns exec "$ns" unshare --mount --propagation private -- \
+        env VTOLFLOCK_HOST="$name" LEFTOVERS="${LEFTOVERS:-}" bash -c '
+            mount -t tmpfs -o mode=1777,size=512m tmpfs /dev/shm
+            mount -t tmpfs -o mode=0755 tmpfs /tmp/vtolflock
+            set +e
+            "$@"
+            rc=$?
+            if [[ -n $LEFTOVERS ]]; then
+                { printf "%s:" "$VTOLFLOCK_HOST"; ls -A /dev/shm /tmp/vtolflock | tr "\n" " "; echo; } >>"$LEFTOVERS"
+            fi
+            exit $rc' bash "$@"
+}
+
+host "$ns_b" "$host_b" "$bin" run "$scenario" --host "$host_b" "${far_args[@]}" \
+    > >(sed "s/^/[$host_b] /" >&2) 2>&1 &
+pids+=($!)
+if [[ -n ${CUT_AFTER_S:-} ]]; then
+    (sleep "$CUT_AFTER_S"; ip -n "$ns_b" link set "$veth_b" down) &
+    pids+=($!)
+fi
+set +e
+host "$ns_a" "$host_a" "$bin" run "$scenario" --host "$host_a" "${world_args[@]}"
+rc=$?
+set -e
+# The far host ends by itself (the world's end, or the lost link): wait for it.
+wait "${pids[0]}" 2>/dev/null || true
+exit $rc
