@@ -95,7 +95,7 @@ host() {
             "$@"
             rc=$?
             if [[ -n $LEFTOVERS ]]; then
-                { printf "%s:" "$VTOLFLOCK_HOST"; ls -A /dev/shm /tmp/vtolflock | tr "\n" " "; echo; } >>"$LEFTOVERS"
+                { printf "%s:" "$VTOLFLOCK_HOST"; find /dev/shm /tmp/vtolflock -mindepth 1 -printf "%p "; echo; } >>"$LEFTOVERS"
             fi
             exit $rc' bash "$@"
 }

@@ -21,10 +21,12 @@ use std::time::{Duration, Instant};
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::events::Signal;
 use vtolflock_common::latency::{HopRecorder, HopStats};
-use vtolflock_common::messages::{CommandMsg, NeighbourMsg, SenseMsg, WaypointMsg, monotonic_ns};
+use vtolflock_common::messages::{
+    CommandMsg, NeighbourMsg, SenseMsg, StatusMsg, WaypointMsg, monotonic_ns,
+};
 use vtolflock_common::remote::{self, Batch, Frame, WIRE_VERSION};
 use vtolflock_common::run::RunId;
-use vtolflock_common::scenario::Scenario;
+use vtolflock_common::scenario::{FaultKind, FaultTarget, Scenario};
 use vtolflock_common::services::{self, Ipc, ServiceError, Sizing, port_err};
 use zenoh::Wait;
 
@@ -414,12 +416,25 @@ struct LinkFaults {
 }
 
 impl LinkFaults {
-    fn new(_s: &Scenario, _plan: &RoutePlan) -> Self {
-        Self {
-            partitions: Vec::new(),
-        }
+    fn new(s: &Scenario, plan: &RoutePlan) -> Self {
+        let partitions = if plan.world_here {
+            s.faults
+                .iter()
+                .filter_map(|f| match (f.kind, f.target) {
+                    (FaultKind::Partition, FaultTarget::Host(h)) => {
+                        Some((h as usize, f.tick, f.duration_ticks.map(|d| f.tick + d)))
+                    }
+                    _ => None,
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self { partitions }
     }
 
+    /// Cuts (or mends) the links whose partitions are in force at `tick`: from the first
+    /// sample of the fault's tick on, nothing crosses either way, heartbeats included.
     fn at_tick(&mut self, tick: u64, shared: &Shared) {
         let mut mask = 0u64;
         for &(h, from, until) in &self.partitions {
@@ -427,7 +442,10 @@ impl LinkFaults {
                 mask |= 1 << h;
             }
         }
-        shared.partitioned.store(mask, Ordering::Relaxed);
+        let before = shared.partitioned.swap(mask, Ordering::Relaxed);
+        if before != mask {
+            tracing::warn!(tick, cut = mask, was = before, "bridge: partition fault");
+        }
     }
 }
 
@@ -450,6 +468,9 @@ struct Outbound {
     waypoint: Option<iceoryx2::port::subscriber::Subscriber<Ipc, WaypointMsg, ()>>,
     /// Agent host: the agents' commands.
     command: Option<iceoryx2::port::subscriber::Subscriber<Ipc, CommandMsg, ()>>,
+    /// World's host: the world's progress (the tick, for partitions once no far agent is
+    /// sent anything).
+    status: Option<iceoryx2::port::subscriber::Subscriber<Ipc, StatusMsg, ()>>,
 }
 
 /// Scratch of [`Outbound::collect`], reused.
@@ -518,7 +539,18 @@ impl Outbound {
                     .map_err(|e| port_err("command")(&e))?,
             )
         };
+        let status = if plan.world_here {
+            Some(
+                services::status(node)?
+                    .subscriber_builder()
+                    .create()
+                    .map_err(|e| port_err("status")(&e))?,
+            )
+        } else {
+            None
+        };
         Ok(Self {
+            status,
             sense,
             agent_wake,
             world_wake,
@@ -577,7 +609,7 @@ impl Outbound {
                     *h,
                     Frame::Tick {
                         agent_id: *id,
-                        count: count as u64,
+                        count,
                     },
                 ));
             }
@@ -587,8 +619,8 @@ impl Outbound {
             .try_wait(|e| {
                 let id = e.id.as_value() as u32;
                 match signals.iter_mut().find(|(s, _)| *s == id) {
-                    Some((_, c)) => *c += e.count as u64,
-                    None => signals.push((id, e.count as u64)),
+                    Some((_, c)) => *c += e.count,
+                    None => signals.push((id, e.count)),
                 }
             })
             .map_err(|e| port_err("world wake")(&e))?;
@@ -609,6 +641,13 @@ impl Outbound {
                 scratch
                     .held
                     .push((plan.world_host, Frame::Command(c.payload().into())));
+            }
+        }
+        if let Some(sub) = &self.status {
+            while let Some(m) = sub.receive().map_err(|e| port_err("status")(&e))? {
+                if m.payload().tick > 0 {
+                    newest = Some(newest.unwrap_or(0).max(m.payload().tick));
+                }
             }
         }
         // 3. The earlier kind, straight out.

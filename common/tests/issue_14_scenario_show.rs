@@ -100,6 +100,14 @@ fn the_shown_defaults_uncommented_are_the_defaults() {
     s.vehicle.thrust_limits = None;
     s.vehicle.moment_limit = None;
     s.transport.spin_us = None;
+    // And one host for everything, which makes the wake-up broadcast (issue 11).
+    assert_eq!(s.hosts.as_ref().map(|h| h.hosts.len()), Some(1));
+    assert_eq!(
+        s.transport.wake,
+        vtolflock_common::wake::WakeStrategy::Broadcast
+    );
+    s.hosts = None;
+    s.transport.wake = vtolflock_common::wake::WakeStrategy::Auto;
     assert_eq!(s, Scenario::paper().expect("paper"));
 }
 

@@ -875,7 +875,7 @@ fn carry_out(
                 });
             }
         }
-        FaultKind::Drop | FaultKind::Delay => {
+        FaultKind::Drop | FaultKind::Delay | FaultKind::Partition => {
             tracing::warn!(
                 kind = %kind.as_str(),
                 "a link fault is no process fault; ignored"
@@ -891,6 +891,7 @@ fn target_role(target: FaultTarget) -> String {
         FaultTarget::Agent(id) => format!("agent {id}"),
         FaultTarget::World => "world".to_string(),
         FaultTarget::Planner => "planner".to_string(),
+        FaultTarget::Host(h) => format!("host {h}"),
     }
 }
 

@@ -283,9 +283,10 @@ impl<'a> Sim<'a> {
                         };
                         self.agent_ready(i);
                     }
-                    FaultKind::Drop | FaultKind::Delay => {}
+                    FaultKind::Drop | FaultKind::Delay | FaultKind::Partition => {}
                 }
             }
+            FaultTarget::Host(_) => {}
             FaultTarget::Planner => {
                 let fresh = (kind == FaultKind::Restart).then(|| self.fresh_pid());
                 let Some(p) = &mut self.planner else {
@@ -313,7 +314,7 @@ impl<'a> Sim<'a> {
                         };
                         p.frames.clear();
                     }
-                    FaultKind::Drop | FaultKind::Delay => {}
+                    FaultKind::Drop | FaultKind::Delay | FaultKind::Partition => {}
                 }
             }
         }

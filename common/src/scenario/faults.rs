@@ -25,6 +25,9 @@ pub enum FaultKind {
     Drop = 4,
     /// The target agent receives each neighbour message `delay_ticks` late.
     Delay = 5,
+    /// The link to the target host (`host:NAME`) is cut for `duration_s` (default: to the
+    /// end): the world's bridge drops everything both ways from the fault's tick on.
+    Partition = 6,
 }
 
 impl TryFrom<u32> for FaultKind {
@@ -38,6 +41,7 @@ impl TryFrom<u32> for FaultKind {
             Self::Restart,
             Self::Drop,
             Self::Delay,
+            Self::Partition,
         ]
         .into_iter()
         .find(|k| *k as u32 == v)
@@ -55,13 +59,14 @@ impl FaultKind {
             Self::Restart => "restart",
             Self::Drop => "drop",
             Self::Delay => "delay",
+            Self::Partition => "partition",
         }
     }
 
     /// Faults the launcher carries out on a process (the others act on messages).
     #[must_use]
     pub fn is_process_fault(self) -> bool {
-        !matches!(self, Self::Drop | Self::Delay)
+        !matches!(self, Self::Drop | Self::Delay | Self::Partition)
     }
 }
 
@@ -71,6 +76,8 @@ pub enum FaultTarget {
     Agent(u32),
     World,
     Planner,
+    /// A host of `[[hosts]]`, by index (link faults).
+    Host(u32),
 }
 
 impl FaultTarget {
@@ -94,6 +101,7 @@ impl std::fmt::Display for FaultTarget {
             Self::Agent(id) => write!(f, "agent:{id}"),
             Self::World => f.write_str("world"),
             Self::Planner => f.write_str("planner"),
+            Self::Host(h) => write!(f, "host:{h}"),
         }
     }
 }

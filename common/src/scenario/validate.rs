@@ -86,7 +86,7 @@ pub enum Problem {
     #[error("{target} already has a {other} fault at this tick")]
     FaultClash { target: String, other: &'static str },
     #[error(transparent)]
-    Host(#[from] super::hosts::HostProblem),
+    Host(Box<super::hosts::HostProblem>),
 }
 
 struct Checker<'a> {
@@ -286,8 +286,32 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
             Some(i) => vec![Key("hosts"), Seg::Index(i)],
             None => vec![Key("hosts")],
         };
-        c.err(&path, Problem::Host(problem))
+        c.err(&path, Problem::Host(Box::new(problem)))
     })?;
+    if let Some(h) = &hosts {
+        // The world's launcher carries out process faults on its own children only.
+        for (k, f) in faults.iter().enumerate() {
+            if let FaultTarget::Agent(id) = f.target
+                && f.kind.is_process_fault()
+                && let Some(i) = ids.iter().position(|&a| a == id)
+                && h.host_of[i] != h.world
+            {
+                let at = raw
+                    .faults
+                    .iter()
+                    .position(|e| e.target == format!("agent:{id}"))
+                    .unwrap_or(k);
+                return Err(c.err(
+                    &[Key("faults"), Seg::Index(at), Key("target")],
+                    Problem::BadFaultTarget {
+                        kind: f.kind.as_str(),
+                        target: format!("agent:{id}"),
+                        why: "process faults are carried out on the world's host only, and this agent runs on another (use a partition of its host)",
+                    },
+                ));
+            }
+        }
+    }
     let mut transport = raw.transport;
     if hosts.is_some() {
         // A wake-up chain would hand each tick from process to process across the link.
@@ -295,7 +319,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
             crate::wake::WakeStrategy::Chain => {
                 return Err(c.err(
                     &[Key("transport"), Key("wake")],
-                    Problem::Host(super::hosts::HostProblem::ChainAcrossHosts),
+                    Problem::Host(Box::new(super::hosts::HostProblem::ChainAcrossHosts)),
                 ));
             }
             crate::wake::WakeStrategy::Auto => {
@@ -415,14 +439,33 @@ fn resolve_faults(
                 },
             ));
         }
-        let target = FaultTarget::parse(&f.target).ok_or_else(|| {
-            c.err(
-                &at("target"),
-                Problem::BadTarget {
-                    target: f.target.clone(),
-                },
-            )
-        })?;
+        let host_target = f.target.strip_prefix("host:").map(|name| {
+            raw.hosts
+                .iter()
+                .position(|h| h.name == name)
+                .map(|h| FaultTarget::Host(h as u32))
+        });
+        let target = match host_target {
+            Some(Some(t)) => t,
+            Some(None) => {
+                let known: Vec<&str> = raw.hosts.iter().map(|h| h.name.as_str()).collect();
+                return Err(c.err(
+                    &at("target"),
+                    Problem::Host(Box::new(super::hosts::HostProblem::UnknownHost {
+                        name: f.target["host:".len()..].to_string(),
+                        known: known.join(", "),
+                    })),
+                ));
+            }
+            None => FaultTarget::parse(&f.target).ok_or_else(|| {
+                c.err(
+                    &at("target"),
+                    Problem::BadTarget {
+                        target: f.target.clone(),
+                    },
+                )
+            })?,
+        };
         let bad_target = |why| {
             c.err(
                 &at("target"),
@@ -448,6 +491,16 @@ fn resolve_faults(
             FaultTarget::World if f.kind == FaultKind::Cont => {
                 return Err(bad_target(
                     "a stopped world cannot ask for its own continuation; give the stop a duration_s",
+                ));
+            }
+            FaultTarget::Host(_) if f.kind != FaultKind::Partition => {
+                return Err(bad_target("only a partition acts on a host's link"));
+            }
+            FaultTarget::Agent(_) | FaultTarget::World | FaultTarget::Planner
+                if f.kind == FaultKind::Partition =>
+            {
+                return Err(bad_target(
+                    "a partition cuts a host's link: target \"host:NAME\"",
                 ));
             }
             FaultTarget::World | FaultTarget::Planner if !f.kind.is_process_fault() => {
@@ -535,7 +588,7 @@ fn resolve_faults(
             (FaultKind::Restart, _, d) => {
                 fault.duration_ticks = Some(ticks_of(d.unwrap_or(0.0)).max(1));
             }
-            (FaultKind::Drop | FaultKind::Delay, _, d) => {
+            (FaultKind::Drop | FaultKind::Delay | FaultKind::Partition, _, d) => {
                 fault.duration_ticks = d.map(|d| ticks_of(d).max(1));
             }
             _ => {}

@@ -18,7 +18,7 @@ pub fn request(f: &Fault, seq: u64) -> FaultRequestMsg {
         target: match f.target {
             FaultTarget::Agent(_) => FaultTargetCode::Agent,
             FaultTarget::World => FaultTargetCode::World,
-            FaultTarget::Planner => FaultTargetCode::Planner,
+            FaultTarget::Planner | FaultTarget::Host(_) => FaultTargetCode::Planner,
         } as u32,
         agent_id: match f.target {
             FaultTarget::Agent(id) => id,

@@ -1,0 +1,282 @@
+//! Issue 11: one flock on two "hosts" — two network namespaces joined by a veth pair, each
+//! with its own mount namespace and its own tmpfs on /dev/shm and the run directory
+//! (`deploy/two-hosts.sh`), so only Zenoh over the veth carries data between them.
+//!
+//! Where network namespaces cannot be made (not root, no `ip`, no `unshare`), each test says
+//! why and returns.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicU32, Ordering};
+
+const BIN: &str = env!("CARGO_BIN_EXE_vtolflock");
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Why two hosts cannot be made here, if they cannot.
+fn unsupported() -> Option<String> {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        return Some("not root: ip netns needs CAP_SYS_ADMIN".into());
+    }
+    let probe = format!("vtf-probe-{}", std::process::id());
+    let made = Command::new("ip").args(["netns", "add", &probe]).output();
+    let _ = Command::new("ip").args(["netns", "del", &probe]).output();
+    match made {
+        Ok(o) if o.status.success() => {}
+        Ok(o) => {
+            return Some(format!(
+                "ip netns add refused: {}",
+                String::from_utf8_lossy(&o.stderr).trim()
+            ));
+        }
+        Err(e) => return Some(format!("no `ip` command: {e}")),
+    }
+    if Command::new("unshare").arg("--version").output().is_err() {
+        return Some("no `unshare` command".into());
+    }
+    None
+}
+
+macro_rules! need_netns {
+    () => {
+        if let Some(why) = unsupported() {
+            eprintln!("skipped: two hosts in network namespaces cannot be made here: {why}");
+            return;
+        }
+    };
+}
+
+/// A scratch directory of this test process.
+fn scratch(name: &str) -> PathBuf {
+    static N: AtomicU32 = AtomicU32::new(0);
+    let d = std::env::temp_dir().join(format!(
+        "vtf-two-hosts-{}-{}-{name}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
+    std::fs::create_dir_all(&d).expect("scratch dir");
+    d
+}
+
+struct TwoHosts {
+    out: Output,
+    summary: Option<serde_json::Value>,
+    /// "a: …", "b: …": what each host's /dev/shm and run directory held after its launcher.
+    leftovers: String,
+}
+
+fn two_hosts(scenario: &Path, flags: &[&str], env: &[(&str, &str)]) -> TwoHosts {
+    let dir = scratch("run");
+    let summary = dir.join("summary.json");
+    let leftovers = dir.join("leftovers");
+    let mut cmd = Command::new(root().join("deploy/two-hosts.sh"));
+    cmd.current_dir(root())
+        .arg(scenario)
+        .args(flags)
+        .arg("--summary-json")
+        .arg(&summary)
+        .env("VTOLFLOCK", BIN)
+        .env("LEFTOVERS", &leftovers);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let out = cmd.output().expect("two-hosts.sh runs");
+    let summary = std::fs::read_to_string(&summary)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok());
+    let leftovers = std::fs::read_to_string(&leftovers).unwrap_or_default();
+    let _ = std::fs::remove_dir_all(&dir);
+    TwoHosts {
+        out,
+        summary,
+        leftovers,
+    }
+}
+
+/// Both hosts reported, and neither left anything in its /dev/shm or run directory.
+fn assert_nothing_left(r: &TwoHosts) {
+    let lines: Vec<&str> = r.leftovers.lines().collect();
+    assert_eq!(
+        lines.len(),
+        2,
+        "each host reports its leftovers: {:?}",
+        r.leftovers
+    );
+    for l in lines {
+        let (_, files) = l.split_once(':').expect("host: files");
+        assert!(files.trim().is_empty(), "left behind: {l}");
+    }
+}
+
+fn stderr(r: &TwoHosts) -> String {
+    String::from_utf8_lossy(&r.out.stderr).into_owned()
+}
+
+fn sim_hash(scenario: &Path, flags: &[&str]) -> String {
+    let out = Command::new(BIN)
+        .args(["--format", "json", "sim"])
+        .arg(scenario)
+        .args(flags)
+        .output()
+        .expect("sim runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("sim json");
+    v["final_state_hash"].as_str().expect("hash").to_string()
+}
+
+/// A copy of the split paper scenario with `top` keys added and `tail` appended.
+fn variant(name: &str, top: &str, tail: &str) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("deploy/scenarios/paper-two-hosts.toml"))
+        .expect("paper-two-hosts.toml");
+    let text = text.replacen(
+        "name = \"paper-two-hosts\"",
+        &format!("name = \"paper-two-hosts\"\n{top}"),
+        1,
+    ) + tail;
+    // 250 Hz keeps the tests short (faults land on ticks computed from the file's rate).
+    let text = text.replacen("rate_hz = 1000.0", "rate_hz = 250.0", 1);
+    let path = scratch(name).join("scenario.toml");
+    std::fs::write(&path, text).expect("write scenario");
+    path
+}
+
+#[test]
+fn the_paper_split_three_and_two_ends_with_the_sims_hash() {
+    need_netns!();
+    let scenario = root().join("deploy/scenarios/paper-two-hosts.toml");
+    let flags = ["--duration-s", "3"];
+    let r = two_hosts(&scenario, &flags, &[]);
+    assert!(r.out.status.success(), "{}", stderr(&r));
+    let s = r.summary.as_ref().expect("world host's summary");
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(
+        s["final_state_hash"].as_str(),
+        Some(sim_hash(&scenario, &flags).as_str())
+    );
+    // Every agent with its host: the partition puts 1 and 3 on b (edges 1-2 and 3-5 cross).
+    let hosts: Vec<(u64, String)> = s["hosts"]
+        .as_array()
+        .expect("hosts")
+        .iter()
+        .map(|a| {
+            (
+                a["id"].as_u64().unwrap(),
+                a["host"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    let on = |h: &str| {
+        hosts
+            .iter()
+            .filter(|(_, x)| x == h)
+            .map(|(i, _)| *i)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(on("a"), vec![2, 4, 5]);
+    assert_eq!(on("b"), vec![1, 3]);
+    // The far agents' samples went through the bridge: every tick, both ways.
+    let b = &s["bridge"];
+    assert!(
+        b["round_trip"]["count"].as_u64().unwrap() >= 2 * 3000,
+        "{b}"
+    );
+    assert!(
+        stderr(&r).contains("[b] outcome        completed"),
+        "{}",
+        stderr(&r)
+    );
+    assert_nothing_left(&r);
+}
+
+#[test]
+fn with_the_link_down_nothing_arrives_and_the_error_names_the_host() {
+    need_netns!();
+    // Host b's end of the veth stays down: the hosts share no memory, so the world's host
+    // hears nothing of b's agents and says which host it could not reach.
+    let scenario = root().join("deploy/scenarios/paper-two-hosts.toml");
+    let r = two_hosts(
+        &scenario,
+        &["--duration-s", "1"],
+        &[("BRIDGE_OFF", "1"), ("VTOLFLOCK_CONNECT_TIMEOUT_S", "3")],
+    );
+    assert!(!r.out.status.success());
+    let err = stderr(&r);
+    assert!(
+        err.contains("host \"b\" at tcp/10.77.0.2:7447 did not answer"),
+        "{err}"
+    );
+    assert!(
+        err.contains("host \"a\" at tcp/10.77.0.1:7447 did not answer"),
+        "{err}"
+    );
+    assert_nothing_left(&r);
+}
+
+#[test]
+fn a_partition_at_8_s_removes_the_far_agents_and_the_near_ones_hold_formation() {
+    need_netns!();
+    let scenario = variant(
+        "partition",
+        "liveness_deadline_ms = 500",
+        "\n[[faults]]\nat_s = 8.0\nkind = \"partition\"\ntarget = \"host:b\"\n",
+    );
+    let r = two_hosts(&scenario, &["--duration-s", "11"], &[]);
+    let err = stderr(&r);
+    let s = r.summary.as_ref().expect("world host's summary");
+    assert_eq!(s["outcome"], "completed", "{err}");
+    let faults = s["faults"].as_array().expect("faults");
+    let mut lost: Vec<u64> = faults
+        .iter()
+        .map(|f| f["agent_id"].as_u64().unwrap())
+        .collect();
+    lost.sort_unstable();
+    assert_eq!(lost, vec![1, 3], "{faults:?}");
+    for f in faults {
+        assert_eq!(f["cause"], "frozen", "{f}");
+        assert!(f["at_s"].as_f64().unwrap() >= 8.0, "{f}");
+    }
+    // The near triangle 2-4-5 is connected and holds its shape.
+    assert!(
+        s["formation_error_final"].as_f64().unwrap() < 1e-3,
+        "{}",
+        s["formation_error_final"]
+    );
+    // The far host lost the world and stopped its agents fail-safe; it ended too.
+    assert!(err.contains("lost the world's host \"a\""), "{err}");
+    assert!(err.contains("[b] outcome        failed"), "{err}");
+    assert_nothing_left(&r);
+}
+
+#[test]
+fn real_time_at_100_hz_over_a_2_ms_link_crosses_every_tick() {
+    need_netns!();
+    let text = std::fs::read_to_string(root().join("deploy/scenarios/paper-realtime.toml"))
+        .expect("paper-realtime.toml")
+        + "\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.77.0.1:7447\"\nagents = [1, 2, 3]\n\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.77.0.2:7447\"\nagents = [4, 5]\n";
+    let scenario = scratch("realtime").join("scenario.toml");
+    std::fs::write(&scenario, text).expect("write");
+    let r = two_hosts(
+        &scenario,
+        &["--rate-hz", "100", "--duration-s", "3"],
+        &[("NETEM_DELAY_MS", "2")],
+    );
+    let err = stderr(&r);
+    assert!(r.out.status.success(), "{err}");
+    let s = r.summary.as_ref().expect("summary");
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(s["mode"], "realtime");
+    // netem holds every packet 2 ms on each side: no sense-to-command round trip over the
+    // link can be shorter than 4 ms, and the bridge measured it as its own hop.
+    let rt = &s["bridge"]["round_trip"];
+    assert!(rt["count"].as_u64().unwrap() > 100, "{rt}");
+    assert!(rt["p50_us"].as_f64().unwrap() >= 4000.0, "{rt}");
+    assert!(s["bridge"]["network"]["p50_us"].as_f64().unwrap() >= 2000.0);
+    assert_nothing_left(&r);
+}
