@@ -254,26 +254,51 @@ fn a_partition_at_8_s_removes_the_far_agents_and_the_near_ones_hold_formation() 
     assert_nothing_left(&r);
 }
 
+/// Whether this kernel has the netem qdisc (some VM kernels are built without it).
+fn netem_missing() -> Option<String> {
+    let ns = format!("vtf-netem-{}", std::process::id());
+    let _ = Command::new("ip").args(["netns", "add", &ns]).output();
+    let out = Command::new("ip")
+        .args([
+            "netns", "exec", &ns, "tc", "qdisc", "add", "dev", "lo", "root", "netem",
+        ])
+        .args(["delay", "2ms"])
+        .output();
+    let _ = Command::new("ip").args(["netns", "del", &ns]).output();
+    match out {
+        Ok(o) if o.status.success() => None,
+        Ok(o) => Some(String::from_utf8_lossy(&o.stderr).trim().to_string()),
+        Err(e) => Some(format!("no `tc`: {e}")),
+    }
+}
+
 #[test]
 fn real_time_at_100_hz_over_a_2_ms_link_crosses_every_tick() {
     need_netns!();
+    // 2 ms each way: `tc netem` on both ends of the veth where the kernel has it, and the
+    // scenario's own link delay fault (the bridge holds every batch 2 ms each way) always,
+    // so the test means the same on a kernel without netem.
     let text = std::fs::read_to_string(root().join("deploy/scenarios/paper-realtime.toml"))
         .expect("paper-realtime.toml")
-        + "\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.77.0.1:7447\"\nagents = [1, 2, 3]\n\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.77.0.2:7447\"\nagents = [4, 5]\n";
+        + "\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.77.0.1:7447\"\nagents = [1, 2, 3]\n\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.77.0.2:7447\"\nagents = [4, 5]\n"
+        + "\n[[faults]]\nat_s = 0.0\nkind = \"delay\"\ntarget = \"host:b\"\ndelay_ms = 2\n";
     let scenario = scratch("realtime").join("scenario.toml");
     std::fs::write(&scenario, text).expect("write");
-    let r = two_hosts(
-        &scenario,
-        &["--rate-hz", "100", "--duration-s", "3"],
-        &[("NETEM_DELAY_MS", "2")],
-    );
+    let netem: &[(&str, &str)] = match netem_missing() {
+        None => &[("NETEM_DELAY_MS", "2")],
+        Some(why) => {
+            eprintln!("no tc netem here ({why}); the bridge's delay fault alone adds the 2 ms");
+            &[]
+        }
+    };
+    let r = two_hosts(&scenario, &["--rate-hz", "100", "--duration-s", "3"], netem);
     let err = stderr(&r);
     assert!(r.out.status.success(), "{err}");
     let s = r.summary.as_ref().expect("summary");
     assert_eq!(s["outcome"], "completed");
     assert_eq!(s["mode"], "realtime");
-    // netem holds every packet 2 ms on each side: no sense-to-command round trip over the
-    // link can be shorter than 4 ms, and the bridge measured it as its own hop.
+    // Every batch is held 2 ms on each way: no sense-to-command round trip over the link can
+    // be shorter than 4 ms, and the bridge measured it as its own hop.
     let rt = &s["bridge"]["round_trip"];
     assert!(rt["count"].as_u64().unwrap() > 100, "{rt}");
     assert!(rt["p50_us"].as_f64().unwrap() >= 4000.0, "{rt}");

@@ -117,6 +117,8 @@ struct Shared {
     stop: AtomicBool,
     /// Hosts cut off by a partition fault: their batches are dropped (bitmask).
     partitioned: AtomicU64,
+    /// Per host index: a delay fault on its link, µs each way (0: none).
+    delay_us: Vec<AtomicU64>,
 }
 
 struct Inbound {
@@ -191,6 +193,7 @@ pub fn run(run: &RunId, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErro
         world_ended: AtomicBool::new(false),
         stop: AtomicBool::new(false),
         partitioned: AtomicU64::new(0),
+        delay_us: (0..hosts.hosts.len()).map(|_| AtomicU64::new(0)).collect(),
     });
     // Sense samples sent to far agents, for the round trip: (agent id, tick, sent ns).
     let sent_sense = Arc::new(std::sync::Mutex::new(Vec::<(u32, u64, u64)>::new()));
@@ -229,14 +232,27 @@ pub fn run(run: &RunId, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErro
 
     // Local ports of the out direction.
     let out = Outbound::new(&node, sizing, &scenario, &plan)?;
-    let mut seq = 0u64;
+    let mut seq = vec![0u64; publishers.len()];
     let mut batches_out = 0u64;
     let mut frames_out = 0u64;
     let mut bytes_out = 0u64;
+    // Batches held by a delay fault: (due, publisher index, bytes), in order.
+    let mut held: std::collections::VecDeque<(Instant, usize, Vec<u8>)> =
+        std::collections::VecDeque::new();
     let mut send =
         |frames: &mut Vec<(usize, Frame)>, shared: &Shared| -> Result<bool, BridgeError> {
+            let now = Instant::now();
+            while held.front().is_some_and(|(due, _, _)| *due <= now) {
+                if let Some((_, k, bytes)) = held.pop_front() {
+                    publishers[k]
+                        .1
+                        .put(bytes)
+                        .wait()
+                        .map_err(|e| zerr(e.to_string()))?;
+                }
+            }
             let mut any = false;
-            for (h, p) in &publishers {
+            for (k, (h, p)) in publishers.iter().enumerate() {
                 let cut = shared.partitioned.load(Ordering::Relaxed) & (1 << *h) != 0;
                 let mine: Vec<Frame> = frames
                     .iter()
@@ -249,16 +265,21 @@ pub fn run(run: &RunId, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErro
                 let batch = Batch {
                     version: WIRE_VERSION,
                     from: plan.me as u32,
-                    seq,
+                    seq: seq[k],
                     sent_ns: monotonic_ns(),
                     frames: mine,
                 };
-                seq += 1;
+                seq[k] += 1;
                 let bytes = batch.to_bytes().map_err(|e| zerr(e.to_string()))?;
                 batches_out += 1;
                 frames_out += batch.frames.len() as u64;
                 bytes_out += bytes.len() as u64;
-                p.put(bytes).wait().map_err(|e| zerr(e.to_string()))?;
+                let delay = shared.delay_us[*h].load(Ordering::Relaxed);
+                if delay > 0 || held.iter().any(|(_, hk, _)| *hk == k) {
+                    held.push_back((now + Duration::from_micros(delay), k, bytes));
+                } else {
+                    p.put(bytes).wait().map_err(|e| zerr(e.to_string()))?;
+                }
                 any = true;
             }
             frames.clear();
@@ -316,9 +337,19 @@ pub fn run(run: &RunId, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErro
     let _guards = out.attach(&waitset)?;
     let mut scratch = Scratch::default();
     let result = loop {
+        // A delay fault holds batches: wake often enough to send them when due.
+        let nap = if shared
+            .delay_us
+            .iter()
+            .any(|d| d.load(Ordering::Relaxed) > 0)
+        {
+            Duration::from_micros(200)
+        } else {
+            Duration::from_millis(10)
+        };
         let _ = waitset.wait_and_process_once_with_timeout(
             |_| iceoryx2::prelude::CallbackProgression::Continue,
-            Duration::from_millis(10),
+            nap,
         );
         let tick = out.collect(&plan, &mut frames, &sent_sense, &mut scratch)?;
         if let Some(t) = tick {
@@ -409,10 +440,12 @@ pub fn run(run: &RunId, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErro
     result.map(|()| report)
 }
 
-/// The link faults of this bridge (world's host only): partitions, by tick.
+/// The link faults of this bridge (world's host only), by tick.
 struct LinkFaults {
     /// (host, from tick, until tick or None).
     partitions: Vec<(usize, u64, Option<u64>)>,
+    /// (host, from tick, until tick or None, delay µs).
+    delays: Vec<(usize, u64, Option<u64>, u64)>,
 }
 
 impl LinkFaults {
@@ -430,7 +463,23 @@ impl LinkFaults {
         } else {
             Vec::new()
         };
-        Self { partitions }
+        let delays = if plan.world_here {
+            s.faults
+                .iter()
+                .filter_map(|f| match (f.kind, f.target) {
+                    (FaultKind::Delay, FaultTarget::Host(h)) => Some((
+                        h as usize,
+                        f.tick,
+                        f.duration_ticks.map(|d| f.tick + d),
+                        f.wall_ms.unwrap_or(0) * 1000,
+                    )),
+                    _ => None,
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        Self { partitions, delays }
     }
 
     /// Cuts (or mends) the links whose partitions are in force at `tick`: from the first
@@ -441,6 +490,18 @@ impl LinkFaults {
             if tick >= from && until.is_none_or(|u| tick < u) {
                 mask |= 1 << h;
             }
+        }
+        for (h, d) in shared.delay_us.iter().enumerate() {
+            let us = self
+                .delays
+                .iter()
+                .filter(|&&(dh, from, until, _)| {
+                    dh == h && tick >= from && until.is_none_or(|u| tick < u)
+                })
+                .map(|&(_, _, _, us)| us)
+                .max()
+                .unwrap_or(0);
+            d.store(us, Ordering::Relaxed);
         }
         let before = shared.partitioned.swap(mask, Ordering::Relaxed);
         if before != mask {
@@ -792,6 +853,17 @@ fn inbound_loop(
         {
             continue;
         }
+        // A delay fault on this link holds the batch here too (the other way).
+        let delay = shared.delay_us[from].load(Ordering::Relaxed);
+        let now = if delay > 0 {
+            let due = now + delay * 1000;
+            while monotonic_ns() < due {
+                std::thread::sleep(Duration::from_nanos(due.saturating_sub(monotonic_ns())));
+            }
+            monotonic_ns()
+        } else {
+            now
+        };
         shared.last_heard[from].store(now, Ordering::Relaxed);
         if batch.seq != next_seq[from] && next_seq[from] != 0 {
             tracing::warn!(

@@ -120,7 +120,8 @@ pub struct Fault {
     pub probability: f64,
     /// Delay: ticks each message arrives late.
     pub delay_ticks: u64,
-    /// A stopped world: wall time until the launcher continues it, ms.
+    /// A stopped world: wall time until the launcher continues it, ms. A delay of a host's
+    /// link: how long each crossing batch is held, each way, ms.
     pub wall_ms: Option<u64>,
 }
 

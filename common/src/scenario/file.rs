@@ -75,6 +75,9 @@ pub struct FaultEntry {
     pub probability: Option<f64>,
     /// `delay`: ticks by which each message arrives late.
     pub delay_ticks: Option<u64>,
+    /// `delay` of a host's link (`host:NAME`): wall time each crossing batch is held, each
+    /// way, ms.
+    pub delay_ms: Option<u64>,
 }
 
 /// `[supervisor]`: what the launcher does when a child process ends before the run does.
@@ -366,6 +369,7 @@ mod tests {
                 duration_s: Some(1.0),
                 probability: Some(1.0),
                 delay_ticks: Some(1),
+                delay_ms: Some(1),
             }],
             liveness_deadline_ms: 1,
             liveness_deadline_ticks: 1,

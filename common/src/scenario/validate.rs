@@ -493,8 +493,10 @@ fn resolve_faults(
                     "a stopped world cannot ask for its own continuation; give the stop a duration_s",
                 ));
             }
-            FaultTarget::Host(_) if f.kind != FaultKind::Partition => {
-                return Err(bad_target("only a partition acts on a host's link"));
+            FaultTarget::Host(_) if !matches!(f.kind, FaultKind::Partition | FaultKind::Delay) => {
+                return Err(bad_target(
+                    "only a partition or a delay acts on a host's link",
+                ));
             }
             FaultTarget::Agent(_) | FaultTarget::World | FaultTarget::Planner
                 if f.kind == FaultKind::Partition =>
@@ -518,8 +520,20 @@ fn resolve_faults(
         if f.probability.is_some() && f.kind != FaultKind::Drop {
             return not_applicable("probability", "kind is not \"drop\"");
         }
-        if f.delay_ticks.is_some() && f.kind != FaultKind::Delay {
-            return not_applicable("delay_ticks", "kind is not \"delay\"");
+        let host = matches!(target, FaultTarget::Host(_));
+        if f.delay_ticks.is_some() && (f.kind != FaultKind::Delay || host) {
+            return not_applicable("delay_ticks", "kind is not \"delay\" of an agent");
+        }
+        if f.delay_ms.is_some() && !(f.kind == FaultKind::Delay && host) {
+            return not_applicable("delay_ms", "kind is not \"delay\" of a host:NAME");
+        }
+        if host && f.kind == FaultKind::Delay && f.delay_ms.is_none() {
+            return Err(c.err(
+                &at("delay_ms"),
+                Problem::Missing {
+                    when: "a delay targets a host",
+                },
+            ));
         }
         if duration.is_some() && matches!(f.kind, FaultKind::Kill | FaultKind::Cont) {
             return not_applicable("duration_s", "kind is \"kill\" or \"cont\"");
@@ -535,7 +549,7 @@ fn resolve_faults(
             ));
         }
         let delay_ticks = match (f.kind, f.delay_ticks) {
-            (FaultKind::Delay, None) => {
+            (FaultKind::Delay, None) if !host => {
                 return Err(c.err(
                     &at("delay_ticks"),
                     Problem::Missing {
@@ -590,6 +604,8 @@ fn resolve_faults(
             }
             (FaultKind::Drop | FaultKind::Delay | FaultKind::Partition, _, d) => {
                 fault.duration_ticks = d.map(|d| ticks_of(d).max(1));
+                // A host link's delay is wall time (the bridge holds each batch).
+                fault.wall_ms = f.delay_ms;
             }
             _ => {}
         }
