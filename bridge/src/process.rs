@@ -149,9 +149,13 @@ pub fn run(run: &RunId, opts: &BridgeOptions) -> Result<BridgeReport, BridgeErro
     };
 
     let mut config = zenoh::Config::default();
+    // One TCP link per pair of hosts: each host dials only the peers listed before it. Were
+    // both to dial, Zenoh would keep one of the two links and drop what was sent on the other
+    // (seen: the first batches of a 100-agent start-up lost).
     let peers_json: Vec<String> = plan
         .peers
         .iter()
+        .filter(|&&h| h < plan.me)
         .map(|&h| format!("\"{}\"", hosts.hosts[h].endpoint))
         .collect();
     for (key, value) in [
@@ -781,16 +785,18 @@ fn inbound_loop(
                     .map_err(|e| pub_err("neighbour")(&e))?,
             ));
         }
-        let command = if plan.world_here {
-            Some(
+        // One command publisher per far agent, as if it were here: the world's subscriber
+        // keeps a short queue per publisher, which one publisher for all would overflow.
+        let mut command = Vec::new();
+        for &(id, _) in &plan.remote_agents {
+            command.push((
+                id,
                 services::command(&node, sizing)?
                     .publisher_builder()
                     .create()
                     .map_err(|e| pub_err("command")(&e))?,
-            )
-        } else {
-            None
-        };
+            ));
+        }
         let world_wake = if plan.world_here {
             Some(
                 services::world_wake(&node, sizing)?
@@ -907,7 +913,7 @@ fn inbound_loop(
                     }
                 }
                 Frame::Command(c) => {
-                    if let Some(p) = &command {
+                    if let Some((_, p)) = command.iter().find(|(id, _)| *id == c.agent_id) {
                         if let Ok(sent) = sent_sense.lock()
                             && let Some(&(_, _, at)) = sent
                                 .iter()
