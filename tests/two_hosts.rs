@@ -305,3 +305,26 @@ fn real_time_at_100_hz_over_a_2_ms_link_crosses_every_tick() {
     assert!(s["bridge"]["network"]["p50_us"].as_f64().unwrap() >= 2000.0);
     assert_nothing_left(&r);
 }
+
+#[test]
+fn the_interface_taken_down_mid_run_loses_the_far_agents_and_both_hosts_end_clean() {
+    need_netns!();
+    // Host b's veth goes down 2 s (wall) into the run: no fault scripted, a real cut.
+    let scenario = variant("cut", "liveness_deadline_ms = 500", "");
+    let r = two_hosts(&scenario, &["--duration-s", "30"], &[("CUT_AFTER_S", "2")]);
+    let err = stderr(&r);
+    let s = r.summary.as_ref().expect("world host's summary");
+    assert_eq!(s["outcome"], "completed", "{err}");
+    let mut lost: Vec<u64> = s["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .map(|f| f["agent_id"].as_u64().unwrap())
+        .collect();
+    lost.sort_unstable();
+    assert_eq!(lost, vec![1, 3], "{}", s["faults"]);
+    assert!(s["formation_error_final"].as_f64().unwrap() < 1e-3);
+    assert!(err.contains("lost the world's host \"a\""), "{err}");
+    assert!(err.contains("[b] outcome        failed"), "{err}");
+    assert_nothing_left(&r);
+}
