@@ -434,3 +434,38 @@ fn filter_sampling_is_read_validated_and_handed_on() {
         other => panic!("expected Syntax, got {other:?}"),
     }
 }
+
+/// Issue 11: a bad `[[hosts]]` table names the entry's line, the host and the endpoint.
+#[test]
+fn bad_hosts_name_the_host_and_its_line() {
+    let hosts = |b_agents: &str, b_endpoint: &str| {
+        format!(
+            "{PAPER_TOML}\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.0.0.1:7447\"\nagents = [1, 2, 3]\n\n[[hosts]]\nname = \"b\"\nendpoint = \"{b_endpoint}\"\nagents = {b_agents}\n"
+        )
+    };
+    let text = hosts("[3, 4, 5]", "tcp/10.0.0.2:7447");
+    let (line, key, problem) = invalid(&text);
+    assert_eq!(key, "hosts[1]");
+    assert_eq!(line, Some(line_of(&text, "name = \"b\"") - 1));
+    assert_eq!(
+        problem.to_string(),
+        "agent 3 is claimed by two hosts, \"a\" and \"b\""
+    );
+    let text = hosts("[4, 5]", "10.0.0.2");
+    let (_, key, problem) = invalid(&text);
+    assert_eq!(key, "hosts[1]");
+    assert!(
+        problem
+            .to_string()
+            .contains("host \"b\": endpoint \"10.0.0.2\" is not `tcp/<ip>:<port>`"),
+        "{problem}"
+    );
+    let text = hosts("[4, 5]", "tcp/10.0.0.2:7447")
+        + "\n[[faults]]\nat_s = 1.0\nkind = \"partition\"\ntarget = \"host:c\"\n";
+    let (_, key, problem) = invalid(&text);
+    assert_eq!(key, "faults[0].target");
+    assert_eq!(
+        problem.to_string(),
+        "host \"c\" is not in the scenario's [[hosts]] table (hosts: a, b)"
+    );
+}
