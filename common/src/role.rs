@@ -10,13 +10,15 @@ pub enum Role {
     Agent(u32),
     Planner,
     Launcher,
+    /// The bridge to the other hosts of a multi-host run (issue 11).
+    Bridge,
     /// A process outside the flock (benchmark peers, tests), named by what it is; its node
     /// name is this text, which must be a valid iceoryx2 node name.
     Tool(&'static str),
 }
 
 impl Role {
-    /// The iceoryx2 node name: `world`, `agent-3`, `planner`, `launcher`, or the tool's name.
+    /// The iceoryx2 node name: `world`, `agent-3`, `planner`, `launcher`, `bridge`, or the tool's name.
     #[must_use]
     pub fn node_name(self) -> String {
         match self {
@@ -24,6 +26,7 @@ impl Role {
             Self::Agent(id) => format!("agent-{id}"),
             Self::Planner => "planner".into(),
             Self::Launcher => "launcher".into(),
+            Self::Bridge => "bridge".into(),
             Self::Tool(name) => name.into(),
         }
     }
@@ -36,6 +39,7 @@ impl Role {
             "world" => Some(Self::World),
             "planner" => Some(Self::Planner),
             "launcher" => Some(Self::Launcher),
+            "bridge" => Some(Self::Bridge),
             _ => name
                 .strip_prefix("agent-")
                 .filter(|n| !n.starts_with('+'))
@@ -54,7 +58,7 @@ impl Role {
     }
 }
 
-/// "world", "agent 3", "planner", "launcher", or the tool's name: for logs and reports.
+/// "world", "agent 3", "planner", "launcher", "bridge", or the tool's name: for logs and reports.
 impl std::fmt::Display for Role {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
@@ -62,6 +66,7 @@ impl std::fmt::Display for Role {
             Self::Agent(id) => write!(f, "agent {id}"),
             Self::Planner => f.write_str("planner"),
             Self::Launcher => f.write_str("launcher"),
+            Self::Bridge => f.write_str("bridge"),
             Self::Tool(name) => f.write_str(name),
         }
     }
@@ -79,6 +84,7 @@ mod tests {
             Role::Agent(17),
             Role::Planner,
             Role::Launcher,
+            Role::Bridge,
         ] {
             assert_eq!(Role::from_node_name(&r.node_name()), Some(r));
         }

@@ -3,6 +3,7 @@
 
 mod cmd;
 mod data;
+mod far;
 mod fonts;
 mod launcher;
 mod logging;
@@ -219,6 +220,9 @@ enum Command {
     /// [role] One agent process, spawned by `run`.
     #[command(display_order = 101)]
     Agent(cmd::roles::AgentArgs),
+    /// [role] The bridge between hosts over Zenoh, spawned by `run --host`.
+    #[command(display_order = 103)]
+    Bridge(cmd::bridge::BridgeArgs),
 }
 
 fn main() -> ExitCode {
@@ -255,6 +259,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
                 record: cmd::flock::RecordArgs::default(),
                 view: cmd::flock::ViewArgs::default(),
                 verify: false,
+                host: None,
             },
             cli.output.format,
         ),
@@ -280,6 +285,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
         Some(Command::World(a)) => cmd::roles::world(a).map(|()| 0),
         Some(Command::Agent(a)) => cmd::roles::agent(a).map(|()| 0),
         Some(Command::Planner(a)) => cmd::roles::planner(a).map(|()| 0),
+        Some(Command::Bridge(a)) => cmd::bridge::execute(a),
     }
 }
 

@@ -95,7 +95,8 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
         | Command::FceLog { .. }
         | Command::World(_)
         | Command::Agent(_)
-        | Command::Planner(_) => Vec::new(),
+        | Command::Planner(_)
+        | Command::Bridge(_) => Vec::new(),
     };
     found.into_iter().flatten().collect()
 }

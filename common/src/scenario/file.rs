@@ -45,6 +45,9 @@ pub struct ScenarioFile {
     pub failsafe: super::Failsafe,
     #[serde(default)]
     pub supervisor: SupervisorSection,
+    /// Several hosts (issue 11); none: one host.
+    #[serde(default)]
+    pub hosts: Vec<super::hosts::HostEntry>,
 }
 
 fn default_liveness_deadline_ms() -> u64 {
@@ -72,6 +75,9 @@ pub struct FaultEntry {
     pub probability: Option<f64>,
     /// `delay`: ticks by which each message arrives late.
     pub delay_ticks: Option<u64>,
+    /// `delay` of a host's link (`host:NAME`): wall time each crossing batch is held, each
+    /// way, ms.
+    pub delay_ms: Option<u64>,
 }
 
 /// `[supervisor]`: what the launcher does when a child process ends before the run does.
@@ -363,6 +369,7 @@ mod tests {
                 duration_s: Some(1.0),
                 probability: Some(1.0),
                 delay_ticks: Some(1),
+                delay_ms: Some(1),
             }],
             liveness_deadline_ms: 1,
             liveness_deadline_ticks: 1,
@@ -371,6 +378,13 @@ mod tests {
                 restart: RestartPolicy::Never,
                 ..Default::default()
             },
+            hosts: vec![super::super::hosts::HostEntry {
+                name: "a".into(),
+                endpoint: "tcp/10.0.0.1:7447".into(),
+                world: true,
+                agents: Some(vec![1]),
+                agent_count: Some(1),
+            }],
         };
         let text = toml::to_string(&file).expect("serialises");
         let table: toml::Table = toml::from_str(&text).expect("parses back");

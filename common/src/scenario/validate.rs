@@ -85,6 +85,8 @@ pub enum Problem {
     BadTarget { target: String },
     #[error("{target} already has a {other} fault at this tick")]
     FaultClash { target: String, other: &'static str },
+    #[error(transparent)]
+    Host(Box<super::hosts::HostProblem>),
 }
 
 struct Checker<'a> {
@@ -278,6 +280,54 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
     }
     let graph = resolve_graph(c, &raw.graph, &agents)?;
     let faults = resolve_faults(c, &raw, &agents)?;
+    let ids: Vec<u32> = agents.iter().map(|a| a.id).collect();
+    let hosts = super::hosts::resolve(&raw.hosts, &ids, &graph).map_err(|(at, problem)| {
+        let path = match at {
+            Some(i) => vec![Key("hosts"), Seg::Index(i)],
+            None => vec![Key("hosts")],
+        };
+        c.err(&path, Problem::Host(Box::new(problem)))
+    })?;
+    if let Some(h) = &hosts {
+        // The world's launcher carries out process faults on its own children only.
+        for (k, f) in faults.iter().enumerate() {
+            if let FaultTarget::Agent(id) = f.target
+                && f.kind.is_process_fault()
+                && let Some(i) = ids.iter().position(|&a| a == id)
+                && h.host_of[i] != h.world
+            {
+                let at = raw
+                    .faults
+                    .iter()
+                    .position(|e| e.target == format!("agent:{id}"))
+                    .unwrap_or(k);
+                return Err(c.err(
+                    &[Key("faults"), Seg::Index(at), Key("target")],
+                    Problem::BadFaultTarget {
+                        kind: f.kind.as_str(),
+                        target: format!("agent:{id}"),
+                        why: "process faults are carried out on the world's host only, and this agent runs on another (use a partition of its host)",
+                    },
+                ));
+            }
+        }
+    }
+    let mut transport = raw.transport;
+    if hosts.is_some() {
+        // A wake-up chain would hand each tick from process to process across the link.
+        match transport.wake {
+            crate::wake::WakeStrategy::Chain => {
+                return Err(c.err(
+                    &[Key("transport"), Key("wake")],
+                    Problem::Host(Box::new(super::hosts::HostProblem::ChainAcrossHosts)),
+                ));
+            }
+            crate::wake::WakeStrategy::Auto => {
+                transport.wake = crate::wake::WakeStrategy::Broadcast;
+            }
+            crate::wake::WakeStrategy::Broadcast => {}
+        }
+    }
     Ok(Scenario {
         name: raw.name,
         mode: raw.mode,
@@ -290,7 +340,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         agents,
         graph,
         divergence_radius_m: raw.divergence_radius_m,
-        transport: raw.transport,
+        transport,
         mission,
         faults,
         liveness_deadline_ms: raw.liveness_deadline_ms.max(1),
@@ -302,6 +352,7 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
             backoff_initial_ms: raw.supervisor.backoff_initial_ms,
             backoff_max_ms: raw.supervisor.backoff_max_ms,
         },
+        hosts,
     })
 }
 
@@ -388,14 +439,33 @@ fn resolve_faults(
                 },
             ));
         }
-        let target = FaultTarget::parse(&f.target).ok_or_else(|| {
-            c.err(
-                &at("target"),
-                Problem::BadTarget {
-                    target: f.target.clone(),
-                },
-            )
-        })?;
+        let host_target = f.target.strip_prefix("host:").map(|name| {
+            raw.hosts
+                .iter()
+                .position(|h| h.name == name)
+                .map(|h| FaultTarget::Host(h as u32))
+        });
+        let target = match host_target {
+            Some(Some(t)) => t,
+            Some(None) => {
+                let known: Vec<&str> = raw.hosts.iter().map(|h| h.name.as_str()).collect();
+                return Err(c.err(
+                    &at("target"),
+                    Problem::Host(Box::new(super::hosts::HostProblem::UnknownHost {
+                        name: f.target["host:".len()..].to_string(),
+                        known: known.join(", "),
+                    })),
+                ));
+            }
+            None => FaultTarget::parse(&f.target).ok_or_else(|| {
+                c.err(
+                    &at("target"),
+                    Problem::BadTarget {
+                        target: f.target.clone(),
+                    },
+                )
+            })?,
+        };
         let bad_target = |why| {
             c.err(
                 &at("target"),
@@ -423,6 +493,18 @@ fn resolve_faults(
                     "a stopped world cannot ask for its own continuation; give the stop a duration_s",
                 ));
             }
+            FaultTarget::Host(_) if !matches!(f.kind, FaultKind::Partition | FaultKind::Delay) => {
+                return Err(bad_target(
+                    "only a partition or a delay acts on a host's link",
+                ));
+            }
+            FaultTarget::Agent(_) | FaultTarget::World | FaultTarget::Planner
+                if f.kind == FaultKind::Partition =>
+            {
+                return Err(bad_target(
+                    "a partition cuts a host's link: target \"host:NAME\"",
+                ));
+            }
             FaultTarget::World | FaultTarget::Planner if !f.kind.is_process_fault() => {
                 return Err(bad_target(
                     "drop and delay act on an agent's received messages",
@@ -438,8 +520,20 @@ fn resolve_faults(
         if f.probability.is_some() && f.kind != FaultKind::Drop {
             return not_applicable("probability", "kind is not \"drop\"");
         }
-        if f.delay_ticks.is_some() && f.kind != FaultKind::Delay {
-            return not_applicable("delay_ticks", "kind is not \"delay\"");
+        let host = matches!(target, FaultTarget::Host(_));
+        if f.delay_ticks.is_some() && (f.kind != FaultKind::Delay || host) {
+            return not_applicable("delay_ticks", "kind is not \"delay\" of an agent");
+        }
+        if f.delay_ms.is_some() && !(f.kind == FaultKind::Delay && host) {
+            return not_applicable("delay_ms", "kind is not \"delay\" of a host:NAME");
+        }
+        if host && f.kind == FaultKind::Delay && f.delay_ms.is_none() {
+            return Err(c.err(
+                &at("delay_ms"),
+                Problem::Missing {
+                    when: "a delay targets a host",
+                },
+            ));
         }
         if duration.is_some() && matches!(f.kind, FaultKind::Kill | FaultKind::Cont) {
             return not_applicable("duration_s", "kind is \"kill\" or \"cont\"");
@@ -455,7 +549,7 @@ fn resolve_faults(
             ));
         }
         let delay_ticks = match (f.kind, f.delay_ticks) {
-            (FaultKind::Delay, None) => {
+            (FaultKind::Delay, None) if !host => {
                 return Err(c.err(
                     &at("delay_ticks"),
                     Problem::Missing {
@@ -508,8 +602,10 @@ fn resolve_faults(
             (FaultKind::Restart, _, d) => {
                 fault.duration_ticks = Some(ticks_of(d.unwrap_or(0.0)).max(1));
             }
-            (FaultKind::Drop | FaultKind::Delay, _, d) => {
+            (FaultKind::Drop | FaultKind::Delay | FaultKind::Partition, _, d) => {
                 fault.duration_ticks = d.map(|d| ticks_of(d).max(1));
+                // A host link's delay is wall time (the bridge holds each batch).
+                fault.wall_ms = f.delay_ms;
             }
             _ => {}
         }

@@ -71,7 +71,7 @@ impl RtArgs {
 
     /// Applies the request to this role's process before it starts; what the system refuses
     /// is a warning (the launcher has already warned once, so this is rare), never an error.
-    fn apply(&self, role: &str) {
+    pub(crate) fn apply(&self, role: &str) {
         let Some(req) = self.request() else {
             return;
         };
@@ -102,7 +102,7 @@ pub struct RoleArgs {
 }
 
 impl RoleArgs {
-    fn run(&self) -> Result<RunId> {
+    pub(crate) fn run(&self) -> Result<RunId> {
         Ok(RunId::parse(&self.run_id)?)
     }
 }

@@ -38,9 +38,11 @@ impl Sim<'_> {
                         };
                         self.agent_ready(i);
                     }
-                    FaultKind::Drop | FaultKind::Delay => {}
+                    FaultKind::Drop | FaultKind::Delay | FaultKind::Partition => {}
                 }
             }
+            // Link faults act between hosts; in one process there is no link.
+            FaultTarget::Host(_) => {}
             FaultTarget::Planner => {
                 let fresh = (kind == FaultKind::Restart).then(|| self.fresh_pid());
                 let Some(p) = &mut self.planner else {
@@ -68,7 +70,7 @@ impl Sim<'_> {
                         };
                         p.frames.clear();
                     }
-                    FaultKind::Drop | FaultKind::Delay => {}
+                    FaultKind::Drop | FaultKind::Delay | FaultKind::Partition => {}
                 }
             }
         }
