@@ -13,7 +13,9 @@
 # Environment: VTOLFLOCK (the binary; default target/release/vtolflock), NETEM_DELAY_MS (tc
 # netem delay on each side of the veth), HOST_A / HOST_B (host names; default a and b),
 # BRIDGE_OFF=1 (start host b without its network: the check that nothing arrives otherwise),
-# CUT_AFTER_S (take the veth down this long after the start: a link cut), LEFTOVERS (a file
+# CUT_AFTER_S (take the veth down this long after the start: a link cut), KILL_BRIDGE_AFTER_S
+# (SIGKILL host b's bridge, found among this script's descendants, this long after the start:
+# a crashed bridge), LEFTOVERS (a file
 # that gets each host's leftovers in /dev/shm and the run directory after its launcher ends).
 set -euo pipefail
 
@@ -103,6 +105,25 @@ host() {
 host "$ns_b" "$host_b" "$bin" run "$scenario" --host "$host_b" "${far_args[@]}" \
     > >(sed "s/^/[$host_b] /" >&2) 2>&1 &
 pids+=($!)
+if [[ -n ${KILL_BRIDGE_AFTER_S:-} ]]; then
+    far=${pids[0]}
+    (
+        sleep "$KILL_BRIDGE_AFTER_S"
+        # Descendants of host b's launcher job, breadth first; the one running `bridge`.
+        todo=("$far")
+        while [[ ${#todo[@]} -gt 0 ]]; do
+            p=${todo[0]}
+            todo=("${todo[@]:1}")
+            if [[ $(tr '\0' ' ' <"/proc/$p/cmdline" 2>/dev/null) == *" bridge --run-id "* ]]; then
+                echo "two-hosts: killing host $host_b's bridge (pid $p)" >&2
+                kill -KILL "$p"
+                break
+            fi
+            for c in $(cat /proc/"$p"/task/*/children 2>/dev/null); do todo+=("$c"); done
+        done
+    ) &
+    pids+=($!)
+fi
 if [[ -n ${CUT_AFTER_S:-} ]]; then
     (sleep "$CUT_AFTER_S"; ip -n "$ns_b" link set "$veth_b" down) &
     pids+=($!)

@@ -216,6 +216,36 @@ fn the_split_paper_on_datagram_events_ends_with_the_sims_hash_too() {
     assert_nothing_left(&r);
 }
 
+/// The part of a 1,000-agent layout that fits on this machine: 256 agents, 128 per host,
+/// placed by graph partition, end a short lockstep run with the sim's hash.
+#[test]
+fn two_hundred_fifty_six_agents_over_two_hosts_end_with_the_sims_hash() {
+    need_netns!();
+    let text = std::fs::read_to_string(root().join("deploy/scenarios/swarm-256.toml"))
+        .expect("swarm-256.toml")
+        + "\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.77.0.1:7447\"\nworld = true\nagent_count = 128\n\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.77.0.2:7447\"\nagent_count = 128\n";
+    let scenario = scratch("swarm-256").join("scenario.toml");
+    std::fs::write(&scenario, text).expect("write");
+    let flags = ["--duration-s", "0.05"];
+    let r = two_hosts(&scenario, &flags, &[]);
+    assert!(r.out.status.success(), "{}", stderr(&r));
+    let s = r.summary.as_ref().expect("world host's summary");
+    assert_eq!(s["outcome"], "completed");
+    assert_eq!(s["ticks"], 50);
+    let on_b = s["hosts"]
+        .as_array()
+        .expect("hosts")
+        .iter()
+        .filter(|a| a["host"] == "b")
+        .count();
+    assert_eq!(on_b, 128);
+    assert_eq!(
+        s["final_state_hash"].as_str(),
+        Some(sim_hash(&scenario, &flags).as_str())
+    );
+    assert_nothing_left(&r);
+}
+
 #[test]
 fn with_the_link_down_nothing_arrives_and_the_error_names_the_host() {
     need_netns!();
@@ -275,6 +305,109 @@ fn a_partition_at_8_s_removes_the_far_agents_and_the_near_ones_hold_formation() 
     assert_nothing_left(&r);
 }
 
+/// A cut shorter than the agent host's link deadline: the world removes the far agents as
+/// frozen, and once the link is back they read their REMOVED samples and rejoin, as an
+/// agent stopped and continued does; the far host ends with the run, not fail-safe.
+#[test]
+fn after_a_one_second_partition_the_far_agents_rejoin() {
+    need_netns!();
+    let scenario = variant(
+        "partition-back",
+        "liveness_deadline_ms = 500\nlink_deadline_ms = 10000",
+        "\n[[faults]]\nat_s = 8.0\nkind = \"partition\"\ntarget = \"host:b\"\nduration_s = 1.0\n",
+    );
+    let r = two_hosts(&scenario, &["--duration-s", "20"], &[]);
+    let err = stderr(&r);
+    assert!(r.out.status.success(), "{err}");
+    let s = r.summary.as_ref().expect("world host's summary");
+    assert_eq!(s["outcome"], "completed", "{err}");
+    let events: Vec<(u64, String, f64)> = s["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .map(|f| {
+            (
+                f["agent_id"].as_u64().unwrap(),
+                f["cause"].as_str().unwrap().to_string(),
+                f["at_s"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    for id in [1, 3] {
+        let of = |cause: &str| {
+            events
+                .iter()
+                .find(|(a, c, _)| *a == id && c == cause)
+                .map(|e| e.2)
+        };
+        let frozen = of("frozen").unwrap_or_else(|| panic!("agent {id} not lost: {events:?}"));
+        let back = of("rejoined").unwrap_or_else(|| panic!("agent {id} not back: {events:?}"));
+        assert!(frozen >= 8.0 && (9.0..12.0).contains(&back), "{events:?}");
+    }
+    // Back in formation after the rejoin's transient (as after a stop and continue).
+    assert!(
+        s["formation_error_final"].as_f64().unwrap() < 1e-3,
+        "{}",
+        s["formation_error_final"]
+    );
+    let last = s["faults"]
+        .as_array()
+        .and_then(|f| f.last())
+        .expect("events");
+    assert_eq!(
+        last["survivors"].as_array().map(Vec::len),
+        Some(5),
+        "the whole flock is back: {last}"
+    );
+    assert!(err.contains("link back"), "{err}");
+    assert!(err.contains("[b] outcome        completed"), "{err}");
+    assert_nothing_left(&r);
+}
+
+/// A crashed bridge is a cut link: SIGKILL of host b's bridge mid-run. Its agents lose their
+/// stand-in world and stop fail-safe, its launcher reports the bridge's death; the world's
+/// host removes agents 1 and 3 as frozen and flies on; nothing is left on either host.
+#[test]
+fn a_killed_bridge_loses_the_far_agents_and_both_hosts_end_clean() {
+    need_netns!();
+    let scenario = variant("kill-bridge", "liveness_deadline_ms = 500", "");
+    let r = two_hosts(
+        &scenario,
+        // Long enough that the kill lands mid-run on a fast machine too; with the far
+        // agents out the near three run the rest in a few seconds.
+        &["--duration-s", "120"],
+        &[("KILL_BRIDGE_AFTER_S", "2")],
+    );
+    let err = stderr(&r);
+    assert!(r.out.status.success(), "{err}");
+    let s = r.summary.as_ref().expect("world host's summary");
+    assert_eq!(s["outcome"], "completed", "{err}");
+    let mut lost: Vec<(u64, String)> = s["faults"]
+        .as_array()
+        .expect("faults")
+        .iter()
+        .map(|f| {
+            (
+                f["agent_id"].as_u64().unwrap(),
+                f["cause"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    lost.sort();
+    assert_eq!(
+        lost,
+        vec![(1, "frozen".into()), (3, "frozen".into())],
+        "{err}"
+    );
+    assert!(err.contains("killing host b's bridge"), "{err}");
+    assert!(
+        err.contains("[b] outcome        failed: the bridge was killed by SIGKILL"),
+        "{err}"
+    );
+    assert!(err.contains("agents stopped fail-safe"), "{err}");
+    assert_nothing_left(&r);
+}
+
 /// Whether this kernel has the netem qdisc (some VM kernels are built without it).
 fn netem_missing() -> Option<String> {
     let ns = format!("vtf-netem-{}", std::process::id());
@@ -324,6 +457,12 @@ fn real_time_at_100_hz_over_a_2_ms_link_crosses_every_tick() {
     assert!(rt["count"].as_u64().unwrap() > 100, "{rt}");
     assert!(rt["p50_us"].as_f64().unwrap() >= 4000.0, "{rt}");
     assert!(s["bridge"]["network"]["p50_us"].as_f64().unwrap() >= 2000.0);
+    // ... and the world's latency histograms carry it as a hop of their own.
+    assert!(
+        s["latency"]["network"]["p50_us"].as_f64().unwrap() >= 2000.0,
+        "{s}"
+    );
+    assert!(s["latency"]["command"]["count"].as_u64().unwrap() > 0);
     assert_nothing_left(&r);
 }
 

@@ -72,7 +72,7 @@ pub enum BridgeError {
         waited_s: f64,
     },
     #[error(
-        "lost the world's host {host:?} at {endpoint}: nothing heard for {silent_ms} ms (liveness_deadline_ms); stopping this host's agents"
+        "lost the world's host {host:?} at {endpoint}: nothing heard for {silent_ms} ms (link_deadline_ms); stopping this host's agents"
     )]
     WorldLost {
         host: String,
@@ -256,6 +256,8 @@ pub fn run<S: TransportService>(
     // Batches held by a delay fault: (due, publisher index, bytes), in order.
     let mut held: std::collections::VecDeque<(Instant, usize, Vec<u8>)> =
         std::collections::VecDeque::new();
+    // What a partition's cut kept for each far host, sent first once the link is back.
+    let mut cut_hold: Vec<crate::resync::Held> = vec![Default::default(); hosts.hosts.len()];
     let mut send =
         |frames: &mut Vec<(usize, Frame)>, shared: &Shared| -> Result<bool, BridgeError> {
             let now = Instant::now();
@@ -271,12 +273,21 @@ pub fn run<S: TransportService>(
             let mut any = false;
             for (k, (h, p)) in publishers.iter().enumerate() {
                 let cut = shared.partitioned.load(Ordering::Relaxed) & (1 << *h) != 0;
-                let mine: Vec<Frame> = frames
-                    .iter()
-                    .filter(|(to, _)| to == h)
-                    .map(|(_, f)| f.clone())
-                    .collect();
-                if mine.is_empty() || cut {
+                let fresh = frames.iter().filter(|(to, _)| to == h).map(|(_, f)| f);
+                if cut {
+                    fresh.for_each(|f| cut_hold[*h].hold(f));
+                    continue;
+                }
+                let mut mine = cut_hold[*h].take();
+                if !mine.is_empty() {
+                    tracing::info!(
+                        host = %hosts.hosts[*h].name,
+                        frames = mine.len(),
+                        "bridge: link back; sending what the cut held first"
+                    );
+                }
+                mine.extend(fresh.cloned());
+                if mine.is_empty() {
                     continue;
                 }
                 let batch = Batch {
@@ -345,17 +356,21 @@ pub fn run<S: TransportService>(
     };
 
     let deadline_ns = scenario.liveness_deadline_ms.max(1) * 1_000_000;
+    // An agent host waits longer for the world's host than the world waits for its agents,
+    // so that a link back in time finds them there to rejoin.
+    let world_deadline_ns = scenario.link_deadline_ms.max(1) * 1_000_000;
     let mut lost: Vec<String> = Vec::new();
     let mut last_beat = Instant::now();
     let mut partition = LinkFaults::new(&scenario, &plan);
     let mut scratch = Scratch::default();
     let mut sleeper = Sleeper::default();
     let result = loop {
-        // A delay fault holds batches: wake often enough to send them when due.
+        // A delay fault holds batches, a partition waits for its end tick: wake often.
         let nap = if shared
             .delay_us
             .iter()
             .any(|d| d.load(Ordering::Relaxed) > 0)
+            || shared.partitioned.load(Ordering::Relaxed) != 0
         {
             Duration::from_micros(200)
         } else {
@@ -379,8 +394,13 @@ pub fn run<S: TransportService>(
             let heard = shared.last_heard[h].load(Ordering::Relaxed);
             let silent = now.saturating_sub(heard);
             let cut = shared.partitioned.load(Ordering::Relaxed) & (1 << h) != 0;
-            if (silent > deadline_ns || cut) && !lost.contains(&hosts.hosts[h].name) {
-                if cut && silent <= deadline_ns {
+            let limit = if h == plan.world_host {
+                world_deadline_ns
+            } else {
+                deadline_ns
+            };
+            if (silent > limit || cut) && !lost.contains(&hosts.hosts[h].name) {
+                if cut && silent <= limit {
                     continue;
                 }
                 lost.push(hosts.hosts[h].name.clone());
@@ -687,7 +707,7 @@ impl<S: TransportService> Outbound<S> {
     }
 
     /// Reads everything waiting and appends the frames to send, in the order the tick
-    /// protocol needs: what was published first goes first. Returns the newest sense tick
+    /// protocol needs: what was published first goes first. Returns the newest tick
     /// seen (world's host).
     ///
     /// A sample visible now was published before anything published later, so reading the
@@ -769,6 +789,12 @@ impl<S: TransportService> Outbound<S> {
         }
         for (id, sub) in &self.neighbours {
             while let Some(n) = sub.receive().map_err(|e| port_err("neighbour")(&e))? {
+                // A local agent's terms of tick k: the world is at k at least. While a cut
+                // keeps every far agent out, this (every tick) and the world's status (every
+                // 256 ticks, at most 10 Hz) are how the bridge follows the ticks.
+                if plan.world_here {
+                    newest = Some(newest.unwrap_or(0).max(n.payload().tick));
+                }
                 for &h in plan.neighbour_targets(*id) {
                     frames.push((h, Frame::Neighbour(n.payload().into())));
                 }

@@ -289,8 +289,14 @@ fn launch_in<S: TransportService>(
     let status = bridge_status.ok_or_else(|| anyhow!("bridge status lost"))?;
     let failure = (!status.success()).then(|| {
         format!(
-            "the bridge {} (its error is above); this host's agents stopped fail-safe{}",
+            "the bridge {}{}; this host's agents stopped fail-safe{}",
             describe_exit(status),
+            // A signal leaves no error of its own to point at.
+            if std::os::unix::process::ExitStatusExt::signal(&status).is_some() {
+                ""
+            } else {
+                " (its error is above)"
+            },
             if agents_failed.is_empty() {
                 String::new()
             } else {

@@ -321,6 +321,7 @@ impl Summary {
                 ("neighbour", l.neighbour),
                 ("command", l.command),
                 ("tick", l.tick),
+                ("network", l.network),
             ] {
                 if let Some(h) = h {
                     let _ = writeln!(

@@ -118,6 +118,10 @@ pub struct LatencyReport {
     pub command: Option<vtolflock_common::latency::HopStats>,
     /// The whole tick: the world's first sense publish to the last command received.
     pub tick: Option<vtolflock_common::latency::HopStats>,
+    /// Over several hosts: one bridge to the other, one way (from the world host's bridge;
+    /// meaningful where the hosts share a clock). Null on one host.
+    #[serde(default)]
+    pub network: Option<vtolflock_common::latency::HopStats>,
 }
 
 /// Real-time mode: commands that missed their tick's deadline, and the world's own overruns.

@@ -37,6 +37,9 @@ pub struct ScenarioFile {
     /// Default 2000.
     #[serde(default = "default_liveness_deadline_ms")]
     pub liveness_deadline_ms: u64,
+    /// `[[hosts]]`: an agent host that hears nothing from the world's host this long stops
+    /// its agents fail-safe. Default 3 × `liveness_deadline_ms`.
+    pub link_deadline_ms: Option<u64>,
     /// Real time: consecutive missed ticks after which an agent is taken as frozen. Default 500.
     #[serde(default = "default_liveness_deadline_ticks")]
     pub liveness_deadline_ticks: u64,
@@ -372,6 +375,7 @@ mod tests {
                 delay_ms: Some(1),
             }],
             liveness_deadline_ms: 1,
+            link_deadline_ms: Some(1),
             liveness_deadline_ticks: 1,
             failsafe: Failsafe::Remove,
             supervisor: SupervisorSection {

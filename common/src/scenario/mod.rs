@@ -244,6 +244,10 @@ pub struct Scenario {
     /// frozen and removed, ms. Wall time, so it is the one rule that is not deterministic:
     /// keep it well above any honest tick.
     pub liveness_deadline_ms: u64,
+    /// `[[hosts]]`: how long an agent host waits for a silent world's host before it stops
+    /// its agents fail-safe, ms. Longer than `liveness_deadline_ms` (3× by default), so that
+    /// a link back in time finds the far agents, removed as frozen, there to rejoin.
+    pub link_deadline_ms: u64,
     /// Real time: this many consecutive missed ticks also make an agent frozen.
     pub liveness_deadline_ticks: u64,
     /// What the world does with the vehicle of a lost agent.

@@ -344,6 +344,10 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
         mission,
         faults,
         liveness_deadline_ms: raw.liveness_deadline_ms.max(1),
+        link_deadline_ms: raw
+            .link_deadline_ms
+            .unwrap_or(raw.liveness_deadline_ms.saturating_mul(3))
+            .max(1),
         liveness_deadline_ticks: raw.liveness_deadline_ticks.max(1),
         failsafe: raw.failsafe,
         supervisor: Supervisor {

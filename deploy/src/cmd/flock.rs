@@ -376,6 +376,10 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
                 .collect(),
         );
         summary.bridge = launched.bridge.clone();
+        // The network is a hop of its own beside the world's.
+        if let (Some(l), Some(b)) = (summary.latency.as_mut(), &launched.bridge) {
+            l.network = b.network;
+        }
     }
     if !args.verify {
         return finish(&s, &args, &launched.report, &summary, format);
