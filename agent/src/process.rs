@@ -126,6 +126,16 @@ pub fn run<S: TransportService>(
     // Notifiers of the chain members after this one, made when first needed: normally only
     // the next; a later one once the members between are out of the flock.
     let mut successors: Vec<(usize, iceoryx2::port::notifier::Notifier<S>)> = Vec::with_capacity(1);
+    // The usual successor's notifier now, before Ready: opening an event service takes
+    // milliseconds, and made at tick 0 it would cost every chain member that in turn, in
+    // series (≈ 0.3 s of tick 0 at N = 100, more than 250 steady ticks).
+    if let vtolflock_common::wake::Next::Agent(j) = plan.next(index) {
+        let n = services::agent_wake(&node, sizing, scenario.agents[j].id)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err("agent wake")(&e))?;
+        successors.push((j, n));
+    }
     let publish_command = |msg: CommandMsg| -> Result<(), ServiceError> {
         command
             .loan_uninit()
