@@ -27,33 +27,98 @@ pub fn snapshot(
     alive: &[bool],
     reference: Option<[f64; 2]>,
 ) -> Snapshot {
-    // O(N²) pairs every tick: compare squared distances, take one square root at the end.
-    let mut formation_sq = 0.0_f64;
-    let mut velocity_sq = 0.0_f64;
-    let (mut cx, mut cy, mut n) = (0.0, 0.0, 0usize);
+    let mut shifted = Vec::with_capacity(states.len());
+    let mut velocities = Vec::with_capacity(states.len());
+    let (mut cx, mut cy) = (0.0, 0.0);
     for i in (0..states.len()).filter(|&i| alive[i]) {
         let (si, pi) = (&states[i], offsets[i]);
-        let (di_x, di_y) = (si.x - pi[0], si.y - pi[1]);
-        cx += di_x;
-        cy += di_y;
-        n += 1;
-        for j in (i + 1..states.len()).filter(|&j| alive[j]) {
-            let (sj, pj) = (&states[j], offsets[j]);
-            let (fx, fy) = (di_x - (sj.x - pj[0]), di_y - (sj.y - pj[1]));
-            formation_sq = formation_sq.max(fx * fx + fy * fy);
-            let (vx, vy) = (si.vx - sj.vx, si.vy - sj.vy);
-            velocity_sq = velocity_sq.max(vx * vx + vy * vy);
-        }
+        let d = [si.x - pi[0], si.y - pi[1]];
+        cx += d[0];
+        cy += d[1];
+        shifted.push(d);
+        velocities.push([si.vx, si.vy]);
     }
+    let n = shifted.len();
     let centroid_error = match (reference, n) {
         (Some(r), n) if n > 0 => Some((cx / n as f64 - r[0]).hypot(cy / n as f64 - r[1])),
         _ => None,
     };
     Snapshot {
-        formation_error: formation_sq.sqrt(),
+        formation_error: max_pair_sq(&shifted).sqrt(),
         centroid_error,
-        velocity_disagreement: velocity_sq.sqrt(),
+        velocity_disagreement: max_pair_sq(&velocities).sqrt(),
     }
+}
+
+/// Squared distance of two points, written once so that every path computes a pair alike
+/// (`a − b` and `b − a` differ only in sign, so either order gives the same bits).
+fn pair_sq(a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (fx, fy) = (a[0] - b[0], a[1] - b[1]);
+    fx * fx + fy * fy
+}
+
+/// The largest [`pair_sq`] over all pairs (0 for fewer than two points): the value, bit for
+/// bit, of the all-pairs loop [`max_pair_sq_all`], without visiting every pair.
+///
+/// The all-pairs loop was the world's largest O(N²) cost per tick (16 % of its CPU at
+/// N = 256). Here the points are sorted by their distance r from their mean; a pair can
+/// only be farther apart than r_i + r_j (the triangle inequality), so once that bound falls
+/// below the best pair found, no later pair can beat it. The bound is widened by 1e-9
+/// (relative) for rounding, far beyond the few ulps of error in r and in the pair values,
+/// and only skipped pairs depend on it: every value that counts is a [`pair_sq`] as the
+/// loop computes it, and a max over the same values is the same bits. Non-finite points
+/// (a diverged run) take the all-pairs loop, whose NaN handling they then keep.
+fn max_pair_sq(points: &[[f64; 2]]) -> f64 {
+    const SMALL: usize = 16;
+    const SLACK: f64 = 1.0 + 1e-9;
+    let n = points.len();
+    if n <= SMALL || points.iter().flatten().any(|v| !v.is_finite()) {
+        return max_pair_sq_all(points);
+    }
+    let (sx, sy) = points
+        .iter()
+        .fold((0.0, 0.0), |(x, y), p| (x + p[0], y + p[1]));
+    let c = [sx / n as f64, sy / n as f64];
+    let mut by_r: Vec<(f64, usize)> = points
+        .iter()
+        .enumerate()
+        .map(|(i, p)| ((p[0] - c[0]).hypot(p[1] - c[1]), i))
+        .collect();
+    by_r.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+    // A real pair to start from: the point farthest from the mean against every other.
+    let far = points[by_r[0].1];
+    let mut best = points.iter().fold(0.0_f64, |m, &p| m.max(pair_sq(far, p)));
+    let mut best_d = best.sqrt();
+    for x in 0..n {
+        let (rx, i) = by_r[x];
+        let next = by_r.get(x + 1).map_or(0.0, |v| v.0);
+        if (rx + next) * SLACK < best_d {
+            break;
+        }
+        for &(ry, j) in &by_r[x + 1..] {
+            if (rx + ry) * SLACK < best_d {
+                break;
+            }
+            let v = pair_sq(points[i], points[j]);
+            if v > best {
+                best = v;
+                best_d = best.sqrt();
+            }
+        }
+    }
+    best
+}
+
+/// The largest [`pair_sq`] over all pairs i < j, starting from 0 (`f64::max` passes over
+/// NaN values).
+fn max_pair_sq_all(points: &[[f64; 2]]) -> f64 {
+    let mut best = 0.0_f64;
+    for (i, &a) in points.iter().enumerate() {
+        for &b in &points[i + 1..] {
+            best = best.max(pair_sq(a, b));
+        }
+    }
+    best
 }
 
 /// Accumulates what the summary needs from the per-tick snapshots.
@@ -152,6 +217,58 @@ impl MetricsLog {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A small deterministic generator (splitmix64), so that the test needs no crate.
+    struct Mix(u64);
+    impl Mix {
+        fn unit(&mut self) -> f64 {
+            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = self.0;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        }
+    }
+
+    /// The pruned search gives the all-pairs loop's bits on every shape the flock makes and
+    /// on the worst ones for pruning: a circle (every point on the rim), duplicates, a line,
+    /// a tight cluster far from the origin (the converged formation), and mixed scales.
+    #[test]
+    fn pruned_max_pair_equals_all_pairs_bit_for_bit() {
+        let mut g = Mix(7);
+        for case in 0..600 {
+            let n: usize = [17, 20, 33, 100, 256][case % 5];
+            let shape = (case / 5) % 6;
+            let scale = [1e-9, 1e-3, 1.0, 1e3][(case / 30) % 4];
+            let points: Vec<[f64; 2]> = (0..n)
+                .map(|i| {
+                    let (u, v) = (g.unit(), g.unit());
+                    match shape {
+                        0 => [u * scale, v * scale],
+                        1 => {
+                            let a = i as f64 / n as f64 * std::f64::consts::TAU;
+                            [a.cos() * scale, a.sin() * scale]
+                        }
+                        2 => [(i % 3) as f64 * scale, 0.5 * scale],
+                        3 => [u * scale, 2.0 * u * scale + 1.0],
+                        4 => [1e3 + u * scale * 1e-6, -7.0 + v * scale * 1e-6],
+                        _ => [(u - 0.5) * scale * 10f64.powi((i % 7) as i32), v],
+                    }
+                })
+                .collect();
+            let (fast, all) = (max_pair_sq(&points), max_pair_sq_all(&points));
+            assert_eq!(
+                fast.to_bits(),
+                all.to_bits(),
+                "case {case}: {fast} vs {all}"
+            );
+        }
+        // Identical points, and a single NaN (the all-pairs loop's own handling).
+        assert_eq!(max_pair_sq(&[[3.0, 4.0]; 40]), 0.0);
+        let mut nan: Vec<[f64; 2]> = (0..40).map(|i| [f64::from(i), 0.0]).collect();
+        nan[5][1] = f64::NAN;
+        assert_eq!(max_pair_sq(&nan).to_bits(), max_pair_sq_all(&nan).to_bits());
+    }
 
     #[test]
     fn snapshot_of_a_perfect_formation_is_zero() {
