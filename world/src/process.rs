@@ -293,7 +293,7 @@ pub fn run<S: TransportService>(
         }
     }
     tracing::debug!(waits, "world: tick loop done");
-    let loop_wall = monotonic_ns().saturating_sub(machine.loop_started_ns());
+    let loop_wall = machine.tick_loop_wall_ns(monotonic_ns());
     publish_snapshot(&snapshots, snap.fill(&machine, monotonic_ns()));
     let report = machine.into_report(loop_wall);
     if let Some(r) = &mut recorder {

@@ -222,7 +222,7 @@ impl<'a> Sim<'a> {
                 }
             }
         }
-        let looped = self.now_ns.saturating_sub(self.world.loop_started_ns());
+        let looped = self.world.tick_loop_wall_ns(self.now_ns);
         let mut report = self.world.into_report(looped);
         report.counters = Some(self.counters);
         Ok(report)

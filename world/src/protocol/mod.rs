@@ -227,6 +227,8 @@ pub struct WorldMachine {
     pending: usize,
     tick_started_ns: u64,
     loop_started_ns: u64,
+    /// When the run reached its outcome (the last tick's end, a divergence, a stop).
+    loop_ended_ns: Option<u64>,
     last_status_ns: u64,
     last_progress: Option<(u64, usize)>,
     fault_seq: u64,
@@ -298,6 +300,7 @@ impl WorldMachine {
             pending: 0,
             tick_started_ns: now_ns,
             loop_started_ns: now_ns,
+            loop_ended_ns: None,
             last_status_ns: now_ns,
             last_progress: None,
             fault_seq: 0,
@@ -437,6 +440,18 @@ impl WorldMachine {
     #[must_use]
     pub fn loop_started_ns(&self) -> u64 {
         self.loop_started_ns
+    }
+
+    /// The tick loop's wall time: from tick 0's start to the outcome (or to `now_ns` if there
+    /// is none yet). Telling the agents to stop is not part of it: their exits (a few ms each,
+    /// exit files and port clean-up, competing with the world for the CPUs) took ~0.4 s of
+    /// what was counted as the tick loop at N = 256, and a bench of 500 ticks would have
+    /// charged that to the ticks.
+    #[must_use]
+    pub fn tick_loop_wall_ns(&self, now_ns: u64) -> u64 {
+        self.loop_ended_ns
+            .unwrap_or(now_ns)
+            .saturating_sub(self.loop_started_ns)
     }
 
     fn on_command(

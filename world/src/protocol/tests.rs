@@ -158,9 +158,12 @@ fn tick_0_starts_only_once_every_agent_is_ready_and_a_tick_only_once_every_comma
     assert_eq!(h.m.engine().tick(), 1);
     // The last tick: the run ends with a STOP to everyone.
     h.answer(&ALL, 1);
+    h.now = 3_000;
     let acts = h.answer(&ALL, 2);
     assert!(senses(&acts).iter().all(|&(_, _, f)| f == SENSE_FLAG_STOP));
     assert_eq!(h.m.wait(h.now), Wait::Finished);
+    // The tick loop ends with the last tick, not when the driver has told everyone to stop.
+    assert_eq!(h.m.tick_loop_wall_ns(h.now + 400_000_000), 3_000);
     let report = h.m.into_report(0);
     assert_eq!(report.ticks, 3);
     assert_eq!(report.outcome, Outcome::Completed);

@@ -249,11 +249,12 @@ impl WorldMachine {
 
     /// Stops the planner (a frame of tick `u64::MAX`) and the agents (a sense sample
     /// flagged STOP, and a wake-up each).
-    pub(super) fn finish(&mut self, outcome: Outcome, _now_ns: u64, out: &mut Vec<WorldAction>) {
+    pub(super) fn finish(&mut self, outcome: Outcome, now_ns: u64, out: &mut Vec<WorldAction>) {
         if self.stage == Stage::Done {
             return;
         }
         self.outcome = Some(outcome);
+        self.loop_ended_ns = Some(now_ns);
         self.log_planner_events(out);
         if self.planner.is_some() {
             *self.scan = PlannerLink::stop_frame(self.engine.time());
