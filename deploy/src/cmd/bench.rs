@@ -527,6 +527,24 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                     Ok(run) if run.report.outcome == Outcome::Interrupted => {
                         bail!(super::bench_floor::Interrupted);
                     }
+                    // A run the launcher had to give up on (a process died during start-up,
+                    // the world died) measured nothing: counted as a failure with its cause,
+                    // not as a row of 0 ticks/s.
+                    Ok(crate::launcher::Launched {
+                        report:
+                            vtolflock_world::report::RunReport {
+                                outcome: Outcome::Failed(cause),
+                                ..
+                            },
+                        ..
+                    }) => {
+                        tracing::error!(
+                            "N = {n}, wake = {}, transport = {}: the run failed: {cause}",
+                            c.wake,
+                            c.kind
+                        );
+                        failures += 1;
+                    }
                     Ok(run) => {
                         c.walls.push(run.report.tick_loop_wall_s.max(1e-9));
                         c.last = Some(run);
