@@ -62,6 +62,9 @@ pub struct Launched {
     pub injected: Vec<Injected>,
     /// The service type the processes ran on.
     pub transport: TransportKind,
+    /// The world left its report yet exited with an error: it could not finish what it
+    /// records (`--record`; the error is in its log). The run itself is the report's.
+    pub world_failed_after_report: bool,
 }
 
 /// A scripted process fault as the launcher carried it out.
@@ -732,6 +735,8 @@ fn launch_in<S: TransportService>(
     let report_path = run.report_path();
     let world_status = world_status.ok_or_else(|| anyhow!("world status lost"))?;
     let report_file = std::fs::read(&report_path);
+    let world_failed_after_report =
+        report_file.is_ok() && failure.is_none() && !world_status.success();
     let mut report: RunReport = match (report_file, failure) {
         (Ok(bytes), None) => postcard::from_bytes(&bytes)
             .with_context(|| format!("decoding {}", report_path.display()))?,
@@ -778,6 +783,7 @@ fn launch_in<S: TransportService>(
         restarts,
         injected,
         transport: s.transport.kind,
+        world_failed_after_report,
     })
 }
 

@@ -63,6 +63,12 @@ pub fn run<S: TransportService>(
         watchdog_ns: WATCHDOG.as_nanos() as u64,
     };
     let mut machine = WorldMachine::new(&scenario, timeouts, monotonic_ns())?;
+    // Before the pin: the recorder's writer thread keeps the CPUs this thread has now, so
+    // that it can run beside the chain instead of queueing behind the world on its CPU.
+    let mut recorder = match &opts.record {
+        Some(o) => Some(Recorder::create(&scenario, o.clone())?),
+        None => None,
+    };
     if let Some(cpu) = machine.plan().world_cpu()
         && let Err(e) = pin_to_cpu(cpu)
     {
@@ -123,10 +129,6 @@ pub fn run<S: TransportService>(
         .create()
         .map_err(|e| port_err("snapshot")(&e))?;
     let mut snap = Snapshotter::new(&scenario);
-    let mut recorder = match &opts.record {
-        Some(o) => Some(Recorder::create(&scenario, o.clone())?),
-        None => None,
-    };
     bootstrap.announce_ready()?;
 
     let mut events = EventLog::new(Some(&run.events_path()));
@@ -296,10 +298,12 @@ pub fn run<S: TransportService>(
     let loop_wall = monotonic_ns().saturating_sub(machine.loop_started_ns());
     publish_snapshot(&snapshots, snap.fill(&machine, monotonic_ns()));
     let report = machine.into_report(loop_wall);
-    if let Some(r) = &mut recorder {
-        r.finish(Some(&report));
-    }
+    let recorded = recorder.map(|r| r.finish(Some(&report)));
+    // The report first: a failed recording fails the world's exit, not the run it recorded.
     write_report(run, &report)?;
+    if let Some(Err(e)) = recorded {
+        return Err(e.into());
+    }
     Ok(report)
 }
 

@@ -179,7 +179,8 @@ fn log_recording(path: &std::path::Path) {
 /// Exit status of `run --verify` when the processes and the simulator disagree.
 pub const VERIFY_MISMATCH: u8 = 4;
 
-/// Exit status of a finished run: 0 completed, 1 failed, 3 diverged, 130 interrupted.
+/// Exit status of a finished run: 0 completed, 1 failed, 3 diverged, 130 interrupted (and 1
+/// for a completed run whose `--record` failed: `recording_failed_code`).
 pub fn exit_code(r: &RunReport) -> u8 {
     match r.outcome {
         Outcome::Completed => 0,
@@ -187,6 +188,13 @@ pub fn exit_code(r: &RunReport) -> u8 {
         Outcome::Interrupted => 130,
         Outcome::Failed(_) => 1,
     }
+}
+
+/// The exit status of a run whose recording failed: a completed run's 0 becomes 1 (a
+/// script that goes on to use the file must not take a cut one for whole); another
+/// outcome's status stays, it says more.
+fn recording_failed_code(code: u8) -> u8 {
+    if code == 0 { 1 } else { code }
 }
 
 fn finish(
@@ -314,7 +322,10 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             scenario_path: args.scenario.clone(),
         },
     )?;
-    if let Some(r) = &record {
+    let recording_failed = record.is_some() && launched.world_failed_after_report;
+    if let Some(r) = &record
+        && !recording_failed
+    {
         log_recording(&r.path);
     }
     let mut summary = summary::build(
@@ -331,8 +342,19 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             injected: launched.injected.clone(),
         },
     );
+    let recorded = |code: u8| match record.as_ref().filter(|_| recording_failed) {
+        Some(r) => {
+            eprintln!(
+                "error: the recording {} is incomplete: the world could not write it (its error above)",
+                r.path.display()
+            );
+            recording_failed_code(code)
+        }
+        None => code,
+    };
     if !args.verify {
-        return finish(&s, &args, &launched.report, &summary, format);
+        let code = finish(&s, &args, &launched.report, &summary, format)?;
+        return Ok(recorded(code));
     }
     let reference = sim::simulate(&s, |_| {}).context("--verify: the in-process run")?;
     let matches = reference.final_state_hash() == launched.report.final_state_hash()
@@ -350,7 +372,7 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
     });
     let code = finish(&s, &args, &launched.report, &summary, format)?;
     if matches {
-        return Ok(code);
+        return Ok(recorded(code));
     }
     let unscripted = launched.restarts.iter().any(|r| r.reason == "policy")
         || launched.report.faults.iter().any(|f| {
@@ -395,11 +417,11 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
         None => None,
     };
     let report = sim::simulate_recorded(&s, recorder.as_mut(), |_| {})?;
-    if let Some(r) = &mut recorder {
-        r.finish(Some(&report));
-        if let Some(p) = r.paths().first() {
-            log_recording(p);
-        }
+    let recorded = recorder.map(|r| r.finish(Some(&report)));
+    if let Some(Ok(files)) = &recorded
+        && let Some(p) = files.first()
+    {
+        log_recording(p);
     }
     let pid = std::process::id();
     let summary = summary::build(
@@ -416,5 +438,10 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
             injected: crate::launcher::Injected::scripted(&s),
         },
     );
-    finish(&s, &args, &report, &summary, format)
+    let code = finish(&s, &args, &report, &summary, format)?;
+    if let Some(Err(e)) = recorded {
+        eprintln!("error: {e}");
+        return Ok(recording_failed_code(code));
+    }
+    Ok(code)
 }
