@@ -217,6 +217,16 @@ impl WakePlan {
             .and_then(|c| self.cpus[c])
     }
 
+    /// The CPU indices the chains are pinned to (as [`pin_to_cpu`] takes them; the world's
+    /// is the first chain's), each once; empty when not pinning.
+    #[must_use]
+    pub fn pinned_cpus(&self) -> Vec<usize> {
+        let mut c: Vec<usize> = self.cpus.iter().flatten().copied().collect();
+        c.sort_unstable();
+        c.dedup();
+        c
+    }
+
     /// The world's CPU, if pinning: the first chain's.
     #[must_use]
     pub fn world_cpu(&self) -> Option<usize> {

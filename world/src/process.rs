@@ -63,10 +63,15 @@ pub fn run<S: TransportService>(
         watchdog_ns: WATCHDOG.as_nanos() as u64,
     };
     let mut machine = WorldMachine::new(&scenario, timeouts, monotonic_ns())?;
-    // Before the pin: the recorder's writer thread keeps the CPUs this thread has now, so
-    // that it can run beside the chain instead of queueing behind the world on its CPU.
+    // Before the pin, while this thread may still use every CPU the process may: the
+    // recorder's writer thread goes to those the chains leave free (N = 5 on 2 CPUs: one
+    // chain, so the whole second CPU), else anywhere, never queued behind the world alone.
     let mut recorder = match &opts.record {
-        Some(o) => Some(Recorder::create(&scenario, o.clone())?),
+        Some(o) => Some(Recorder::create_beside(
+            &scenario,
+            o.clone(),
+            &machine.plan().pinned_cpus(),
+        )?),
         None => None,
     };
     if let Some(cpu) = machine.plan().world_cpu()

@@ -227,16 +227,47 @@ pub struct Recorder {
 impl Recorder {
     /// A recorder writing `opts.path` for scenario `s` (the resolved one the processes get).
     ///
-    /// Its writer thread runs on the CPUs the calling thread may use now: make it before
-    /// pinning the caller to one CPU.
+    /// Its writer thread runs on the CPUs the calling thread may use now.
     ///
     /// # Errors
     /// [`RecordError`]: the file cannot be created or its header written, or the writer
     /// thread cannot be started.
     pub fn create(s: &Scenario, opts: RecordOptions) -> Result<Self, RecordError> {
+        Self::create_on(s, opts, None)
+    }
+
+    /// As [`Recorder::create`], the writer thread kept off the CPUs of `busy` (indices as
+    /// `wake::pin_to_cpu` takes them: the chains' of the world's wake plan) while the
+    /// calling thread may use others. Call it before pinning the caller.
+    ///
+    /// # Errors
+    /// As [`Recorder::create`].
+    pub fn create_beside(
+        s: &Scenario,
+        opts: RecordOptions,
+        busy: &[usize],
+    ) -> Result<Self, RecordError> {
+        let allowed = vtolflock_common::rt::allowed_cpus().unwrap_or_default();
+        let taken: Vec<usize> = busy
+            .iter()
+            .filter_map(|&i| vtolflock_common::rt::nth_cpu(&allowed, i))
+            .collect();
+        let free: Vec<usize> = allowed
+            .iter()
+            .copied()
+            .filter(|c| !taken.contains(c))
+            .collect();
+        Self::create_on(s, opts, (!free.is_empty()).then_some(free))
+    }
+
+    fn create_on(
+        s: &Scenario,
+        opts: RecordOptions,
+        cpus: Option<Vec<usize>>,
+    ) -> Result<Self, RecordError> {
         let every = opts.rate.every_ticks(s.rate_hz);
         let processes = opts.runner == "processes";
-        let handle = writer::Handle::spawn(writer::FileWriter::create(s, opts, every)?)?;
+        let handle = writer::Handle::spawn(writer::FileWriter::create(s, opts, every)?, cpus)?;
         let handle = Box::new(handle);
         let mut r = Self::new(s, Sink::File(handle), every);
         r.processes = processes;

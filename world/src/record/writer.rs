@@ -376,10 +376,11 @@ impl FileWriter {
 /// The writer thread's body: batches in, written, sent back to be refilled.
 fn run(
     mut w: FileWriter,
+    cpus: Option<Vec<usize>>,
     queue: Receiver<Batch>,
     spent: Sender<Batch>,
 ) -> Result<Vec<PathBuf>, RecordError> {
-    leave_the_chain();
+    leave_the_chain(cpus.as_deref());
     while let Ok(mut b) = queue.recv() {
         if w.write(&b)? {
             return Ok(w.paths());
@@ -394,14 +395,19 @@ fn run(
     Ok(w.paths())
 }
 
-/// The thread starts with the world's scheduling, SCHED_FIFO under `run --rt`, where it
-/// would preempt the chain it is meant to keep out of the way of: back to the normal
-/// scheduler. (Its CPUs are the process's: the recorder is made before the world pins itself
-/// to one CPU.)
-fn leave_the_chain() {
+/// Out of the lockstep chain's way. The thread starts with the world's scheduling,
+/// SCHED_FIFO under `run --rt`, where it would preempt the chain: back to the normal
+/// scheduler. And on `cpus` (the CPUs the chains leave free), if given: the run's critical
+/// path is the chain's hand-offs, and a writer on one of their CPUs delays one of them.
+fn leave_the_chain(cpus: Option<&[usize]>) {
     let normal = libc::sched_param { sched_priority: 0 };
     // SAFETY: a valid sched_param; pid 0 is the calling thread. A refusal leaves it as it is.
     unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &normal) };
+    if let Some(cpus) = cpus
+        && let Err(e) = vtolflock_common::rt::set_affinity(cpus)
+    {
+        tracing::debug!("recording: the writer stays on the world's CPUs ({e})");
+    }
 }
 
 /// The tick loop's end of the writer thread.
@@ -417,17 +423,17 @@ pub struct Handle {
 }
 
 impl Handle {
-    /// Starts the writer thread on `w`.
+    /// Starts the writer thread on `w`, on `cpus` if given (else where the caller may run).
     ///
     /// # Errors
     /// [`RecordError::Thread`]: the thread cannot be started.
-    pub fn spawn(w: FileWriter) -> Result<Self, RecordError> {
+    pub fn spawn(w: FileWriter, cpus: Option<Vec<usize>>) -> Result<Self, RecordError> {
         let path = w.opts.path.clone();
         let (queue, from_loop) = std::sync::mpsc::sync_channel(QUEUE_BATCHES);
         let (to_loop, spent) = std::sync::mpsc::channel();
         let thread = std::thread::Builder::new()
             .name("record".into())
-            .spawn(move || run(w, from_loop, to_loop))
+            .spawn(move || run(w, cpus, from_loop, to_loop))
             .map_err(|io| RecordError::Thread {
                 path: path.clone(),
                 io,
@@ -580,7 +586,7 @@ mod tests {
         std::fs::create_dir_all(&dir).expect("dir");
         let path = dir.join("order.mcap");
         let w = FileWriter::create(&s, options(path.clone()), 20).expect("create");
-        let mut h = Handle::spawn(w).expect("spawn");
+        let mut h = Handle::spawn(w, None).expect("spawn");
         fill(&mut h, &s, 0..2_501);
         let files = h
             .finish(Some(RunEnd {
@@ -622,7 +628,7 @@ mod tests {
         let mut opts = options(path.clone());
         opts.split_bytes = Some(1);
         let w = FileWriter::create(&s, opts, 20).expect("create");
-        let mut h = Handle::spawn(w).expect("spawn");
+        let mut h = Handle::spawn(w, None).expect("spawn");
         // Far more batches than the queue holds: with the writer gone, none may wait.
         fill(&mut h, &s, 0..50_000);
         h.hand_over();
