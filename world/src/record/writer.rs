@@ -395,14 +395,40 @@ fn run(
     Ok(w.paths())
 }
 
-/// Out of the lockstep chain's way. The thread starts with the world's scheduling,
-/// SCHED_FIFO under `run --rt`, where it would preempt the chain: back to the normal
-/// scheduler. And on `cpus` (the CPUs the chains leave free), if given: the run's critical
-/// path is the chain's hand-offs, and a writer on one of their CPUs delays one of them.
+/// The writer's time slice, ns: the longest the fair scheduler takes (Linux 6.12 and later
+/// clamp a custom slice to 0.1–100 ms; earlier kernels ignore it).
+const WRITER_SLICE_NS: u64 = 100_000_000;
+
+/// Out of the lockstep chain's way, without giving up the writer's fair share of the CPU.
+///
+/// The thread starts with the world's scheduling, SCHED_FIFO under `run --rt`, where it
+/// would preempt the chain: it goes back to the normal scheduler. There, with a long time
+/// slice: EEVDF gives a task a virtual deadline a slice ahead, so a chain process woken
+/// while the writer runs has the earlier deadline and preempts it at once. With the default
+/// slice it may wait out part of the writer's (measured: recording cost 4–10 % of the real-time
+/// factor at N = 5; with the long slice, none measurable). A higher nice value did as well
+/// on a quiet machine, but shrinks the writer's share: on a loaded one it could not keep up,
+/// and the tick loop would wait for it. And on `cpus` (those the chains leave free), if
+/// given: a writer on a chain's CPU takes turns with it.
 fn leave_the_chain(cpus: Option<&[usize]>) {
-    let normal = libc::sched_param { sched_priority: 0 };
-    // SAFETY: a valid sched_param; pid 0 is the calling thread. A refusal leaves it as it is.
-    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &normal) };
+    let attr = libc::sched_attr {
+        size: std::mem::size_of::<libc::sched_attr>() as u32,
+        sched_policy: libc::SCHED_OTHER as u32,
+        sched_flags: 0,
+        sched_nice: 0,
+        sched_priority: 0,
+        sched_runtime: WRITER_SLICE_NS,
+        sched_deadline: 0,
+        sched_period: 0,
+    };
+    // SAFETY: a valid, initialised sched_attr of the size given; pid 0 is the calling
+    // thread. The kernel only reads it.
+    let set = unsafe { libc::syscall(libc::SYS_sched_setattr, 0, &raw const attr, 0) };
+    if set != 0 {
+        let normal = libc::sched_param { sched_priority: 0 };
+        // SAFETY: as above; a refusal leaves the thread as it is.
+        unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &normal) };
+    }
     if let Some(cpus) = cpus
         && let Err(e) = vtolflock_common::rt::set_affinity(cpus)
     {
