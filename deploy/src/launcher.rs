@@ -64,6 +64,9 @@ pub struct Launched {
     pub transport: TransportKind,
     /// `run --host` on the world's host: what the bridge reported.
     pub bridge: Option<vtolflock_bridge::process::BridgeReport>,
+    /// The world left its report yet exited with an error: it could not finish what it
+    /// records (`--record`; the error is in its log). The run itself is the report's.
+    pub world_failed_after_report: bool,
 }
 
 /// A scripted process fault as the launcher carried it out.
@@ -779,6 +782,8 @@ fn launch_in<S: TransportService>(
     let report_path = run.report_path();
     let world_status = world_status.ok_or_else(|| anyhow!("world status lost"))?;
     let report_file = std::fs::read(&report_path);
+    let world_failed_after_report =
+        report_file.is_ok() && failure.is_none() && !world_status.success();
     let mut report: RunReport = match (report_file, failure) {
         (Ok(bytes), None) => postcard::from_bytes(&bytes)
             .with_context(|| format!("decoding {}", report_path.display()))?,
@@ -829,6 +834,7 @@ fn launch_in<S: TransportService>(
         restarts,
         injected,
         transport: s.transport.kind,
+        world_failed_after_report,
     })
 }
 

@@ -63,6 +63,17 @@ pub fn run<S: TransportService>(
         watchdog_ns: WATCHDOG.as_nanos() as u64,
     };
     let mut machine = WorldMachine::new(&scenario, timeouts, monotonic_ns())?;
+    // Before the pin, while this thread may still use every CPU the process may: the
+    // recorder's writer thread goes to those the chains leave free (N = 5 on 2 CPUs: one
+    // chain, so the whole second CPU), else anywhere, never queued behind the world alone.
+    let mut recorder = match &opts.record {
+        Some(o) => Some(Recorder::create_beside(
+            &scenario,
+            o.clone(),
+            &machine.plan().pinned_cpus(),
+        )?),
+        None => None,
+    };
     if let Some(cpu) = machine.plan().world_cpu()
         && let Err(e) = pin_to_cpu(cpu)
     {
@@ -123,10 +134,6 @@ pub fn run<S: TransportService>(
         .create()
         .map_err(|e| port_err("snapshot")(&e))?;
     let mut snap = Snapshotter::new(&scenario);
-    let mut recorder = match &opts.record {
-        Some(o) => Some(Recorder::create(&scenario, o.clone())?),
-        None => None,
-    };
     bootstrap.announce_ready()?;
 
     let mut events = EventLog::new(Some(&run.events_path()));
@@ -296,10 +303,12 @@ pub fn run<S: TransportService>(
     let loop_wall = machine.tick_loop_wall_ns(monotonic_ns());
     publish_snapshot(&snapshots, snap.fill(&machine, monotonic_ns()));
     let report = machine.into_report(loop_wall);
-    if let Some(r) = &mut recorder {
-        r.finish(Some(&report));
-    }
+    let recorded = recorder.map(|r| r.finish(Some(&report)));
+    // The report first: a failed recording fails the world's exit, not the run it recorded.
     write_report(run, &report)?;
+    if let Some(Err(e)) = recorded {
+        return Err(e.into());
+    }
     Ok(report)
 }
 
