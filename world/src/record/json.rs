@@ -14,9 +14,37 @@ use vtolflock_common::messages::ScanMsg;
 use vtolflock_common::vehicle::VehicleState;
 
 /// `/state_hash`.
+///
+/// Written digit by digit, not with `write!`: it is the one message of every tick, and the
+/// formatting machinery (padding, width) was a tenth of the writer thread's time.
 pub fn hash(buf: &mut String, tick: u64, hash: u64) {
     buf.clear();
-    let _ = write!(buf, r#"{{"tick":{tick},"hash":"{hash:016x}"}}"#);
+    buf.push_str(r#"{"tick":"#);
+    decimal(buf, tick);
+    buf.push_str(r#","hash":""#);
+    for shift in (0..16).rev() {
+        let digit = ((hash >> (4 * shift)) & 0xf) as u8;
+        buf.push(char::from(b"0123456789abcdef"[digit as usize]));
+    }
+    buf.push_str(r#""}"#);
+}
+
+/// `v` in decimal, as `{v}` writes it.
+fn decimal(buf: &mut String, v: u64) {
+    let mut digits = [0u8; 20];
+    let mut at = digits.len();
+    let mut v = v;
+    loop {
+        at -= 1;
+        digits[at] = b'0' + (v % 10) as u8;
+        v /= 10;
+        if v == 0 {
+            break;
+        }
+    }
+    for &d in &digits[at..] {
+        buf.push(char::from(d));
+    }
 }
 
 /// What one view frame draws from: the flock at one tick.
@@ -454,6 +482,21 @@ mod tests {
         let mut s = String::new();
         num(&mut s, f64::NAN, 4);
         assert_eq!(s, "null");
+    }
+
+    #[test]
+    fn the_hash_message_is_what_format_writes() {
+        for (tick, h) in [
+            (0, 0),
+            (9, 0xf),
+            (10, 0x0123_4567_89ab_cdef),
+            (20_000, 0x47f2_21eb_55b5_a668),
+            (u64::MAX, u64::MAX),
+        ] {
+            let mut got = String::new();
+            hash(&mut got, tick, h);
+            assert_eq!(got, format!(r#"{{"tick":{tick},"hash":"{h:016x}"}}"#));
+        }
     }
 
     #[test]

@@ -136,6 +136,11 @@ impl FileWriter {
         let mut writer = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_threads(0)
+            // Level 1, not zstd's default 3: for these small JSON messages it compressed
+            // both faster (the writer thread's CPU is what recording costs a saturated
+            // machine) and smaller (paper 1.45 MB against 1.51 MB, swarm-20 full rate 19.3
+            // against 21.4 MB).
+            .compression_level(1)
             .chunk_size(Some(CHUNK_BYTES))
             .profile("")
             .library(format!("vtolflock {}", env!("CARGO_PKG_VERSION")))
