@@ -97,7 +97,10 @@ host() {
             "$@"
             rc=$?
             if [[ -n $LEFTOVERS ]]; then
-                { printf "%s:" "$VTOLFLOCK_HOST"; find /dev/shm /tmp/vtolflock -mindepth 1 -printf "%p "; echo; } >>"$LEFTOVERS"
+                # One write per host: both hosts may end at once, and one short O_APPEND write
+                # is never interleaved with the other one.
+                left=$(find /dev/shm /tmp/vtolflock -mindepth 1 -printf "%p ")
+                printf "%s:%s\n" "$VTOLFLOCK_HOST" "$left" >>"$LEFTOVERS"
             fi
             exit $rc' bash "$@"
 }
