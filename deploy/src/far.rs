@@ -6,15 +6,15 @@
 //! (the bridge exits, and the agents, which watch it as their world, stop fail-safe as when
 //! the world dies on one host). Every child is reaped and the namespace removed either way.
 
-use crate::launcher::{AGENT_EXIT_GRACE, LaunchOptions, RunGuard, describe_exit, raise_fd_limit};
+use crate::launcher::{
+    AGENT_EXIT_GRACE, LaunchOptions, RunGuard, ScenarioServer, describe_exit, raise_fd_limit,
+};
 use anyhow::{Context, Result, anyhow, bail};
-use iceoryx2::port::update_connections::UpdateConnections;
 use std::time::{Duration, Instant};
-use vtolflock_common::events::Signal;
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Scenario;
-use vtolflock_common::services::{self, port_err};
+use vtolflock_common::services;
 use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 
 /// This host's part of a multi-host run.
@@ -170,58 +170,13 @@ fn launch_in<S: TransportService>(
     let local: Vec<usize> = (0..s.agents.len())
         .filter(|&i| host.runs_agent(s, i))
         .collect();
-    let (config, hello, ready) = services::bootstrap_create(&node, local.len() + 1)?;
-    let mut resolved = s.clone();
-    resolved.transport = s.transport.resolved(s.agents.len());
-    let bytes = resolved.to_bytes().context("encoding the scenario")?;
-    let publisher = config
-        .publisher_builder()
-        .initial_max_slice_len(bytes.len())
-        .create()
-        .map_err(|e| port_err("bootstrap/config")(&e))?;
-    publisher
-        .loan_slice_uninit(bytes.len())
-        .map_err(|e| port_err("bootstrap/config")(&e))?
-        .write_from_slice(&bytes)
-        .send()
-        .map_err(|e| port_err("bootstrap/config")(&e))?;
-    let hello = hello
-        .listener_builder()
-        .create()
-        .map_err(|e| port_err("bootstrap/hello")(&e))?;
-    let ready = ready
-        .notifier_builder()
-        .create()
-        .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
-    let serve = |timeout: Duration| -> Result<bool> {
-        let mut bridge_ready = false;
-        let mut hellos = 0;
-        services::wait_events(
-            &hello,
-            |e| match Signal::from(e.id) {
-                Signal::Hello => hellos += 1,
-                Signal::Ready => bridge_ready = true,
-                _ => {}
-            },
-            timeout,
-            "bootstrap/hello",
-        )?;
-        if hellos > 0 {
-            publisher
-                .update_connections()
-                .map_err(|e| anyhow!("delivering the scenario: {e:?}"))?;
-            ready
-                .notify_with_custom_event_id(Signal::ConfigReady.id())
-                .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
-        }
-        Ok(bridge_ready)
-    };
+    let server = ScenarioServer::new(&node, s, local.len() + 1)?;
     let interrupted = || node.wait(Duration::ZERO).is_err();
 
     let bridge_pid = guard.spawn(Role::Bridge, &host.bridge_args(run))?;
     // The bridge is ready once every far host has answered (or it gives up and exits).
     let deadline = Instant::now() + Duration::from_secs(host.connect_timeout_s + 30);
-    while !serve(Duration::from_millis(50))? {
+    while !server.serve(Duration::from_millis(50))? {
         if let Some(e) = guard.reap().into_iter().next() {
             bail!(
                 "host {:?}: the bridge (pid {}) {} before every far host answered (its error is above)",
@@ -253,7 +208,7 @@ fn launch_in<S: TransportService>(
     let mut bridge_status = None;
     let mut sent_term = false;
     loop {
-        serve(Duration::from_millis(5))?;
+        server.serve(Duration::from_millis(5))?;
         let ended = guard.reap();
         if ended.iter().any(|e| e.role != Role::Bridge) {
             // Releases a dead agent's ports; the bridge forwards the NotifierDead signal.

@@ -335,6 +335,95 @@ pub(crate) fn raise_fd_limit(agents: usize) -> Result<()> {
     Ok(())
 }
 
+/// The launcher's side of the bootstrap: hands the resolved scenario to every child that
+/// says hello, and reports the Ready of the one child whose Ready ends start-up (the world
+/// on the world's host, the bridge on a far host).
+pub(crate) struct ScenarioServer<S: TransportService> {
+    /// The scenario as the children get it.
+    resolved: Scenario,
+    publisher: iceoryx2::port::publisher::Publisher<S, [u8], ()>,
+    hello: iceoryx2::port::listener::Listener<S>,
+    config_ready: iceoryx2::port::notifier::Notifier<S>,
+}
+
+impl<S: TransportService> ScenarioServer<S> {
+    /// Creates the bootstrap's services for `children` processes and publishes `s`, resolved.
+    ///
+    /// # Errors
+    /// The services or ports cannot be created, or the scenario cannot be encoded or sent.
+    pub(crate) fn new(
+        node: &iceoryx2::node::Node<S>,
+        s: &Scenario,
+        children: usize,
+    ) -> Result<Self> {
+        let (config, hello, ready) = services::bootstrap_create(node, children)?;
+        // Resolved here once, so every child computes the same wake plan.
+        let mut resolved = s.clone();
+        resolved.transport = s.transport.resolved(s.agents.len());
+        let bytes = resolved.to_bytes().context("encoding the scenario")?;
+        let publisher = config
+            .publisher_builder()
+            .initial_max_slice_len(bytes.len())
+            .create()
+            .map_err(|e| port_err("bootstrap/config")(&e))?;
+        publisher
+            .loan_slice_uninit(bytes.len())
+            .map_err(|e| port_err("bootstrap/config")(&e))?
+            .write_from_slice(&bytes)
+            .send()
+            .map_err(|e| port_err("bootstrap/config")(&e))?;
+        let hello = hello
+            .listener_builder()
+            .create()
+            .map_err(|e| port_err("bootstrap/hello")(&e))?;
+        let config_ready = ready
+            .notifier_builder()
+            .create()
+            .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
+        Ok(Self {
+            resolved,
+            publisher,
+            hello,
+            config_ready,
+        })
+    }
+
+    /// The scenario as the children get it (transport resolved).
+    pub(crate) fn resolved(&self) -> &Scenario {
+        &self.resolved
+    }
+
+    /// One step of a launcher's loop: waits up to `timeout` for hellos and delivers the
+    /// scenario to whoever said one; true when a Ready came. Other signals (the world's
+    /// Fault) only wake the wait: their requests sit in their own queue.
+    ///
+    /// # Errors
+    /// The wait, the delivery or the config-ready notification fails.
+    pub(crate) fn serve(&self, timeout: Duration) -> Result<bool> {
+        let mut ready = false;
+        let mut hellos = 0;
+        services::wait_events(
+            &self.hello,
+            |e| match Signal::from(e.id) {
+                Signal::Hello => hellos += 1,
+                Signal::Ready => ready = true,
+                _ => {}
+            },
+            timeout,
+            "bootstrap/hello",
+        )?;
+        if hellos > 0 {
+            self.publisher
+                .update_connections()
+                .map_err(|e| anyhow!("delivering the scenario: {e:?}"))?;
+            self.config_ready
+                .notify_with_custom_event_id(Signal::ConfigReady.id())
+                .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
+        }
+        Ok(ready)
+    }
+}
+
 /// Runs the scenario as separate processes.
 ///
 /// # Errors
@@ -404,30 +493,8 @@ fn launch_in<S: TransportService>(
         )
     })?;
     let children = s.agents.len() + 3;
-    let (config, hello, ready) = services::bootstrap_create(&node, children)?;
-    // Resolved here once, so every child computes the same wake plan.
-    let mut resolved = s.clone();
-    resolved.transport = s.transport.resolved(s.agents.len());
-    let bytes = resolved.to_bytes().context("encoding the scenario")?;
-    let publisher = config
-        .publisher_builder()
-        .initial_max_slice_len(bytes.len())
-        .create()
-        .map_err(|e| port_err("bootstrap/config")(&e))?;
-    publisher
-        .loan_slice_uninit(bytes.len())
-        .map_err(|e| port_err("bootstrap/config")(&e))?
-        .write_from_slice(&bytes)
-        .send()
-        .map_err(|e| port_err("bootstrap/config")(&e))?;
-    let hello = hello
-        .listener_builder()
-        .create()
-        .map_err(|e| port_err("bootstrap/hello")(&e))?;
-    let ready = ready
-        .notifier_builder()
-        .create()
-        .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
+    let server = ScenarioServer::new(&node, s, children)?;
+    let resolved = server.resolved();
     let status = services::status(&node)?
         .subscriber_builder()
         .create()
@@ -441,31 +508,6 @@ fn launch_in<S: TransportService>(
         .create()
         .map_err(|e| port_err("world wake")(&e))?;
 
-    // One step of the launcher's loop: serve hellos, note the world's Ready (and, in the
-    // run, its fault requests, which sit in their own queue).
-    let serve = |timeout: Duration| -> Result<bool> {
-        let mut world_ready = false;
-        let mut hellos = 0;
-        services::wait_events(
-            &hello,
-            |e| match Signal::from(e.id) {
-                Signal::Hello => hellos += 1,
-                Signal::Ready => world_ready = true,
-                _ => {}
-            },
-            timeout,
-            "bootstrap/hello",
-        )?;
-        if hellos > 0 {
-            publisher
-                .update_connections()
-                .map_err(|e| anyhow!("delivering the scenario: {e:?}"))?;
-            ready
-                .notify_with_custom_event_id(Signal::ConfigReady.id())
-                .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
-        }
-        Ok(world_ready)
-    };
     let interrupted = || node.wait(Duration::ZERO).is_err();
     let fail_on_exit = |guard: &mut RunGuard| -> Result<()> {
         if let Some(e) = guard.reap().into_iter().next() {
@@ -483,7 +525,7 @@ fn launch_in<S: TransportService>(
     world_args.extend(opts.world_args.iter().cloned());
     let world_pid = guard.spawn(Role::World, &world_args)?;
     let deadline = Instant::now() + STARTUP_TIMEOUT;
-    while !serve(Duration::from_millis(50))? {
+    while !server.serve(Duration::from_millis(50))? {
         fail_on_exit(&mut guard)?;
         if interrupted() {
             bail!("interrupted during start-up");
@@ -542,7 +584,7 @@ fn launch_in<S: TransportService>(
     };
     let _view = match opts.view {
         Some(addr) => {
-            let v = crate::view::ViewServer::start(&run, &resolved, addr)?;
+            let v = crate::view::ViewServer::start(&run, resolved, addr)?;
             tracing::info!("live view at {}", v.url());
             Some(v)
         }
@@ -552,7 +594,7 @@ fn launch_in<S: TransportService>(
         view: _view.as_ref().map(crate::view::ViewServer::url),
         ..info
     };
-    info.write(&run, &resolved);
+    info.write(&run, resolved);
     let mut restarts_written = 0;
     let draw = opts.progress && std::io::stderr().is_terminal();
     let mut progress = StartupProgress::new(started, draw);
@@ -579,7 +621,7 @@ fn launch_in<S: TransportService>(
     let mut world_killed_at: Option<u64> = None;
     loop {
         // 5 ms: how soon a dead child is reaped and its node cleaned up (see below).
-        serve(Duration::from_millis(5))?;
+        server.serve(Duration::from_millis(5))?;
         while let Ok(Some(m)) = status.receive() {
             let p = *m.payload();
             let now = RunPhase::try_from(p.phase).unwrap_or(RunPhase::Finished);
@@ -668,7 +710,7 @@ fn launch_in<S: TransportService>(
         if restarts.len() != restarts_written {
             restarts_written = restarts.len();
             info.agent_pids.clone_from(&agent_pids);
-            info.write(&run, &resolved);
+            info.write(&run, resolved);
         }
         let ended = guard.reap();
         if ended.iter().any(|e| e.role != Role::World) {
