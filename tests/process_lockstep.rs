@@ -57,6 +57,19 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
             "{hop}: {h}"
         );
     }
+    // CPU per tick: every process used some, the busiest agent at least the mean, and a
+    // single thread no more than the wall time of a tick (plus the stop broadcast after it).
+    let cpu = |k: &str| {
+        first["cpu"][k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("cpu.{k}: {}", first["cpu"]))
+    };
+    let wall_us = first["tick_loop_wall_s"].as_f64().expect("wall") * 1e6 / 20_000.0;
+    assert!(cpu("world_us_per_tick") > 0.0 && cpu("agent_us_per_tick") > 0.0);
+    assert!(cpu("agent_max_us_per_tick") >= cpu("agent_us_per_tick"));
+    for k in ["world_us_per_tick", "agent_max_us_per_tick"] {
+        assert!(cpu(k) <= 1.05 * wall_us, "{k}: {} µs of a {wall_us} µs tick", cpu(k));
+    }
 
     // Distinct processes: five agents, a world, none of them this test.
     let mut pids: Vec<u64> = first["agent_pids"]
@@ -81,6 +94,7 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
     assert_clean(&sb, &again);
     let sim = json(&sb.run(&["sim", "--format", "json"], LONG));
     assert_eq!(sim["runner"], "in-process");
+    assert!(sim["cpu"].is_null(), "no processes, no per-process CPU: {}", sim["cpu"]);
     assert_eq!(sim["final_state_hash"], first["final_state_hash"]);
     assert_eq!(sim["final_states"], first["final_states"]);
 }

@@ -5,6 +5,7 @@ use crate::core::AgentCoreError;
 use crate::protocol::{AgentAction, AgentCounters, AgentInput, AgentMachine};
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
+use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
 use vtolflock_common::latency::{AgentExitFile, HopRecorder, LatencyError};
 use vtolflock_common::messages::{CommandMsg, NeighbourMsg, monotonic_ns};
@@ -157,6 +158,7 @@ pub fn run<S: TransportService>(
     let mut neighbour_hop = HopRecorder::new()?;
     // A protocol error ends the agent, after the Failed command the machine sent for it.
     let mut failure: Option<AgentCoreError> = None;
+    let mut cpu = TickCpu::new();
     loop {
         for action in out.drain(..) {
             match action {
@@ -216,6 +218,7 @@ pub fn run<S: TransportService>(
                         link_delayed: link.delayed,
                         rejoins: c.rejoins,
                         stale_ticks: machine.core().stale_ticks(),
+                        cpu_ns_per_tick: cpu.per_tick_ns(c.ticks),
                         ..AgentExitFile::default()
                     };
                     write_exit_file(run, id, file, &sense_hop, &neighbour_hop);
@@ -263,6 +266,7 @@ pub fn run<S: TransportService>(
             if let Err(e) = machine.handle(AgentInput::Tick { count: tokens }, &mut out) {
                 failure = Some(e);
             }
+            cpu.start_after_first(machine.counters().ticks);
             continue;
         }
         tracing::debug!(id, last_tick = machine.last_tick(), "agent idle");

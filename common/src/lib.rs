@@ -1,6 +1,7 @@
 //! Shared by every role: payloads, service names, the iceoryx2 set-up, scenarios, maths.
 
 pub mod bootstrap;
+pub mod cpu;
 pub mod events;
 pub mod graph;
 pub mod latency;

@@ -935,7 +935,7 @@ impl StartupProgress {
 }
 
 /// Adds what the agents left in the run directory as they exited (their sense and
-/// neighbour histograms and their counters) to the world's report. An agent that died left
+/// neighbour histograms, their counters and CPU time per tick) to the world's report. An agent that died left
 /// nothing; its hops and counts are simply missing.
 fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
     use vtolflock_common::latency::{AgentExitFile, HopRecorder};
@@ -943,6 +943,7 @@ fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
     let (Ok(mut sense), Ok(mut neighbour)) = (HopRecorder::new(), HopRecorder::new()) else {
         return;
     };
+    let mut agent_cpu: Vec<f64> = Vec::with_capacity(s.agents.len());
     for a in &s.agents {
         let Ok(bytes) = std::fs::read(run.agent_latency_path(a.id)) else {
             continue;
@@ -956,6 +957,7 @@ fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
         counters.link_delayed += file.link_delayed;
         counters.rejoin_requests += file.rejoins;
         counters.stale_neighbour_ticks += file.stale_ticks;
+        agent_cpu.extend(file.cpu_ns_per_tick);
         if let (Ok(s1), Ok(n1)) = (
             HopRecorder::from_bytes(&file.sense),
             HopRecorder::from_bytes(&file.neighbour),
@@ -965,6 +967,16 @@ fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
         }
     }
     report.counters = Some(counters);
+    if let Some(c) = &mut report.cpu
+        && !agent_cpu.is_empty()
+    {
+        c.agent_us_per_tick = Some(agent_cpu.iter().sum::<f64>() / agent_cpu.len() as f64 / 1e3);
+        c.agent_max_us_per_tick = agent_cpu
+            .iter()
+            .copied()
+            .reduce(f64::max)
+            .map(|ns| ns / 1e3);
+    }
     if let Some(l) = &mut report.latency {
         l.sense = Some(sense.stats()).filter(|h| h.count > 0);
         l.neighbour = Some(neighbour.stats()).filter(|h| h.count > 0);

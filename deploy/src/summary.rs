@@ -87,6 +87,9 @@ pub struct Summary {
     /// Per hop (`sense`, `neighbour`, `command`, `tick`): {count, p50_us, p90_us, p99_us,
     /// p999_us, max_us}; null in-process.
     pub latency: Option<vtolflock_world::report::LatencyReport>,
+    /// CPU time per tick, µs, from the end of the first tick on: {world_us_per_tick,
+    /// agent_us_per_tick (mean), agent_max_us_per_tick}; null in-process.
+    pub cpu: Option<vtolflock_world::report::CpuReport>,
     /// Real-time runs: {misses (per agent id), total_misses, miss_rate, overruns}; else null.
     pub realtime: Option<RealtimeSummary>,
     /// `run --verify`: {sim_final_state_hash, matches}, the in-process simulator's run of the
@@ -203,6 +206,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
             clamped_commands: r.clamped_commands.iter().sum(),
         },
         latency: r.latency.clone(),
+        cpu: r.cpu,
         verify: None,
         hosts: None,
         bridge: None,
@@ -331,6 +335,16 @@ impl Summary {
                     );
                 }
             }
+        }
+        if let Some(c) = &self.cpu {
+            let us = |v: Option<f64>| v.map_or("-".to_owned(), |v| format!("{v:.1}"));
+            let _ = writeln!(
+                o,
+                "cpu per tick   world {} us, agents {} us mean, {} us max",
+                us(c.world_us_per_tick),
+                us(c.agent_us_per_tick),
+                us(c.agent_max_us_per_tick)
+            );
         }
         for f in &self.faults {
             let what = match f.cause {

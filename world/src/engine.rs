@@ -278,6 +278,7 @@ impl WorldEngine {
             counters: None,
             latency: None,
             realtime: None,
+            cpu: None,
         }
     }
 }

@@ -9,6 +9,7 @@ use crate::record::{RecordError, RecordOptions, Recorder};
 use crate::report::RunReport;
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
+use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
 use vtolflock_common::messages::monotonic_ns;
 use vtolflock_common::role::Role;
@@ -145,7 +146,9 @@ pub fn run<S: TransportService>(
         r.observe(&machine, None, &out, monotonic_ns());
     }
     let mut waits: u64 = 0;
+    let mut cpu = TickCpu::new();
     loop {
+        cpu.start_after_first(machine.tick());
         for action in out.drain(..) {
             match action {
                 WorldAction::Sense { index, msg } => {
@@ -301,8 +304,14 @@ pub fn run<S: TransportService>(
     }
     tracing::debug!(waits, "world: tick loop done");
     let loop_wall = machine.tick_loop_wall_ns(monotonic_ns());
+    let world_cpu = cpu.per_tick_ns(machine.tick());
     publish_snapshot(&snapshots, snap.fill(&machine, monotonic_ns()));
-    let report = machine.into_report(loop_wall);
+    let mut report = machine.into_report(loop_wall);
+    report.cpu = Some(crate::report::CpuReport {
+        world_us_per_tick: world_cpu.map(|ns| ns / 1e3),
+        agent_us_per_tick: None,
+        agent_max_us_per_tick: None,
+    });
     let recorded = recorder.map(|r| r.finish(Some(&report)));
     // The report first: a failed recording fails the world's exit, not the run it recorded.
     write_report(run, &report)?;

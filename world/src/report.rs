@@ -266,7 +266,21 @@ pub struct RunReport {
     pub latency: Option<LatencyReport>,
     /// Deadline accounting of a real-time run.
     pub realtime: Option<RealtimeReport>,
+    /// CPU time per tick of the world and the agents (processes only).
+    pub cpu: Option<CpuReport>,
     pub series: Series,
+}
+
+/// What a tick costs each process in CPU time (see `vtolflock_common::cpu`): from the end
+/// of its first tick to its last, ÷ the ticks between, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CpuReport {
+    /// The world's tick loop (its main thread; the recorder's writer thread is not in it).
+    pub world_us_per_tick: Option<f64>,
+    /// Mean over the agents that left an exit file.
+    pub agent_us_per_tick: Option<f64>,
+    /// The busiest of them.
+    pub agent_max_us_per_tick: Option<f64>,
 }
 
 impl RunReport {
@@ -305,6 +319,7 @@ impl RunReport {
             counters: None,
             latency: None,
             realtime: None,
+            cpu: None,
             series: Series::new(s.agents.iter().map(|a| a.id).collect(), 0),
         }
     }

@@ -27,14 +27,19 @@ pub enum BenchCommand {
     /// every agent its own process, tick loop only (start-up excluded). Each figure is the
     /// median of `--repeat` runs, framework and skeletons taking turns. The per-agent tick
     /// cost is the framework's tick wall time ÷ N, in same-CPU hand-offs (p50; futex and
-    /// pipe). Prints the hand-off floors and a markdown table.
+    /// pipe). Beside it, where the tick goes: each process's CPU time per tick (the
+    /// scheduler's account, from the end of the first timed tick on), the world's and an
+    /// agent's, framework and skeletons alike. Prints the hand-off floors and two markdown
+    /// tables.
     ///
     /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "load_1min": [at start, at end],
     /// "repeat", "handoff": [{"mechanism", "placement", "cpus", "one_way"}], "skeletons": [{"agents",
-    /// "transport", "ticks", "loop_wall_s", "ticks_per_s"}], "rows": [{"agents", "transport",
+    /// "transport", "ticks", "loop_wall_s", "ticks_per_s", "world_cpu_us", "agent_cpu_us"}],
+    /// "rows": [{"agents", "transport",
     /// "transport_used", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s",
     /// "real_time_factor", "ticks_per_s", "tick_wall_us", "vs_datagram_skeleton",
-    /// "vs_futex_skeleton", "tick_cost_per_agent_handoffs", "tick_cost_per_agent_pipe_handoffs"}]},
+    /// "vs_futex_skeleton", "tick_cost_per_agent_handoffs", "tick_cost_per_agent_pipe_handoffs",
+    /// "world_cpu_us", "agent_cpu_us", "agent_max_cpu_us"}]},
     /// where "mechanism" is "futex" | "pipe", "placement" is "same-cpu" | "across-cpus",
     /// "cpus" is [this process, peer], "one_way" is {"count",
     /// "p50_us", "p90_us", "p99_us", "p999_us", "max_us"}, "transport" is "ipc" | "ipc-futex"
@@ -346,6 +351,10 @@ struct SkeletonRow {
     /// Median over the repeats.
     loop_wall_s: f64,
     ticks_per_s: f64,
+    /// CPU time per tick, µs (medians over the repeats): the world's, and an agent's (mean
+    /// over the agents).
+    world_cpu_us: Option<f64>,
+    agent_cpu_us: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -369,6 +378,11 @@ struct Row {
     tick_cost_per_agent_handoffs: Option<f64>,
     /// The same in same-CPU pipe hand-offs (`perf bench sched pipe`'s unit).
     tick_cost_per_agent_pipe_handoffs: Option<f64>,
+    /// CPU time per tick, µs (medians over the repeats): the world's, an agent's (mean over
+    /// the agents) and the busiest agent's.
+    world_cpu_us: Option<f64>,
+    agent_cpu_us: Option<f64>,
+    agent_max_cpu_us: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -422,6 +436,8 @@ struct FrameworkConfig {
     spin_us: Option<u64>,
     scenario: Scenario,
     walls: Vec<f64>,
+    /// Per run: world, agent mean and agent max CPU µs per tick.
+    cpus: [Vec<f64>; 3],
     last: Option<crate::launcher::Launched>,
 }
 
@@ -504,16 +520,18 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                             spin_us,
                             scenario,
                             walls: Vec::new(),
+                            cpus: Default::default(),
                             last: None,
                         });
                     }
                 }
             }
         }
-        let mut skeleton_walls: Vec<(TransportKind, Vec<f64>)> = TransportKind::ALL
-            .iter()
-            .map(|&k| (k, Vec::new()))
-            .collect();
+        let mut skeleton_runs: Vec<(TransportKind, Vec<super::bench_floor::SkeletonRun>)> =
+            TransportKind::ALL
+                .iter()
+                .map(|&k| (k, Vec::new()))
+                .collect();
         let warmup = (ticks / 10).min(100);
         for r in 0..repeat {
             for c in &mut configs {
@@ -547,6 +565,16 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                     }
                     Ok(run) => {
                         c.walls.push(run.report.tick_loop_wall_s.max(1e-9));
+                        if let Some(cpu) = run.report.cpu {
+                            let figures = [
+                                cpu.world_us_per_tick,
+                                cpu.agent_us_per_tick,
+                                cpu.agent_max_us_per_tick,
+                            ];
+                            for (v, f) in c.cpus.iter_mut().zip(figures) {
+                                v.extend(f);
+                            }
+                        }
                         c.last = Some(run);
                     }
                     Err(e) => {
@@ -564,9 +592,9 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             // favours neither.
             let order: Vec<usize> = if r % 2 == 0 { vec![0, 1] } else { vec![1, 0] };
             for i in order {
-                let kind = skeleton_walls[i].0;
+                let kind = skeleton_runs[i].0;
                 match super::bench_floor::skeleton(kind, n, ticks, warmup) {
-                    Ok(wall) => skeleton_walls[i].1.push(wall.as_secs_f64().max(1e-9)),
+                    Ok(run) => skeleton_runs[i].1.push(run),
                     Err(e)
                         if e.downcast_ref::<super::bench_floor::Interrupted>()
                             .is_some() =>
@@ -581,14 +609,26 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             }
         }
         let mut skeleton_rate = [None, None];
-        for (i, (kind, walls)) in skeleton_walls.into_iter().enumerate() {
-            let Some(wall) = median(walls) else { continue };
+        for (i, (kind, runs)) in skeleton_runs.into_iter().enumerate() {
+            let Some(wall) = median(
+                runs.iter()
+                    .map(|r| r.wall.as_secs_f64().max(1e-9))
+                    .collect(),
+            ) else {
+                continue;
+            };
             let row = SkeletonRow {
                 agents: n,
                 transport: kind,
                 ticks,
                 loop_wall_s: wall,
                 ticks_per_s: ticks as f64 / wall,
+                world_cpu_us: median(runs.iter().map(|r| r.world_cpu_us_per_tick).collect()),
+                agent_cpu_us: median(
+                    runs.iter()
+                        .filter_map(|r| r.agent_cpu_us_per_tick)
+                        .collect(),
+                ),
             };
             skeleton_rate[i] = Some(row.ticks_per_s);
             skeletons.push(row);
@@ -597,6 +637,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             let (Some(wall), Some(run)) = (median(c.walls), c.last) else {
                 continue;
             };
+            let [world_cpu, agent_cpu, agent_max_cpu] = c.cpus.map(median);
             let r = &run.report;
             let ticks_per_s = r.ticks as f64 / wall;
             let tick_wall_us = 1e6 / ticks_per_s;
@@ -617,6 +658,9 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                     .map(|h| tick_wall_us / n.max(1) as f64 / h.max(1e-9)),
                 tick_cost_per_agent_pipe_handoffs: pipe_us
                     .map(|h| tick_wall_us / n.max(1) as f64 / h.max(1e-9)),
+                world_cpu_us: world_cpu,
+                agent_cpu_us: agent_cpu,
+                agent_max_cpu_us: agent_max_cpu,
             };
             tracing::info!(n, wake = %c.wake, spin = ?c.spin_us, rtf = row.real_time_factor, "bench run done");
             rows.push(row);
@@ -747,7 +791,46 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
             "\n* the process drivers do not take `[transport] kind` yet: these rows ran on ipc."
         );
     }
+    cpu_table(doc, &mut out);
     out
+}
+
+/// Where the tick goes: CPU µs per tick of the world and of an agent, framework beside the
+/// skeletons of the same N.
+fn cpu_table(doc: &LockstepDoc, out: &mut String) {
+    use std::fmt::Write;
+    let us = |v: Option<f64>| fmt_opt(v, |v| format!("{v:.1}"));
+    let skeleton = |n: usize, kind: TransportKind| {
+        doc.skeletons
+            .iter()
+            .find(|s| s.agents == n && s.transport == kind)
+            .map_or_else(
+                || "—".to_string(),
+                |s| format!("{} / {}", us(s.world_cpu_us), us(s.agent_cpu_us)),
+            )
+    };
+    let _ = writeln!(
+        out,
+        "\nCPU time per tick, µs (world / agent: the agents' mean; framework also the busiest agent):\n"
+    );
+    let _ = writeln!(
+        out,
+        "| N | transport | framework world / agent (max) | datagram skeleton world / agent | futex skeleton world / agent |"
+    );
+    let _ = writeln!(out, "|---:|---|---:|---:|---:|");
+    for r in &doc.rows {
+        let _ = writeln!(
+            out,
+            "| {} | {} | {} / {} ({}) | {} | {} |",
+            r.agents,
+            r.transport,
+            us(r.world_cpu_us),
+            us(r.agent_cpu_us),
+            us(r.agent_max_cpu_us),
+            skeleton(r.agents, TransportKind::Ipc),
+            skeleton(r.agents, TransportKind::IpcFutex),
+        );
+    }
 }
 
 #[cfg(test)]
@@ -851,6 +934,9 @@ mod tests {
             vs_futex_skeleton: Some(0.25),
             tick_cost_per_agent_handoffs: Some(10.0),
             tick_cost_per_agent_pipe_handoffs: None,
+            world_cpu_us: Some(40.0),
+            agent_cpu_us: Some(12.5),
+            agent_max_cpu_us: Some(30.0),
         };
         let doc = LockstepDoc {
             machine: super::super::bench_latency::machine(),
@@ -869,6 +955,8 @@ mod tests {
                     ticks: 10,
                     loop_wall_s: 0.0005,
                     ticks_per_s: 20_000.0,
+                    world_cpu_us: Some(20.0),
+                    agent_cpu_us: Some(8.0),
                 },
                 SkeletonRow {
                     agents: 5,
@@ -876,12 +964,19 @@ mod tests {
                     ticks: 10,
                     loop_wall_s: 0.00025,
                     ticks_per_s: 40_000.0,
+                    world_cpu_us: Some(10.0),
+                    agent_cpu_us: None,
                 },
             ],
             rows: vec![row(TransportKind::Ipc), row(TransportKind::IpcFutex)],
         };
         let t = lockstep_table(&doc);
-        let rows: Vec<&str> = t.lines().filter(|l| l.starts_with("| ")).collect();
+        let (speed, cpu) = t.split_once("CPU time per tick").expect("two tables");
+        assert!(
+            cpu.contains("| 5 | ipc | 40.0 / 12.5 (30.0) | 20.0 / 8.0 | 10.0 / — |"),
+            "{t}"
+        );
+        let rows: Vec<&str> = speed.lines().filter(|l| l.starts_with("| ")).collect();
         assert_eq!(rows.len(), 3, "{t}");
         let cells = rows[0].matches('|').count();
         assert!(rows.iter().all(|r| r.matches('|').count() == cells), "{t}");

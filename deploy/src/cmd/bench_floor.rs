@@ -510,14 +510,24 @@ pub fn handoff_peer(args: HandoffPeerArgs) -> Result<u8> {
 ///
 /// # Errors
 /// Set-up failures, a peer that dies, an answer out of order, or an interruption.
-pub fn skeleton(kind: TransportKind, n: usize, ticks: u64, warmup: u64) -> Result<Duration> {
+/// One skeleton run's timed part.
+#[derive(Debug, Clone, Copy)]
+pub struct SkeletonRun {
+    pub wall: Duration,
+    /// CPU time per tick of the world (this thread), µs.
+    pub world_cpu_us_per_tick: f64,
+    /// Mean over the agents (their `/proc/PID/schedstat`), µs; `None` if one vanished.
+    pub agent_cpu_us_per_tick: Option<f64>,
+}
+
+pub fn skeleton(kind: TransportKind, n: usize, ticks: u64, warmup: u64) -> Result<SkeletonRun> {
     match kind {
         TransportKind::Ipc => skeleton_world::<Ipc>(n, ticks, warmup),
         TransportKind::IpcFutex => skeleton_world::<IpcFutex>(n, ticks, warmup),
     }
 }
 
-fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Result<Duration> {
+fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Result<SkeletonRun> {
     let n32 = u32::try_from(n).map_err(|_| anyhow!("{n} skeleton agents are too many"))?;
     let mut guard = FloorGuard::new()?;
     let node = services::node::<S>(&guard.run, Role::World)?;
@@ -605,8 +615,30 @@ fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Res
     // Only against a hang: a tick of N agents takes well under N ms even on a loaded machine.
     let deadline =
         Duration::from_secs(60) + Duration::from_millis(ticks + warmup).saturating_mul(10 + n32);
-    let watchdog = Watchdog::start::<S>(guard.run.clone(), n, pids, deadline);
-    let result = tick_loop(&node, &listener, &answers, &senses, &wakes, ticks, warmup);
+    let watchdog = Watchdog::start::<S>(guard.run.clone(), n, pids.clone(), deadline);
+    // CPU time of every process at the start of the timed part (all waiting then, so
+    // their accounts are exact) and at its end.
+    let agent_cpu_ns = || -> Option<u64> {
+        pids.iter()
+            .map(|&p| vtolflock_common::cpu::main_thread_cpu_ns(p as u32))
+            .sum()
+    };
+    let mut at_start = (0, None);
+    let ports = WorldPorts {
+        node: &node,
+        listener: &listener,
+        answers: &answers,
+        senses: &senses,
+        wakes: &wakes,
+    };
+    let result = tick_loop(&ports, ticks, warmup, &mut || {
+        at_start = (vtolflock_common::cpu::thread_cpu_ns(), agent_cpu_ns());
+    });
+    let world_cpu_ns = vtolflock_common::cpu::thread_cpu_ns().saturating_sub(at_start.0);
+    let agents_cpu_ns = at_start
+        .1
+        .zip(agent_cpu_ns())
+        .map(|(from, to)| to.saturating_sub(from));
     let peer_died = watchdog.stop();
     let wall = match (result, peer_died) {
         (Ok(wall), None) => wall,
@@ -632,27 +664,47 @@ fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Res
     if let Err(e) = guard.wait_peers(limit) {
         tracing::warn!("skeleton N = {n}, {}: {e:#}; the rest are killed", S::KIND);
     }
-    Ok(wall)
+    let per_tick_us = |ns: u64| ns as f64 / ticks.max(1) as f64 / 1e3;
+    Ok(SkeletonRun {
+        wall,
+        world_cpu_us_per_tick: per_tick_us(world_cpu_ns),
+        agent_cpu_us_per_tick: agents_cpu_ns.map(|ns| per_tick_us(ns) / n.max(1) as f64),
+    })
 }
 
 type Publisher<S> = iceoryx2::port::publisher::Publisher<S, SkeletonMsg, ()>;
 type Subscriber<S> = iceoryx2::port::subscriber::Subscriber<S, SkeletonMsg, ()>;
 
+/// The skeleton world's ports.
+struct WorldPorts<'a, S: TransportService> {
+    node: &'a Node<S>,
+    listener: &'a iceoryx2::port::listener::Listener<S>,
+    answers: &'a Subscriber<S>,
+    senses: &'a [Publisher<S>],
+    wakes: &'a [iceoryx2::port::notifier::Notifier<S>],
+}
+
 /// The timed part: per tick one sample and one wake-up to each agent, then block until all
-/// answers are in. Returns the wall time of the `ticks` ticks after `warmup`.
+/// answers are in. Returns the wall time of the `ticks` ticks after `warmup`; `at_start`
+/// runs just before they start.
 fn tick_loop<S: TransportService>(
-    node: &Node<S>,
-    listener: &iceoryx2::port::listener::Listener<S>,
-    answers: &Subscriber<S>,
-    senses: &[Publisher<S>],
-    wakes: &[iceoryx2::port::notifier::Notifier<S>],
+    ports: &WorldPorts<'_, S>,
     ticks: u64,
     warmup: u64,
+    at_start: &mut dyn FnMut(),
 ) -> Result<Duration> {
+    let WorldPorts {
+        node,
+        listener,
+        answers,
+        senses,
+        wakes,
+    } = *ports;
     let n = senses.len();
     let mut t0 = Instant::now();
     for k in 0..warmup + ticks {
         if k == warmup {
+            at_start();
             t0 = Instant::now();
         }
         // A signal that lands outside the blocking wait does not interrupt it: look now and
