@@ -68,7 +68,11 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
     assert!(cpu("world_us_per_tick") > 0.0 && cpu("agent_us_per_tick") > 0.0);
     assert!(cpu("agent_max_us_per_tick") >= cpu("agent_us_per_tick"));
     for k in ["world_us_per_tick", "agent_max_us_per_tick"] {
-        assert!(cpu(k) <= 1.05 * wall_us, "{k}: {} µs of a {wall_us} µs tick", cpu(k));
+        assert!(
+            cpu(k) <= 1.05 * wall_us,
+            "{k}: {} µs of a {wall_us} µs tick",
+            cpu(k)
+        );
     }
 
     // Distinct processes: five agents, a world, none of them this test.
@@ -94,7 +98,11 @@ fn paper_scenario_converges_in_separate_processes_and_matches_the_simulator() {
     assert_clean(&sb, &again);
     let sim = json(&sb.run(&["sim", "--format", "json"], LONG));
     assert_eq!(sim["runner"], "in-process");
-    assert!(sim["cpu"].is_null(), "no processes, no per-process CPU: {}", sim["cpu"]);
+    assert!(
+        sim["cpu"].is_null(),
+        "no processes, no per-process CPU: {}",
+        sim["cpu"]
+    );
     assert_eq!(sim["final_state_hash"], first["final_state_hash"]);
     assert_eq!(sim["final_states"], first["final_states"]);
 }

@@ -12,6 +12,7 @@ use vtolflock_common::messages::{CommandMsg, NeighbourMsg, monotonic_ns};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::spin::AdaptiveSpin;
 use vtolflock_common::transport::TransportService;
 use vtolflock_common::wake::pin_to_cpu;
 
@@ -153,7 +154,7 @@ pub fn run<S: TransportService>(
     std::thread::sleep(opts.test_startup_delay);
     let mut out: Vec<AgentAction> = Vec::with_capacity(8);
     machine.ready(&mut out);
-    let spin = scenario.transport.spin();
+    let mut spin = AdaptiveSpin::new(scenario.transport.spin());
     let mut sense_hop = HopRecorder::new()?;
     let mut neighbour_hop = HopRecorder::new()?;
     // A protocol error ends the agent, after the Failed command the machine sent for it.
@@ -230,17 +231,20 @@ pub fn run<S: TransportService>(
             return Err(e.into());
         }
         let mut tokens = 0;
-        services::spin_then_wait(
+        // The wait is for the tick after the last one run.
+        let budget = spin.budget(machine.last_tick().wrapping_add(1));
+        let woke = services::spin_then_wait(
             &wake,
             |e| {
                 if Signal::from(e.id) == Signal::Tick {
                     tokens += e.count;
                 }
             },
-            spin,
+            budget,
             opts.watchdog,
             "agent wake",
         )?;
+        spin.record(budget, woke.caught);
         while let Some(s) = sense.receive().map_err(|e| port_err("sense")(&e))? {
             sense_hop.record_since(s.payload().send_ns, monotonic_ns());
             machine.handle(AgentInput::Sense(s.payload()), &mut out)?;

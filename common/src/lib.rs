@@ -15,6 +15,7 @@ pub mod rt;
 pub mod run;
 pub mod scenario;
 pub mod services;
+pub mod spin;
 pub mod transport;
 pub mod vehicle;
 pub mod wake;

@@ -747,9 +747,19 @@ pub fn block_events<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
     }
 }
 
+/// What [`spin_then_wait`] saw.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SpinWait {
+    /// Events seen.
+    pub seen: u64,
+    /// The poll caught them within its budget (a yield that came back late does not count:
+    /// on a loaded machine that is what the poll costs).
+    pub caught: bool,
+}
+
 /// Like [`wait_events`], but first polls the listener for up to `spin`, yielding the CPU
 /// between polls: on one CPU the process being waited for then runs without a full
-/// sleep/wake-up cycle. Returns the number of events seen.
+/// sleep/wake-up cycle. How long to poll is [`crate::spin::AdaptiveSpin`]'s to say.
 ///
 /// # Errors
 /// [`ServiceError::Port`] for real listener failures.
@@ -759,7 +769,7 @@ pub fn spin_then_wait<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
     spin: std::time::Duration,
     timeout: std::time::Duration,
     service: &str,
-) -> Result<u64, ServiceError> {
+) -> Result<SpinWait, ServiceError> {
     let mut seen = 0;
     if !spin.is_zero() {
         let until = std::time::Instant::now() + spin;
@@ -770,10 +780,14 @@ pub fn spin_then_wait<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
                     callback(e);
                 })
                 .map_err(|e| port_err(service)(&e))?;
+            let now = std::time::Instant::now();
             if seen > 0 {
-                return Ok(seen);
+                return Ok(SpinWait {
+                    seen,
+                    caught: now <= until,
+                });
             }
-            if std::time::Instant::now() >= until {
+            if now >= until {
                 break;
             }
             // SAFETY: sched_yield has no preconditions.
@@ -789,7 +803,10 @@ pub fn spin_then_wait<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
         timeout,
         service,
     )?;
-    Ok(seen)
+    Ok(SpinWait {
+        seen,
+        caught: false,
+    })
 }
 
 /// The pid of the live node of `role` in this run (waits up to 5 s for it to appear).
@@ -849,7 +866,13 @@ mod tests {
                 std::time::Duration::ZERO,
                 "planner wake",
             )?;
-            assert_eq!(seen, 0);
+            assert_eq!(
+                seen,
+                SpinWait {
+                    seen: 0,
+                    caught: false
+                }
+            );
             assert!(
                 started.elapsed() < std::time::Duration::from_secs(2),
                 "{:?}",

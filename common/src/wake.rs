@@ -39,9 +39,11 @@ pub struct TransportParams {
     /// Resolved once by the launcher, so that every process (pinned or not) computes the same
     /// plan.
     pub cpus: usize,
-    /// Before blocking on a wake-up, poll for it this long (yielding between polls), µs.
-    /// Default: 0 on `ipc-futex`; on `ipc` 50 up to 64 agents, 0 above (spinning processes
-    /// crowd out the working ones).
+    /// Before blocking on a wake-up, poll for it up to this long (yielding between polls),
+    /// µs; a process whose polls keep missing stops polling, and probes again now and then
+    /// ([`crate::spin::AdaptiveSpin`]). Default: 50 up to
+    /// 64 agents, 0 above (a chain member waits most of the tick for its predecessor on the
+    /// same CPU, and a poll there only takes that CPU from the others).
     pub spin_us: Option<u64>,
 }
 
@@ -69,16 +71,10 @@ impl TransportParams {
             self.chains = WakePlan::auto_chains(n, self.cpus);
         }
         if self.spin_us.is_none() {
-            // Futex wake-ups are cheap enough to block at once, and spinning with
-            // sched_yield hands the CPU to any other runnable task for its whole slice: on a
-            // loaded 2-CPU machine, 50 µs of spin made N = 5 3.8× and N = 20 6× slower in
-            // `bench lockstep` (docs/benchmarks.md). Datagram wake-ups keep their measured
-            // default.
-            self.spin_us = Some(match self.kind {
-                crate::transport::TransportKind::IpcFutex => 0,
-                crate::transport::TransportKind::Ipc if n <= 64 => 50,
-                crate::transport::TransportKind::Ipc => 0,
-            });
+            // On a quiet 2-vCPU VM a 50 µs poll made N = 5 3.5× and N = 20 1.4× faster on
+            // futex wake-ups and cost N = 100 10 % (docs/benchmarks.md); on a loaded one a
+            // fixed poll made N = 5 3.8× slower, which the adaptive budget turns off.
+            self.spin_us = Some(if n <= 64 { 50 } else { 0 });
         }
         self
     }
@@ -306,11 +302,11 @@ mod tests {
             cpus: 2,
             ..TransportParams::default()
         };
-        // Small flocks: broadcast, unpinned; spinning only on datagram wake-ups.
+        // Small flocks: broadcast, unpinned, a poll before blocking on either kind.
         let small = WakePlan::new(5, &auto);
         assert_eq!(small.heads(), vec![0, 1, 2, 3, 4]);
         assert_eq!(small.world_cpu(), None);
-        assert_eq!(auto.resolved(5).spin_us, Some(0));
+        assert_eq!(auto.resolved(5).spin_us, Some(50));
         let datagram = TransportParams {
             kind: crate::transport::TransportKind::Ipc,
             ..auto

@@ -15,6 +15,7 @@ use vtolflock_common::messages::monotonic_ns;
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::spin::AdaptiveSpin;
 use vtolflock_common::transport::TransportService;
 use vtolflock_common::wake::pin_to_cpu;
 
@@ -147,6 +148,7 @@ pub fn run<S: TransportService>(
     }
     let mut waits: u64 = 0;
     let mut cpu = TickCpu::new();
+    let mut adaptive = AdaptiveSpin::new(scenario.transport.spin());
     loop {
         cpu.start_after_first(machine.tick());
         for action in out.drain(..) {
@@ -234,6 +236,14 @@ pub fn run<S: TransportService>(
             Duration::from_nanos(until_ns.saturating_sub(now))
         };
         let (mut fault_done, mut node_died) = (false, false);
+        // A real-time poll (`Wait::Poll`) is the machine's own; only the lockstep spin adapts.
+        let spin = if matches!(wait, Wait::Events { .. }) {
+            adaptive
+                .budget(machine.tick())
+                .min(Duration::from_nanos(spin_ns))
+        } else {
+            Duration::from_nanos(spin_ns)
+        };
         let woke = services::spin_then_wait(
             &listener,
             |e| match Signal::from(e.id) {
@@ -241,10 +251,14 @@ pub fn run<S: TransportService>(
                 Signal::NotifierDead => node_died = true,
                 _ => {}
             },
-            Duration::from_nanos(spin_ns),
+            spin,
             block,
             "world wake",
         )?;
+        if matches!(wait, Wait::Events { .. }) {
+            adaptive.record(spin, woke.caught);
+        }
+        let woke = woke.seen;
         let mut received = 0;
         if fault_done {
             received += 1;
