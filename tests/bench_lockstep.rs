@@ -124,6 +124,8 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         assert!(s["ticks"].as_u64().unwrap_or(0) >= 500, "{s}");
         positive("skeleton ticks/s", &s["ticks_per_s"]);
         positive("skeleton wall", &s["loop_wall_s"]);
+        positive("skeleton world CPU", &s["world_cpu_us"]);
+        positive("skeleton agent CPU", &s["agent_cpu_us"]);
     }
 
     // By default a framework row per transport, each run on the transport it names.
@@ -140,9 +142,17 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             "vs_futex_skeleton",
             "tick_cost_per_agent_handoffs",
             "tick_cost_per_agent_pipe_handoffs",
+            "world_cpu_us",
+            "agent_cpu_us",
+            "agent_max_cpu_us",
         ] {
             positive(k, &r[k]);
         }
+        assert!(r["agent_max_cpu_us"].as_f64() >= r["agent_cpu_us"].as_f64(), "{r}");
+        // One thread cannot use more CPU than the tick's wall time (the world's CPU time
+        // also holds the stop broadcast after the last tick: a little slack).
+        let wall = r["tick_wall_us"].as_f64().expect("wall");
+        assert!(r["world_cpu_us"].as_f64().expect("cpu") <= 1.2 * wall, "{r}");
     }
     assert_nothing_left(&sb, pid);
 
@@ -182,14 +192,20 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         2 * placements.len(),
         "{table}"
     );
-    let rows: Vec<&str> = table.lines().filter(|l| l.starts_with("| ")).collect();
-    assert_eq!(rows.len(), 1 + 2, "{table}");
-    let cells = rows[0].matches('|').count();
-    assert!(
-        rows.iter().all(|r| r.matches('|').count() == cells),
-        "{table}"
-    );
-    assert!(rows.iter().any(|r| r.contains("| ipc-futex")), "{table}");
+    // Two tables: speed, then CPU time per tick; a header and a row per transport each.
+    let (speed, cpu) = table
+        .split_once("CPU time per tick")
+        .unwrap_or_else(|| panic!("no CPU table: {table}"));
+    for t in [speed, cpu] {
+        let rows: Vec<&str> = t.lines().filter(|l| l.starts_with("| ")).collect();
+        assert_eq!(rows.len(), 1 + 2, "{table}");
+        let cells = rows[0].matches('|').count();
+        assert!(
+            rows.iter().all(|r| r.matches('|').count() == cells),
+            "{table}"
+        );
+        assert!(rows.iter().any(|r| r.contains("| ipc-futex")), "{table}");
+    }
     assert_nothing_left(&sb, text_pid);
 }
 
