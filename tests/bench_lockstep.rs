@@ -148,11 +148,17 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         ] {
             positive(k, &r[k]);
         }
-        assert!(r["agent_max_cpu_us"].as_f64() >= r["agent_cpu_us"].as_f64(), "{r}");
+        assert!(
+            r["agent_max_cpu_us"].as_f64() >= r["agent_cpu_us"].as_f64(),
+            "{r}"
+        );
         // One thread cannot use more CPU than the tick's wall time (the world's CPU time
         // also holds the stop broadcast after the last tick: a little slack).
         let wall = r["tick_wall_us"].as_f64().expect("wall");
-        assert!(r["world_cpu_us"].as_f64().expect("cpu") <= 1.2 * wall, "{r}");
+        assert!(
+            r["world_cpu_us"].as_f64().expect("cpu") <= 1.2 * wall,
+            "{r}"
+        );
     }
     assert_nothing_left(&sb, pid);
 

@@ -2,8 +2,9 @@
 //! priority, and a set of CPUs.
 //!
 //! **One priority for every role.** Every busy loop of the transport hands the CPU on with
-//! `sched_yield` (`services::spin_then_wait`: agents up to 50 µs, the real-time world's
-//! command collection up to 0.8·dt of every tick), and under SCHED_FIFO a yield reaches only
+//! `sched_yield` (`services::spin_then_wait`: agents and the world up to 50 µs, and on the
+//! datagram kind the real-time world's command collection up to 0.8·dt of every tick), and
+//! under SCHED_FIFO a yield reaches only
 //! tasks of the *same* priority. A world above its agents would therefore starve every agent
 //! on its CPU for its whole collection poll (the commands it waits for could not be computed);
 //! agents above the world would hold the world's tick start back for their spins. At one

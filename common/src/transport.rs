@@ -122,14 +122,20 @@ impl iceoryx2::service::internal::ServiceInternal<IpcFutex> for IpcFutex {}
 /// carry the kind as an attribute, so processes of different kinds refuse each other).
 pub trait TransportService: iceoryx2::service::Service {
     const KIND: TransportKind;
+    /// A listener's timed wait ends on time to the µs. A futex sleep has a high-resolution
+    /// timer; a socket's receive timeout counts in scheduler ticks (4 ms at HZ = 250), so a
+    /// real-time budget of less than that is polled for on datagrams, never slept on.
+    const PRECISE_TIMED_WAIT: bool;
 }
 
 impl TransportService for Ipc {
     const KIND: TransportKind = TransportKind::Ipc;
+    const PRECISE_TIMED_WAIT: bool = false;
 }
 
 impl TransportService for IpcFutex {
     const KIND: TransportKind = TransportKind::IpcFutex;
+    const PRECISE_TIMED_WAIT: bool = true;
 }
 
 /// Which service type a run's processes use. Changes speed, never results.

@@ -213,7 +213,7 @@ pub fn run<S: TransportService>(
             publish_snapshot(&snapshots, snap.fill(&machine, now));
         }
         let wait = machine.wait(now);
-        let (until_ns, spin_ns) = match wait {
+        let (until_ns, max_spin) = match wait {
             Wait::Finished => break,
             Wait::Sleep { until_ns } => {
                 sleep_until(until_ns);
@@ -227,23 +227,22 @@ pub fn run<S: TransportService>(
                 )?;
                 continue;
             }
-            Wait::Poll { until_ns } => (until_ns, until_ns.saturating_sub(now)),
-            Wait::Events { until_ns, spin_ns } => (until_ns, spin_ns),
+            // A real-time budget. On a futex the wait sleeps until an agent's wake-up or
+            // the budget's end; on datagrams, whose timeouts are coarse, it polls to the end.
+            // (Polling on a futex too doubled the switches of its CPU's chain: every agent
+            // queued behind the yielding world, at N = 256 a 5–6 ms tick for 3.5 ms of work.)
+            Wait::Poll { until_ns } if !S::PRECISE_TIMED_WAIT => (until_ns, None),
+            Wait::Poll { until_ns } => (until_ns, Some(scenario.transport.spin())),
+            Wait::Events { until_ns, spin_ns } => (until_ns, Some(Duration::from_nanos(spin_ns))),
         };
-        let block = if matches!(wait, Wait::Poll { .. }) {
-            Duration::ZERO
-        } else {
-            Duration::from_nanos(until_ns.saturating_sub(now))
+        let left = Duration::from_nanos(until_ns.saturating_sub(now));
+        // (poll, block): an adaptive poll of at most `max` then a timed block, or a poll of
+        // all the time left.
+        let (spin, block) = match max_spin {
+            Some(max) => (adaptive.budget(machine.tick()).min(max), left),
+            None => (left, Duration::ZERO),
         };
         let (mut fault_done, mut node_died) = (false, false);
-        // A real-time poll (`Wait::Poll`) is the machine's own; only the lockstep spin adapts.
-        let spin = if matches!(wait, Wait::Events { .. }) {
-            adaptive
-                .budget(machine.tick())
-                .min(Duration::from_nanos(spin_ns))
-        } else {
-            Duration::from_nanos(spin_ns)
-        };
         let woke = services::spin_then_wait(
             &listener,
             |e| match Signal::from(e.id) {
@@ -255,7 +254,7 @@ pub fn run<S: TransportService>(
             block,
             "world wake",
         )?;
-        if matches!(wait, Wait::Events { .. }) {
+        if max_spin.is_some() {
             adaptive.record(spin, woke.caught);
         }
         let woke = woke.seen;
