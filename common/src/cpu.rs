@@ -9,13 +9,7 @@
 /// time; a syscall, not the vDSO: read it at the ends of a loop, not in every tick).
 #[must_use]
 pub fn thread_cpu_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime writes into the timespec we own; the clock exists on Linux.
-    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+    crate::messages::clock_ns(libc::CLOCK_THREAD_CPUTIME_ID)
 }
 
 /// CPU time of a process's main thread (or of any thread, given its id), ns: the first
