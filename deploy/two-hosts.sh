@@ -17,6 +17,7 @@
 # (SIGKILL host b's bridge, found among this script's descendants, this long after the start:
 # a crashed bridge), LEFTOVERS (a file
 # that gets each host's leftovers in /dev/shm and the run directory after its launcher ends).
+# SIGINT or SIGTERM to this script stops both hosts' launchers cleanly (exit status 130).
 set -euo pipefail
 
 if [[ $# -lt 1 ]]; then
@@ -51,17 +52,53 @@ ns_b=vtf-b-$tag
 veth_a=vtfa$tag
 veth_b=vtfb$tag
 pids=()
+# This script's descendants, breadth first (only processes it started).
+descendants() {
+    local todo=("$$") p c
+    while [[ ${#todo[@]} -gt 0 ]]; do
+        p=${todo[0]}
+        todo=("${todo[@]:1}")
+        for c in $(cat /proc/"$p"/task/*/children 2>/dev/null); do
+            echo "$c"
+            todo+=("$c")
+        done
+    done
+}
+# The hosts' launchers: SIGTERM to one is a clean stop (its children, its namespace), and the
+# wrapper around it still reports its leftovers. The wrappers themselves would die of the
+# signal and leave the launchers running.
+stop_launchers() {
+    local p
+    for p in $(descendants); do
+        if [[ $(tr '\0' ' ' <"/proc/$p/cmdline" 2>/dev/null) == "$bin run "*" --host "* ]]; then
+            kill -TERM "$p" 2>/dev/null || true
+        fi
+    done
+}
 cleanup() {
+    stop_launchers
     for p in "${pids[@]}"; do
-        kill "$p" 2>/dev/null || true
+        # The helpers (a timed cut, a timed kill) only sleep: end them; the hosts end with
+        # their launchers.
+        [[ " ${host_pids[*]:-} " == *" $p "* ]] || kill "$p" 2>/dev/null || true
     done
-    for p in "${pids[@]}"; do
-        wait "$p" 2>/dev/null || true
+    local deadline=$((SECONDS + 30)) late=0
+    for p in "${host_pids[@]:-}"; do
+        while kill -0 "$p" 2>/dev/null && ((SECONDS < deadline)); do sleep 0.1; done
+        kill -0 "$p" 2>/dev/null && late=1
     done
+    if [[ $late == 1 ]]; then
+        echo "two-hosts: a host did not stop within 30 s; killing what is left" >&2
+        for p in $(descendants); do
+            kill -KILL "$p" 2>/dev/null || true
+        done
+    fi
+    wait 2>/dev/null || true
     ip netns del "$ns_a" 2>/dev/null || true
     ip netns del "$ns_b" 2>/dev/null || true
     ip link del "$veth_a" 2>/dev/null || true
 }
+host_pids=()
 trap cleanup EXIT
 trap 'exit 130' INT TERM
 
@@ -108,6 +145,7 @@ host() {
 host "$ns_b" "$host_b" "$bin" run "$scenario" --host "$host_b" "${far_args[@]}" \
     > >(sed "s/^/[$host_b] /" >&2) 2>&1 &
 pids+=($!)
+host_pids+=($!)
 if [[ -n ${KILL_BRIDGE_AFTER_S:-} ]]; then
     far=${pids[0]}
     (
@@ -132,7 +170,13 @@ if [[ -n ${CUT_AFTER_S:-} ]]; then
     pids+=($!)
 fi
 set +e
-host "$ns_a" "$host_a" "$bin" run "$scenario" --host "$host_a" "${world_args[@]}"
+# In the background, so that a signal to this script is handled at once (bash runs a trap
+# only after the foreground command ends), then waited for.
+host "$ns_a" "$host_a" "$bin" run "$scenario" --host "$host_a" "${world_args[@]}" &
+world_host=$!
+pids+=("$world_host")
+host_pids+=("$world_host")
+wait "$world_host"
 rc=$?
 set -e
 # The far host ends by itself (the world's end, or the lost link): wait for it.

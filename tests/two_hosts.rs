@@ -488,3 +488,101 @@ fn the_interface_taken_down_mid_run_loses_the_far_agents_and_both_hosts_end_clea
     assert!(err.contains("[b] outcome        failed"), "{err}");
     assert_nothing_left(&r);
 }
+
+#[test]
+fn sigterm_to_the_script_stops_both_hosts_and_leaves_nothing() {
+    need_netns!();
+    // A 120 s run stopped a few seconds in: the script hands the signal to both hosts'
+    // launchers (its own wrappers would die of it and leave them running), and each stops
+    // its processes and empties its namespace before the script exits.
+    let dir = scratch("sigterm");
+    let leftovers = dir.join("leftovers");
+    // A path of this test's own, so that the launchers it started can be told from the other
+    // tests' (they run in parallel).
+    let scenario = variant("sigterm", "", "");
+    let mut child = Command::new(root().join("deploy/two-hosts.sh"))
+        .current_dir(root())
+        .arg(&scenario)
+        .args(["--duration-s", "120"])
+        .env("VTOLFLOCK", BIN)
+        .env("LEFTOVERS", &leftovers)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("two-hosts.sh starts");
+    let script = child.id();
+    // Once the world's host is ticking (its launcher says so on stderr), not during start-up.
+    let (ticking, seen) = std::sync::mpsc::channel();
+    let stderr = child.stderr.take().expect("stderr");
+    let reader = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if line.contains("ticking") {
+                let _ = ticking.send(());
+            }
+            all.push_str(&line);
+            all.push('\n');
+        }
+        all
+    });
+    let started = seen.recv_timeout(std::time::Duration::from_secs(120));
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    // SAFETY: a signal to the child this test started, by its pid.
+    assert_eq!(unsafe { libc::kill(script as i32, libc::SIGTERM) }, 0);
+    let out = child.wait_with_output().expect("the script ends");
+    let err = reader.join().expect("stderr reader");
+    assert!(started.is_ok(), "the world's host never ticked: {err}");
+    assert_eq!(out.status.code(), Some(130), "{err}");
+    let summary = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        summary.contains("outcome        interrupted"),
+        "{summary}\n{err}"
+    );
+    let left = std::fs::read_to_string(&leftovers).unwrap_or_default();
+    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(scenario.parent().expect("scratch dir"));
+    assert_nothing_left(&TwoHosts {
+        out,
+        summary: None,
+        leftovers: left,
+    });
+    let netns = Command::new("ip")
+        .args(["netns", "list"])
+        .output()
+        .expect("ip");
+    let netns = String::from_utf8_lossy(&netns.stdout);
+    assert!(
+        !netns.contains(&format!("-{script}")),
+        "namespaces left: {netns}"
+    );
+    // No launcher of this script is left: none runs this test's scenario file.
+    let ps = Command::new("pgrep")
+        .args([
+            "-f",
+            &format!("run {} .*--host", regex_escape(&scenario.to_string_lossy())),
+        ])
+        .output()
+        .expect("pgrep");
+    assert!(
+        ps.stdout.is_empty(),
+        "launchers left: {}",
+        String::from_utf8_lossy(&ps.stdout)
+    );
+}
+
+/// `s` as a literal in an extended regular expression.
+fn regex_escape(s: &str) -> String {
+    s.chars()
+        .flat_map(|c| {
+            let special = "\\.+*?()|[]{}^$".contains(c);
+            special
+                .then_some('\\')
+                .into_iter()
+                .chain(std::iter::once(c))
+        })
+        .collect()
+}
