@@ -126,6 +126,8 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         positive("skeleton wall", &s["loop_wall_s"]);
         positive("skeleton world CPU", &s["world_cpu_us"]);
         positive("skeleton agent CPU", &s["agent_cpu_us"]);
+        // It waits as the rows it is compared with (N = 2: the default 50 µs poll).
+        assert_eq!(s["spin_us"], 50, "{s}");
     }
 
     // By default a framework row per transport, each run on the transport it names.

@@ -770,30 +770,11 @@ pub fn spin_then_wait<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
     timeout: std::time::Duration,
     service: &str,
 ) -> Result<SpinWait, ServiceError> {
-    let mut seen = 0;
-    if !spin.is_zero() {
-        let until = std::time::Instant::now() + spin;
-        loop {
-            listener
-                .try_wait(|e| {
-                    seen += 1;
-                    callback(e);
-                })
-                .map_err(|e| port_err(service)(&e))?;
-            let now = std::time::Instant::now();
-            if seen > 0 {
-                return Ok(SpinWait {
-                    seen,
-                    caught: now <= until,
-                });
-            }
-            if now >= until {
-                break;
-            }
-            // SAFETY: sched_yield has no preconditions.
-            unsafe { libc::sched_yield() };
-        }
+    let polled = poll_events(listener, &mut callback, spin, service)?;
+    if polled.seen > 0 {
+        return Ok(polled);
     }
+    let mut seen = 0;
     wait_events(
         listener,
         |e| {
@@ -807,6 +788,58 @@ pub fn spin_then_wait<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
         seen,
         caught: false,
     })
+}
+
+/// [`block_events`] after a poll of up to `spin` as in [`spin_then_wait`]: how the wait ended,
+/// and whether the poll caught it.
+///
+/// # Errors
+/// [`ServiceError::Port`] for real listener failures.
+pub fn spin_then_block<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
+    listener: &iceoryx2::port::listener::Listener<S>,
+    mut callback: F,
+    spin: std::time::Duration,
+    service: &str,
+) -> Result<(Woken, bool), ServiceError> {
+    let polled = poll_events(listener, &mut callback, spin, service)?;
+    if polled.seen > 0 {
+        return Ok((Woken::Events(polled.seen), polled.caught));
+    }
+    Ok((block_events(listener, callback, service)?, false))
+}
+
+/// Looks at `listener` until an event comes or `budget` is over, yielding between looks.
+fn poll_events<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
+    listener: &iceoryx2::port::listener::Listener<S>,
+    callback: &mut F,
+    budget: std::time::Duration,
+    service: &str,
+) -> Result<SpinWait, ServiceError> {
+    let mut seen = 0;
+    if budget.is_zero() {
+        return Ok(SpinWait {
+            seen,
+            caught: false,
+        });
+    }
+    let until = std::time::Instant::now() + budget;
+    loop {
+        listener
+            .try_wait(|e| {
+                seen += 1;
+                callback(e);
+            })
+            .map_err(|e| port_err(service)(&e))?;
+        let now = std::time::Instant::now();
+        if seen > 0 || now >= until {
+            return Ok(SpinWait {
+                seen,
+                caught: seen > 0 && now <= until,
+            });
+        }
+        // SAFETY: sched_yield has no preconditions.
+        unsafe { libc::sched_yield() };
+    }
 }
 
 /// The pid of the live node of `role` in this run (waits up to 5 s for it to appear).

@@ -22,8 +22,10 @@ pub enum BenchCommand {
     /// pinned to one CPU, and across two CPUs for reference), and two bare
     /// lockstep skeletons with the same N agent processes on raw iceoryx2: each tick the world
     /// publishes one sample to every agent and wakes it, every agent answers with one sample
-    /// and wakes the world, all waits blocking; one on `ipc` (unix-datagram events), one on
-    /// `ipc-futex` (semaphore events). The framework: a flock on a ring graph at 1 kHz,
+    /// and wakes the world; one on `ipc` (unix-datagram events), one on `ipc-futex` (futex
+    /// events). The skeletons wait as the framework rows they are compared with: blocking, or
+    /// with the same adaptive poll first (a pair of skeletons per poll budget among the
+    /// rows; at the defaults, 50 µs up to 64 agents, blocking above). The framework: a flock on a ring graph at 1 kHz,
     /// every agent its own process, tick loop only (start-up excluded). Each figure is the
     /// median of `--repeat` runs, framework and skeletons taking turns. The per-agent tick
     /// cost is the framework's tick wall time ÷ N, in same-CPU hand-offs (p50; futex and
@@ -34,7 +36,8 @@ pub enum BenchCommand {
     ///
     /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "load_1min": [at start, at end],
     /// "repeat", "handoff": [{"mechanism", "placement", "cpus", "one_way"}], "skeletons": [{"agents",
-    /// "transport", "ticks", "loop_wall_s", "ticks_per_s", "world_cpu_us", "agent_cpu_us"}],
+    /// "transport", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "world_cpu_us",
+    /// "agent_cpu_us"}],
     /// "rows": [{"agents", "transport",
     /// "transport_used", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s",
     /// "real_time_factor", "ticks_per_s", "tick_wall_us", "vs_datagram_skeleton",
@@ -347,6 +350,8 @@ struct HandoffRow {
 struct SkeletonRow {
     agents: usize,
     transport: TransportKind,
+    /// The poll before each wait, µs (adaptive; 0: blocking), as the rows it is compared with.
+    spin_us: u64,
     ticks: u64,
     /// Median over the repeats.
     loop_wall_s: f64,
@@ -527,10 +532,29 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 }
             }
         }
-        let mut skeleton_runs: Vec<(TransportKind, Vec<super::bench_floor::SkeletonRun>)> =
-            TransportKind::ALL
+        // The skeletons wait as the framework rows do: a pair per poll budget among them
+        // (blocking against blocking, polling against polling).
+        let mut skeleton_spins: Vec<u64> = configs
+            .iter()
+            .map(|c| c.scenario.transport.resolved(n).spin_us.unwrap_or(0))
+            .collect();
+        if skeleton_spins.is_empty() {
+            skeleton_spins.extend(
+                vtolflock_common::wake::TransportParams::default()
+                    .resolved(n)
+                    .spin_us,
+            );
+        }
+        skeleton_spins.sort_unstable();
+        skeleton_spins.dedup();
+        let mut skeleton_runs: Vec<(TransportKind, u64, Vec<super::bench_floor::SkeletonRun>)> =
+            skeleton_spins
                 .iter()
-                .map(|&k| (k, Vec::new()))
+                .flat_map(|&spin| {
+                    TransportKind::ALL
+                        .iter()
+                        .map(move |&k| (k, spin, Vec::new()))
+                })
                 .collect();
         let warmup = (ticks / 10).min(100);
         for r in 0..repeat {
@@ -590,11 +614,15 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             }
             // The skeletons take turns in which goes first, so that a drifting load
             // favours neither.
-            let order: Vec<usize> = if r % 2 == 0 { vec![0, 1] } else { vec![1, 0] };
+            let mut order: Vec<usize> = (0..skeleton_runs.len()).collect();
+            if r % 2 == 1 {
+                order.reverse();
+            }
             for i in order {
-                let kind = skeleton_runs[i].0;
-                match super::bench_floor::skeleton(kind, n, ticks, warmup) {
-                    Ok(run) => skeleton_runs[i].1.push(run),
+                let (kind, spin) = (skeleton_runs[i].0, skeleton_runs[i].1);
+                let budget = std::time::Duration::from_micros(spin);
+                match super::bench_floor::skeleton(kind, n, ticks, warmup, budget) {
+                    Ok(run) => skeleton_runs[i].2.push(run),
                     Err(e)
                         if e.downcast_ref::<super::bench_floor::Interrupted>()
                             .is_some() =>
@@ -602,14 +630,14 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         return Err(e);
                     }
                     Err(e) => {
-                        tracing::error!("skeleton N = {n}, {kind}: {e:#}");
+                        tracing::error!("skeleton N = {n}, {kind}, spin {spin} µs: {e:#}");
                         failures += 1;
                     }
                 }
             }
         }
-        let mut skeleton_rate = [None, None];
-        for (i, (kind, runs)) in skeleton_runs.into_iter().enumerate() {
+        let mut skeleton_rate = std::collections::HashMap::new();
+        for (kind, spin, runs) in skeleton_runs {
             let Some(wall) = median(
                 runs.iter()
                     .map(|r| r.wall.as_secs_f64().max(1e-9))
@@ -620,6 +648,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             let row = SkeletonRow {
                 agents: n,
                 transport: kind,
+                spin_us: spin,
                 ticks,
                 loop_wall_s: wall,
                 ticks_per_s: ticks as f64 / wall,
@@ -630,7 +659,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         .collect(),
                 ),
             };
-            skeleton_rate[i] = Some(row.ticks_per_s);
+            skeleton_rate.insert((kind, spin), row.ticks_per_s);
             skeletons.push(row);
         }
         for c in configs {
@@ -642,6 +671,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             let ticks_per_s = r.ticks as f64 / wall;
             let tick_wall_us = 1e6 / ticks_per_s;
             let t = c.scenario.transport.resolved(n);
+            let spin = t.spin_us.unwrap_or(0);
             let row = Row {
                 agents: n,
                 transport: c.kind,
@@ -652,8 +682,12 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 real_time_factor: r.sim_time_s / wall,
                 ticks_per_s,
                 tick_wall_us,
-                vs_datagram_skeleton: skeleton_rate[0].map(|s| ticks_per_s / s),
-                vs_futex_skeleton: skeleton_rate[1].map(|s| ticks_per_s / s),
+                vs_datagram_skeleton: skeleton_rate
+                    .get(&(TransportKind::Ipc, spin))
+                    .map(|s| ticks_per_s / s),
+                vs_futex_skeleton: skeleton_rate
+                    .get(&(TransportKind::IpcFutex, spin))
+                    .map(|s| ticks_per_s / s),
                 tick_cost_per_agent_handoffs: futex_us
                     .map(|h| tick_wall_us / n.max(1) as f64 / h.max(1e-9)),
                 tick_cost_per_agent_pipe_handoffs: pipe_us
@@ -718,10 +752,11 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
         );
     }
     let _ = writeln!(out);
-    let skeleton = |n: usize, kind: TransportKind| {
+    // The skeleton of N on `kind` that waits as a row with poll `spin` does (any, without).
+    let skeleton = |n: usize, kind: TransportKind, spin: Option<u64>| {
         doc.skeletons
             .iter()
-            .find(|s| s.agents == n && s.transport == kind)
+            .find(|s| s.agents == n && s.transport == kind && spin.is_none_or(|v| v == s.spin_us))
             .map(|s| s.ticks_per_s)
     };
     let _ = writeln!(
@@ -737,11 +772,11 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
     let ratio = |v: f64| format!("{v:.2}×");
     let mut not_wired = false;
     for n in sizes {
-        let (d, f) = (
-            skeleton(n, TransportKind::Ipc),
-            skeleton(n, TransportKind::IpcFutex),
-        );
         let floors = |out: &mut String, lead: String| {
+            let (d, f) = (
+                skeleton(n, TransportKind::Ipc, None),
+                skeleton(n, TransportKind::IpcFutex, None),
+            );
             let _ = writeln!(
                 out,
                 "{lead} {} | {} | — | — | {} | — |",
@@ -755,6 +790,10 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
             floors(&mut out, format!("| {n} | — | — | — |"));
         }
         for r in rows {
+            let (d, f) = (
+                skeleton(n, TransportKind::Ipc, Some(r.info.spin_us)),
+                skeleton(n, TransportKind::IpcFutex, Some(r.info.spin_us)),
+            );
             let transport = if r.transport == r.transport_used {
                 r.transport.to_string()
             } else {
@@ -800,10 +839,10 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
 fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     use std::fmt::Write;
     let us = |v: Option<f64>| fmt_opt(v, |v| format!("{v:.1}"));
-    let skeleton = |n: usize, kind: TransportKind| {
+    let skeleton = |n: usize, kind: TransportKind, spin: u64| {
         doc.skeletons
             .iter()
-            .find(|s| s.agents == n && s.transport == kind)
+            .find(|s| s.agents == n && s.transport == kind && s.spin_us == spin)
             .map_or_else(
                 || "—".to_string(),
                 |s| format!("{} / {}", us(s.world_cpu_us), us(s.agent_cpu_us)),
@@ -827,8 +866,8 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
             us(r.world_cpu_us),
             us(r.agent_cpu_us),
             us(r.agent_max_cpu_us),
-            skeleton(r.agents, TransportKind::Ipc),
-            skeleton(r.agents, TransportKind::IpcFutex),
+            skeleton(r.agents, TransportKind::Ipc, r.info.spin_us),
+            skeleton(r.agents, TransportKind::IpcFutex, r.info.spin_us),
         );
     }
 }
@@ -949,9 +988,21 @@ mod tests {
                 one_way: stats,
             }],
             skeletons: vec![
+                // Blocking skeletons: not the rows' (which poll 50 µs), so never shown.
                 SkeletonRow {
                     agents: 5,
                     transport: TransportKind::Ipc,
+                    spin_us: 0,
+                    ticks: 10,
+                    loop_wall_s: 0.01,
+                    ticks_per_s: 1_000.0,
+                    world_cpu_us: Some(99.0),
+                    agent_cpu_us: Some(99.0),
+                },
+                SkeletonRow {
+                    agents: 5,
+                    transport: TransportKind::Ipc,
+                    spin_us: 50,
                     ticks: 10,
                     loop_wall_s: 0.0005,
                     ticks_per_s: 20_000.0,
@@ -961,6 +1012,7 @@ mod tests {
                 SkeletonRow {
                     agents: 5,
                     transport: TransportKind::IpcFutex,
+                    spin_us: 50,
                     ticks: 10,
                     loop_wall_s: 0.00025,
                     ticks_per_s: 40_000.0,

@@ -10,8 +10,10 @@
 //!   `bench skeleton-agent`, the same executable). Each tick the world publishes one
 //!   [`SkeletonMsg`] to every agent and wakes it; every agent answers with one sample and wakes
 //!   the world; the world blocks until all N answers are in. No law, no metrics, no
-//!   membership: the naive design on raw iceoryx2, once per [`TransportKind`], both with
-//!   blocking waits (`blocking_wait`: a socket `recv` for datagrams, `sem_wait` for futexes).
+//!   membership: the naive design on raw iceoryx2, once per [`TransportKind`], waiting as the
+//!   framework rows they stand beside: blocking (`blocking_wait`: a socket `recv` for
+//!   datagrams, a futex sleep for futexes), or after the same adaptive poll
+//!   ([`AdaptiveSpin`]).
 //!
 //! Every run gets its own namespace (`RunId::fresh`); a guard kills its peers by pid if they
 //! are still there, reaps them, restores this process's CPU affinity and removes the
@@ -38,6 +40,7 @@ use vtolflock_common::run::RunId;
 use vtolflock_common::services::{
     self, Ipc, IpcFutex, TransportKind, TransportService, Woken, port_err,
 };
+use vtolflock_common::spin::AdaptiveSpin;
 
 /// A floor stopped by SIGINT/SIGTERM: the whole benchmark stops, not just this row.
 #[derive(Debug)]
@@ -103,6 +106,9 @@ pub struct SkeletonAgentArgs {
     /// Agents in the skeleton (sizes the shared services).
     #[arg(long)]
     pub agents: usize,
+    /// Poll up to this long before blocking, adaptively, as the framework does (µs).
+    #[arg(long, default_value_t = 0)]
+    pub spin_us: u64,
 }
 
 /// Owns one floor's namespace, peers and this process's affinity (see the module doc).
@@ -505,11 +511,6 @@ pub fn handoff_peer(args: HandoffPeerArgs) -> Result<u8> {
 // Bare lockstep skeletons
 // ---------------------------------------------------------------------------------------
 
-/// Runs the skeleton once on `kind` with `n` agents: the wall time of `ticks` ticks after
-/// `warmup` untimed ones (start-up excluded).
-///
-/// # Errors
-/// Set-up failures, a peer that dies, an answer out of order, or an interruption.
 /// One skeleton run's timed part.
 #[derive(Debug, Clone, Copy)]
 pub struct SkeletonRun {
@@ -520,14 +521,31 @@ pub struct SkeletonRun {
     pub agent_cpu_us_per_tick: Option<f64>,
 }
 
-pub fn skeleton(kind: TransportKind, n: usize, ticks: u64, warmup: u64) -> Result<SkeletonRun> {
+/// Runs the skeleton once on `kind` with `n` agents: the wall time of `ticks` ticks after
+/// `warmup` untimed ones (start-up excluded). Every wait polls up to `spin` first
+/// (adaptively, [`AdaptiveSpin`]) as the framework's do; zero: blocking waits.
+///
+/// # Errors
+/// Set-up failures, a peer that dies, an answer out of order, or an interruption.
+pub fn skeleton(
+    kind: TransportKind,
+    n: usize,
+    ticks: u64,
+    warmup: u64,
+    spin: Duration,
+) -> Result<SkeletonRun> {
     match kind {
-        TransportKind::Ipc => skeleton_world::<Ipc>(n, ticks, warmup),
-        TransportKind::IpcFutex => skeleton_world::<IpcFutex>(n, ticks, warmup),
+        TransportKind::Ipc => skeleton_world::<Ipc>(n, ticks, warmup, spin),
+        TransportKind::IpcFutex => skeleton_world::<IpcFutex>(n, ticks, warmup, spin),
     }
 }
 
-fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Result<SkeletonRun> {
+fn skeleton_world<S: TransportService>(
+    n: usize,
+    ticks: u64,
+    warmup: u64,
+    spin: Duration,
+) -> Result<SkeletonRun> {
     let n32 = u32::try_from(n).map_err(|_| anyhow!("{n} skeleton agents are too many"))?;
     let mut guard = FloorGuard::new()?;
     let node = services::node::<S>(&guard.run, Role::World)?;
@@ -556,6 +574,8 @@ fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Res
             id.to_string(),
             "--agents".into(),
             n.to_string(),
+            "--spin-us".into(),
+            spin.as_micros().to_string(),
         ])?;
     }
     // Start-up: every agent's READY answer (timed waits: start-up is not measured).
@@ -631,7 +651,7 @@ fn skeleton_world<S: TransportService>(n: usize, ticks: u64, warmup: u64) -> Res
         senses: &senses,
         wakes: &wakes,
     };
-    let result = tick_loop(&ports, ticks, warmup, &mut || {
+    let result = tick_loop(&ports, ticks, warmup, spin, &mut || {
         at_start = (vtolflock_common::cpu::thread_cpu_ns(), agent_cpu_ns());
     });
     let world_cpu_ns = vtolflock_common::cpu::thread_cpu_ns().saturating_sub(at_start.0);
@@ -691,8 +711,10 @@ fn tick_loop<S: TransportService>(
     ports: &WorldPorts<'_, S>,
     ticks: u64,
     warmup: u64,
+    spin: Duration,
     at_start: &mut dyn FnMut(),
 ) -> Result<Duration> {
+    let mut adaptive = AdaptiveSpin::new(spin);
     let WorldPorts {
         node,
         listener,
@@ -735,11 +757,14 @@ fn tick_loop<S: TransportService>(
         let mut got = 0;
         while got < n {
             let mut dead = false;
-            let woken = services::block_events(
+            let budget = adaptive.budget(k);
+            let (woken, caught) = services::spin_then_block(
                 listener,
                 |e| dead |= Signal::from(e.id) == Signal::NotifierDead,
+                budget,
                 "skeleton world wake",
             )?;
+            adaptive.record(budget, caught);
             if dead {
                 bail!("tick {k}: an agent died");
             }
@@ -864,12 +889,15 @@ fn exited_child() -> Option<i32> {
 pub fn skeleton_agent(args: SkeletonAgentArgs) -> Result<u8> {
     let run = RunId::parse(&args.run_id)?;
     match args.transport {
-        TransportKind::Ipc => agent_loop::<Ipc>(&run, args.id, args.agents),
-        TransportKind::IpcFutex => agent_loop::<IpcFutex>(&run, args.id, args.agents),
+        TransportKind::Ipc => agent_loop::<Ipc>(&run, &args),
+        TransportKind::IpcFutex => agent_loop::<IpcFutex>(&run, &args),
     }
 }
 
-fn agent_loop<S: TransportService>(run: &RunId, id: u32, agents: usize) -> Result<u8> {
+fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Result<u8> {
+    let (id, agents) = (args.id, args.agents);
+    let mut adaptive = AdaptiveSpin::new(Duration::from_micros(args.spin_us));
+    let mut next_tick = 0;
     let node = services::node::<S>(run, Role::Agent(id))?;
     // Installs the signal handler; a termination request already pending ends the agent.
     if node.wait(Duration::ZERO).is_err() {
@@ -903,7 +931,10 @@ fn agent_loop<S: TransportService>(run: &RunId, id: u32, agents: usize) -> Resul
         .notify_with_custom_event_id(Signal::Ready.id())
         .map_err(|e| port_err("skeleton world wake")(&e))?;
     loop {
-        let woken = services::block_events(&listener, |_| {}, "skeleton agent wake")?;
+        let budget = adaptive.budget(next_tick);
+        let (woken, caught) =
+            services::spin_then_block(&listener, |_| {}, budget, "skeleton agent wake")?;
+        adaptive.record(budget, caught);
         if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
             return Ok(0);
         }
@@ -915,6 +946,7 @@ fn agent_loop<S: TransportService>(run: &RunId, id: u32, agents: usize) -> Resul
             if m.flags & SKELETON_FLAG_STOP != 0 {
                 return Ok(0);
             }
+            next_tick = m.tick + 1;
             answer
                 .loan_uninit()
                 .map_err(|e| port_err("skeleton answer")(&e))?
