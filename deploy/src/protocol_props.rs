@@ -188,7 +188,12 @@ fn scenario(faults: &[CaseFault], chained: bool, seed: u64) -> Option<Scenario> 
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 48, .. ProptestConfig::default() })]
+    // A fixed seed: the same sequences on every run (change it to search elsewhere).
+    #![proptest_config(ProptestConfig {
+        cases: 48,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_9a7e),
+        ..ProptestConfig::default()
+    })]
 
     #[test]
     fn the_protocol_s_invariants_hold_under_random_faults(

@@ -136,8 +136,18 @@ impl CollisionChecker {
     /// cells of that of `a`'s cell, and the distance field is 1-Lipschitz over cell centres, so
     /// when `D(a) − |b − a| / r − √2` exceeds the radius (in cells) none can be inflated or off
     /// the map.
+    ///
+    /// The same answer either way round: the ray is always cast from the endpoint that sorts
+    /// first by (x, y), since a ray through a cell corner picks its next cell by direction (a
+    /// 45° segment between two cell centres was free one way and blocked the other, and PRM
+    /// kept an edge its own path check then refused).
     #[must_use]
     pub fn segment_free(&self, a: Point2<f64>, b: Point2<f64>) -> bool {
+        let (a, b) = if (a.x, a.y) <= (b.x, b.y) {
+            (a, b)
+        } else {
+            (b, a)
+        };
         let r = self.grid.resolution_m();
         let len = (b - a).norm();
         if !len.is_finite() {

@@ -214,9 +214,12 @@ fn planners() -> Vec<Box<dyn Planner>> {
 
 proptest! {
     // Failures are kept in tests/properties.proptest-regressions (relative to the package, where
-    // cargo runs the test) and replayed first.
+    // cargo runs the test) and replayed first. A fixed seed: the same cases on every run, so a
+    // red CI is a change's doing (a random seed once found the asymmetric segment test on a
+    // clean clone); change the seed to search elsewhere.
     #![proptest_config(ProptestConfig {
         cases: 48,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(0x5eed_f1c5),
         failure_persistence: Some(Box::new(
             proptest::test_runner::FileFailurePersistence::Direct(
                 "tests/properties.proptest-regressions",
@@ -286,6 +289,29 @@ proptest! {
         for (a, b) in ends {
             let (a, b) = (Point2::from(a.coords * scale), Point2::from(b.coords * scale));
             prop_assert_eq!(c.segment_free(a, b), brute_segment_free(g, &inflated, a, b), "{} → {}", a, b);
+        }
+    }
+
+    #[test]
+    fn the_segment_test_is_the_same_either_way_round(
+        spec in grid_spec(),
+        radius_cells in prop_oneof![Just(0.0), Just(1.0), Just(2.0)],
+    ) {
+        // Between cell centres on the diagonals, where a segment runs through cell corners.
+        let c = checker(&spec, radius_cells);
+        let g = c.grid();
+        for i in 0..g.len() {
+            let from = g.cell_of_index(i);
+            for (dx, dy) in [(1, 1), (1, -1), (2, 2), (2, -2), (3, 1), (1, 3)] {
+                let (Some(x), Some(y)) = (from.x.checked_add_signed(dx), from.y.checked_add_signed(dy)) else {
+                    continue;
+                };
+                if x >= g.width() || y >= g.height() {
+                    continue;
+                }
+                let (a, b) = (g.cell_center(from), g.cell_center(Cell { x, y }));
+                prop_assert_eq!(c.segment_free(a, b), c.segment_free(b, a), "{} ↔ {}", a, b);
+            }
         }
     }
 
