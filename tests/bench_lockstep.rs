@@ -112,13 +112,15 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         }
     }
 
+    // A pair of skeletons per wait among the rows (N = 2: `ipc` polls 50 µs, `ipc-futex`
+    // blocks), each waiting as the rows it is compared with.
     let skeletons = doc["skeletons"].as_array().expect("skeleton rows");
-    assert_eq!(skeletons.len(), 2, "{doc}");
-    for transport in ["ipc", "ipc-futex"] {
+    assert_eq!(skeletons.len(), 4, "{doc}");
+    for (transport, spin) in [("ipc", 0), ("ipc-futex", 0), ("ipc", 50), ("ipc-futex", 50)] {
         let s = skeletons
             .iter()
-            .find(|s| s["transport"] == transport)
-            .unwrap_or_else(|| panic!("no {transport} skeleton in {doc}"));
+            .find(|s| s["transport"] == transport && s["spin_us"] == spin)
+            .unwrap_or_else(|| panic!("no {transport} skeleton with spin {spin} in {doc}"));
         assert_eq!(s["agents"], 2);
         // At least 500 ticks, whatever --ticks asks.
         assert!(s["ticks"].as_u64().unwrap_or(0) >= 500, "{s}");
@@ -126,8 +128,6 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         positive("skeleton wall", &s["loop_wall_s"]);
         positive("skeleton world CPU", &s["world_cpu_us"]);
         positive("skeleton agent CPU", &s["agent_cpu_us"]);
-        // It waits as the rows it is compared with (N = 2: the default 50 µs poll).
-        assert_eq!(s["spin_us"], 50, "{s}");
     }
 
     // By default a framework row per transport, each run on the transport it names.

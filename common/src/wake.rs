@@ -41,9 +41,10 @@ pub struct TransportParams {
     pub cpus: usize,
     /// Before blocking on a wake-up, poll for it up to this long (yielding between polls),
     /// µs; a process whose polls keep missing stops polling, and probes again now and then
-    /// ([`crate::spin::AdaptiveSpin`]). Default: 50 up to
-    /// 64 agents, 0 above (a chain member waits most of the tick for its predecessor on the
-    /// same CPU, and a poll there only takes that CPU from the others).
+    /// ([`crate::spin::AdaptiveSpin`]). Default: 0 on `ipc-futex` (blocking: a recording
+    /// run's writer thread needs the CPU time a poll would take); on `ipc` 50 up to 64
+    /// agents, 0 above (a chain member waits most of the tick for its predecessor on the same
+    /// CPU, and a poll there only takes that CPU from the others).
     pub spin_us: Option<u64>,
 }
 
@@ -71,10 +72,16 @@ impl TransportParams {
             self.chains = WakePlan::auto_chains(n, self.cpus);
         }
         if self.spin_us.is_none() {
-            // On a quiet 2-vCPU VM a 50 µs poll made N = 5 3.5× and N = 20 1.4× faster on
-            // futex wake-ups and cost N = 100 10 % (docs/benchmarks.md); on a loaded one a
-            // fixed poll made N = 5 3.8× slower, which the adaptive budget turns off.
-            self.spin_us = Some(if n <= 64 { 50 } else { 0 });
+            // On a quiet 2-vCPU VM a 50 µs poll made N = 5 3.5× faster on futex wake-ups, but
+            // the polls then fill both CPUs, and `--record`'s writer thread, which needs about
+            // 5 µs of CPU a tick, cost 24 % of the real-time factor instead of 4 % (issue 10
+            // allows 10 %): futex wake-ups block unless asked (docs/benchmarks.md). Datagram
+            // wake-ups keep their measured 50 µs, now adaptive.
+            self.spin_us = Some(match self.kind {
+                crate::transport::TransportKind::IpcFutex => 0,
+                crate::transport::TransportKind::Ipc if n <= 64 => 50,
+                crate::transport::TransportKind::Ipc => 0,
+            });
         }
         self
     }
@@ -302,11 +309,11 @@ mod tests {
             cpus: 2,
             ..TransportParams::default()
         };
-        // Small flocks: broadcast, unpinned, a poll before blocking on either kind.
+        // Small flocks: broadcast, unpinned; polling only on datagram wake-ups.
         let small = WakePlan::new(5, &auto);
         assert_eq!(small.heads(), vec![0, 1, 2, 3, 4]);
         assert_eq!(small.world_cpu(), None);
-        assert_eq!(auto.resolved(5).spin_us, Some(50));
+        assert_eq!(auto.resolved(5).spin_us, Some(0));
         let datagram = TransportParams {
             kind: crate::transport::TransportKind::Ipc,
             ..auto
