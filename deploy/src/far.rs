@@ -14,7 +14,6 @@ use std::time::{Duration, Instant};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Scenario;
-use vtolflock_common::services;
 use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 
 /// This host's part of a multi-host run.
@@ -159,14 +158,7 @@ fn launch_in<S: TransportService>(
     let started = Instant::now();
     run.create_dir()?;
     let mut guard = RunGuard::new::<S>(run, opts);
-    let node = services::node::<S>(run, Role::Launcher)?;
-    let _ = node.wait(Duration::ZERO);
-    run.restrict_shm_permissions().map_err(|(file, e)| {
-        anyhow!(
-            "cannot make {} private to this user (chmod 0600): {e}",
-            file.display()
-        )
-    })?;
+    let node = crate::launcher::launcher_node::<S>(run)?;
     let local: Vec<usize> = (0..s.agents.len())
         .filter(|&i| host.runs_agent(s, i))
         .collect();

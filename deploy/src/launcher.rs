@@ -335,6 +335,21 @@ pub(crate) fn raise_fd_limit(agents: usize) -> Result<()> {
     Ok(())
 }
 
+/// The launcher's node of run `run` (a host's, over several hosts), its signal handler
+/// installed, and the run's shared memory made private to this user: the run's first node
+/// has just made iceoryx2's world-writable node counter.
+pub(crate) fn launcher_node<S: TransportService>(run: &RunId) -> Result<iceoryx2::node::Node<S>> {
+    let node = services::node::<S>(run, Role::Launcher)?;
+    let _ = node.wait(Duration::ZERO);
+    run.restrict_shm_permissions().map_err(|(file, e)| {
+        anyhow!(
+            "cannot make {} private to this user (chmod 0600): {e}",
+            file.display()
+        )
+    })?;
+    Ok(node)
+}
+
 /// The launcher's side of the bootstrap: hands the resolved scenario to every child that
 /// says hello, and reports the Ready of the one child whose Ready ends start-up (the world
 /// on the world's host, the bridge on a far host).
@@ -483,15 +498,7 @@ fn launch_in<S: TransportService>(
     run.create_dir()?;
     let run = run.clone();
     let mut guard = RunGuard::new::<S>(&run, opts);
-    let node = services::node::<S>(&run, Role::Launcher)?;
-    let _ = node.wait(Duration::ZERO);
-    // The run's first node has just made iceoryx2's world-writable node counter.
-    run.restrict_shm_permissions().map_err(|(file, e)| {
-        anyhow!(
-            "cannot make {} private to this user (chmod 0600): {e}",
-            file.display()
-        )
-    })?;
+    let node = launcher_node::<S>(&run)?;
     let children = s.agents.len() + 3;
     let server = ScenarioServer::new(&node, s, children)?;
     let resolved = server.resolved();
