@@ -3,7 +3,9 @@
 pub mod bootstrap;
 pub mod cpu;
 pub mod events;
+pub mod futex;
 pub mod graph;
+pub mod handoff;
 pub mod latency;
 pub mod map;
 pub mod math;

@@ -6,13 +6,23 @@
 //! exchange uses tick k−1 values, so the order within a tick cannot change any number.
 
 use serde::{Deserialize, Serialize};
+use std::time::Duration;
+
+/// The largest flock that [`WakeStrategy::Auto`] may broadcast to, or keep in one chain.
+pub const SMALL_FLOCK: usize = 16;
+
+/// An agent's tick on the VMs of docs/benchmarks.md (its CPU time, wake-up included:
+/// 5.5–10 µs at N = 5), for [`WakePlan::small_flock_chains`].
+pub const AGENT_TICK: Duration = Duration::from_micros(8);
 
 /// How the world and agents wake each other.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum WakeStrategy {
-    /// Chosen by N from measurements on a 2-vCPU VM (docs/benchmarks.md): broadcast up to
-    /// 16 agents, chains above.
+    /// Chosen by N, the wait and the machine (docs/benchmarks.md): up to 16 agents that poll,
+    /// broadcast; otherwise chains, one per CPU, except for a small flock on a machine
+    /// whose cross-CPU wake-up costs more than the agents it would move
+    /// ([`WakePlan::small_flock_chains`]).
     #[default]
     Auto,
     /// One wake-up chain per CPU (see the module doc).
@@ -30,7 +40,8 @@ pub struct TransportParams {
     pub kind: crate::transport::TransportKind,
     /// Default `auto`.
     pub wake: WakeStrategy,
-    /// Number of chains; 0 picks by N (see [`WakePlan::auto_chains`]). Default 0.
+    /// Number of chains; 0 picks by N and, for a small flock, by what a cross-CPU wake-up
+    /// costs here (see [`WakePlan::small_flock_chains`]). Default 0.
     pub chains: usize,
     /// Pin chain c (and its agents) to CPU c mod #CPUs, the world to CPU 0, counted inside
     /// the processes' CPU set (see [`pin_to_cpu`]). Default true.
@@ -61,16 +72,6 @@ impl TransportParams {
         if self.cpus == 0 {
             self.cpus = available_cpus();
         }
-        if self.wake == WakeStrategy::Auto {
-            self.wake = if n <= 16 {
-                WakeStrategy::Broadcast
-            } else {
-                WakeStrategy::Chain
-            };
-        }
-        if self.chains == 0 {
-            self.chains = WakePlan::auto_chains(n, self.cpus);
-        }
         if self.spin_us.is_none() {
             // On a quiet 2-vCPU VM a 50 µs poll made N = 5 3.5× faster on futex wake-ups, but
             // the polls then fill both CPUs, and `--record`'s writer thread, which needs about
@@ -82,6 +83,22 @@ impl TransportParams {
                 crate::transport::TransportKind::Ipc if n <= 64 => 50,
                 crate::transport::TransportKind::Ipc => 0,
             });
+        }
+        if self.wake == WakeStrategy::Auto {
+            // A small flock that polls is fastest woken all at once (the poll catches the
+            // wake-up on either CPU); one that blocks, in chains (docs/benchmarks.md).
+            self.wake = if n <= SMALL_FLOCK && self.spin_us.unwrap_or(0) > 0 {
+                WakeStrategy::Broadcast
+            } else {
+                WakeStrategy::Chain
+            };
+        }
+        if self.chains == 0 {
+            self.chains = if n <= SMALL_FLOCK && self.wake == WakeStrategy::Chain {
+                WakePlan::small_flock_chains(n, self.cpus, crate::handoff::cross_cpu_extra())
+            } else {
+                WakePlan::auto_chains(n, self.cpus)
+            };
         }
         self
     }
@@ -120,11 +137,31 @@ pub enum Next {
 }
 
 impl WakePlan {
-    /// Chains by N on `cpus` CPUs: one chain (all on one CPU) while the per-agent work is
-    /// smaller than a cross-CPU wake-up, one per CPU above that.
+    /// Chains above [`SMALL_FLOCK`] agents on `cpus` CPUs: one per CPU.
     #[must_use]
     pub fn auto_chains(n: usize, cpus: usize) -> usize {
-        if n <= 16 { 1 } else { cpus.max(1) }
+        cpus.clamp(1, n.max(1))
+    }
+
+    /// Chains for a small flock of `n` on `cpus` CPUs, given what a wake-up across CPUs
+    /// costs beyond one on the same CPU (`None`: unknown). A chain per CPU runs the agents
+    /// side by side but adds two cross-CPU wake-ups per tick (to the other chains' heads and
+    /// back from their tails); one chain runs them in turn on one CPU. So: a chain per CPU
+    /// when the turns it takes out of the longest series, at [`AGENT_TICK`] each, outweigh
+    /// those two wake-ups. Measured: 35 µs extra on one VM (one chain wins up to 16 agents), 3.5 µs on
+    /// another (two chains: N = 5 1.4× faster than one, docs/benchmarks.md).
+    #[must_use]
+    pub fn small_flock_chains(n: usize, cpus: usize, cross_cpu_extra: Option<Duration>) -> usize {
+        let per_cpu = Self::auto_chains(n, cpus);
+        let Some(extra) = cross_cpu_extra else {
+            return 1;
+        };
+        let turns_saved = n - n.div_ceil(per_cpu);
+        if AGENT_TICK * turns_saved as u32 > 2 * extra {
+            per_cpu
+        } else {
+            1
+        }
     }
 
     /// The plan for `n` agents; `t` should be [`TransportParams::resolved`].
@@ -309,32 +346,38 @@ mod tests {
             cpus: 2,
             ..TransportParams::default()
         };
-        // Small flocks: broadcast, unpinned; polling only on datagram wake-ups.
-        let small = WakePlan::new(5, &auto);
-        assert_eq!(small.heads(), vec![0, 1, 2, 3, 4]);
-        assert_eq!(small.world_cpu(), None);
+        // Small flocks on futex wake-ups block, so they are woken in chains: one or one per
+        // CPU, as the machine's cross-CPU wake-up says.
         assert_eq!(auto.resolved(5).spin_us, Some(0));
+        assert_eq!(auto.resolved(5).wake, WakeStrategy::Chain);
+        let expected = WakePlan::small_flock_chains(5, 2, crate::handoff::cross_cpu_extra());
+        assert_eq!(auto.resolved(5).chains, expected);
+        // Datagram wake-ups poll 50 µs up to 64 agents; a small flock that polls is broadcast.
         let datagram = TransportParams {
             kind: crate::transport::TransportKind::Ipc,
             ..auto
         };
         assert_eq!(datagram.resolved(5).spin_us, Some(50));
         assert_eq!(datagram.resolved(100).spin_us, Some(0));
-        // Large flocks: a pinned chain per CPU, no spinning.
+        let small = WakePlan::new(5, &datagram);
+        assert_eq!(small.heads(), vec![0, 1, 2, 3, 4]);
+        assert_eq!(small.world_cpu(), None);
+        // Large flocks: a pinned chain per CPU, no spinning, whatever the machine.
         let big = WakePlan::new(100, &auto);
         assert_eq!(big.heads(), vec![0, 50]);
         assert_eq!(big.cpu_of_agent(99), Some(1));
         assert_eq!(auto.resolved(100).spin_us, Some(0));
-        // An explicit chain keeps a small flock on one CPU.
-        let chain = WakePlan::new(
+        // An explicit chain count wins.
+        let one = WakePlan::new(
             5,
             &TransportParams {
                 wake: WakeStrategy::Chain,
+                chains: 1,
                 ..auto
             },
         );
-        assert_eq!(chain.heads(), vec![0]);
-        assert!((0..5).all(|a| chain.cpu_of_agent(a) == Some(0)));
+        assert_eq!(one.heads(), vec![0]);
+        assert!((0..5).all(|a| one.cpu_of_agent(a) == Some(0)));
         // Explicit settings win over the automatic ones.
         let fixed = TransportParams {
             spin_us: Some(7),
@@ -342,5 +385,24 @@ mod tests {
         }
         .resolved(5);
         assert_eq!(fixed.spin_us, Some(7));
+    }
+
+    #[test]
+    fn a_small_flock_gets_a_chain_per_cpu_only_where_cross_cpu_wake_ups_are_cheap() {
+        let us = Duration::from_micros;
+        // The VM where a cross-CPU hand-off cost 35 µs against 1.1 µs: one chain.
+        assert_eq!(WakePlan::small_flock_chains(5, 2, Some(us(34))), 1);
+        assert_eq!(WakePlan::small_flock_chains(16, 2, Some(us(34))), 1);
+        // The one where it cost 7.3 against 3.8 µs: a chain per CPU.
+        assert_eq!(WakePlan::small_flock_chains(5, 2, Some(us(3))), 2);
+        assert_eq!(WakePlan::small_flock_chains(16, 4, Some(us(3))), 4);
+        // Nothing to split, or nothing known: one chain.
+        assert_eq!(WakePlan::small_flock_chains(1, 2, Some(Duration::ZERO)), 1);
+        assert_eq!(WakePlan::small_flock_chains(5, 1, Some(Duration::ZERO)), 1);
+        assert_eq!(WakePlan::small_flock_chains(5, 2, None), 1);
+        // At the break-even point: two turns saved (5 agents in chains of 2 and 3) at 8 µs
+        // against two wake-ups of 8 µs extra: not worth it; a little less extra is.
+        assert_eq!(WakePlan::small_flock_chains(5, 2, Some(us(8))), 1);
+        assert_eq!(WakePlan::small_flock_chains(5, 2, Some(us(7))), 2);
     }
 }

@@ -32,6 +32,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use vtolflock_common::events::Signal;
+use vtolflock_common::futex;
 use vtolflock_common::latency::{HopRecorder, HopStats};
 use vtolflock_common::messages::{SKELETON_FLAG_STOP, SKELETON_READY, SkeletonMsg, monotonic_ns};
 use vtolflock_common::role::Role;
@@ -285,43 +286,6 @@ impl Drop for CellMap {
     }
 }
 
-/// Sleeps in the kernel while `word` is `value`, at most `timeout`.
-fn futex_wait(word: &AtomicU32, value: u32, timeout: Duration) {
-    let ts = libc::timespec {
-        tv_sec: timeout.as_secs() as libc::time_t,
-        tv_nsec: libc::c_long::from(timeout.subsec_nanos() as i32),
-    };
-    // SAFETY: FUTEX_WAIT on a valid, aligned u32 in a shared mapping, with a valid timeout;
-    // it only reads the word. EAGAIN/EINTR/ETIMEDOUT all mean "look again".
-    unsafe {
-        libc::syscall(
-            libc::SYS_futex,
-            word.as_ptr(),
-            libc::FUTEX_WAIT,
-            value,
-            &ts as *const libc::timespec,
-            std::ptr::null::<u32>(),
-            0,
-        );
-    }
-}
-
-/// Wakes the other side sleeping on `word`.
-fn futex_wake(word: &AtomicU32) {
-    // SAFETY: FUTEX_WAKE on a valid, aligned u32; it does not touch the word.
-    unsafe {
-        libc::syscall(
-            libc::SYS_futex,
-            word.as_ptr(),
-            libc::FUTEX_WAKE,
-            1,
-            std::ptr::null::<libc::timespec>(),
-            std::ptr::null::<u32>(),
-            0,
-        );
-    }
-}
-
 /// Waits until `word` is no longer `value`; `alive` is asked between sleeps.
 fn wait_change(word: &AtomicU32, value: u32, mut alive: impl FnMut() -> Result<()>) -> Result<u32> {
     let started = Instant::now();
@@ -330,7 +294,7 @@ fn wait_change(word: &AtomicU32, value: u32, mut alive: impl FnMut() -> Result<(
         if now != value {
             return Ok(now);
         }
-        futex_wait(word, value, Duration::from_millis(100));
+        futex::wait(word, value, Duration::from_millis(100));
         if word.load(Ordering::Acquire) == value {
             alive()?;
             if started.elapsed() > PEER_TIMEOUT {
@@ -400,7 +364,7 @@ pub fn handoff(
                 }
                 cell.sent_ns.store(monotonic_ns(), Ordering::Relaxed);
                 cell.turn.store(turn + 1, Ordering::Release);
-                futex_wake(&cell.turn);
+                futex::wake_one(&cell.turn);
                 turn = wait_change(&cell.turn, turn + 1, || {
                     interrupted()?;
                     guard.check_peers()
@@ -414,7 +378,7 @@ pub fn handoff(
                 );
             }
             cell.turn.store(STOP, Ordering::Release);
-            futex_wake(&cell.turn);
+            futex::wake_one(&cell.turn);
         }
         Handoff::Pipe => {
             use std::io::{Read, Write};
@@ -489,7 +453,7 @@ pub fn handoff_peer(args: HandoffPeerArgs) -> Result<u8> {
     let map = CellMap::open(&cell_path(&run), false)?;
     let cell = map.cell();
     cell.turn.store(1, Ordering::Release);
-    futex_wake(&cell.turn);
+    futex::wake_one(&cell.turn);
     let mut seen = 1;
     loop {
         let turn = wait_change(&cell.turn, seen, || Ok(()))?;
@@ -503,7 +467,7 @@ pub fn handoff_peer(args: HandoffPeerArgs) -> Result<u8> {
         cell.sent_ns.store(now, Ordering::Relaxed);
         seen = turn + 1;
         cell.turn.store(seen, Ordering::Release);
-        futex_wake(&cell.turn);
+        futex::wake_one(&cell.turn);
     }
 }
 

@@ -121,7 +121,7 @@ const ALL: [usize; 5] = [0, 1, 2, 3, 4];
 
 #[test]
 fn tick_0_starts_only_once_every_agent_is_ready_and_a_tick_only_once_every_command_is_in() {
-    let s = scenario(3, "");
+    let s = scenario(3, "[transport]\nwake = \"broadcast\"");
     let mut h = Harness::new(&s);
     let mut acts = Vec::new();
     for i in 0..4 {
@@ -141,7 +141,7 @@ fn tick_0_starts_only_once_every_agent_is_ready_and_a_tick_only_once_every_comma
     let mut out = senses(&acts);
     out.sort_unstable();
     assert_eq!(out, ALL.map(|i| (i, 0, 0)));
-    // Up to 16 agents every one is woken by the world (broadcast).
+    // Broadcast: every agent is woken by the world.
     let mut w = woken(&acts);
     w.sort_unstable();
     assert_eq!(w, ALL);

@@ -1,0 +1,115 @@
+//! What a wake-up costs on this machine, across CPUs against on one CPU: measured once per
+//! process, for the wake plan's choice between one chain and one per CPU.
+//!
+//! On one 2-vCPU VM a hand-off across CPUs cost 35 µs against 1.1 µs on one CPU; on another,
+//! 7.3 against 3.8 µs (docs/benchmarks.md). Which wake plan is fastest for a small flock
+//! turns on that difference, so it is measured rather than assumed: two threads pass a turn
+//! through a futex word, first both on the first CPU, then on the first and the second.
+//! Threads, not processes, so no address-space switch is counted; the difference between
+//! the two placements, which is what the plan needs, is the cross-CPU wake-up's own.
+
+use crate::futex;
+use std::sync::OnceLock;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// Round trips timed per placement, after as many again to warm up.
+const ROUND_TRIPS: usize = 300;
+
+/// A measurement that takes longer than this (a machine too busy to say) gives up.
+const GIVE_UP: Duration = Duration::from_millis(500);
+
+/// The one-way hand-off across the first two allowed CPUs minus the one on the first CPU
+/// alone (zero if it is not more): measured at the first call, then remembered. `None`
+/// with fewer than two allowed CPUs, where pinning fails, or on a machine too busy to
+/// measure within half a second.
+pub fn cross_cpu_extra() -> Option<Duration> {
+    static EXTRA: OnceLock<Option<Duration>> = OnceLock::new();
+    *EXTRA.get_or_init(|| {
+        let allowed = crate::rt::allowed_cpus().ok()?;
+        let (&a, &b) = (allowed.first()?, allowed.get(1)?);
+        let same = one_way(a, a)?;
+        let across = one_way(a, b)?;
+        let extra = across.saturating_sub(same);
+        tracing::debug!(?same, ?across, ?extra, "hand-off measured");
+        Some(extra)
+    })
+}
+
+/// The median one-way hand-off between a thread on `cpu_a` and one on `cpu_b`.
+fn one_way(cpu_a: usize, cpu_b: usize) -> Option<Duration> {
+    // Even: thread a's turn; odd: thread b's. Each side waits for its parity, then adds one.
+    let turn = AtomicU32::new(0);
+    let started = Instant::now();
+    let pass = |parity: u32| -> bool {
+        loop {
+            let now = turn.load(Ordering::Acquire);
+            if now == u32::MAX {
+                return false;
+            }
+            if now % 2 == parity {
+                turn.store(now + 1, Ordering::Release);
+                futex::wake_one(&turn);
+                return true;
+            }
+            if started.elapsed() > GIVE_UP {
+                return false;
+            }
+            futex::wait(&turn, now, Duration::from_millis(50));
+        }
+    };
+    std::thread::scope(|scope| {
+        let b = scope.spawn(|| {
+            if crate::rt::set_affinity(&[cpu_b]).is_err() {
+                // Unblocks thread a, which then sees the measurement fail.
+                turn.store(u32::MAX, Ordering::Release);
+                futex::wake_one(&turn);
+                return false;
+            }
+            (0..2 * ROUND_TRIPS).all(|_| pass(1))
+        });
+        let a = scope.spawn(|| {
+            crate::rt::set_affinity(&[cpu_a]).ok()?;
+            let mut samples = Vec::with_capacity(ROUND_TRIPS);
+            for i in 0..2 * ROUND_TRIPS {
+                let t = Instant::now();
+                // A round trip: this side's pass, then the wait for the other's.
+                if !pass(0) {
+                    return None;
+                }
+                if i >= ROUND_TRIPS {
+                    samples.push(t.elapsed());
+                }
+            }
+            samples.sort_unstable();
+            Some(samples[samples.len() / 2] / 2)
+        });
+        let a = a.join().ok().flatten();
+        let b_ok = b.join().unwrap_or(false);
+        a.filter(|_| b_ok)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_hand_off_is_measured_on_a_machine_with_two_cpus() {
+        let allowed = crate::rt::allowed_cpus().expect("affinity");
+        let same = one_way(allowed[0], allowed[0]);
+        assert!(same.is_some(), "one CPU: the measurement works");
+        let same = same.unwrap();
+        // A futex hand-off takes some nanoseconds and far less than the give-up time.
+        assert!(same > Duration::ZERO && same < GIVE_UP, "{same:?}");
+        if allowed.len() >= 2 {
+            assert!(cross_cpu_extra().is_some());
+        }
+    }
+
+    #[test]
+    fn a_cpu_that_cannot_be_used_fails_the_measurement() {
+        let allowed = crate::rt::allowed_cpus().expect("affinity");
+        assert_eq!(one_way(allowed[0], 1 << 20), None);
+    }
+}
