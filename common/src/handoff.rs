@@ -14,15 +14,16 @@ use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
 /// Round trips timed per placement, after as many again to warm up.
-const ROUND_TRIPS: usize = 300;
+const ROUND_TRIPS: usize = 200;
 
-/// A measurement that takes longer than this (a machine too busy to say) gives up.
-const GIVE_UP: Duration = Duration::from_millis(500);
+/// A placement whose measurement takes longer than this (a machine too busy to say) gives
+/// up: every launch of a small flock pays the measurement, 5–10 ms on a quiet VM.
+const GIVE_UP: Duration = Duration::from_millis(250);
 
 /// The one-way hand-off across the first two allowed CPUs minus the one on the first CPU
 /// alone (zero if it is not more): measured at the first call, then remembered. `None`
 /// with fewer than two allowed CPUs, where pinning fails, or on a machine too busy to
-/// measure within half a second.
+/// measure within a quarter of a second per placement.
 pub fn cross_cpu_extra() -> Option<Duration> {
     static EXTRA: OnceLock<Option<Duration>> = OnceLock::new();
     *EXTRA.get_or_init(|| {
