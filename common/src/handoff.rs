@@ -2,7 +2,7 @@
 //! process, for the wake plan's choice between one chain and one per CPU.
 //!
 //! On one 2-vCPU VM a hand-off across CPUs cost 35 µs against 1.1 µs on one CPU; on another,
-//! 7.3 against 3.8 µs (docs/benchmarks.md). Which wake plan is fastest for a small flock
+//! 7.5 against 3.8 µs (docs/benchmarks.md). Which wake plan is fastest for a small flock
 //! turns on that difference, so it is measured rather than assumed: two threads pass a turn
 //! through a futex word, first both on the first CPU, then on the first and the second.
 //! Threads, not processes, so no address-space switch is counted; the difference between
@@ -29,16 +29,17 @@ pub fn cross_cpu_extra() -> Option<Duration> {
     *EXTRA.get_or_init(|| {
         let allowed = crate::rt::allowed_cpus().ok()?;
         let (&a, &b) = (allowed.first()?, allowed.get(1)?);
-        let same = one_way(a, a)?;
-        let across = one_way(a, b)?;
+        let same = one_way(a, a, GIVE_UP)?;
+        let across = one_way(a, b, GIVE_UP)?;
         let extra = across.saturating_sub(same);
         tracing::debug!(?same, ?across, ?extra, "hand-off measured");
         Some(extra)
     })
 }
 
-/// The median one-way hand-off between a thread on `cpu_a` and one on `cpu_b`.
-fn one_way(cpu_a: usize, cpu_b: usize) -> Option<Duration> {
+/// The median one-way hand-off between a thread on `cpu_a` and one on `cpu_b`; `None` if
+/// either cannot be pinned or the whole takes longer than `give_up`.
+fn one_way(cpu_a: usize, cpu_b: usize, give_up: Duration) -> Option<Duration> {
     // Even: thread a's turn; odd: thread b's. Each side waits for its parity, then adds one.
     let turn = AtomicU32::new(0);
     let started = Instant::now();
@@ -53,7 +54,7 @@ fn one_way(cpu_a: usize, cpu_b: usize) -> Option<Duration> {
                 futex::wake_one(&turn);
                 return true;
             }
-            if started.elapsed() > GIVE_UP {
+            if started.elapsed() > give_up {
                 return false;
             }
             futex::wait(&turn, now, Duration::from_millis(50));
@@ -95,22 +96,29 @@ fn one_way(cpu_a: usize, cpu_b: usize) -> Option<Duration> {
 mod tests {
     use super::*;
 
+    /// Generous: the tests check the measurement, not how busy the machine is.
+    const PATIENT: Duration = Duration::from_secs(60);
+
     #[test]
-    fn the_hand_off_is_measured_on_a_machine_with_two_cpus() {
+    fn the_hand_off_is_measured_on_one_cpu_and_across_two() {
         let allowed = crate::rt::allowed_cpus().expect("affinity");
-        let same = one_way(allowed[0], allowed[0]);
-        assert!(same.is_some(), "one CPU: the measurement works");
-        let same = same.unwrap();
-        // A futex hand-off takes some nanoseconds and far less than the give-up time.
-        assert!(same > Duration::ZERO && same < GIVE_UP, "{same:?}");
-        if allowed.len() >= 2 {
-            assert!(cross_cpu_extra().is_some());
+        let same = one_way(allowed[0], allowed[0], PATIENT).expect("one CPU");
+        assert!(same > Duration::ZERO, "{same:?}");
+        if let Some(&other) = allowed.get(1) {
+            let across = one_way(allowed[0], other, PATIENT).expect("two CPUs");
+            assert!(across > Duration::ZERO, "{across:?}");
         }
     }
 
     #[test]
     fn a_cpu_that_cannot_be_used_fails_the_measurement() {
         let allowed = crate::rt::allowed_cpus().expect("affinity");
-        assert_eq!(one_way(allowed[0], 1 << 20), None);
+        assert_eq!(one_way(allowed[0], 1 << 20, PATIENT), None);
+    }
+
+    #[test]
+    fn a_measurement_that_cannot_finish_in_time_gives_up() {
+        let allowed = crate::rt::allowed_cpus().expect("affinity");
+        assert_eq!(one_way(allowed[0], allowed[0], Duration::ZERO), None);
     }
 }

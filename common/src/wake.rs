@@ -148,8 +148,9 @@ impl WakePlan {
     /// side by side but adds two cross-CPU wake-ups per tick (to the other chains' heads and
     /// back from their tails); one chain runs them in turn on one CPU. So: a chain per CPU
     /// when the turns it takes out of the longest series, at [`AGENT_TICK`] each, outweigh
-    /// those two wake-ups. Measured: 35 µs extra on one VM (one chain wins up to 16 agents), 3.5 µs on
-    /// another (two chains: N = 5 1.4× faster than one, docs/benchmarks.md).
+    /// those two wake-ups. Measured: 34 µs extra on one VM (one chain up to 16 agents),
+    /// 3.5–5.8 µs on another, where a chain per CPU ran the paper's N = 5 1.5× as fast as one
+    /// chain and 1.2× as fast as broadcast (docs/benchmarks.md).
     #[must_use]
     pub fn small_flock_chains(n: usize, cpus: usize, cross_cpu_extra: Option<Duration>) -> usize {
         let per_cpu = Self::auto_chains(n, cpus);
