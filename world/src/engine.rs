@@ -2,7 +2,7 @@
 //! The world process and the in-process simulator both drive this one type.
 
 use crate::dynamics::rk4_step;
-use crate::metrics::{MetricsLog, snapshot};
+use crate::metrics::{MetricsLog, MetricsScratch};
 use crate::report::{Divergence, DivergenceCause, Outcome, RunReport, Series};
 use vtolflock_common::math::tick_time;
 use vtolflock_common::reference::{Reference, ReferencePoint, ReferenceTracker};
@@ -29,6 +29,7 @@ pub struct WorldEngine {
     clamped: Vec<u64>,
     tick: u64,
     metrics: MetricsLog,
+    scratch: MetricsScratch,
     series: Series,
     record_every: u64,
 }
@@ -54,6 +55,7 @@ impl WorldEngine {
             clamped: vec![0; n],
             tick: 0,
             metrics: MetricsLog::new(s.rate_hz),
+            scratch: MetricsScratch::default(),
             series: Series::new(
                 s.agents.iter().map(|a| a.id).collect(),
                 (s.ticks() / MAX_SERIES_SAMPLES + 1) as usize,
@@ -228,7 +230,9 @@ impl WorldEngine {
 
     fn observe(&mut self) {
         let r = self.reference_now();
-        let snap = snapshot(&self.states, &self.offsets, &self.alive, r);
+        let snap = self
+            .scratch
+            .snapshot(&self.states, &self.offsets, &self.alive, r);
         self.metrics.record(self.tick, snap);
         if self.tick.is_multiple_of(self.record_every) {
             self.series
@@ -254,7 +258,9 @@ impl WorldEngine {
     pub fn finish(mut self, outcome: Outcome) -> RunReport {
         if !self.tick.is_multiple_of(self.record_every) {
             let r = self.reference_now();
-            let snap = snapshot(&self.states, &self.offsets, &self.alive, r);
+            let snap = self
+                .scratch
+                .snapshot(&self.states, &self.offsets, &self.alive, r);
             self.series
                 .push(self.time(), &self.states, r, snap.formation_error);
         }

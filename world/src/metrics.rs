@@ -19,7 +19,8 @@ pub struct Snapshot {
     pub velocity_disagreement: f64,
 }
 
-/// Computes a snapshot over the agents flagged `alive`.
+/// Computes a snapshot over the agents flagged `alive` (allocating; the world's tick loop uses
+/// [`MetricsScratch::snapshot`]).
 #[must_use]
 pub fn snapshot(
     states: &[VehicleState],
@@ -27,26 +28,48 @@ pub fn snapshot(
     alive: &[bool],
     reference: Option<[f64; 2]>,
 ) -> Snapshot {
-    let mut shifted = Vec::with_capacity(states.len());
-    let mut velocities = Vec::with_capacity(states.len());
-    let (mut cx, mut cy) = (0.0, 0.0);
-    for i in (0..states.len()).filter(|&i| alive[i]) {
-        let (si, pi) = (&states[i], offsets[i]);
-        let d = [si.x - pi[0], si.y - pi[1]];
-        cx += d[0];
-        cy += d[1];
-        shifted.push(d);
-        velocities.push([si.vx, si.vy]);
-    }
-    let n = shifted.len();
-    let centroid_error = match (reference, n) {
-        (Some(r), n) if n > 0 => Some((cx / n as f64 - r[0]).hypot(cy / n as f64 - r[1])),
-        _ => None,
-    };
-    Snapshot {
-        formation_error: max_pair_sq(&shifted).sqrt(),
-        centroid_error,
-        velocity_disagreement: max_pair_sq(&velocities).sqrt(),
+    MetricsScratch::default().snapshot(states, offsets, alive, reference)
+}
+
+/// The buffers a [`Snapshot`] is computed in, kept from tick to tick, so that the world's
+/// metrics allocate nothing per tick (they made up to four allocations a tick).
+#[derive(Debug, Default)]
+pub struct MetricsScratch {
+    shifted: Vec<[f64; 2]>,
+    velocities: Vec<[f64; 2]>,
+    by_r: Vec<(f64, usize)>,
+}
+
+impl MetricsScratch {
+    /// [`snapshot`], in these buffers.
+    pub fn snapshot(
+        &mut self,
+        states: &[VehicleState],
+        offsets: &[[f64; 2]],
+        alive: &[bool],
+        reference: Option<[f64; 2]>,
+    ) -> Snapshot {
+        self.shifted.clear();
+        self.velocities.clear();
+        let (mut cx, mut cy) = (0.0, 0.0);
+        for i in (0..states.len()).filter(|&i| alive[i]) {
+            let (si, pi) = (&states[i], offsets[i]);
+            let d = [si.x - pi[0], si.y - pi[1]];
+            cx += d[0];
+            cy += d[1];
+            self.shifted.push(d);
+            self.velocities.push([si.vx, si.vy]);
+        }
+        let n = self.shifted.len();
+        let centroid_error = match (reference, n) {
+            (Some(r), n) if n > 0 => Some((cx / n as f64 - r[0]).hypot(cy / n as f64 - r[1])),
+            _ => None,
+        };
+        Snapshot {
+            formation_error: max_pair_sq(&self.shifted, &mut self.by_r).sqrt(),
+            centroid_error,
+            velocity_disagreement: max_pair_sq(&self.velocities, &mut self.by_r).sqrt(),
+        }
     }
 }
 
@@ -67,8 +90,9 @@ fn pair_sq(a: [f64; 2], b: [f64; 2]) -> f64 {
 /// (relative) for rounding, far beyond the few ulps of error in r and in the pair values,
 /// and only skipped pairs depend on it: every value that counts is a [`pair_sq`] as the
 /// loop computes it, and a max over the same values is the same bits. Non-finite points
-/// (a diverged run) take the all-pairs loop, whose NaN handling they then keep.
-fn max_pair_sq(points: &[[f64; 2]]) -> f64 {
+/// (a diverged run) take the all-pairs loop, whose NaN handling they then keep. `by_r` is
+/// scratch space.
+fn max_pair_sq(points: &[[f64; 2]], by_r: &mut Vec<(f64, usize)>) -> f64 {
     const SMALL: usize = 16;
     const SLACK: f64 = 1.0 + 1e-9;
     let n = points.len();
@@ -79,11 +103,13 @@ fn max_pair_sq(points: &[[f64; 2]]) -> f64 {
         .iter()
         .fold((0.0, 0.0), |(x, y), p| (x + p[0], y + p[1]));
     let c = [sx / n as f64, sy / n as f64];
-    let mut by_r: Vec<(f64, usize)> = points
-        .iter()
-        .enumerate()
-        .map(|(i, p)| ((p[0] - c[0]).hypot(p[1] - c[1]), i))
-        .collect();
+    by_r.clear();
+    by_r.extend(
+        points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| ((p[0] - c[0]).hypot(p[1] - c[1]), i)),
+    );
     by_r.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
     // A real pair to start from: the point farthest from the mean against every other.
     let far = points[by_r[0].1];
@@ -256,7 +282,10 @@ mod tests {
                     }
                 })
                 .collect();
-            let (fast, all) = (max_pair_sq(&points), max_pair_sq_all(&points));
+            let (fast, all) = (
+                max_pair_sq(&points, &mut Vec::new()),
+                max_pair_sq_all(&points),
+            );
             assert_eq!(
                 fast.to_bits(),
                 all.to_bits(),
@@ -264,10 +293,13 @@ mod tests {
             );
         }
         // Identical points, and a single NaN (the all-pairs loop's own handling).
-        assert_eq!(max_pair_sq(&[[3.0, 4.0]; 40]), 0.0);
+        assert_eq!(max_pair_sq(&[[3.0, 4.0]; 40], &mut Vec::new()), 0.0);
         let mut nan: Vec<[f64; 2]> = (0..40).map(|i| [f64::from(i), 0.0]).collect();
         nan[5][1] = f64::NAN;
-        assert_eq!(max_pair_sq(&nan).to_bits(), max_pair_sq_all(&nan).to_bits());
+        assert_eq!(
+            max_pair_sq(&nan, &mut Vec::new()).to_bits(),
+            max_pair_sq_all(&nan).to_bits()
+        );
     }
 
     #[test]
