@@ -94,10 +94,13 @@ impl TransportParams {
             };
         }
         if self.chains == 0 {
-            self.chains = if n <= SMALL_FLOCK && self.wake == WakeStrategy::Chain {
+            let per_cpu = WakePlan::auto_chains(n, self.cpus);
+            let small_chain = n <= SMALL_FLOCK && self.wake == WakeStrategy::Chain;
+            self.chains = if small_chain && per_cpu > 1 {
+                // Measured only where there is a choice to make (not on one CPU).
                 WakePlan::small_flock_chains(n, self.cpus, crate::handoff::cross_cpu_extra())
             } else {
-                WakePlan::auto_chains(n, self.cpus)
+                per_cpu
             };
         }
         self
@@ -394,7 +397,7 @@ mod tests {
         // The VM where a cross-CPU hand-off cost 35 µs against 1.1 µs: one chain.
         assert_eq!(WakePlan::small_flock_chains(5, 2, Some(us(34))), 1);
         assert_eq!(WakePlan::small_flock_chains(16, 2, Some(us(34))), 1);
-        // The one where it cost 7.3 against 3.8 µs: a chain per CPU.
+        // The one where it cost 7.5 against 3.8 µs: a chain per CPU.
         assert_eq!(WakePlan::small_flock_chains(5, 2, Some(us(3))), 2);
         assert_eq!(WakePlan::small_flock_chains(16, 4, Some(us(3))), 4);
         // Nothing to split, or nothing known: one chain.
