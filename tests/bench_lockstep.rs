@@ -79,6 +79,8 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             "--json",
             out_json.to_str().expect("utf8 path"),
         ])
+        // The phases on stderr: a run that hangs says where.
+        .env("RUST_LOG", "info")
         .spawn()
         .expect("spawn");
     let pid = child.id();
@@ -182,6 +184,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             "--transport",
             "both",
         ])
+        .env("RUST_LOG", "info")
         .spawn()
         .expect("spawn");
     let text_pid = text_child.id();

@@ -312,6 +312,42 @@ fn a_lost_neighbour_message_in_lockstep_stops_the_run_loudly() {
     support::assert_gone(&procs);
 }
 
+/// A world stuck outside its loop (it neither ticks, nor sends status, nor hears SIGTERM)
+/// would keep the launcher waiting for ever: after the silence limit (shortened here from
+/// 60 s) the launcher kills it, and the summary names why. Nothing of the run is left.
+#[test]
+fn a_world_that_hangs_is_killed_after_its_silence_and_the_summary_says_so() {
+    let sb = Sandbox::new("whang");
+    let out = sb.run(
+        &[
+            "run",
+            "--duration-s",
+            "2",
+            "--format",
+            "json",
+            "--world-arg=--test-hang-at-tick",
+            "--world-arg=300",
+            "--world-silence-ms",
+            "1500",
+        ],
+        Duration::from_secs(60),
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = json(&out);
+    assert_eq!(s["outcome"], "failed", "{s}");
+    let cause = s["failure"].as_str().unwrap_or_default();
+    assert!(
+        cause.contains("sent no status for 1.5 s") && cause.contains("killed as hung"),
+        "{s}"
+    );
+    assert_clean(&sb, &s);
+}
+
 /// A scripted world kill at 5 s: every agent stops, and the summary (issue 14) says what
 /// happened: the faults carried out up to the world's death, not the one planned after it.
 #[test]

@@ -26,6 +26,10 @@ pub(crate) const STARTUP_TIMEOUT: Duration = Duration::from_secs(30);
 const BAR_AFTER: Duration = Duration::from_secs(2);
 /// After the world ends, how long agents get to exit on their own.
 pub(crate) const AGENT_EXIT_GRACE: Duration = Duration::from_secs(3);
+/// A running world that sends no status for this long is taken as hung and killed. It sends
+/// one at least every second while it ticks (every 250 ms while it starts), and fails a tick
+/// itself after 10 s without commands, so only a world stuck outside its loop stays silent.
+pub(crate) const WORLD_SILENCE: Duration = Duration::from_secs(60);
 
 #[derive(Default)]
 pub struct LaunchOptions {
@@ -43,6 +47,9 @@ pub struct LaunchOptions {
     pub record: Option<std::path::PathBuf>,
     /// The scenario file, for `run.json` (`ps`).
     pub scenario_path: Option<std::path::PathBuf>,
+    /// How long the world may send no status before it is killed as hung (default
+    /// [`WORLD_SILENCE`]; tests shorten it).
+    pub world_silence: Option<Duration>,
 }
 
 pub struct Launched {
@@ -626,10 +633,13 @@ fn launch_in<S: TransportService>(
     // A stopped world to continue: (when).
     let mut continue_world: Option<Instant> = None;
     let mut world_killed_at: Option<u64> = None;
+    let mut world_heard = Instant::now();
+    let world_silence = opts.world_silence.unwrap_or(WORLD_SILENCE);
     loop {
         // 5 ms: how soon a dead child is reaped and its node cleaned up (see below).
         server.serve(Duration::from_millis(5))?;
         while let Ok(Some(m)) = status.receive() {
+            world_heard = Instant::now();
             let p = *m.payload();
             let now = RunPhase::try_from(p.phase).unwrap_or(RunPhase::Finished);
             if now >= RunPhase::Ticking && phase == RunPhase::StartingUp {
@@ -774,6 +784,22 @@ fn launch_in<S: TransportService>(
         }
         if world_status.is_some() {
             break;
+        }
+        if world_heard.elapsed() > world_silence && failure.is_none() {
+            if is_stopped(world_pid) {
+                // A stop fault: its silence is the point.
+                world_heard = Instant::now();
+            } else {
+                let tick = last_status.map_or(0, |p| p.tick);
+                let cause = format!(
+                    "the world (pid {world_pid}) sent no status for {:.1} s (last at tick {tick}): killed as hung",
+                    world_silence.as_secs_f64()
+                );
+                tracing::error!("{cause}");
+                failure = Some(cause);
+                guard.continue_all();
+                guard.signal(Role::World, libc::SIGKILL);
+            }
         }
         let now = Instant::now();
         let mut i = 0;
@@ -1101,6 +1127,15 @@ fn target_role(target: FaultTarget) -> Role {
         // Link faults are the world host's bridge's to carry out.
         FaultTarget::Host(_) => Role::Bridge,
     }
+}
+
+/// Whether process `pid` is stopped (SIGSTOP), from the state in `/proc/<pid>/stat`.
+fn is_stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        stat.rsplit(')')
+            .next()
+            .is_some_and(|rest| matches!(rest.trim_start().chars().next(), Some('T' | 't')))
+    })
 }
 
 /// Resident set of process `pid`, KiB (0 if it is gone).

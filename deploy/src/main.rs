@@ -255,6 +255,8 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
                 plots: None,
                 resolved: None,
                 agent_args: Vec::new(),
+                world_args: Vec::new(),
+                world_silence_ms: None,
                 rt: cmd::roles::RtArgs::default(),
                 record: cmd::flock::RecordArgs::default(),
                 view: cmd::flock::ViewArgs::default(),

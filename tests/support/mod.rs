@@ -67,22 +67,83 @@ impl Drop for Sandbox {
     }
 }
 
+/// Runs `child` to its end, reading its stdout and stderr as they come (a child that writes
+/// more than a pipe holds must not stall on it); after `timeout` it is killed and the test
+/// fails with its stderr and what each of its processes was doing (see [`process_tree`]).
 pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
-    let deadline = Instant::now() + timeout;
-    loop {
-        match child.try_wait().expect("try_wait") {
-            Some(_) => return child.wait_with_output().expect("output"),
-            None if Instant::now() > deadline => {
-                let _ = child.kill();
-                let out = child.wait_with_output().expect("output");
-                panic!(
-                    "vtolflock did not finish within {timeout:?}; stderr:\n{}",
-                    String::from_utf8_lossy(&out.stderr)
-                );
+    let drain = |pipe: Option<Box<dyn std::io::Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut buf = Vec::new();
+            if let Some(mut p) = pipe {
+                let _ = p.read_to_end(&mut buf);
             }
-            None => std::thread::sleep(Duration::from_millis(20)),
+            buf
+        })
+    };
+    let stdout = drain(child.stdout.take().map(|p| Box::new(p) as _));
+    let stderr = drain(child.stderr.take().map(|p| Box::new(p) as _));
+    let deadline = Instant::now() + timeout;
+    let (status, tree) = loop {
+        if let Some(st) = child.try_wait().expect("try_wait") {
+            break (st, None);
         }
+        if Instant::now() > deadline {
+            let tree = process_tree(child.id());
+            let _ = child.kill();
+            break (child.wait().expect("wait"), Some(tree));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let out = Output {
+        status,
+        stdout: stdout.join().unwrap_or_default(),
+        stderr: stderr.join().unwrap_or_default(),
+    };
+    if let Some(tree) = tree {
+        panic!(
+            "vtolflock did not finish within {timeout:?}; its processes then:\n{tree}stderr:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
+    out
+}
+
+/// `pid` and its descendants, a line each, with every thread's state, kernel wait channel and
+/// system call (`/proc/<pid>/task/<tid>/{stat,wchan,syscall}`): where a hung run waits.
+pub fn process_tree(pid: u32) -> String {
+    let mut out = String::new();
+    let mut todo = vec![(pid, 0usize)];
+    while let Some((p, depth)) = todo.pop() {
+        let mut args = cmdline(p).join(" ");
+        args.truncate(160);
+        out.push_str(&format!("{:indent$}{p} {args}\n", "", indent = 2 * depth));
+        let tasks = std::fs::read_dir(format!("/proc/{p}/task"))
+            .map(|d| d.flatten().map(|e| e.file_name()).collect::<Vec<_>>())
+            .unwrap_or_default();
+        for tid in tasks {
+            let tid = tid.to_string_lossy();
+            let read = |f: &str| {
+                std::fs::read_to_string(format!("/proc/{p}/task/{tid}/{f}")).unwrap_or_default()
+            };
+            let stat = read("stat");
+            let state = stat
+                .rsplit(')')
+                .next()
+                .and_then(|r| r.split_whitespace().next())
+                .unwrap_or("?")
+                .to_string();
+            let syscall = read("syscall");
+            let syscall = syscall.split_whitespace().next().unwrap_or("?");
+            out.push_str(&format!(
+                "{:indent$}  thread {tid}: state {state}, wchan {}, syscall {syscall}\n",
+                "",
+                read("wchan").trim(),
+                indent = 2 * depth
+            ));
+        }
+        todo.extend(children_of(p).into_iter().map(|c| (c, depth + 1)));
+    }
+    out
 }
 
 /// `/dev/shm` files of a run id.
@@ -363,6 +424,10 @@ impl LiveRun {
                 break false;
             }
             if Instant::now() > deadline {
+                eprintln!(
+                    "its processes at the timeout:\n{}",
+                    process_tree(self.child.id())
+                );
                 let _ = self.child.kill();
                 break true;
             }

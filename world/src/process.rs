@@ -28,6 +28,9 @@ pub struct WorldOptions {
     pub tick_timeout: Duration,
     /// Record the run to MCAP (`run --record`).
     pub record: Option<RecordOptions>,
+    /// Test hook: at this tick stop doing anything (a world hung outside its loop's waits,
+    /// deaf to SIGTERM), for the launcher's silence check.
+    pub test_hang_at_tick: Option<u64>,
 }
 
 /// How long the world blocks before it checks on missing agents and termination requests.
@@ -211,6 +214,11 @@ pub fn run<S: TransportService>(
         let now = monotonic_ns();
         if snap.due(now) {
             publish_snapshot(&snapshots, snap.fill(&machine, now));
+        }
+        if opts.test_hang_at_tick == Some(machine.tick()) {
+            loop {
+                std::thread::sleep(Duration::from_secs(1));
+            }
         }
         let wait = machine.wait(now);
         let (until_ns, max_spin) = match wait {

@@ -474,6 +474,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
     let mut handoff = Vec::new();
     for mechanism in Handoff::ALL {
         for &(placement, cpus) in &placements {
+            tracing::info!("hand-off floor: {}, {placement}", mechanism.as_str());
             match super::bench_floor::handoff(
                 mechanism,
                 cpus,
@@ -565,6 +566,12 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                     child_args: Vec::new(),
                     ..LaunchOptions::default()
                 };
+                tracing::info!(
+                    "framework N = {n}, {}, wake = {}: run {} of {repeat}",
+                    c.kind,
+                    c.wake,
+                    r + 1
+                );
                 match launch(&c.scenario, &quiet) {
                     Ok(run) if run.report.outcome == Outcome::Interrupted => {
                         bail!(super::bench_floor::Interrupted);
@@ -621,6 +628,10 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             for i in order {
                 let (kind, spin) = (skeleton_runs[i].0, skeleton_runs[i].1);
                 let budget = std::time::Duration::from_micros(spin);
+                tracing::info!(
+                    "skeleton N = {n}, {kind}, spin {spin} µs: run {} of {repeat}",
+                    r + 1
+                );
                 match super::bench_floor::skeleton(kind, n, ticks, warmup, budget) {
                     Ok(run) => skeleton_runs[i].2.push(run),
                     Err(e)

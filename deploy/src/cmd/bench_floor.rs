@@ -304,6 +304,23 @@ fn wait_change(word: &AtomicU32, value: u32, mut alive: impl FnMut() -> Result<(
     }
 }
 
+/// Kills `pid` if `progress` stands still for `limit` before `done`; polled every 50 ms.
+fn kill_if_stalled(pid: u32, progress: &AtomicU64, done: &AtomicBool, limit: Duration) {
+    let (mut seen, mut since) = (progress.load(Ordering::Relaxed), Instant::now());
+    while !done.load(Ordering::Acquire) {
+        std::thread::sleep(Duration::from_millis(50));
+        let now = progress.load(Ordering::Relaxed);
+        if now != seen {
+            (seen, since) = (now, Instant::now());
+        } else if since.elapsed() > limit {
+            tracing::error!("the hand-off peer (pid {pid}) is silent for {limit:?}: killed");
+            // SAFETY: the pid of this process's unreaped child (the guard reaps it).
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            return;
+        }
+    }
+}
+
 /// The hand-off floor by `mechanism` with this process on `cpus[0]` and the peer on
 /// `cpus[1]`: one-way stats over `samples` round trips (two one-way samples each) after
 /// `warmup`.
@@ -385,31 +402,45 @@ pub fn handoff(
             let (to_peer_r, mut to_peer) = std::io::pipe().context("creating a pipe")?;
             let (mut from_peer, from_peer_w) = std::io::pipe().context("creating a pipe")?;
             let args = peer_args(&guard.run);
-            guard.spawn_with(&args, to_peer_r.into(), from_peer_w.into())?;
-            let mut pong = [0u8; 16];
-            // The peer's first answer: it is up (and pinned).
-            from_peer
-                .read_exact(&mut pong)
-                .context("waiting for the pipe peer")?;
-            rt::set_affinity(&[cpus[0]]).with_context(|| format!("pinning to CPU {}", cpus[0]))?;
-            for round in 0..warmup + samples {
-                if round % 1024 == 0 {
-                    interrupted()?;
-                }
-                to_peer
-                    .write_all(&monotonic_ns().to_ne_bytes())
-                    .context("writing a ping")?;
-                from_peer
-                    .read_exact(&mut pong)
-                    .context("reading a pong (did the peer die?)")?;
-                let t1 = monotonic_ns();
-                let word = |i: usize| {
-                    let mut w = [0u8; 8];
-                    w.copy_from_slice(&pong[i * 8..i * 8 + 8]);
-                    u64::from_ne_bytes(w)
-                };
-                record(round, word(0), word(1), t1);
-            }
+            let peer = guard.spawn_with(&args, to_peer_r.into(), from_peer_w.into())?;
+            // A pipe read has no timeout: a peer silent for PEER_TIMEOUT is killed, which
+            // ends the read (EOF) instead of leaving the bench blocked.
+            let progress = AtomicU64::new(0);
+            let done = AtomicBool::new(false);
+            std::thread::scope(|scope| -> Result<()> {
+                scope.spawn(|| kill_if_stalled(peer, &progress, &done, PEER_TIMEOUT));
+                let result = (|| -> Result<()> {
+                    let mut pong = [0u8; 16];
+                    // The peer's first answer: it is up (and pinned).
+                    from_peer
+                        .read_exact(&mut pong)
+                        .context("waiting for the pipe peer")?;
+                    rt::set_affinity(&[cpus[0]])
+                        .with_context(|| format!("pinning to CPU {}", cpus[0]))?;
+                    for round in 0..warmup + samples {
+                        if round % 1024 == 0 {
+                            interrupted()?;
+                        }
+                        progress.store(round + 1, Ordering::Relaxed);
+                        to_peer
+                            .write_all(&monotonic_ns().to_ne_bytes())
+                            .context("writing a ping")?;
+                        from_peer
+                            .read_exact(&mut pong)
+                            .context("reading a pong (did the peer die, or go silent?)")?;
+                        let t1 = monotonic_ns();
+                        let word = |i: usize| {
+                            let mut w = [0u8; 8];
+                            w.copy_from_slice(&pong[i * 8..i * 8 + 8]);
+                            u64::from_ne_bytes(w)
+                        };
+                        record(round, word(0), word(1), t1);
+                    }
+                    Ok(())
+                })();
+                done.store(true, Ordering::Release);
+                result
+            })?;
             // EOF ends the peer.
             drop(to_peer);
         }
@@ -599,7 +630,7 @@ fn skeleton_world<S: TransportService>(
     // Only against a hang: a tick of N agents takes well under N ms even on a loaded machine.
     let deadline =
         Duration::from_secs(60) + Duration::from_millis(ticks + warmup).saturating_mul(10 + n32);
-    let watchdog = Watchdog::start::<S>(guard.run.clone(), n, pids.clone(), deadline);
+    let watchdog = Watchdog::start::<S>(guard.run.clone(), n, pids.clone(), deadline)?;
     // CPU time of every process at the start of the timed part (all waiting then, so
     // their accounts are exact) and at its end.
     let agent_cpu_ns = || -> Option<u64> {
@@ -765,9 +796,10 @@ impl Watchdog {
         n: usize,
         pids: Vec<i32>,
         deadline: Duration,
-    ) -> Self {
+    ) -> Result<Self> {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&stop);
+        let (up_tx, up_rx) = std::sync::mpsc::channel::<Result<()>>();
         let thread = std::thread::spawn(move || {
             // SIGINT/SIGTERM must reach the main thread, whose blocking wait they end.
             // SAFETY: a set built with sigemptyset/sigaddset, applied to this thread only.
@@ -778,12 +810,26 @@ impl Watchdog {
                 libc::sigaddset(&mut set, libc::SIGTERM);
                 libc::pthread_sigmask(libc::SIG_BLOCK, &set, std::ptr::null_mut());
             }
-            let node = services::node::<S>(&run, Role::Tool("bench-watchdog")).ok()?;
-            let wake = services::skeleton_world_wake(&node, n)
-                .ok()?
-                .notifier_builder()
-                .create()
-                .ok()?;
+            let ports = services::node::<S>(&run, Role::Tool("bench-watchdog"))
+                .map_err(anyhow::Error::from)
+                .and_then(|node| {
+                    let wake = services::skeleton_world_wake(&node, n)?
+                        .notifier_builder()
+                        .create()
+                        .map_err(|e| port_err("skeleton world wake")(&e))?;
+                    Ok((node, wake))
+                });
+            // Without its ports the watchdog could not end a hung tick: the run must not start.
+            let (node, wake) = match ports {
+                Ok(p) => {
+                    let _ = up_tx.send(Ok(()));
+                    p
+                }
+                Err(e) => {
+                    let _ = up_tx.send(Err(e));
+                    return None;
+                }
+            };
             let started = Instant::now();
             let mut why = None;
             while !flag.load(Ordering::Acquire) {
@@ -806,9 +852,14 @@ impl Watchdog {
             }
             None
         });
-        Self {
+        let watchdog = Self {
             stop,
             thread: Some(thread),
+        };
+        match up_rx.recv() {
+            Ok(Ok(())) => Ok(watchdog),
+            Ok(Err(e)) => Err(e.context("starting the skeleton's watchdog")),
+            Err(_) => bail!("the skeleton's watchdog thread ended during its set-up"),
         }
     }
 

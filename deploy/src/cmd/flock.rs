@@ -6,7 +6,7 @@ use crate::summary::{self, RunContext, Summary};
 use crate::{Format, plot, sim};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 use vtolflock_common::scenario::{Mode, Overrides, Scenario};
 use vtolflock_common::transport::TransportKind;
 use vtolflock_world::report::{Outcome, RunReport};
@@ -67,6 +67,12 @@ pub struct FlockArgs {
     /// Extra argument for every agent process (repeatable; test hooks).
     #[arg(long = "agent-arg", hide = true, allow_hyphen_values = true)]
     pub agent_args: Vec<String>,
+    /// Extra argument for the world process (repeatable; test hooks).
+    #[arg(long = "world-arg", hide = true, allow_hyphen_values = true)]
+    pub world_args: Vec<String>,
+    /// Test hook: how long the world may send no status before it is killed as hung, ms.
+    #[arg(long, hide = true)]
+    pub world_silence_ms: Option<u64>,
     /// Real-time scheduling of the spawned processes (`run` only; `sim` ignores it).
     #[command(flatten)]
     pub rt: RtArgs,
@@ -319,7 +325,14 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
         progress: format == Format::Text && host.is_none(),
         agent_args: args.agent_args.clone(),
         child_args,
-        world_args: record.as_ref().map(|r| r.to_args()).unwrap_or_default(),
+        world_args: record
+            .as_ref()
+            .map(|r| r.to_args())
+            .unwrap_or_default()
+            .into_iter()
+            .chain(args.world_args.iter().cloned())
+            .collect(),
+        world_silence: args.world_silence_ms.map(Duration::from_millis),
         view: args.view.view.then(|| {
             args.view
                 .view_addr

@@ -125,6 +125,9 @@ pub struct WorldArgs {
     /// Start a new recording file past this size, MB.
     #[arg(long, value_name = "MB")]
     pub record_split_mb: Option<f64>,
+    /// Test hook: hang at this tick (no status, no waits, deaf to SIGTERM).
+    #[arg(long, hide = true)]
+    pub test_hang_at_tick: Option<u64>,
 }
 
 /// `--record-rate`: `full` or Hz.
@@ -227,6 +230,7 @@ pub fn world(args: WorldArgs) -> Result<()> {
             }),
             None => None,
         },
+        test_hang_at_tick: args.test_hang_at_tick,
     };
     let report = match args.role.transport {
         TransportKind::Ipc => vtolflock_world::process::run::<Ipc>(&run, &opts)?,

@@ -361,3 +361,32 @@ fn real_time_counts_misses_holds_commands_and_never_waits_past_the_budget() {
     assert_eq!(rt.misses, [1, 1, 1, 2, 2]);
     assert_eq!(rt.ticks, 4);
 }
+
+/// The launcher takes a world silent for a minute as hung, so a slow lockstep flock (here
+/// 600 ms a tick) still reports at least once a second, not only every 256 ticks; a fast one
+/// (1 ms a tick) at most every 100 ms.
+#[test]
+fn status_goes_out_at_least_every_second_and_at_most_every_100_ms() {
+    let statuses = |tick_ns: u64| {
+        let s = scenario(2000, "");
+        let mut h = Harness::new(&s);
+        h.all_ready(5);
+        let mut sent = 0;
+        for k in 0..2000 {
+            h.now += tick_ns;
+            let acts = h.answer(&ALL, k);
+            sent += acts
+                .iter()
+                .filter(
+                    |a| matches!(a, WorldAction::Status(m) if m.phase == RunPhase::Ticking as u32),
+                )
+                .count();
+        }
+        sent
+    };
+    // 2000 ticks of 600 ms (20 min): one a second or two ticks.
+    assert_eq!(statuses(600 * MS_NS), 1000);
+    // 2000 ticks of 1 ms (2 s): on the 256-tick boundaries 100 ms apart, 7 of them.
+    let fast = statuses(MS_NS);
+    assert!((6..=8).contains(&fast), "{fast}");
+}

@@ -230,7 +230,12 @@ impl WorldMachine {
             return;
         }
         let k = self.k;
-        if k.is_multiple_of(256) && now_ns.saturating_sub(self.last_status_ns) >= STATUS_EVERY_NS {
+        let since_status = now_ns.saturating_sub(self.last_status_ns);
+        // Every 256 ticks at most every 100 ms, and at least once a second at slow rates
+        // (the launcher takes a world silent for a minute as hung).
+        if (k.is_multiple_of(256) && since_status >= STATUS_EVERY_NS)
+            || since_status >= 10 * STATUS_EVERY_NS
+        {
             self.last_status_ns = now_ns;
             out.push(self.status(
                 RunPhase::Ticking,
