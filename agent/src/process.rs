@@ -117,7 +117,7 @@ pub fn run<S: TransportService>(
         ),
         None => None,
     };
-    let command = services::command(&node, sizing)?
+    let command = services::command(&node, sizing, id)?
         .publisher_builder()
         .create()
         .map_err(|e| port_err("command")(&e))?;

@@ -558,8 +558,8 @@ struct Outbound<S: TransportService> {
         iceoryx2::port::subscriber::Subscriber<S, NeighbourMsg, ()>,
     )>,
     waypoint: Option<iceoryx2::port::subscriber::Subscriber<S, WaypointMsg, ()>>,
-    /// Agent host: the agents' commands.
-    command: Option<iceoryx2::port::subscriber::Subscriber<S, CommandMsg, ()>>,
+    /// Agent host: this host's agents' commands, one subscriber each.
+    command: Vec<iceoryx2::port::subscriber::Subscriber<S, CommandMsg, ()>>,
     /// World's host: the world's progress (the tick, for partitions once no far agent is
     /// sent anything).
     status: Option<iceoryx2::port::subscriber::Subscriber<S, StatusMsg, ()>>,
@@ -660,16 +660,17 @@ impl<S: TransportService> Outbound<S> {
         } else {
             None
         };
-        let command = if plan.world_here {
-            None
-        } else {
-            Some(
-                services::command(node, sizing)?
-                    .subscriber_builder()
-                    .create()
-                    .map_err(|e| port_err("command")(&e))?,
-            )
-        };
+        let mut command = Vec::new();
+        if !plan.world_here {
+            for &id in &plan.local_agents {
+                command.push(
+                    services::command(node, sizing, id)?
+                        .subscriber_builder()
+                        .create()
+                        .map_err(|e| port_err("command")(&e))?,
+                );
+            }
+        }
         let status = if plan.world_here {
             Some(
                 services::status(node)?
@@ -764,7 +765,7 @@ impl<S: TransportService> Outbound<S> {
                 scratch.held.push((*h, Frame::Sense(m.into())));
             }
         }
-        if let Some(sub) = &self.command {
+        for sub in &self.command {
             while let Some(c) = sub.receive().map_err(|e| port_err("command")(&e))? {
                 scratch
                     .held
@@ -853,13 +854,12 @@ fn inbound_loop<S: TransportService>(
                     .map_err(|e| port_err("neighbour")(&e))?,
             ));
         }
-        // One command publisher per far agent, as if it were here: the world's subscriber
-        // keeps a short queue per publisher, which one publisher for all would overflow.
+        // One command publisher per far agent, on that agent's service, as if it were here.
         let mut command = Vec::new();
         for &(id, _) in &plan.remote_agents {
             command.push((
                 id,
-                services::command(&node, sizing)?
+                services::command(&node, sizing, id)?
                     .publisher_builder()
                     .create()
                     .map_err(|e| port_err("command")(&e))?,

@@ -425,15 +425,19 @@ pub fn neighbour<S: TransportService>(
     )
 }
 
-/// Every agent → the world: one shared service, the world drains it after each wake-up.
+/// Agent `id` → the world: a service per agent, so that the world's drain after a wake-up
+/// is one short look per agent. (One service shared by all agents cost O(N²) a tick:
+/// iceoryx2 0.10's `Subscriber::receive` scans the connections from the first for every
+/// sample, and at N = 256 the scans were a quarter of the world's CPU time.)
 ///
 /// # Errors
 /// [`ServiceError::Open`].
 pub fn command<S: TransportService>(
     node: &Node<S>,
-    s: Sizing,
+    _s: Sizing,
+    id: u32,
 ) -> Result<PubSub<S, CommandMsg>, ServiceError> {
-    pubsub(node, "vtolflock/command", s.agents, 1, 4, 0)
+    pubsub(node, &format!("vtolflock/command/{id}"), 1, 1, 4, 0)
 }
 
 /// World → launcher: progress.
@@ -518,7 +522,8 @@ pub fn snapshot<S: TransportService>(
 }
 
 /// The publish-subscribe topics a run has, by the names `echo` and `hz` take: `status`,
-/// `snapshot`, `command`, `sense/{id}`, `neighbour/{id}`, `scan`, `waypoint`, `fault`.
+/// `snapshot`, `command` (every agent's), `fault`, `sense/{id}`, `neighbour/{id}`,
+/// `command/{id}`, `scan`, `waypoint`.
 #[must_use]
 pub fn topic_names(s: &Scenario) -> Vec<String> {
     let mut t: Vec<String> = ["status", "snapshot", "command", "fault"]
@@ -528,6 +533,7 @@ pub fn topic_names(s: &Scenario) -> Vec<String> {
     for a in &s.agents {
         t.push(format!("sense/{}", a.id));
         t.push(format!("neighbour/{}", a.id));
+        t.push(format!("command/{}", a.id));
     }
     if s.mission.is_some() {
         t.push("scan".into());
@@ -978,7 +984,7 @@ mod tests {
                 max_degree: 1,
             };
             let _event = world_wake(&datagram, sizing)?;
-            let _pubsub = command(&datagram, sizing)?;
+            let _pubsub = command(&datagram, sizing, 0)?;
             let Err(e) = world_wake(&futex, sizing) else {
                 panic!("a futex node opened a datagram event service");
             };
@@ -988,7 +994,7 @@ mod tests {
                     EventOpenError::IncompatibleAttributes
                 )))
             ));
-            let Err(e) = command(&futex, sizing) else {
+            let Err(e) = command(&futex, sizing, 0) else {
                 panic!("a futex node opened a datagram pub/sub service");
             };
             Ok(e)

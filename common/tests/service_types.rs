@@ -16,16 +16,16 @@ fn a_service_of_another_payload_type_is_refused_clearly() {
     run.create_dir().expect("run dir");
     let node = services::node::<services::Ipc>(&run, Role::Tool("intruder")).expect("node");
     // Another build's idea of the command service: a bare u64 payload.
-    let name: ServiceName = "vtolflock/command".try_into().expect("name");
+    let name: ServiceName = "vtolflock/command/3".try_into().expect("name");
     let _foreign = node
         .service_builder(&name)
         .publish_subscribe::<u64>()
         .create()
         .expect("foreign service");
     let s = Scenario::paper().expect("paper");
-    let err = services::command(&node, Sizing::of(&s)).expect_err("type mismatch");
+    let err = services::command(&node, Sizing::of(&s), 3).expect_err("type mismatch");
     let text = err.to_string();
-    assert!(text.contains("vtolflock/command"), "{text}");
+    assert!(text.contains("vtolflock/command/3"), "{text}");
     assert!(text.contains("another vtolflock build"), "{text}");
     drop(_foreign);
     drop(node);

@@ -87,7 +87,14 @@ pub fn run<S: TransportService>(
     let ids: Vec<u32> = scenario.agents.iter().map(|a| a.id).collect();
     let mut sense = Vec::with_capacity(ids.len());
     let mut wake = Vec::with_capacity(ids.len());
+    let mut commands = Vec::with_capacity(ids.len());
     for &id in &ids {
+        commands.push(
+            services::command(&node, sizing, id)?
+                .subscriber_builder()
+                .create()
+                .map_err(|e| port_err("command")(&e))?,
+        );
         sense.push(
             services::sense(&node, sizing, id)?
                 .publisher_builder()
@@ -101,10 +108,6 @@ pub fn run<S: TransportService>(
                 .map_err(|e| port_err("agent wake")(&e))?,
         );
     }
-    let commands = services::command(&node, sizing)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| port_err("command")(&e))?;
     let listener = services::world_wake(&node, sizing)?
         .listener_builder()
         .create()
@@ -278,16 +281,18 @@ pub fn run<S: TransportService>(
                 &mut out,
             )?;
         }
-        while let Some(s) = commands.receive().map_err(|e| port_err("command")(&e))? {
-            received += 1;
-            step(
-                &mut machine,
-                &mut recorder,
-                &mut snap,
-                WorldInput::Command(s.payload()),
-                monotonic_ns(),
-                &mut out,
-            )?;
+        for sub in &commands {
+            while let Some(s) = sub.receive().map_err(|e| port_err("command")(&e))? {
+                received += 1;
+                step(
+                    &mut machine,
+                    &mut recorder,
+                    &mut snap,
+                    WorldInput::Command(s.payload()),
+                    monotonic_ns(),
+                    &mut out,
+                )?;
+            }
         }
         if let Some((_, _, waypoints)) = &mission_ports {
             while let Some(w) = waypoints.receive().map_err(|e| port_err("waypoint")(&e))? {

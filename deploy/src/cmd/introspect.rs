@@ -302,23 +302,30 @@ fn subscribe_on<S: TransportService>(
                 + if known.len() > 12 { ", ..." } else { "" }
         );
     }
+    /// Every sample of `ports` (one topic, or one per agent for `command`) as it comes.
     fn pump<S: TransportService, T: std::fmt::Debug + ZeroCopySend + ToJson + 'static>(
         node: &Node<S>,
-        port: services::PubSub<S, T>,
+        ports: Vec<services::PubSub<S, T>>,
         run: &RunId,
         each: &mut dyn FnMut(Option<serde_json::Value>) -> Result<bool>,
     ) -> Result<()> {
-        let sub = port
-            .subscriber_builder()
-            .create()
-            .map_err(|e| services::port_err("subscriber")(&e))?;
+        let subs = ports
+            .iter()
+            .map(|p| {
+                p.subscriber_builder()
+                    .create()
+                    .map_err(|e| services::port_err("subscriber")(&e))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
         let launcher = run.launcher_pid().unwrap_or(0);
         loop {
             let mut got = false;
-            while let Ok(Some(sample)) = sub.receive() {
-                got = true;
-                if !each(Some(sample.payload().to_json()))? {
-                    return Ok(());
+            for sub in &subs {
+                while let Ok(Some(sample)) = sub.receive() {
+                    got = true;
+                    if !each(Some(sample.payload().to_json()))? {
+                        return Ok(());
+                    }
                 }
             }
             if !got {
@@ -341,21 +348,34 @@ fn subscribe_on<S: TransportService>(
             .with_context(|| format!("topic {topic:?}: no agent id"))
     };
     match topic {
-        "status" => pump(&node, services::status(&node)?, run, each),
-        "snapshot" => pump(&node, services::snapshot(&node)?, run, each),
-        "command" => pump(&node, services::command(&node, sizing)?, run, each),
-        "fault" => pump(&node, services::fault_request(&node)?, run, each),
-        "scan" => pump(&node, services::scan(&node)?, run, each),
-        "waypoint" => pump(&node, services::waypoint(&node, sizing)?, run, each),
+        "status" => pump(&node, vec![services::status(&node)?], run, each),
+        "snapshot" => pump(&node, vec![services::snapshot(&node)?], run, each),
+        "command" => {
+            let all = s
+                .agents
+                .iter()
+                .map(|a| services::command(&node, sizing, a.id))
+                .collect::<Result<Vec<_>, _>>()?;
+            pump(&node, all, run, each)
+        }
+        "fault" => pump(&node, vec![services::fault_request(&node)?], run, each),
+        "scan" => pump(&node, vec![services::scan(&node)?], run, each),
+        "waypoint" => pump(&node, vec![services::waypoint(&node, sizing)?], run, each),
         t if t.starts_with("sense/") => pump(
             &node,
-            services::sense(&node, sizing, id("sense/")?)?,
+            vec![services::sense(&node, sizing, id("sense/")?)?],
+            run,
+            each,
+        ),
+        t if t.starts_with("command/") => pump(
+            &node,
+            vec![services::command(&node, sizing, id("command/")?)?],
             run,
             each,
         ),
         t if t.starts_with("neighbour/") => pump(
             &node,
-            services::neighbour(&node, sizing, id("neighbour/")?)?,
+            vec![services::neighbour(&node, sizing, id("neighbour/")?)?],
             run,
             each,
         ),
