@@ -183,6 +183,13 @@ impl RunId {
             what: "root path",
         })?;
         cfg.global.set_root_path(&path);
+        // By default every node creation and every node drop looks for dead nodes: it lists
+        // all nodes of the namespace and decodes each one's details (a TOML file holding its
+        // whole config), O(N²) over a run's start and end: at N = 256, 30 s of start-up on a
+        // 2-vCPU VM. A run is one launcher's, which cleans up dead nodes explicitly whenever
+        // it reaps a child (and before a restart), and removes the namespace at the end.
+        cfg.global.node.cleanup_dead_nodes_on_creation = false;
+        cfg.global.node.cleanup_dead_nodes_on_destruction = false;
         Ok(cfg)
     }
 
