@@ -30,6 +30,9 @@ pub(crate) const AGENT_EXIT_GRACE: Duration = Duration::from_secs(3);
 /// one at least every second while it ticks (every 250 ms while it starts), and fails a tick
 /// itself after 10 s without commands, so only a world stuck outside its loop stays silent.
 pub(crate) const WORLD_SILENCE: Duration = Duration::from_secs(60);
+/// Before its first status the world opens its ports, a few per agent: measured 11 s at
+/// N = 256 on a 2-vCPU VM (43 ms an agent). The silence allowed then grows by this per agent.
+const WORLD_PORTS_PER_AGENT: Duration = Duration::from_secs(1);
 
 #[derive(Default)]
 pub struct LaunchOptions {
@@ -639,6 +642,12 @@ fn launch_in<S: TransportService>(
         // 5 ms: how soon a dead child is reaped and its node cleaned up (see below).
         server.serve(Duration::from_millis(5))?;
         while let Ok(Some(m)) = status.receive() {
+            if last_status.is_none() {
+                tracing::debug!(
+                    "the world's first status after {:.2} s",
+                    started.elapsed().as_secs_f64()
+                );
+            }
             world_heard = Instant::now();
             let p = *m.payload();
             let now = RunPhase::try_from(p.phase).unwrap_or(RunPhase::Finished);
@@ -785,7 +794,12 @@ fn launch_in<S: TransportService>(
         if world_status.is_some() {
             break;
         }
-        if world_heard.elapsed() > world_silence && failure.is_none() {
+        let allowed = if last_status.is_some() {
+            world_silence
+        } else {
+            world_silence + WORLD_PORTS_PER_AGENT * s.agents.len() as u32
+        };
+        if world_heard.elapsed() > allowed && failure.is_none() {
             if is_stopped(world_pid) {
                 // A stop fault: its silence is the point.
                 world_heard = Instant::now();
@@ -793,7 +807,7 @@ fn launch_in<S: TransportService>(
                 let tick = last_status.map_or(0, |p| p.tick);
                 let cause = format!(
                     "the world (pid {world_pid}) sent no status for {:.1} s (last at tick {tick}): killed as hung",
-                    world_silence.as_secs_f64()
+                    allowed.as_secs_f64()
                 );
                 tracing::error!("{cause}");
                 failure = Some(cause);
