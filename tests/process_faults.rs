@@ -340,9 +340,12 @@ fn a_world_that_hangs_is_killed_after_its_silence_and_the_summary_says_so() {
     );
     let s = json(&out);
     assert_eq!(s["outcome"], "failed", "{s}");
+    // 1.5 s once the world has reported; a world so starved that it never reported at all
+    // gets a second more per agent (6.5 s here) and is killed with that figure instead.
     let cause = s["failure"].as_str().unwrap_or_default();
     assert!(
-        cause.contains("sent no status for 1.5 s") && cause.contains("killed as hung"),
+        (cause.contains("sent no status for 1.5 s") || cause.contains("sent no status for 6.5 s"))
+            && cause.contains("killed as hung"),
         "{s}"
     );
     assert_clean(&sb, &s);
