@@ -10,6 +10,7 @@ pub mod latency;
 pub mod map;
 pub mod math;
 pub mod messages;
+pub mod procfs;
 pub mod reference;
 pub mod remote;
 pub mod role;

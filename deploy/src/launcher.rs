@@ -800,7 +800,7 @@ fn launch_in<S: TransportService>(
             world_silence + WORLD_PORTS_PER_AGENT * s.agents.len() as u32
         };
         if world_heard.elapsed() > allowed && failure.is_none() {
-            if is_stopped(world_pid) {
+            if vtolflock_common::procfs::is_stopped(world_pid) {
                 // A stop fault: its silence is the point.
                 world_heard = Instant::now();
             } else {
@@ -1141,15 +1141,6 @@ fn target_role(target: FaultTarget) -> Role {
         // Link faults are the world host's bridge's to carry out.
         FaultTarget::Host(_) => Role::Bridge,
     }
-}
-
-/// Whether process `pid` is stopped (SIGSTOP), from the state in `/proc/<pid>/stat`.
-fn is_stopped(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
-        stat.rsplit(')')
-            .next()
-            .is_some_and(|rest| matches!(rest.trim_start().chars().next(), Some('T' | 't')))
-    })
 }
 
 /// Resident set of process `pid`, KiB (0 if it is gone).

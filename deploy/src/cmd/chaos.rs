@@ -279,7 +279,7 @@ fn run_one(t: u32, s: &Scenario, a: &Args, work: &Path) -> Result<Trial> {
     let status = loop {
         // Every 100 ms: the children live for seconds, and a scan of /proc is not free.
         if polls.is_multiple_of(10) {
-            for p in children_of(pid) {
+            for p in vtolflock_common::procfs::children_of(pid) {
                 if !started_pids.contains(&p) {
                     started_pids.push(p);
                 }
@@ -436,12 +436,7 @@ fn reap_leftovers(pids: &[u32]) -> Vec<u32> {
         .copied()
         .filter(|&p| {
             let ours = std::fs::read_link(format!("/proc/{p}/exe")).ok() == exe;
-            let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).unwrap_or_default();
-            let zombie = stat
-                .rsplit(')')
-                .next()
-                .is_some_and(|rest| rest.trim_start().starts_with('Z'));
-            ours && !zombie
+            ours && !vtolflock_common::procfs::is_zombie(p)
         })
         .collect();
     for &p in &alive {
@@ -449,27 +444,6 @@ fn reap_leftovers(pids: &[u32]) -> Vec<u32> {
         unsafe { libc::kill(p as i32, libc::SIGKILL) };
     }
     alive
-}
-
-/// Live (non-zombie) children of `parent`, from /proc.
-fn children_of(parent: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-        let Some(rest) = stat.rsplit(')').next() else {
-            continue;
-        };
-        let fields: Vec<&str> = rest.split_whitespace().collect();
-        if fields.get(1).and_then(|p| p.parse::<u32>().ok()) == Some(parent)
-            && fields.first() != Some(&"Z")
-        {
-            out.push(pid);
-        }
-    }
-    out
 }
 
 fn percentiles(mut v: Vec<f64>) -> Option<[f64; 3]> {
