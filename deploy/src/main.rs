@@ -236,7 +236,10 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // One write: agents share the launcher's stderr, and `eprintln!` writes each
+            // formatted piece on its own, so two agents failing at once interleaved mid-line.
+            let line = format!("error: {e:#}\n");
+            let _ = std::io::Write::write_all(&mut std::io::stderr().lock(), line.as_bytes());
             ExitCode::from(1)
         }
     }
