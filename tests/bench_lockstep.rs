@@ -114,22 +114,31 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         }
     }
 
-    // A pair of skeletons per wait among the rows (N = 2: `ipc` polls 50 µs, `ipc-futex`
-    // blocks), each waiting as the rows it is compared with.
+    // Three skeletons per wait among the rows (N = 2: `ipc` polls 50 µs, `ipc-futex`
+    // blocks), each waiting as the rows it is compared with: datagram and futex broadcast,
+    // and futex woken in the framework's chains.
     let skeletons = doc["skeletons"].as_array().expect("skeleton rows");
-    assert_eq!(skeletons.len(), 4, "{doc}");
-    for (transport, spin) in [("ipc", 0), ("ipc-futex", 0), ("ipc", 50), ("ipc-futex", 50)] {
-        let s = skeletons
-            .iter()
-            .find(|s| s["transport"] == transport && s["spin_us"] == spin)
-            .unwrap_or_else(|| panic!("no {transport} skeleton with spin {spin} in {doc}"));
-        assert_eq!(s["agents"], 2);
-        // At least 500 ticks, whatever --ticks asks.
-        assert!(s["ticks"].as_u64().unwrap_or(0) >= 500, "{s}");
-        positive("skeleton ticks/s", &s["ticks_per_s"]);
-        positive("skeleton wall", &s["loop_wall_s"]);
-        positive("skeleton world CPU", &s["world_cpu_us"]);
-        positive("skeleton agent CPU", &s["agent_cpu_us"]);
+    assert_eq!(skeletons.len(), 6, "{doc}");
+    for spin in [0, 50] {
+        for (transport, wake) in [
+            ("ipc", "broadcast"),
+            ("ipc-futex", "broadcast"),
+            ("ipc-futex", "chain"),
+        ] {
+            let s = skeletons
+                .iter()
+                .find(|s| s["transport"] == transport && s["wake"] == wake && s["spin_us"] == spin)
+                .unwrap_or_else(|| {
+                    panic!("no {transport} {wake} skeleton with spin {spin} in {doc}")
+                });
+            assert_eq!(s["agents"], 2);
+            // At least 500 ticks, whatever --ticks asks.
+            assert!(s["ticks"].as_u64().unwrap_or(0) >= 500, "{s}");
+            positive("skeleton ticks/s", &s["ticks_per_s"]);
+            positive("skeleton wall", &s["loop_wall_s"]);
+            positive("skeleton world CPU", &s["world_cpu_us"]);
+            positive("skeleton agent CPU", &s["agent_cpu_us"]);
+        }
     }
 
     // By default a framework row per transport, each run on the transport it names.
@@ -144,6 +153,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             "tick_wall_us",
             "vs_datagram_skeleton",
             "vs_futex_skeleton",
+            "vs_chain_skeleton",
             "tick_cost_per_agent_handoffs",
             "tick_cost_per_agent_pipe_handoffs",
             "world_cpu_us",
@@ -274,5 +284,53 @@ fn an_interrupted_bench_leaves_nothing() {
     );
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("interrupted"), "{stderr}");
+    assert_nothing_left(&sb, pid);
+}
+
+/// The chain skeleton at a size where its chains have members after their heads (N = 20:
+/// one chain per CPU, or one of 20): every tick completes (a member that answered a sample
+/// its predecessor had not yet handed on woke the world early, and the tick never ended).
+#[test]
+fn the_chain_skeleton_hands_every_tick_down_its_chains() {
+    let sb = Sandbox::new("benchchain");
+    let child = sb
+        .command(&[
+            "bench",
+            "lockstep",
+            "--agents",
+            "20",
+            "--ticks",
+            "600",
+            "--repeat",
+            "1",
+            "--handoff-samples",
+            "10",
+            "--handoff-warmup",
+            "1",
+            "--transport",
+            "ipc-futex",
+            "--floors-only",
+            "--format",
+            "json",
+        ])
+        .env("RUST_LOG", "info")
+        .spawn()
+        .expect("spawn");
+    let pid = child.id();
+    let out = support::wait_with_timeout(child, Duration::from_secs(180));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "stderr:\n{stderr}");
+    let doc = json(&out);
+    let chain = doc["skeletons"]
+        .as_array()
+        .expect("skeleton rows")
+        .iter()
+        .find(|s| s["wake"] == "chain")
+        .unwrap_or_else(|| panic!("no chain skeleton in {doc}"));
+    assert_eq!(chain["agents"], 20, "{chain}");
+    assert_eq!(chain["transport"], "ipc-futex", "{chain}");
+    assert_eq!(chain["ticks"], 600, "{chain}");
+    positive("chain skeleton ticks/s", &chain["ticks_per_s"]);
+    positive("chain skeleton agent CPU", &chain["agent_cpu_us"]);
     assert_nothing_left(&sb, pid);
 }

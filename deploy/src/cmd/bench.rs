@@ -1,7 +1,7 @@
 //! `bench lockstep`: real-time factor and tick rate of multi-process lockstep runs by N;
 //! `bench scale`: the scaling curves; `bench latency` lives in `bench_latency`.
 
-use super::bench_floor::Handoff;
+use super::bench_floor::{Handoff, SkeletonShape, SkeletonWake};
 use crate::Format;
 use crate::launcher::{LaunchOptions, launch};
 use anyhow::{Context, Result, bail};
@@ -19,11 +19,13 @@ pub enum BenchCommand {
     ///
     /// The floors: a raw hand-off (two processes passing a turn back and forth through one
     /// futex word, and through a pipe each way as `perf bench sched pipe`; one-way µs, both
-    /// pinned to one CPU, and across two CPUs for reference), and two bare
+    /// pinned to one CPU, and across two CPUs for reference), and three bare
     /// lockstep skeletons with the same N agent processes on raw iceoryx2: each tick the world
     /// publishes one sample to every agent and wakes it, every agent answers with one sample
     /// and wakes the world; one on `ipc` (unix-datagram events), one on `ipc-futex` (futex
-    /// events). The skeletons wait as the framework rows they are compared with: blocking, or
+    /// events), and a third on `ipc-futex` woken as the framework is (its chains, pinned: the
+    /// world wakes the heads, each agent its successor, the tails the world), which is what
+    /// the framework's pattern costs with none of its work. The skeletons wait as the framework rows they are compared with: blocking, or
     /// with the same adaptive poll first (a pair of skeletons per poll budget among the
     /// rows; at the defaults, 50 µs up to 64 agents, blocking above). The framework: a flock on a ring graph at 1 kHz,
     /// every agent its own process, tick loop only (start-up excluded). Each figure is the
@@ -36,14 +38,15 @@ pub enum BenchCommand {
     ///
     /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "load_1min": [at start, at end],
     /// "repeat", "handoff": [{"mechanism", "placement", "cpus", "one_way"}], "skeletons": [{"agents",
-    /// "transport", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "world_cpu_us",
+    /// "transport", "wake", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "world_cpu_us",
     /// "agent_cpu_us"}],
     /// "rows": [{"agents", "transport",
     /// "transport_used", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s",
     /// "real_time_factor", "ticks_per_s", "tick_wall_us", "vs_datagram_skeleton",
-    /// "vs_futex_skeleton", "tick_cost_per_agent_handoffs", "tick_cost_per_agent_pipe_handoffs",
+    /// "vs_futex_skeleton", "vs_chain_skeleton", "tick_cost_per_agent_handoffs", "tick_cost_per_agent_pipe_handoffs",
     /// "world_cpu_us", "agent_cpu_us", "agent_max_cpu_us"}]},
-    /// where "mechanism" is "futex" | "pipe", "placement" is "same-cpu" | "across-cpus",
+    /// where "mechanism" is "futex" | "pipe", "placement" is "same-cpu" | "across-cpus", a
+    /// skeleton's "wake" is "broadcast" | "chain",
     /// "cpus" is [this process, peer], "one_way" is {"count",
     /// "p50_us", "p90_us", "p99_us", "p999_us", "max_us"}, "transport" is "ipc" | "ipc-futex"
     /// ("transport_used": what the framework's processes ran on), and the ratios are null when
@@ -350,6 +353,7 @@ struct HandoffRow {
 struct SkeletonRow {
     agents: usize,
     transport: TransportKind,
+    wake: SkeletonWake,
     /// The poll before each wait, µs (adaptive; 0: blocking), as the rows it is compared with.
     spin_us: u64,
     ticks: u64,
@@ -379,6 +383,8 @@ struct Row {
     tick_wall_us: f64,
     vs_datagram_skeleton: Option<f64>,
     vs_futex_skeleton: Option<f64>,
+    /// ÷ the futex skeleton woken in the framework's chains.
+    vs_chain_skeleton: Option<f64>,
     /// Tick wall time ÷ N ÷ the same-CPU futex hand-off's p50.
     tick_cost_per_agent_handoffs: Option<f64>,
     /// The same in same-CPU pipe hand-offs (`perf bench sched pipe`'s unit).
@@ -548,13 +554,17 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
         }
         skeleton_spins.sort_unstable();
         skeleton_spins.dedup();
-        let mut skeleton_runs: Vec<(TransportKind, u64, Vec<super::bench_floor::SkeletonRun>)> =
+        let mut skeleton_runs: Vec<(SkeletonShape, Vec<super::bench_floor::SkeletonRun>)> =
             skeleton_spins
                 .iter()
                 .flat_map(|&spin| {
-                    TransportKind::ALL
-                        .iter()
-                        .map(move |&k| (k, spin, Vec::new()))
+                    let spin = std::time::Duration::from_micros(spin);
+                    [
+                        (TransportKind::Ipc, SkeletonWake::Broadcast),
+                        (TransportKind::IpcFutex, SkeletonWake::Broadcast),
+                        (TransportKind::IpcFutex, SkeletonWake::Chain),
+                    ]
+                    .map(|(kind, wake)| (SkeletonShape { kind, wake, spin }, Vec::new()))
                 })
                 .collect();
         let warmup = (ticks / 10).min(100);
@@ -626,14 +636,14 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 order.reverse();
             }
             for i in order {
-                let (kind, spin) = (skeleton_runs[i].0, skeleton_runs[i].1);
-                let budget = std::time::Duration::from_micros(spin);
+                let shape = skeleton_runs[i].0;
+                let (kind, wake, spin) = (shape.kind, shape.wake, shape.spin.as_micros());
                 tracing::info!(
-                    "skeleton N = {n}, {kind}, spin {spin} µs: run {} of {repeat}",
+                    "skeleton N = {n}, {kind}, {wake:?}, spin {spin} µs: run {} of {repeat}",
                     r + 1
                 );
-                match super::bench_floor::skeleton(kind, n, ticks, warmup, budget) {
-                    Ok(run) => skeleton_runs[i].2.push(run),
+                match super::bench_floor::skeleton(shape, n, ticks, warmup) {
+                    Ok(run) => skeleton_runs[i].1.push(run),
                     Err(e)
                         if e.downcast_ref::<super::bench_floor::Interrupted>()
                             .is_some() =>
@@ -641,14 +651,17 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         return Err(e);
                     }
                     Err(e) => {
-                        tracing::error!("skeleton N = {n}, {kind}, spin {spin} µs: {e:#}");
+                        tracing::error!(
+                            "skeleton N = {n}, {kind}, {wake:?}, spin {spin} µs: {e:#}"
+                        );
                         failures += 1;
                     }
                 }
             }
         }
         let mut skeleton_rate = std::collections::HashMap::new();
-        for (kind, spin, runs) in skeleton_runs {
+        for (shape, runs) in skeleton_runs {
+            let spin = u64::try_from(shape.spin.as_micros()).unwrap_or(u64::MAX);
             let Some(wall) = median(
                 runs.iter()
                     .map(|r| r.wall.as_secs_f64().max(1e-9))
@@ -658,7 +671,8 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             };
             let row = SkeletonRow {
                 agents: n,
-                transport: kind,
+                transport: shape.kind,
+                wake: shape.wake,
                 spin_us: spin,
                 ticks,
                 loop_wall_s: wall,
@@ -670,7 +684,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         .collect(),
                 ),
             };
-            skeleton_rate.insert((kind, spin), row.ticks_per_s);
+            skeleton_rate.insert((shape.kind, shape.wake, spin), row.ticks_per_s);
             skeletons.push(row);
         }
         for c in configs {
@@ -694,10 +708,13 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 ticks_per_s,
                 tick_wall_us,
                 vs_datagram_skeleton: skeleton_rate
-                    .get(&(TransportKind::Ipc, spin))
+                    .get(&(TransportKind::Ipc, SkeletonWake::Broadcast, spin))
                     .map(|s| ticks_per_s / s),
                 vs_futex_skeleton: skeleton_rate
-                    .get(&(TransportKind::IpcFutex, spin))
+                    .get(&(TransportKind::IpcFutex, SkeletonWake::Broadcast, spin))
+                    .map(|s| ticks_per_s / s),
+                vs_chain_skeleton: skeleton_rate
+                    .get(&(TransportKind::IpcFutex, SkeletonWake::Chain, spin))
                     .map(|s| ticks_per_s / s),
                 tick_cost_per_agent_handoffs: futex_us
                     .map(|h| tick_wall_us / n.max(1) as f64 / h.max(1e-9)),
@@ -763,18 +780,34 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
         );
     }
     let _ = writeln!(out);
-    // The skeleton of N on `kind` that waits as a row with poll `spin` does (any, without).
-    let skeleton = |n: usize, kind: TransportKind, spin: Option<u64>| {
-        doc.skeletons
-            .iter()
-            .find(|s| s.agents == n && s.transport == kind && spin.is_none_or(|v| v == s.spin_us))
-            .map(|s| s.ticks_per_s)
+    // The skeletons of N (datagram, futex, futex in chains) that wait as a row with poll
+    // `spin` does (any, without).
+    let skeletons = |n: usize, spin: Option<u64>| {
+        [
+            (TransportKind::Ipc, SkeletonWake::Broadcast),
+            (TransportKind::IpcFutex, SkeletonWake::Broadcast),
+            (TransportKind::IpcFutex, SkeletonWake::Chain),
+        ]
+        .map(|(kind, wake)| {
+            doc.skeletons
+                .iter()
+                .find(|s| {
+                    s.agents == n
+                        && s.transport == kind
+                        && s.wake == wake
+                        && spin.is_none_or(|v| v == s.spin_us)
+                })
+                .map(|s| s.ticks_per_s)
+        })
     };
     let _ = writeln!(
         out,
-        "| N | transport | wake | framework ticks/s | datagram skeleton ticks/s | futex skeleton ticks/s | framework ÷ datagram | framework ÷ futex | futex ÷ datagram | per-agent tick cost (futex / pipe hand-offs) |"
+        "| N | transport | wake | framework ticks/s | datagram skeleton ticks/s | futex skeleton ticks/s | futex chain skeleton ticks/s | framework ÷ datagram | framework ÷ futex | framework ÷ chain | futex ÷ datagram | chain ÷ datagram | per-agent tick cost (futex / pipe hand-offs) |"
     );
-    let _ = writeln!(out, "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(
+        out,
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    );
     let mut sizes: Vec<usize> = doc.skeletons.iter().map(|s| s.agents).collect();
     sizes.extend(doc.rows.iter().map(|r| r.agents));
     sizes.sort_unstable();
@@ -784,16 +817,15 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
     let mut not_wired = false;
     for n in sizes {
         let floors = |out: &mut String, lead: String| {
-            let (d, f) = (
-                skeleton(n, TransportKind::Ipc, None),
-                skeleton(n, TransportKind::IpcFutex, None),
-            );
+            let [d, f, c] = skeletons(n, None);
             let _ = writeln!(
                 out,
-                "{lead} {} | {} | — | — | {} | — |",
+                "{lead} {} | {} | {} | — | — | — | {} | {} | — |",
                 fmt_opt(d, rate),
                 fmt_opt(f, rate),
-                fmt_opt(d.zip(f).map(|(d, f)| f / d), ratio)
+                fmt_opt(c, rate),
+                fmt_opt(d.zip(f).map(|(d, f)| f / d), ratio),
+                fmt_opt(d.zip(c).map(|(d, c)| c / d), ratio)
             );
         };
         let rows: Vec<&Row> = doc.rows.iter().filter(|r| r.agents == n).collect();
@@ -801,10 +833,7 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
             floors(&mut out, format!("| {n} | — | — | — |"));
         }
         for r in rows {
-            let (d, f) = (
-                skeleton(n, TransportKind::Ipc, Some(r.info.spin_us)),
-                skeleton(n, TransportKind::IpcFutex, Some(r.info.spin_us)),
-            );
+            let [d, f, c] = skeletons(n, Some(r.info.spin_us));
             let transport = if r.transport == r.transport_used {
                 r.transport.to_string()
             } else {
@@ -813,14 +842,17 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
             };
             let _ = writeln!(
                 out,
-                "| {n} | {transport} | {} | {:.0} | {} | {} | {} | {} | {} | {} |",
+                "| {n} | {transport} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 r.info.label(),
                 r.ticks_per_s,
                 fmt_opt(d, rate),
                 fmt_opt(f, rate),
+                fmt_opt(c, rate),
                 fmt_opt(r.vs_datagram_skeleton, ratio),
                 fmt_opt(r.vs_futex_skeleton, ratio),
+                fmt_opt(r.vs_chain_skeleton, ratio),
                 fmt_opt(d.zip(f).map(|(d, f)| f / d), ratio),
+                fmt_opt(d.zip(c).map(|(d, c)| c / d), ratio),
                 match (
                     r.tick_cost_per_agent_handoffs,
                     r.tick_cost_per_agent_pipe_handoffs
@@ -850,10 +882,10 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
 fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     use std::fmt::Write;
     let us = |v: Option<f64>| fmt_opt(v, |v| format!("{v:.1}"));
-    let skeleton = |n: usize, kind: TransportKind, spin: u64| {
+    let skeleton = |n: usize, kind: TransportKind, wake: SkeletonWake, spin: u64| {
         doc.skeletons
             .iter()
-            .find(|s| s.agents == n && s.transport == kind && s.spin_us == spin)
+            .find(|s| s.agents == n && s.transport == kind && s.wake == wake && s.spin_us == spin)
             .map_or_else(
                 || "—".to_string(),
                 |s| format!("{} / {}", us(s.world_cpu_us), us(s.agent_cpu_us)),
@@ -865,20 +897,36 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     );
     let _ = writeln!(
         out,
-        "| N | transport | framework world / agent (max) | datagram skeleton world / agent | futex skeleton world / agent |"
+        "| N | transport | framework world / agent (max) | datagram skeleton world / agent | futex skeleton world / agent | futex chain skeleton world / agent |"
     );
-    let _ = writeln!(out, "|---:|---|---:|---:|---:|");
+    let _ = writeln!(out, "|---:|---|---:|---:|---:|---:|");
     for r in &doc.rows {
         let _ = writeln!(
             out,
-            "| {} | {} | {} / {} ({}) | {} | {} |",
+            "| {} | {} | {} / {} ({}) | {} | {} | {} |",
             r.agents,
             r.transport,
             us(r.world_cpu_us),
             us(r.agent_cpu_us),
             us(r.agent_max_cpu_us),
-            skeleton(r.agents, TransportKind::Ipc, r.info.spin_us),
-            skeleton(r.agents, TransportKind::IpcFutex, r.info.spin_us),
+            skeleton(
+                r.agents,
+                TransportKind::Ipc,
+                SkeletonWake::Broadcast,
+                r.info.spin_us
+            ),
+            skeleton(
+                r.agents,
+                TransportKind::IpcFutex,
+                SkeletonWake::Broadcast,
+                r.info.spin_us
+            ),
+            skeleton(
+                r.agents,
+                TransportKind::IpcFutex,
+                SkeletonWake::Chain,
+                r.info.spin_us
+            ),
         );
     }
 }
@@ -938,7 +986,11 @@ mod tests {
                 "--id",
                 "3",
                 "--agents",
-                "5"
+                "5",
+                "--next",
+                "4",
+                "--cpu",
+                "1"
             ])
             .is_ok()
         );
@@ -982,6 +1034,7 @@ mod tests {
             tick_wall_us: 100.0,
             vs_datagram_skeleton: Some(0.5),
             vs_futex_skeleton: Some(0.25),
+            vs_chain_skeleton: Some(0.2),
             tick_cost_per_agent_handoffs: Some(10.0),
             tick_cost_per_agent_pipe_handoffs: None,
             world_cpu_us: Some(40.0),
@@ -1003,6 +1056,7 @@ mod tests {
                 SkeletonRow {
                     agents: 5,
                     transport: TransportKind::Ipc,
+                    wake: SkeletonWake::Broadcast,
                     spin_us: 0,
                     ticks: 10,
                     loop_wall_s: 0.01,
@@ -1013,6 +1067,7 @@ mod tests {
                 SkeletonRow {
                     agents: 5,
                     transport: TransportKind::Ipc,
+                    wake: SkeletonWake::Broadcast,
                     spin_us: 50,
                     ticks: 10,
                     loop_wall_s: 0.0005,
@@ -1023,6 +1078,7 @@ mod tests {
                 SkeletonRow {
                     agents: 5,
                     transport: TransportKind::IpcFutex,
+                    wake: SkeletonWake::Broadcast,
                     spin_us: 50,
                     ticks: 10,
                     loop_wall_s: 0.00025,
@@ -1030,20 +1086,31 @@ mod tests {
                     world_cpu_us: Some(10.0),
                     agent_cpu_us: None,
                 },
+                SkeletonRow {
+                    agents: 5,
+                    transport: TransportKind::IpcFutex,
+                    wake: SkeletonWake::Chain,
+                    spin_us: 50,
+                    ticks: 10,
+                    loop_wall_s: 0.0002,
+                    ticks_per_s: 50_000.0,
+                    world_cpu_us: Some(5.0),
+                    agent_cpu_us: Some(4.0),
+                },
             ],
             rows: vec![row(TransportKind::Ipc), row(TransportKind::IpcFutex)],
         };
         let t = lockstep_table(&doc);
         let (speed, cpu) = t.split_once("CPU time per tick").expect("two tables");
         assert!(
-            cpu.contains("| 5 | ipc | 40.0 / 12.5 (30.0) | 20.0 / 8.0 | 10.0 / — |"),
+            cpu.contains("| 5 | ipc | 40.0 / 12.5 (30.0) | 20.0 / 8.0 | 10.0 / — | 5.0 / 4.0 |"),
             "{t}"
         );
         let rows: Vec<&str> = speed.lines().filter(|l| l.starts_with("| ")).collect();
         assert_eq!(rows.len(), 3, "{t}");
         let cells = rows[0].matches('|').count();
         assert!(rows.iter().all(|r| r.matches('|').count() == cells), "{t}");
-        assert!(t.contains("| 5 | ipc | broadcast, spin 50 µs | 10000 | 20000 | 40000 | 0.50× | 0.25× | 2.00× | 10.0 / — |"), "{t}");
+        assert!(t.contains("| 5 | ipc | broadcast, spin 50 µs | 10000 | 20000 | 40000 | 50000 | 0.50× | 0.25× | 0.20× | 2.00× | 2.50× | 10.0 / — |"), "{t}");
         assert!(
             t.contains("ipc-futex (ran ipc)*") && t.contains("\n* the process drivers"),
             "{t}"

@@ -42,6 +42,7 @@ use vtolflock_common::services::{
     self, Ipc, IpcFutex, TransportKind, TransportService, Woken, port_err,
 };
 use vtolflock_common::spin::AdaptiveSpin;
+use vtolflock_common::wake::{Next, TransportParams, WakePlan, WakeStrategy, pin_to_cpu};
 
 /// A floor stopped by SIGINT/SIGTERM: the whole benchmark stops, not just this row.
 #[derive(Debug)]
@@ -110,6 +111,25 @@ pub struct SkeletonAgentArgs {
     /// Poll up to this long before blocking, adaptively, as the framework does (µs).
     #[arg(long, default_value_t = 0)]
     pub spin_us: u64,
+    /// Hand the tick on to this agent after answering (a chain member); without it, wake
+    /// the world.
+    #[arg(long)]
+    pub next: Option<u32>,
+    /// Pin to this CPU of the wake plan (as `wake::pin_to_cpu` counts them).
+    #[arg(long)]
+    pub cpu: Option<usize>,
+}
+
+/// Whom the skeleton's world wakes each tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SkeletonWake {
+    /// Every agent, and every agent wakes the world: the naive design.
+    Broadcast,
+    /// The heads of the framework's wake-up chains (`WakePlan`, pinned as the framework
+    /// pins them); each agent wakes its successor, the tails wake the world. The same
+    /// pattern as the framework's, with none of its work.
+    Chain,
 }
 
 /// Owns one floor's namespace, peers and this process's affinity (see the module doc).
@@ -516,33 +536,49 @@ pub struct SkeletonRun {
     pub agent_cpu_us_per_tick: Option<f64>,
 }
 
-/// Runs the skeleton once on `kind` with `n` agents: the wall time of `ticks` ticks after
-/// `warmup` untimed ones (start-up excluded). Every wait polls up to `spin` first
-/// (adaptively, [`AdaptiveSpin`]) as the framework's do; zero: blocking waits.
+/// One skeleton's set-up: its service type's wake-ups, who is woken, how waits poll.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct SkeletonShape {
+    pub kind: TransportKind,
+    pub wake: SkeletonWake,
+    /// Every wait polls up to this long first (adaptively, [`AdaptiveSpin`]) as the
+    /// framework's do; zero: blocking waits.
+    pub spin: Duration,
+}
+
+/// Runs the skeleton `shape` once with `n` agents: the wall time of `ticks` ticks after
+/// `warmup` untimed ones (start-up excluded).
 ///
 /// # Errors
 /// Set-up failures, a peer that dies, an answer out of order, or an interruption.
-pub fn skeleton(
-    kind: TransportKind,
-    n: usize,
-    ticks: u64,
-    warmup: u64,
-    spin: Duration,
-) -> Result<SkeletonRun> {
-    match kind {
-        TransportKind::Ipc => skeleton_world::<Ipc>(n, ticks, warmup, spin),
-        TransportKind::IpcFutex => skeleton_world::<IpcFutex>(n, ticks, warmup, spin),
+pub fn skeleton(shape: SkeletonShape, n: usize, ticks: u64, warmup: u64) -> Result<SkeletonRun> {
+    match shape.kind {
+        TransportKind::Ipc => skeleton_world::<Ipc>(shape, n, ticks, warmup),
+        TransportKind::IpcFutex => skeleton_world::<IpcFutex>(shape, n, ticks, warmup),
     }
 }
 
+/// The framework's wake plan for `n` agents on chains, as `shape` waits.
+fn chain_plan(shape: SkeletonShape, n: usize) -> WakePlan {
+    let params = TransportParams {
+        kind: shape.kind,
+        wake: WakeStrategy::Chain,
+        spin_us: Some(u64::try_from(shape.spin.as_micros()).unwrap_or(u64::MAX)),
+        ..TransportParams::default()
+    };
+    WakePlan::new(n, &params.resolved(n))
+}
+
 fn skeleton_world<S: TransportService>(
+    shape: SkeletonShape,
     n: usize,
     ticks: u64,
     warmup: u64,
-    spin: Duration,
 ) -> Result<SkeletonRun> {
+    let spin = shape.spin;
     let n32 = u32::try_from(n).map_err(|_| anyhow!("{n} skeleton agents are too many"))?;
     let mut guard = FloorGuard::new()?;
+    let plan = (shape.wake == SkeletonWake::Chain).then(|| chain_plan(shape, n));
     let node = services::node::<S>(&guard.run, Role::World)?;
     // Installs iceoryx2's SIGINT/SIGTERM handler, so that Ctrl-C ends the blocking waits. The
     // call also consumes a termination request already pending (iceoryx2 resets it when
@@ -559,7 +595,7 @@ fn skeleton_world<S: TransportService>(
         .create()
         .map_err(|e| port_err("skeleton world wake")(&e))?;
     for id in 0..n32 {
-        guard.spawn(&[
+        let mut args: Vec<String> = vec![
             "skeleton-agent".into(),
             "--run-id".into(),
             guard.run.to_string(),
@@ -571,7 +607,21 @@ fn skeleton_world<S: TransportService>(
             n.to_string(),
             "--spin-us".into(),
             spin.as_micros().to_string(),
-        ])?;
+        ];
+        if let Some(plan) = &plan {
+            if let Next::Agent(j) = plan.next(id as usize) {
+                args.extend(["--next".into(), j.to_string()]);
+            }
+            if let Some(cpu) = plan.cpu_of_agent(id as usize) {
+                args.extend(["--cpu".into(), cpu.to_string()]);
+            }
+        }
+        guard.spawn(&args)?;
+    }
+    // After the spawns: children inherit this process's CPU set, and each chain member pins
+    // itself inside it.
+    if let Some(cpu) = plan.as_ref().and_then(WakePlan::world_cpu) {
+        pin_to_cpu(cpu).with_context(|| format!("pinning the skeleton's world to CPU {cpu}"))?;
     }
     // Start-up: every agent's READY answer (timed waits: start-up is not measured).
     let mut ready = vec![false; n];
@@ -639,12 +689,16 @@ fn skeleton_world<S: TransportService>(
             .sum()
     };
     let mut at_start = (0, None);
+    let woken_first: Vec<usize> = plan
+        .as_ref()
+        .map_or_else(|| (0..n).collect(), WakePlan::heads);
     let ports = WorldPorts {
         node: &node,
         listener: &listener,
         answers: &answers,
         senses: &senses,
         wakes: &wakes,
+        woken_first: &woken_first,
     };
     let result = tick_loop(&ports, ticks, warmup, spin, &mut || {
         at_start = (vtolflock_common::cpu::thread_cpu_ns(), agent_cpu_ns());
@@ -697,10 +751,12 @@ struct WorldPorts<'a, S: TransportService> {
     answers: &'a Subscriber<S>,
     senses: &'a [Publisher<S>],
     wakes: &'a [iceoryx2::port::notifier::Notifier<S>],
+    /// The agents the world wakes each tick: all of them, or the chains' heads.
+    woken_first: &'a [usize],
 }
 
-/// The timed part: per tick one sample and one wake-up to each agent, then block until all
-/// answers are in. Returns the wall time of the `ticks` ticks after `warmup`; `at_start`
+/// The timed part: per tick one sample to each agent and a wake-up to each of
+/// `woken_first`, then block until all answers are in. Returns the wall time of the `ticks` ticks after `warmup`; `at_start`
 /// runs just before they start.
 fn tick_loop<S: TransportService>(
     ports: &WorldPorts<'_, S>,
@@ -716,6 +772,7 @@ fn tick_loop<S: TransportService>(
         answers,
         senses,
         wakes,
+        woken_first,
     } = *ports;
     let n = senses.len();
     let mut t0 = Instant::now();
@@ -729,7 +786,9 @@ fn tick_loop<S: TransportService>(
         if k % 1024 == 0 && node.wait(Duration::ZERO).is_err() {
             return Err(anyhow::Error::new(Interrupted).context(format!("skeleton tick {k}")));
         }
-        for (i, (p, w)) in senses.iter().zip(wakes).enumerate() {
+        // All samples first, as the framework's world does: a chain member must find its
+        // sample when its predecessor wakes it.
+        for (i, p) in senses.iter().enumerate() {
             let mut state = [0.0; 6];
             state[0] = k as f64;
             p.loan_uninit()
@@ -742,7 +801,9 @@ fn tick_loop<S: TransportService>(
                 })
                 .send()
                 .map_err(|e| port_err("skeleton sense")(&e))?;
-            let woken = w
+        }
+        for &i in woken_first {
+            let woken = wakes[i]
                 .notify_with_custom_event_id(Signal::Tick.id())
                 .map_err(|e| port_err("skeleton agent wake")(&e))?;
             if woken == 0 {
@@ -911,6 +972,9 @@ pub fn skeleton_agent(args: SkeletonAgentArgs) -> Result<u8> {
 
 fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Result<u8> {
     let (id, agents) = (args.id, args.agents);
+    if let Some(cpu) = args.cpu {
+        pin_to_cpu(cpu).with_context(|| format!("pinning skeleton agent {id} to CPU {cpu}"))?;
+    }
     let mut adaptive = AdaptiveSpin::new(Duration::from_micros(args.spin_us));
     let mut next_tick = 0;
     let node = services::node::<S>(run, Role::Agent(id))?;
@@ -934,6 +998,15 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
         .notifier_builder()
         .create()
         .map_err(|e| port_err("skeleton world wake")(&e))?;
+    let successor = match args.next {
+        Some(j) => Some(
+            services::skeleton_agent_wake(&node, j)?
+                .notifier_builder()
+                .create()
+                .map_err(|e| port_err("skeleton agent wake")(&e))?,
+        ),
+        None => None,
+    };
     answer
         .send_copy(SkeletonMsg {
             tick: SKELETON_READY,
@@ -945,18 +1018,32 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
     world
         .notify_with_custom_event_id(Signal::Ready.id())
         .map_err(|e| port_err("skeleton world wake")(&e))?;
+    // A tick is run only for a wake-up given for it, as the framework's agents do: a chain
+    // member may find its next sample before its predecessor has handed that tick on, and
+    // answering it early would wake the world with a tick still running.
+    let mut tokens = 0;
     loop {
         let budget = adaptive.budget(next_tick);
-        let (woken, caught) =
-            services::spin_then_block(&listener, |_| {}, budget, "skeleton agent wake")?;
+        let (woken, caught) = services::spin_then_block(
+            &listener,
+            |e| {
+                if Signal::from(e.id) == Signal::Tick {
+                    tokens += e.count;
+                }
+            },
+            budget,
+            "skeleton agent wake",
+        )?;
         adaptive.record(budget, caught);
         if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
             return Ok(0);
         }
-        while let Some(s) = sense
-            .receive()
-            .map_err(|e| port_err("skeleton sense")(&e))?
+        while tokens > 0
+            && let Some(s) = sense
+                .receive()
+                .map_err(|e| port_err("skeleton sense")(&e))?
         {
+            tokens -= 1;
             let m = *s.payload();
             if m.flags & SKELETON_FLAG_STOP != 0 {
                 return Ok(0);
@@ -968,9 +1055,20 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
                 .write_payload(SkeletonMsg { agent_id: id, ..m })
                 .send()
                 .map_err(|e| port_err("skeleton answer")(&e))?;
-            world
-                .notify_with_custom_event_id(Signal::Command.id())
-                .map_err(|e| port_err("skeleton world wake")(&e))?;
+            let woken = match &successor {
+                Some(s) => s
+                    .notify_with_custom_event_id(Signal::Tick.id())
+                    .map_err(|e| port_err("skeleton agent wake")(&e))?,
+                None => world
+                    .notify_with_custom_event_id(Signal::Command.id())
+                    .map_err(|e| port_err("skeleton world wake")(&e))?,
+            };
+            if woken == 0 {
+                bail!(
+                    "agent {id}, tick {}: its wake-up reached no listener",
+                    m.tick
+                );
+            }
         }
     }
 }
