@@ -56,14 +56,31 @@ fn assert_nothing_left(sb: &Sandbox, pid: u32) {
     assert!(procs.is_empty(), "processes left: {procs:?}");
 }
 
+/// Runs `vtolflock bench lockstep ARGS --format json` to success: its pid and document.
+fn bench_lockstep_json(sb: &Sandbox, args: &[&str]) -> (u32, serde_json::Value) {
+    let mut all = vec!["bench", "lockstep"];
+    all.extend_from_slice(args);
+    all.extend(["--format", "json"]);
+    let child = sb
+        .command(&all)
+        // The phases on stderr: a run that hangs says where.
+        .env("RUST_LOG", "info")
+        .spawn()
+        .expect("spawn");
+    let pid = child.id();
+    let out = support::wait_with_timeout(child, Duration::from_secs(180));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "stderr:\n{stderr}");
+    (pid, json(&out))
+}
+
 #[test]
 fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
     let sb = Sandbox::new("benchlock");
     let out_json = sb.files.join("lockstep.json");
-    let child = sb
-        .command(&[
-            "bench",
-            "lockstep",
+    let (pid, doc) = bench_lockstep_json(
+        &sb,
+        &[
             "--agents",
             "2",
             "--ticks",
@@ -74,20 +91,10 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             "300",
             "--handoff-warmup",
             "30",
-            "--format",
-            "json",
             "--json",
             out_json.to_str().expect("utf8 path"),
-        ])
-        // The phases on stderr: a run that hangs says where.
-        .env("RUST_LOG", "info")
-        .spawn()
-        .expect("spawn");
-    let pid = child.id();
-    let out = support::wait_with_timeout(child, Duration::from_secs(180));
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(out.status.success(), "stderr:\n{stderr}");
-    let doc = json(&out);
+        ],
+    );
     let file: serde_json::Value =
         serde_json::from_slice(&std::fs::read(&out_json).expect("--json file")).expect("JSON");
     assert_eq!(file, doc);
@@ -293,10 +300,9 @@ fn an_interrupted_bench_leaves_nothing() {
 #[test]
 fn the_chain_skeleton_hands_every_tick_down_its_chains() {
     let sb = Sandbox::new("benchchain");
-    let child = sb
-        .command(&[
-            "bench",
-            "lockstep",
+    let (pid, doc) = bench_lockstep_json(
+        &sb,
+        &[
             "--agents",
             "20",
             "--ticks",
@@ -310,17 +316,8 @@ fn the_chain_skeleton_hands_every_tick_down_its_chains() {
             "--transport",
             "ipc-futex",
             "--floors-only",
-            "--format",
-            "json",
-        ])
-        .env("RUST_LOG", "info")
-        .spawn()
-        .expect("spawn");
-    let pid = child.id();
-    let out = support::wait_with_timeout(child, Duration::from_secs(180));
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(out.status.success(), "stderr:\n{stderr}");
-    let doc = json(&out);
+        ],
+    );
     let chain = doc["skeletons"]
         .as_array()
         .expect("skeleton rows")
