@@ -331,3 +331,54 @@ fn the_chain_skeleton_hands_every_tick_down_its_chains() {
     positive("chain skeleton agent CPU", &chain["agent_cpu_us"]);
     assert_nothing_left(&sb, pid);
 }
+
+/// `bench exchange`: the three chain skeletons of each N (no terms, pub/sub, blackboard)
+/// tick through their run, checking every neighbour's tick k−1 terms, beside the floor; no
+/// process or namespace is left.
+#[test]
+fn bench_exchange_runs_the_three_exchanges_and_leaves_nothing() {
+    let sb = Sandbox::new("benchexch");
+    let child = sb
+        .command(&[
+            "bench",
+            "exchange",
+            "--agents",
+            "5",
+            "--ticks",
+            "600",
+            "--repeat",
+            "1",
+            "--handoff-samples",
+            "50",
+            "--handoff-warmup",
+            "5",
+            "--format",
+            "json",
+        ])
+        .env("RUST_LOG", "info")
+        .spawn()
+        .expect("spawn");
+    let pid = child.id();
+    let out = support::wait_with_timeout(child, Duration::from_secs(180));
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "stderr:\n{stderr}");
+    let doc = json(&out);
+    positive("hand-off p50", &doc["handoff"]["p50_us"]);
+    let rows = doc["rows"].as_array().expect("rows");
+    let exchanges: Vec<&str> = rows.iter().filter_map(|r| r["exchange"].as_str()).collect();
+    assert_eq!(exchanges, ["none", "pubsub", "blackboard"], "{doc}");
+    for r in rows {
+        assert_eq!(r["agents"], 5, "{r}");
+        assert_eq!(r["ticks"], 600, "{r}");
+        for k in [
+            "ticks_per_s",
+            "vs_no_terms",
+            "tick_cost_per_agent_handoffs",
+            "world_cpu_us",
+            "agent_cpu_us",
+        ] {
+            positive(k, &r[k]);
+        }
+    }
+    assert_nothing_left(&sb, pid);
+}

@@ -594,6 +594,67 @@ pub fn skeleton_world_wake<S: TransportService>(
     event_service(node, "vtolflock/skeleton/world/wake", agents + 1, 1, true)
 }
 
+/// `bench exchange`'s ring over pub/sub: skeleton agent `id`'s terms → its two neighbours.
+///
+/// # Errors
+/// [`ServiceError::Open`].
+pub fn skeleton_terms<S: TransportService>(
+    node: &Node<S>,
+    id: u32,
+) -> Result<PubSub<S, SkeletonMsg>, ServiceError> {
+    pubsub(node, &format!("vtolflock/skeleton/terms/{id}"), 1, 2, 4, 0)
+}
+
+/// `bench exchange`'s ring over a blackboard: skeleton agent `id`'s terms, one entry per
+/// tick parity ([`SKELETON_BOARD_KEYS`]), written by the agent, read by its two neighbours.
+pub type SkeletonBoard<S> = iceoryx2::service::port_factory::blackboard::PortFactory<S, u32>;
+
+/// The entries of a [`SkeletonBoard`]: tick k's terms go to key k mod 2.
+pub const SKELETON_BOARD_KEYS: [u32; 2] = [0, 1];
+
+fn skeleton_board_name(id: u32) -> String {
+    format!("vtolflock/skeleton/board/{id}")
+}
+
+/// Creates skeleton agent `id`'s board, both entries holding `empty` (a blackboard's
+/// entries are fixed at creation, so its creator must come before its users).
+///
+/// # Errors
+/// [`ServiceError::Port`] with iceoryx2's error.
+pub fn create_skeleton_board<S: TransportService>(
+    node: &Node<S>,
+    id: u32,
+    empty: SkeletonMsg,
+) -> Result<SkeletonBoard<S>, ServiceError> {
+    let service = skeleton_board_name(id);
+    let readers = 2 + SPARE;
+    let [even, odd] = SKELETON_BOARD_KEYS;
+    node.service_builder(&name(&service)?)
+        .blackboard_creator::<u32>()
+        .max_readers(readers)
+        // This node, the writer's and the readers'.
+        .max_nodes(readers + 2 + SPARE)
+        .add::<SkeletonMsg>(even, empty)
+        .add::<SkeletonMsg>(odd, empty)
+        .create()
+        .map_err(|e| port_err(&service)(&e))
+}
+
+/// Opens skeleton agent `id`'s board, made by [`create_skeleton_board`].
+///
+/// # Errors
+/// [`ServiceError::Port`] with iceoryx2's error.
+pub fn open_skeleton_board<S: TransportService>(
+    node: &Node<S>,
+    id: u32,
+) -> Result<SkeletonBoard<S>, ServiceError> {
+    let service = skeleton_board_name(id);
+    node.service_builder(&name(&service)?)
+        .blackboard_opener::<u32>()
+        .open()
+        .map_err(|e| port_err(&service)(&e))
+}
+
 /// The bootstrap's services: the config bytes, the children's hello, the config-ready event.
 pub type BootstrapServices<S> = (PubSub<S, [u8]>, Event<S>, Event<S>);
 

@@ -79,7 +79,8 @@ pub fn outputs(command: &Command) -> Vec<Output<'_>> {
         } => vec![file("--json", &a.json)],
         Command::Bench {
             command:
-                BenchCommand::LatencyPeer(_)
+                BenchCommand::Exchange(_)
+                | BenchCommand::LatencyPeer(_)
                 | BenchCommand::HandoffPeer(_)
                 | BenchCommand::SkeletonAgent(_),
             ..

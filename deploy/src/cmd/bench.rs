@@ -85,6 +85,23 @@ pub enum BenchCommand {
     /// "unpinned" | "same-cpu" | "across-cpus" and "cpus" is [this process, peer] or null.
     #[command(mut_args = super::negative_numbers, mut_arg("agents", |a| a.num_args(1..)))]
     Latency(super::bench_latency::LatencyArgs),
+    /// What passing the neighbour terms costs a lockstep tick, on the bare chain skeleton.
+    ///
+    /// The chain skeleton of `bench lockstep` (futex wake-ups, the framework's chains, pinned,
+    /// no law) three times per N, taking turns: without terms, with every agent passing its
+    /// terms to its two ring neighbours over iceoryx2 pub/sub (a publisher per agent, a
+    /// subscriber per neighbour, drained each turn, as the framework's neighbour services),
+    /// and over an iceoryx2 blackboard (an entry per tick parity per agent, written in
+    /// place). Both check at tick k that every neighbour's tick k−1 terms are there. Beside
+    /// them the same-CPU futex hand-off floor, and each skeleton's CPU time per tick.
+    ///
+    /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "load_1min": [at start, at end],
+    /// "repeat", "handoff": {"count", "p50_us", "p90_us", "p99_us", "p999_us", "max_us"} or
+    /// null, "rows": [{"agents", "exchange", "ticks", "loop_wall_s", "ticks_per_s",
+    /// "vs_no_terms", "tick_cost_per_agent_handoffs", "world_cpu_us", "agent_cpu_us"}]},
+    /// "exchange" being "none" | "pubsub" | "blackboard".
+    #[command(mut_args = super::negative_numbers)]
+    Exchange(super::bench_exchange::ExchangeArgs),
     /// [internal] The peer process of a `bench latency` baseline.
     #[command(hide = true)]
     LatencyPeer(super::bench_latency::PeerArgs),
@@ -425,7 +442,7 @@ fn swarm(
 }
 
 /// The 1-minute load average, as the report states the load it ran under.
-fn load_1min() -> f64 {
+pub(super) fn load_1min() -> f64 {
     std::fs::read_to_string("/proc/loadavg")
         .ok()
         .and_then(|t| t.split_whitespace().next().and_then(|v| v.parse().ok()))
@@ -460,6 +477,7 @@ pub fn execute(cmd: BenchCommand, format: Format) -> Result<u8> {
         BenchCommand::LatencyPeer(a) => return super::bench_latency::peer(a),
         BenchCommand::HandoffPeer(a) => return super::bench_floor::handoff_peer(a),
         BenchCommand::SkeletonAgent(a) => return super::bench_floor::skeleton_agent(a),
+        BenchCommand::Exchange(a) => return super::bench_exchange::execute(&a, format),
     };
     lockstep(&args, format)
 }
@@ -564,7 +582,18 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         (TransportKind::IpcFutex, SkeletonWake::Broadcast),
                         (TransportKind::IpcFutex, SkeletonWake::Chain),
                     ]
-                    .map(|(kind, wake)| (SkeletonShape { kind, wake, spin }, Vec::new()))
+                    .map(|(kind, wake)| {
+                        let exchange = super::bench_floor::Exchange::None;
+                        (
+                            SkeletonShape {
+                                kind,
+                                wake,
+                                exchange,
+                                spin,
+                            },
+                            Vec::new(),
+                        )
+                    })
                 })
                 .collect();
         let warmup = (ticks / 10).min(100);

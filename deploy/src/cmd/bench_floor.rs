@@ -118,6 +118,52 @@ pub struct SkeletonAgentArgs {
     /// Pin to this CPU of the wake plan (as `wake::pin_to_cpu` counts them).
     #[arg(long)]
     pub cpu: Option<usize>,
+    /// Also pass terms to and from the two ring neighbours each tick (`bench exchange`).
+    #[arg(long, value_enum, default_value_t = Exchange::None)]
+    pub exchange: Exchange,
+}
+
+/// How a skeleton's agents pass their terms round a ring, beside the world's sample and the
+/// answer (`bench exchange`): each tick every agent reads its two ring neighbours' tick k−1
+/// terms (a missing one fails the run, as in the framework) and leaves its own of tick k.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Exchange {
+    /// No terms: the bare pattern.
+    None,
+    /// A publisher per agent and a subscriber per neighbour, drained each turn, as the
+    /// framework's neighbour services.
+    #[value(name = "pubsub")]
+    #[serde(rename = "pubsub")]
+    PubSub,
+    /// A blackboard per agent with an entry per tick parity, written in place and read with
+    /// iceoryx2's seqlock.
+    Blackboard,
+}
+
+impl Exchange {
+    pub const ALL: [Self; 3] = [Self::None, Self::PubSub, Self::Blackboard];
+
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::PubSub => "pubsub",
+            Self::Blackboard => "blackboard",
+        }
+    }
+}
+
+/// Agent `id`'s neighbours on a ring of `n` (none on its own, one on a ring of two).
+#[must_use]
+pub fn ring_neighbours(id: u32, n: usize) -> Vec<u32> {
+    let n = u32::try_from(n).unwrap_or(u32::MAX);
+    if n < 2 {
+        return Vec::new();
+    }
+    let mut v = vec![(id + n - 1) % n, (id + 1) % n];
+    v.dedup();
+    v
 }
 
 /// Whom the skeleton's world wakes each tick.
@@ -541,6 +587,7 @@ pub struct SkeletonRun {
 pub struct SkeletonShape {
     pub kind: TransportKind,
     pub wake: SkeletonWake,
+    pub exchange: Exchange,
     /// Every wait polls up to this long first (adaptively, [`AdaptiveSpin`]) as the
     /// framework's do; zero: blocking waits.
     pub spin: Duration,
@@ -586,6 +633,23 @@ fn skeleton_world<S: TransportService>(
     if node.wait(Duration::ZERO).is_err() {
         return Err(anyhow::Error::new(Interrupted).context("skeleton set-up"));
     }
+    // A blackboard's entries are fixed by its creator: made here, before any agent opens it,
+    // and kept until the agents are gone.
+    let mut boards = Vec::new();
+    if shape.exchange == Exchange::Blackboard {
+        for id in 0..n32 {
+            boards.push(services::create_skeleton_board(
+                &node,
+                id,
+                SkeletonMsg {
+                    tick: SKELETON_READY,
+                    agent_id: id,
+                    flags: 0,
+                    state: [0.0; 6],
+                },
+            )?);
+        }
+    }
     let answers = services::skeleton_answer(&node, n)?
         .subscriber_builder()
         .create()
@@ -607,6 +671,8 @@ fn skeleton_world<S: TransportService>(
             n.to_string(),
             "--spin-us".into(),
             spin.as_micros().to_string(),
+            "--exchange".into(),
+            shape.exchange.as_str().into(),
         ];
         if let Some(plan) = &plan {
             if let Next::Agent(j) = plan.next(id as usize) {
@@ -970,6 +1036,139 @@ pub fn skeleton_agent(args: SkeletonAgentArgs) -> Result<u8> {
     }
 }
 
+/// A skeleton agent's side of `bench exchange`'s ring (see [`Exchange`]).
+enum Terms<S: TransportService> {
+    None,
+    PubSub {
+        own: Publisher<S>,
+        neighbours: Vec<Subscriber<S>>,
+        /// The last tick seen from each neighbour per tick parity.
+        seen: Vec<[u64; 2]>,
+    },
+    Blackboard {
+        // The ports the entry handles came from, held for the whole run.
+        _writer: iceoryx2::port::writer::Writer<S, u32>,
+        _readers: Vec<iceoryx2::port::reader::Reader<S, u32>>,
+        own: [iceoryx2::port::writer::EntryHandleMut<S, u32, SkeletonMsg>; 2],
+        neighbours: Vec<[iceoryx2::port::reader::EntryHandle<S, u32, SkeletonMsg>; 2]>,
+    },
+}
+
+impl<S: TransportService> Terms<S> {
+    fn open(node: &Node<S>, id: u32, agents: usize, exchange: Exchange) -> Result<Self> {
+        let ring = ring_neighbours(id, agents);
+        let [even, odd] = services::SKELETON_BOARD_KEYS;
+        Ok(match exchange {
+            Exchange::None => Self::None,
+            Exchange::PubSub => Self::PubSub {
+                own: services::skeleton_terms(node, id)?
+                    .publisher_builder()
+                    .create()
+                    .map_err(|e| port_err("skeleton terms")(&e))?,
+                neighbours: ring
+                    .iter()
+                    .map(|&j| {
+                        services::skeleton_terms(node, j)?
+                            .subscriber_builder()
+                            .create()
+                            .map_err(|e| port_err("skeleton terms")(&e))
+                    })
+                    .collect::<Result<_, _>>()?,
+                seen: vec![[SKELETON_READY; 2]; ring.len()],
+            },
+            Exchange::Blackboard => {
+                let writer = services::open_skeleton_board(node, id)?
+                    .writer_builder()
+                    .create()
+                    .map_err(|e| port_err("skeleton board")(&e))?;
+                let own = [
+                    writer
+                        .entry::<SkeletonMsg>(&even)
+                        .map_err(|e| port_err("skeleton board")(&e))?,
+                    writer
+                        .entry::<SkeletonMsg>(&odd)
+                        .map_err(|e| port_err("skeleton board")(&e))?,
+                ];
+                let mut readers = Vec::with_capacity(ring.len());
+                let mut neighbours = Vec::with_capacity(ring.len());
+                for &j in &ring {
+                    let reader = services::open_skeleton_board(node, j)?
+                        .reader_builder()
+                        .create()
+                        .map_err(|e| port_err("skeleton board")(&e))?;
+                    neighbours.push([
+                        reader
+                            .entry::<SkeletonMsg>(&even)
+                            .map_err(|e| port_err("skeleton board")(&e))?,
+                        reader
+                            .entry::<SkeletonMsg>(&odd)
+                            .map_err(|e| port_err("skeleton board")(&e))?,
+                    ]);
+                    readers.push(reader);
+                }
+                Self::Blackboard {
+                    _writer: writer,
+                    _readers: readers,
+                    own,
+                    neighbours,
+                }
+            }
+        })
+    }
+
+    /// Tick `m.tick`'s turn: the neighbours' terms of the tick before (an error if one is
+    /// missing), then this agent's own.
+    fn exchange(&mut self, m: &SkeletonMsg) -> Result<()> {
+        let k = m.tick;
+        let parity = |t: u64| (t % 2) as usize;
+        let missing = |slot: usize, got: u64| {
+            anyhow!(
+                "skeleton agent {}, tick {k}: terms of tick {} from neighbour slot {slot}, not of tick {}",
+                m.agent_id,
+                got,
+                k.wrapping_sub(1)
+            )
+        };
+        match self {
+            Self::None => {}
+            Self::PubSub {
+                own,
+                neighbours,
+                seen,
+            } => {
+                for (slot, sub) in neighbours.iter().enumerate() {
+                    while let Some(s) = sub.receive().map_err(|e| port_err("skeleton terms")(&e))? {
+                        let t = s.payload().tick;
+                        seen[slot][parity(t)] = t;
+                    }
+                    if k > 0 && seen[slot][parity(k - 1)] != k - 1 {
+                        return Err(missing(slot, seen[slot][parity(k - 1)]));
+                    }
+                }
+                own.loan_uninit()
+                    .map_err(|e| port_err("skeleton terms")(&e))?
+                    .write_payload(*m)
+                    .send()
+                    .map_err(|e| port_err("skeleton terms")(&e))?;
+            }
+            Self::Blackboard {
+                own, neighbours, ..
+            } => {
+                if k > 0 {
+                    for (slot, entries) in neighbours.iter().enumerate() {
+                        let t = entries[parity(k - 1)].get().tick;
+                        if t != k - 1 {
+                            return Err(missing(slot, t));
+                        }
+                    }
+                }
+                own[parity(k)].update_with_copy(*m);
+            }
+        }
+        Ok(())
+    }
+}
+
 fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Result<u8> {
     let (id, agents) = (args.id, args.agents);
     if let Some(cpu) = args.cpu {
@@ -998,6 +1197,7 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
         .notifier_builder()
         .create()
         .map_err(|e| port_err("skeleton world wake")(&e))?;
+    let mut terms = Terms::open(&node, id, agents, args.exchange)?;
     let successor = match args.next {
         Some(j) => Some(
             services::skeleton_agent_wake(&node, j)?
@@ -1049,6 +1249,7 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
                 return Ok(0);
             }
             next_tick = m.tick + 1;
+            terms.exchange(&SkeletonMsg { agent_id: id, ..m })?;
             answer
                 .loan_uninit()
                 .map_err(|e| port_err("skeleton answer")(&e))?
@@ -1070,5 +1271,67 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
                 );
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ring_neighbours_are_the_two_beside_and_none_twice() {
+        assert!(ring_neighbours(0, 1).is_empty());
+        assert_eq!(ring_neighbours(0, 2), vec![1]);
+        assert_eq!(ring_neighbours(1, 2), vec![0]);
+        assert_eq!(ring_neighbours(0, 5), vec![4, 1]);
+        assert_eq!(ring_neighbours(4, 5), vec![3, 0]);
+    }
+
+    /// On a ring of two, agent 1 leaves out its terms of tick 2: agent 0's tick 3 fails on
+    /// both exchanges, and every turn before it passes.
+    #[test]
+    fn a_missing_tick_of_terms_fails_the_turn_on_both_exchanges() {
+        let run = RunId::fresh();
+        run.create_dir().expect("run dir");
+        let result = (|| -> Result<Vec<String>> {
+            let node = services::node::<IpcFutex>(&run, Role::Tool("exchange-test"))?;
+            let mut errors = Vec::new();
+            for exchange in [Exchange::PubSub, Exchange::Blackboard] {
+                let sample = |tick: u64, agent_id: u32| SkeletonMsg {
+                    tick,
+                    agent_id,
+                    flags: 0,
+                    state: [tick as f64; 6],
+                };
+                let _boards: Vec<_> = if exchange == Exchange::Blackboard {
+                    (0..2)
+                        .map(|id| {
+                            services::create_skeleton_board(&node, id, sample(SKELETON_READY, id))
+                        })
+                        .collect::<Result<_, _>>()?
+                } else {
+                    Vec::new()
+                };
+                let mut a = Terms::open(&node, 0, 2, exchange)?;
+                let mut b = Terms::open(&node, 1, 2, exchange)?;
+                for k in 0..2 {
+                    a.exchange(&sample(k, 0))?;
+                    b.exchange(&sample(k, 1))?;
+                }
+                a.exchange(&sample(2, 0))?;
+                let Err(e) = a.exchange(&sample(3, 0)) else {
+                    bail!("{exchange:?}: tick 3 ran without its neighbour's tick 2");
+                };
+                errors.push(e.to_string());
+            }
+            Ok(errors)
+        })();
+        let _ = run.remove_all();
+        let errors = result.expect("iceoryx2 set-up");
+        assert_eq!(errors.len(), 2);
+        for e in errors {
+            assert!(e.contains("tick 3") && e.contains("not of tick 2"), "{e}");
+        }
+        assert!(run.leftovers().is_empty());
     }
 }

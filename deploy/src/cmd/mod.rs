@@ -1,6 +1,7 @@
 //! One module per subcommand; each has its `Args` and an `execute`.
 
 pub mod bench;
+pub mod bench_exchange;
 pub mod bench_floor;
 pub mod bench_latency;
 pub mod bridge;
