@@ -25,10 +25,11 @@ pub enum BenchCommand {
     /// and wakes the world; one on `ipc` (unix-datagram events), one on `ipc-futex` (futex
     /// events), and a third on `ipc-futex` woken as the framework is (its chains, pinned: the
     /// world wakes the heads, each agent its successor, the tails the world), which is what
-    /// the framework's pattern costs with none of its work. The skeletons wait as the framework rows they are compared with: blocking, or
-    /// with the same adaptive poll first (a pair of skeletons per poll budget among the
-    /// rows; at the defaults, 50 µs up to 64 agents, blocking above). The framework: a flock on a ring graph at 1 kHz,
-    /// every agent its own process, tick loop only (start-up excluded). Each figure is the
+    /// the framework's pattern costs with none of its work. The skeletons wait as the
+    /// framework rows they are compared with: blocking, or with the same adaptive poll first
+    /// (three skeletons per poll budget among the rows; at the defaults, 50 µs up to 64
+    /// agents, blocking above). The framework: a flock on a ring graph at 1 kHz, every agent
+    /// its own process, tick loop only (start-up excluded). Each figure is the
     /// median of `--repeat` runs, framework and skeletons taking turns. The per-agent tick
     /// cost is the framework's tick wall time ÷ N, in same-CPU hand-offs (p50; futex and
     /// pipe). Beside it, where the tick goes: each process's CPU time per tick (the
@@ -43,8 +44,9 @@ pub enum BenchCommand {
     /// "rows": [{"agents", "transport",
     /// "transport_used", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s",
     /// "real_time_factor", "ticks_per_s", "tick_wall_us", "vs_datagram_skeleton",
-    /// "vs_futex_skeleton", "vs_chain_skeleton", "tick_cost_per_agent_handoffs", "tick_cost_per_agent_pipe_handoffs",
-    /// "world_cpu_us", "agent_cpu_us", "agent_max_cpu_us"}]},
+    /// "vs_futex_skeleton", "vs_chain_skeleton", "tick_cost_per_agent_handoffs",
+    /// "tick_cost_per_agent_pipe_handoffs", "world_cpu_us", "agent_cpu_us",
+    /// "agent_max_cpu_us"}]},
     /// where "mechanism" is "futex" | "pipe", "placement" is "same-cpu" | "across-cpus", a
     /// skeleton's "wake" is "broadcast" | "chain",
     /// "cpus" is [this process, peer], "one_way" is {"count",
@@ -557,7 +559,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 }
             }
         }
-        // The skeletons wait as the framework rows do: a pair per poll budget among them
+        // The skeletons wait as the framework rows do: three per poll budget among them
         // (blocking against blocking, polling against polling).
         let mut skeleton_spins: Vec<u64> = configs
             .iter()

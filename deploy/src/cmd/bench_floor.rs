@@ -822,8 +822,8 @@ struct WorldPorts<'a, S: TransportService> {
 }
 
 /// The timed part: per tick one sample to each agent and a wake-up to each of
-/// `woken_first`, then block until all answers are in. Returns the wall time of the `ticks` ticks after `warmup`; `at_start`
-/// runs just before they start.
+/// `woken_first`, then block until all answers are in. Returns the wall time of the `ticks`
+/// ticks after `warmup`; `at_start` runs just before they start.
 fn tick_loop<S: TransportService>(
     ports: &WorldPorts<'_, S>,
     ticks: u64,
