@@ -56,9 +56,9 @@ fn assert_nothing_left(sb: &Sandbox, pid: u32) {
     assert!(procs.is_empty(), "processes left: {procs:?}");
 }
 
-/// Runs `vtolflock bench lockstep ARGS --format json` to success: its pid and document.
-fn bench_lockstep_json(sb: &Sandbox, args: &[&str]) -> (u32, serde_json::Value) {
-    let mut all = vec!["bench", "lockstep"];
+/// Runs `vtolflock bench BENCH ARGS --format json` to success: its pid and document.
+fn bench_json(sb: &Sandbox, bench: &str, args: &[&str]) -> (u32, serde_json::Value) {
+    let mut all = vec!["bench", bench];
     all.extend_from_slice(args);
     all.extend(["--format", "json"]);
     let child = sb
@@ -78,8 +78,9 @@ fn bench_lockstep_json(sb: &Sandbox, args: &[&str]) -> (u32, serde_json::Value) 
 fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
     let sb = Sandbox::new("benchlock");
     let out_json = sb.files.join("lockstep.json");
-    let (pid, doc) = bench_lockstep_json(
+    let (pid, doc) = bench_json(
         &sb,
+        "lockstep",
         &[
             "--agents",
             "2",
@@ -300,8 +301,9 @@ fn an_interrupted_bench_leaves_nothing() {
 #[test]
 fn the_chain_skeleton_hands_every_tick_down_its_chains() {
     let sb = Sandbox::new("benchchain");
-    let (pid, doc) = bench_lockstep_json(
+    let (pid, doc) = bench_json(
         &sb,
+        "lockstep",
         &[
             "--agents",
             "20",
@@ -338,10 +340,10 @@ fn the_chain_skeleton_hands_every_tick_down_its_chains() {
 #[test]
 fn bench_exchange_runs_the_three_exchanges_and_leaves_nothing() {
     let sb = Sandbox::new("benchexch");
-    let child = sb
-        .command(&[
-            "bench",
-            "exchange",
+    let (pid, doc) = bench_json(
+        &sb,
+        "exchange",
+        &[
             "--agents",
             "5",
             "--ticks",
@@ -352,17 +354,8 @@ fn bench_exchange_runs_the_three_exchanges_and_leaves_nothing() {
             "50",
             "--handoff-warmup",
             "5",
-            "--format",
-            "json",
-        ])
-        .env("RUST_LOG", "info")
-        .spawn()
-        .expect("spawn");
-    let pid = child.id();
-    let out = support::wait_with_timeout(child, Duration::from_secs(180));
-    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-    assert!(out.status.success(), "stderr:\n{stderr}");
-    let doc = json(&out);
+        ],
+    );
     positive("hand-off p50", &doc["handoff"]["p50_us"]);
     let rows = doc["rows"].as_array().expect("rows");
     let exchanges: Vec<&str> = rows.iter().filter_map(|r| r["exchange"].as_str()).collect();

@@ -451,7 +451,7 @@ pub(super) fn load_1min() -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-fn median(mut v: Vec<f64>) -> Option<f64> {
+pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
@@ -779,24 +779,27 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
     Ok(u8::from(failures > 0))
 }
 
-fn fmt_opt(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
+pub(super) fn fmt_opt(v: Option<f64>, f: impl Fn(f64) -> String) -> String {
     v.map_or_else(|| "—".to_string(), f)
+}
+
+/// The first line of a bench table: the machine, the load it ran under, the repeats.
+pub(super) fn machine_line(
+    machine: &super::bench_latency::Machine,
+    load_1min: [f64; 2],
+    repeat: usize,
+) -> String {
+    format!(
+        "machine: {} CPUs, {}, kernel {}; 1-minute load {:.2} at the start, {:.2} at the end; medians of {} runs",
+        machine.cpus, machine.cpu_model, machine.kernel, load_1min[0], load_1min[1], repeat
+    )
 }
 
 /// The hand-off lines and the markdown table.
 fn lockstep_table(doc: &LockstepDoc) -> String {
     use std::fmt::Write;
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "machine: {} CPUs, {}, kernel {}; 1-minute load {:.2} at the start, {:.2} at the end; medians of {} runs",
-        doc.machine.cpus,
-        doc.machine.cpu_model,
-        doc.machine.kernel,
-        doc.load_1min[0],
-        doc.load_1min[1],
-        doc.repeat
-    );
+    let mut out = machine_line(&doc.machine, doc.load_1min, doc.repeat);
+    out.push('\n');
     for h in &doc.handoff {
         let _ = writeln!(
             out,

@@ -8,6 +8,7 @@
 //! agent). Both exchanges check what the framework checks: at tick k each neighbour's terms
 //! of tick k−1 must be there, or the run fails.
 
+use super::bench::{fmt_opt, machine_line, median};
 use super::bench_floor::{Exchange, Handoff, SkeletonShape, SkeletonWake};
 use crate::Format;
 use anyhow::{Context, Result};
@@ -58,14 +59,6 @@ struct ExchangeDoc {
     /// The futex hand-off between two processes on one CPU, one-way.
     handoff: Option<HopStats>,
     rows: Vec<ExchangeRow>,
-}
-
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    Some(v[v.len() / 2])
 }
 
 /// Runs the command; exit status 1 if a measurement failed (the others are still reported).
@@ -182,18 +175,8 @@ pub fn execute(args: &ExchangeArgs, format: Format) -> Result<u8> {
 
 fn table(doc: &ExchangeDoc) -> String {
     use std::fmt::Write;
-    let opt = |v: Option<f64>, f: &dyn Fn(f64) -> String| v.map_or_else(|| "—".to_string(), f);
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "machine: {} CPUs, {}, kernel {}; 1-minute load {:.2} at the start, {:.2} at the end; medians of {} runs",
-        doc.machine.cpus,
-        doc.machine.cpu_model,
-        doc.machine.kernel,
-        doc.load_1min[0],
-        doc.load_1min[1],
-        doc.repeat
-    );
+    let mut out = machine_line(&doc.machine, doc.load_1min, doc.repeat);
+    out.push('\n');
     match &doc.handoff {
         Some(h) => {
             let _ = writeln!(
@@ -218,10 +201,10 @@ fn table(doc: &ExchangeDoc) -> String {
             r.agents,
             r.exchange.as_str(),
             r.ticks_per_s,
-            opt(r.vs_no_terms, &|v| format!("{v:.2}×")),
-            opt(r.tick_cost_per_agent_handoffs, &|v| format!("{v:.1}")),
-            opt(r.world_cpu_us, &|v| format!("{v:.1}")),
-            opt(r.agent_cpu_us, &|v| format!("{v:.1}")),
+            fmt_opt(r.vs_no_terms, |v| format!("{v:.2}×")),
+            fmt_opt(r.tick_cost_per_agent_handoffs, |v| format!("{v:.1}")),
+            fmt_opt(r.world_cpu_us, |v| format!("{v:.1}")),
+            fmt_opt(r.agent_cpu_us, |v| format!("{v:.1}")),
         );
     }
     out
