@@ -1058,7 +1058,6 @@ enum Terms<S: TransportService> {
 impl<S: TransportService> Terms<S> {
     fn open(node: &Node<S>, id: u32, agents: usize, exchange: Exchange) -> Result<Self> {
         let ring = ring_neighbours(id, agents);
-        let [even, odd] = services::SKELETON_BOARD_KEYS;
         Ok(match exchange {
             Exchange::None => Self::None,
             Exchange::PubSub => Self::PubSub {
@@ -1082,14 +1081,12 @@ impl<S: TransportService> Terms<S> {
                     .writer_builder()
                     .create()
                     .map_err(|e| port_err("skeleton board")(&e))?;
-                let own = [
+                let [even, odd] = services::SKELETON_BOARD_KEYS.map(|k| {
                     writer
-                        .entry::<SkeletonMsg>(&even)
-                        .map_err(|e| port_err("skeleton board")(&e))?,
-                    writer
-                        .entry::<SkeletonMsg>(&odd)
-                        .map_err(|e| port_err("skeleton board")(&e))?,
-                ];
+                        .entry::<SkeletonMsg>(&k)
+                        .map_err(|e| port_err("skeleton board")(&e))
+                });
+                let own = [even?, odd?];
                 let mut readers = Vec::with_capacity(ring.len());
                 let mut neighbours = Vec::with_capacity(ring.len());
                 for &j in &ring {
@@ -1097,14 +1094,12 @@ impl<S: TransportService> Terms<S> {
                         .reader_builder()
                         .create()
                         .map_err(|e| port_err("skeleton board")(&e))?;
-                    neighbours.push([
+                    let [even, odd] = services::SKELETON_BOARD_KEYS.map(|k| {
                         reader
-                            .entry::<SkeletonMsg>(&even)
-                            .map_err(|e| port_err("skeleton board")(&e))?,
-                        reader
-                            .entry::<SkeletonMsg>(&odd)
-                            .map_err(|e| port_err("skeleton board")(&e))?,
-                    ]);
+                            .entry::<SkeletonMsg>(&k)
+                            .map_err(|e| port_err("skeleton board")(&e))
+                    });
+                    neighbours.push([even?, odd?]);
                     readers.push(reader);
                 }
                 Self::Blackboard {
