@@ -169,6 +169,21 @@ impl AgentCore {
         self.stale_ticks
     }
 
+    /// Whether the law takes each neighbour's newest message rather than exactly the one of
+    /// tick k−1 (real time, or scripted link faults on this agent).
+    #[must_use]
+    pub fn takes_newest(&self) -> bool {
+        self.realtime || self.link.is_faulty()
+    }
+
+    /// Whether neighbour `from`'s message of `tick` is in, ready for the law.
+    #[must_use]
+    pub fn holds(&self, from: u32, tick: u64) -> bool {
+        self.neighbour_ids
+            .binary_search(&from)
+            .is_ok_and(|slot| self.slots.holds(slot, tick))
+    }
+
     /// What the scripted link faults did so far.
     #[must_use]
     pub fn link_counters(&self) -> LinkCounters {
@@ -263,7 +278,7 @@ impl AgentCore {
                 }
             }
             &self.initial_present
-        } else if self.realtime || self.link.is_faulty() {
+        } else if self.takes_newest() {
             self.slots.gather_latest(tick)
         } else if self.slots.complete(tick) {
             self.slots.gather(tick)?

@@ -117,6 +117,14 @@ impl NeighbourSlots {
             })
     }
 
+    /// Whether neighbour number `neighbour`'s message of `tick` is in.
+    #[must_use]
+    pub fn holds(&self, neighbour: usize, tick: u64) -> bool {
+        self.slots
+            .get(neighbour)
+            .is_some_and(|pair| pair.iter().flatten().any(|m| m.tick == tick))
+    }
+
     /// Whether every neighbour's tick-(k−1) message is in.
     #[must_use]
     pub fn complete(&self, tick: u64) -> bool {

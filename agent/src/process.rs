@@ -250,7 +250,9 @@ pub fn run<S: TransportService>(
             machine.handle(AgentInput::Sense(s.payload()), &mut out)?;
         }
         for (slot, sub) in inbox.iter().enumerate() {
-            while let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))? {
+            while machine.awaits_neighbour(slot)
+                && let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))?
+            {
                 neighbour_hop.record_since(s.payload().send_ns, monotonic_ns());
                 let input = AgentInput::Neighbour {
                     slot,

@@ -128,6 +128,9 @@ pub struct WakePlan {
     /// CPU of each chain, when pinning.
     cpus: Vec<Option<usize>>,
     pinned: bool,
+    /// Per agent index: (chain, position in it). An agent looks itself up every tick, and a
+    /// scan of its chain read up to 16 cold cache lines at N = 256.
+    place: Vec<(usize, usize)>,
 }
 
 /// What one agent does after publishing.
@@ -199,10 +202,17 @@ impl WakePlan {
             .enumerate()
             .map(|(c, _)| pinned.then_some(c % cpus))
             .collect();
+        let mut place = vec![(0, 0); n];
+        for (c, chain) in chains.iter().enumerate() {
+            for (p, &a) in chain.iter().enumerate() {
+                place[a] = (c, p);
+            }
+        }
         Self {
             chains,
             cpus: cpus_of,
             pinned,
+            place,
         }
     }
 
@@ -229,36 +239,26 @@ impl WakePlan {
 
     #[must_use]
     pub fn next(&self, agent: usize) -> Next {
-        for chain in &self.chains {
-            if let Some(p) = chain.iter().position(|&a| a == agent) {
-                return chain.get(p + 1).map_or(Next::World, |&a| Next::Agent(a));
-            }
-        }
-        Next::World
+        self.next_present(agent, |_| true)
     }
 
     /// Whom agent `agent` hands the tick on to when only the agents `present` take part:
     /// the next present member of its chain, or the world.
     #[must_use]
     pub fn next_present(&self, agent: usize, present: impl Fn(usize) -> bool) -> Next {
-        for chain in &self.chains {
-            if let Some(p) = chain.iter().position(|&a| a == agent) {
-                return chain[p + 1..]
-                    .iter()
-                    .find(|&&a| present(a))
-                    .map_or(Next::World, |&a| Next::Agent(a));
-            }
-        }
-        Next::World
+        let Some(&(c, p)) = self.place.get(agent) else {
+            return Next::World;
+        };
+        self.chains[c][p + 1..]
+            .iter()
+            .find(|&&a| present(a))
+            .map_or(Next::World, |&a| Next::Agent(a))
     }
 
     /// The CPU to pin this agent to, if pinning.
     #[must_use]
     pub fn cpu_of_agent(&self, agent: usize) -> Option<usize> {
-        self.chains
-            .iter()
-            .position(|c| c.contains(&agent))
-            .and_then(|c| self.cpus[c])
+        self.place.get(agent).and_then(|&(c, _)| self.cpus[c])
     }
 
     /// The CPU indices the chains are pinned to (as [`pin_to_cpu`] takes them; the world's

@@ -281,8 +281,10 @@ pub fn run<S: TransportService>(
                 &mut out,
             )?;
         }
-        for sub in &commands {
-            while let Some(s) = sub.receive().map_err(|e| port_err("command")(&e))? {
+        for (i, sub) in commands.iter().enumerate() {
+            while machine.awaits_command_from(i)
+                && let Some(s) = sub.receive().map_err(|e| port_err("command")(&e))?
+            {
                 received += 1;
                 step(
                     &mut machine,

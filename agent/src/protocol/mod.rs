@@ -194,6 +194,33 @@ impl AgentMachine {
         self.tokens > 0 && (self.lookahead.is_some() || !self.sense.is_empty())
     }
 
+    /// Whether the driver should read on from neighbour `slot`'s port before the next Tick.
+    /// In lockstep, once that neighbour's message of the tick before the next sense sample
+    /// is in, anything else it sent is of a later tick and may wait in the port: reading
+    /// each port to its empty end looked at cold shared memory twice more a tick (6.25
+    /// reads a tick instead of 4, docs/benchmarks.md). A hint only: handing everything over
+    /// at once gives the same ticks (the in-memory driver does so).
+    #[must_use]
+    pub fn awaits_neighbour(&self, slot: usize) -> bool {
+        if self.core.takes_newest() {
+            return true;
+        }
+        let Some(next) = self.lookahead.as_ref().or(self.sense.front()) else {
+            return true;
+        };
+        let want = next.tick.wrapping_sub(1);
+        let Some(&nid) = self.core.graph_neighbour_ids().get(slot) else {
+            return true;
+        };
+        // An early message may have gone into the core at the last tick already.
+        let have = self.core.holds(nid, want)
+            || self
+                .inbox
+                .get(slot)
+                .is_some_and(|q| q.iter().any(|m| m.tick == want && m.sender_id == nid));
+        next.flags != 0 || !have
+    }
+
     /// Hands over one input; the actions it causes are appended to `out`.
     ///
     /// # Errors

@@ -1,6 +1,7 @@
 //! The agent's machine driven directly with scripted samples and wake-ups.
 
 use super::*;
+use std::collections::VecDeque;
 use vtolflock_common::messages::REMOVED_WORDS;
 use vtolflock_common::scenario::PAPER_TOML;
 
@@ -198,4 +199,78 @@ fn queues_keep_only_what_the_services_buffer_the_oldest_goes_first() {
     a.neighbours_sent(5);
     let acts = a.tick_token();
     assert_eq!(commands(&acts), [5]);
+}
+
+/// A neighbour's terms that differ from tick to tick, so using the wrong tick shows.
+fn terms_of_tick(from: u32, tick: u64) -> NeighbourMsg {
+    let x = tick as f64 * 1e-3 + f64::from(from) * 1e-4;
+    NeighbourMsg {
+        position_error: [x, -x],
+        ..terms(from, tick)
+    }
+}
+
+#[test]
+fn a_driver_that_leaves_later_ticks_in_the_ports_gets_the_same_ticks() {
+    let s = chained();
+    // Agent 2's neighbours on the paper's graph, one a tick ahead, one behind (as in a
+    // chain, the predecessor has run tick k when this agent's turn comes, the successor not).
+    let mut eager = Agent::new(&s, 2);
+    let mut hinted = Agent::new(&s, 2);
+    let ids = eager.m.graph_neighbour_ids().to_vec();
+    assert!(ids.len() >= 2, "{ids:?}");
+    let mut ports: Vec<VecDeque<NeighbourMsg>> = vec![VecDeque::new(); ids.len()];
+    let mut eager_ports = ports.clone();
+    let mut left_in_port = 0;
+    for k in 0..30u64 {
+        for (slot, &nid) in ids.iter().enumerate() {
+            let sent = if slot == 0 { Some(k) } else { k.checked_sub(1) };
+            if let Some(t) = sent {
+                ports[slot].push_back(terms_of_tick(nid, t));
+                eager_ports[slot].push_back(terms_of_tick(nid, t));
+            }
+        }
+        let msg = sense(&s, 1, k, 0, &[]);
+        eager.feed(AgentInput::Sense(&msg));
+        hinted.feed(AgentInput::Sense(&msg));
+        for slot in 0..ids.len() {
+            while let Some(m) = eager_ports[slot].pop_front() {
+                eager.feed(AgentInput::Neighbour { slot, msg: &m });
+            }
+            while hinted.m.awaits_neighbour(slot)
+                && let Some(m) = ports[slot].pop_front()
+            {
+                hinted.feed(AgentInput::Neighbour { slot, msg: &m });
+            }
+            if k > 0 {
+                assert!(!hinted.m.awaits_neighbour(slot), "tick {k} slot {slot}");
+            }
+            left_in_port += ports[slot].len();
+        }
+        let (a, b) = (eager.tick_token(), hinted.tick_token());
+        assert_eq!(commands(&a), [k]);
+        assert_eq!(a, b, "tick {k}");
+    }
+    assert!(
+        left_in_port >= 29,
+        "the ahead neighbour's tick k waited in its port"
+    );
+}
+
+#[test]
+fn in_real_time_every_port_is_read_to_the_end() {
+    let text = PAPER_TOML.replace("mode = \"lockstep\"", "mode = \"realtime\"");
+    let s = Scenario::from_toml_str(&text, "<test>").expect("scenario");
+    let mut a = Agent::new(&s, 2);
+    let msg = sense(&s, 1, 5, 0, &[]);
+    a.feed(AgentInput::Sense(&msg));
+    let nid = a.m.graph_neighbour_ids()[0];
+    a.feed(AgentInput::Neighbour {
+        slot: 0,
+        msg: &terms(nid, 4),
+    });
+    assert!(
+        a.m.awaits_neighbour(0),
+        "the newest message counts, not tick k−1's"
+    );
 }

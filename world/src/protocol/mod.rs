@@ -324,6 +324,18 @@ impl WorldMachine {
         &self.plan
     }
 
+    /// Whether the driver should read on from agent `i`'s command port now: not once its
+    /// command of the tick being collected is in. It sends nothing more before its next
+    /// sense sample, and whatever else is there (a new process's Ready) may wait a tick in
+    /// the port. At two wake-ups a tick (a chain per CPU) reading every port on each cost
+    /// the world two reads of an empty port per agent, each a look at cold shared memory.
+    /// A hint only: handing everything over at once gives the same run (the in-memory
+    /// driver does so).
+    #[must_use]
+    pub fn awaits_command_from(&self, i: usize) -> bool {
+        !(self.stage == Stage::Collect && self.answered.get(i).copied().unwrap_or(false))
+    }
+
     /// The laser frame a [`WorldAction::Scan`] publishes.
     #[must_use]
     pub fn scan(&self) -> &ScanMsg {

@@ -390,3 +390,30 @@ fn status_goes_out_at_least_every_second_and_at_most_every_100_ms() {
     let fast = statuses(MS_NS);
     assert!((6..=8).contains(&fast), "{fast}");
 }
+
+#[test]
+fn the_read_hint_leaves_only_ports_whose_command_of_the_tick_is_in() {
+    let s = scenario(3, "[transport]\nwake = \"broadcast\"");
+    let mut h = Harness::new(&s);
+    assert!(
+        (0..5).all(|i| h.m.awaits_command_from(i)),
+        "start-up: every Ready is read"
+    );
+    h.all_ready(5);
+    assert!(
+        (0..5).all(|i| h.m.awaits_command_from(i)),
+        "tick 0 collects"
+    );
+    h.answer(&[0, 3], 0);
+    let awaited: Vec<bool> = (0..5).map(|i| h.m.awaits_command_from(i)).collect();
+    assert_eq!(awaited, [false, true, true, false, true]);
+    // A command of another tick answers nothing: that port is still read.
+    h.answer(&[1], 5);
+    assert!(h.m.awaits_command_from(1));
+    h.answer(&[1, 2, 4], 0);
+    assert_eq!(h.m.engine().tick(), 1);
+    assert!(
+        (0..5).all(|i| h.m.awaits_command_from(i)),
+        "tick 1 collects from everyone again"
+    );
+}
