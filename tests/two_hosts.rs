@@ -49,8 +49,23 @@ macro_rules! need_netns {
     };
 }
 
-/// A scratch directory of this test process.
-fn scratch(name: &str) -> PathBuf {
+/// A scratch directory of this test process, removed with the value.
+struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn scratch(name: &str) -> Scratch {
     static N: AtomicU32 = AtomicU32::new(0);
     let d = std::env::temp_dir().join(format!(
         "vtf-two-hosts-{}-{}-{name}",
@@ -58,7 +73,35 @@ fn scratch(name: &str) -> PathBuf {
         N.fetch_add(1, Ordering::Relaxed)
     ));
     std::fs::create_dir_all(&d).expect("scratch dir");
-    d
+    Scratch(d)
+}
+
+/// A scenario file written into its own scratch directory, which goes with it.
+struct ScenarioFile {
+    path: PathBuf,
+    _dir: Scratch,
+}
+
+impl ScenarioFile {
+    fn write(name: &str, text: &str) -> Self {
+        let dir = scratch(name);
+        let path = dir.join("scenario.toml");
+        std::fs::write(&path, text).expect("write scenario");
+        Self { path, _dir: dir }
+    }
+}
+
+impl std::ops::Deref for ScenarioFile {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl AsRef<std::ffi::OsStr> for ScenarioFile {
+    fn as_ref(&self) -> &std::ffi::OsStr {
+        self.path.as_os_str()
+    }
 }
 
 struct TwoHosts {
@@ -88,7 +131,6 @@ fn two_hosts(scenario: &Path, flags: &[&str], env: &[(&str, &str)]) -> TwoHosts 
         .ok()
         .and_then(|t| serde_json::from_str(&t).ok());
     let leftovers = std::fs::read_to_string(&leftovers).unwrap_or_default();
-    let _ = std::fs::remove_dir_all(&dir);
     TwoHosts {
         out,
         summary,
@@ -133,7 +175,7 @@ fn sim_hash(scenario: &Path, flags: &[&str]) -> String {
 }
 
 /// A copy of the split paper scenario with `top` keys added and `tail` appended.
-fn variant(name: &str, top: &str, tail: &str) -> PathBuf {
+fn variant(name: &str, top: &str, tail: &str) -> ScenarioFile {
     let text = std::fs::read_to_string(root().join("deploy/scenarios/paper-two-hosts.toml"))
         .expect("paper-two-hosts.toml");
     let text = text.replacen(
@@ -143,9 +185,7 @@ fn variant(name: &str, top: &str, tail: &str) -> PathBuf {
     ) + tail;
     // 250 Hz keeps the tests short (faults land on ticks computed from the file's rate).
     let text = text.replacen("rate_hz = 1000.0", "rate_hz = 250.0", 1);
-    let path = scratch(name).join("scenario.toml");
-    std::fs::write(&path, text).expect("write scenario");
-    path
+    ScenarioFile::write(name, &text)
 }
 
 #[test]
@@ -224,8 +264,7 @@ fn two_hundred_fifty_six_agents_over_two_hosts_end_with_the_sims_hash() {
     let text = std::fs::read_to_string(root().join("deploy/scenarios/swarm-256.toml"))
         .expect("swarm-256.toml")
         + "\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.77.0.1:7447\"\nworld = true\nagent_count = 128\n\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.77.0.2:7447\"\nagent_count = 128\n";
-    let scenario = scratch("swarm-256").join("scenario.toml");
-    std::fs::write(&scenario, text).expect("write");
+    let scenario = ScenarioFile::write("swarm-256", &text);
     let flags = ["--duration-s", "0.05"];
     let r = two_hosts(&scenario, &flags, &[]);
     assert!(r.out.status.success(), "{}", stderr(&r));
@@ -436,8 +475,7 @@ fn real_time_at_100_hz_over_a_2_ms_link_crosses_every_tick() {
         .expect("paper-realtime.toml")
         + "\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.77.0.1:7447\"\nagents = [1, 2, 3]\n\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.77.0.2:7447\"\nagents = [4, 5]\n"
         + "\n[[faults]]\nat_s = 0.0\nkind = \"delay\"\ntarget = \"host:b\"\ndelay_ms = 2\n";
-    let scenario = scratch("realtime").join("scenario.toml");
-    std::fs::write(&scenario, text).expect("write");
+    let scenario = ScenarioFile::write("realtime", &text);
     let netem: &[(&str, &str)] = match netem_missing() {
         None => &[("NETEM_DELAY_MS", "2")],
         Some(why) => {
@@ -543,8 +581,6 @@ fn sigterm_to_the_script_stops_both_hosts_and_leaves_nothing() {
         "{summary}\n{err}"
     );
     let left = std::fs::read_to_string(&leftovers).unwrap_or_default();
-    let _ = std::fs::remove_dir_all(&dir);
-    let _ = std::fs::remove_dir_all(scenario.parent().expect("scratch dir"));
     assert_nothing_left(&TwoHosts {
         out,
         summary: None,

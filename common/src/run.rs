@@ -12,7 +12,10 @@ const SHM_DIR: &str = "/dev/shm";
 /// Longest unix socket path Linux accepts (sun_path less its NUL).
 const UNIX_SOCKET_PATH_MAX: usize = 107;
 
-/// `p<launcher pid>t<hex nanos>`: unique per launch, and tells whose run it is.
+/// `p<launcher pid>t<hex>`: unique per launch, and tells whose run it is. The hex part is
+/// this process's run count (two digits, more only past 255) and 24 bits of the clock (µs),
+/// so it keeps one length: the id appears twice in every event socket's path (directory and
+/// prefix), whose 107 bytes it would otherwise outgrow as a process makes more runs.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
 pub struct RunId(String);
 
@@ -48,15 +51,17 @@ impl RunId {
     pub fn fresh() -> Self {
         use std::sync::atomic::{AtomicU32, Ordering};
         static SEQ: AtomicU32 = AtomicU32::new(0);
-        let nanos = std::time::SystemTime::now()
+        let micros = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
+            .map(|d| d.as_micros())
             .unwrap_or(0);
         let seq = SEQ.fetch_add(1, Ordering::Relaxed);
+        // The count alone makes ids of one process unique (a wider count is a longer id);
+        // the clock tells a reused pid's runs from a dead process's leftovers.
         Self(format!(
-            "p{}t{:x}",
+            "p{}t{seq:02x}{:06x}",
             std::process::id(),
-            (nanos as u64 & 0xffff_ffff) ^ u64::from(seq) << 32
+            micros & 0xff_ffff
         ))
     }
 
@@ -102,10 +107,11 @@ impl RunId {
         run_base().join(&self.0)
     }
 
-    /// The iceoryx2 root inside the run directory.
+    /// The iceoryx2 root inside the run directory (one letter: its event sockets' paths are
+    /// limited).
     #[must_use]
     pub fn iceoryx_root(&self) -> PathBuf {
-        self.dir().join("ipc")
+        self.dir().join("i")
     }
 
     /// Where agent `id` leaves its latency histograms when it exits.
@@ -411,10 +417,30 @@ mod tests {
         }
     }
 
+    /// A process's hundredth run has an id as long as its first (a bench makes dozens), and
+    /// under the default base even a 7-digit pid leaves room for the event sockets.
+    #[test]
+    fn run_ids_keep_their_length_and_fit_the_socket_paths() {
+        let ids: Vec<RunId> = (0..100).map(|_| RunId::fresh()).collect();
+        let len = ids[0].as_str().len();
+        assert!(ids.iter().all(|id| id.as_str().len() == len), "{ids:?}");
+        let unique: std::collections::HashSet<&RunId> = ids.iter().collect();
+        assert_eq!(unique.len(), ids.len());
+        let pid = std::process::id().to_string();
+        let widest = RunId(ids[99].as_str().replacen(&pid, "4194304", 1));
+        let root = PathBuf::from("/tmp/vtolflock")
+            .join(widest.as_str())
+            .join("i");
+        assert!(
+            check_socket_room(&root, &widest.shm_prefix()).is_ok(),
+            "{widest:?}"
+        );
+    }
+
     #[test]
     fn too_deep_a_base_is_refused_clearly() {
         let prefix = RunId::fresh().shm_prefix();
-        assert!(check_socket_room(StdPath::new("/tmp/vtolflock/p1t2/ipc"), &prefix).is_ok());
+        assert!(check_socket_room(StdPath::new("/tmp/vtolflock/p1t2/i"), &prefix).is_ok());
         let long = PathBuf::from("/tmp/".to_string() + &"d".repeat(60));
         let err = check_socket_room(&long, &prefix).expect_err("too long");
         assert!(matches!(err, NamespaceError::PathTooLong { .. }));

@@ -25,7 +25,7 @@ impl Sandbox {
         // Short: iceoryx2's unix socket paths inside the run base are limited to 107 bytes.
         let _ = tag;
         let root = PathBuf::from(format!(
-            "/tmp/vtft{}n{}",
+            "/tmp/vt{:x}.{:x}",
             std::process::id(),
             N.fetch_add(1, Ordering::Relaxed)
         ));
@@ -39,6 +39,9 @@ impl Sandbox {
         let mut c = Command::new(BIN);
         c.args(args)
             .env("VTOLFLOCK_RUN_BASE", &self.base)
+            // What a child keeps in a temporary directory goes with the sandbox, even when
+            // the test kills it before it can clean up (`chaos`'s trial files).
+            .env("TMPDIR", &self.files)
             .env("RUST_LOG", "warn")
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
