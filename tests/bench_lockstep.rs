@@ -74,6 +74,22 @@ fn bench_json(sb: &Sandbox, bench: &str, args: &[&str]) -> (u32, serde_json::Val
     (pid, json(&out))
 }
 
+/// Each of the two runs of `--repeat 2` is there, and the median lies between them.
+fn within_runs(median: f64, runs: &serde_json::Value) {
+    let runs: Vec<f64> = runs
+        .as_array()
+        .unwrap_or_else(|| panic!("no runs: {runs}"))
+        .iter()
+        .map(|v| positive("a run's ticks/s", v))
+        .collect();
+    assert_eq!(runs.len(), 2, "{runs:?}");
+    let (lo, hi) = (runs[0].min(runs[1]), runs[0].max(runs[1]));
+    assert!(
+        lo * (1.0 - 1e-9) <= median && median <= hi * (1.0 + 1e-9),
+        "{median} outside {runs:?}"
+    );
+}
+
 #[test]
 fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
     let sb = Sandbox::new("benchlock");
@@ -87,7 +103,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             "--ticks",
             "300",
             "--repeat",
-            "1",
+            "2",
             "--handoff-samples",
             "300",
             "--handoff-warmup",
@@ -142,7 +158,8 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             assert_eq!(s["agents"], 2);
             // At least 500 ticks, whatever --ticks asks.
             assert!(s["ticks"].as_u64().unwrap_or(0) >= 500, "{s}");
-            positive("skeleton ticks/s", &s["ticks_per_s"]);
+            let rate = positive("skeleton ticks/s", &s["ticks_per_s"]);
+            within_runs(rate, &s["ticks_per_s_runs"]);
             positive("skeleton wall", &s["loop_wall_s"]);
             positive("skeleton world CPU", &s["world_cpu_us"]);
             positive("skeleton agent CPU", &s["agent_cpu_us"]);
@@ -170,6 +187,10 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         ] {
             positive(k, &r[k]);
         }
+        within_runs(
+            r["ticks_per_s"].as_f64().expect("ticks/s"),
+            &r["ticks_per_s_runs"],
+        );
         assert!(
             r["agent_max_cpu_us"].as_f64() >= r["agent_cpu_us"].as_f64(),
             "{r}"
@@ -194,7 +215,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             "--ticks",
             "300",
             "--repeat",
-            "1",
+            "2",
             "--handoff-samples",
             "50",
             "--handoff-warmup",
@@ -221,10 +242,27 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         2 * placements.len(),
         "{table}"
     );
-    // Two tables: speed, then CPU time per tick; a header and a row per transport each.
-    let (speed, cpu) = table
+    // Three tables: speed, CPU time per tick (a header and a row per transport each), and
+    // each run's figures (a row per framework row and per skeleton, two runs each).
+    let (speed, rest) = table
         .split_once("CPU time per tick")
         .unwrap_or_else(|| panic!("no CPU table: {table}"));
+    let (cpu, runs) = rest
+        .split_once("Each run's ticks/s")
+        .unwrap_or_else(|| panic!("no table of runs: {table}"));
+    let runs: Vec<&str> = runs.lines().filter(|l| l.starts_with("| ")).collect();
+    assert_eq!(runs.len(), 1 + 2 + 6, "{table}");
+    for row in &runs[1..] {
+        let last = row.trim_end_matches('|').rsplit('|').next().unwrap_or("");
+        let figures: Vec<&str> = last.split(',').map(str::trim).collect();
+        assert!(
+            figures.len() == 2
+                && figures
+                    .iter()
+                    .all(|f| f.parse::<f64>().is_ok_and(|v| v > 0.0)),
+            "two runs' ticks/s in {row:?}: {table}"
+        );
+    }
     for t in [speed, cpu] {
         let rows: Vec<&str> = t.lines().filter(|l| l.starts_with("| ")).collect();
         assert_eq!(rows.len(), 1 + 2, "{table}");

@@ -35,15 +35,16 @@ pub enum BenchCommand {
     /// pipe). Beside it, where the tick goes: each process's CPU time per tick (the
     /// scheduler's account, from the end of the first timed tick on), the world's and an
     /// agent's, framework and skeletons alike. Prints the hand-off floors and two markdown
-    /// tables.
+    /// tables, and with `--repeat` above 1 a third: each run's ticks/s in the order run, so
+    /// that a run the machine slowed shows beside the medians.
     ///
     /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "load_1min": [at start, at end],
     /// "repeat", "handoff": [{"mechanism", "placement", "cpus", "one_way"}], "skeletons": [{"agents",
-    /// "transport", "wake", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "world_cpu_us",
-    /// "agent_cpu_us"}],
+    /// "transport", "wake", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "ticks_per_s_runs",
+    /// "world_cpu_us", "agent_cpu_us"}],
     /// "rows": [{"agents", "transport",
     /// "transport_used", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s",
-    /// "real_time_factor", "ticks_per_s", "tick_wall_us", "vs_datagram_skeleton",
+    /// "real_time_factor", "ticks_per_s", "ticks_per_s_runs", "tick_wall_us", "vs_datagram_skeleton",
     /// "vs_futex_skeleton", "vs_chain_skeleton", "tick_cost_per_agent_handoffs",
     /// "tick_cost_per_agent_pipe_handoffs", "world_cpu_us", "agent_cpu_us",
     /// "agent_max_cpu_us"}]},
@@ -379,6 +380,8 @@ struct SkeletonRow {
     /// Median over the repeats.
     loop_wall_s: f64,
     ticks_per_s: f64,
+    /// Each run's figure, in the order run: the median hides a run the guest slowed.
+    ticks_per_s_runs: Vec<f64>,
     /// CPU time per tick, µs (medians over the repeats): the world's, and an agent's (mean
     /// over the agents).
     world_cpu_us: Option<f64>,
@@ -398,6 +401,8 @@ struct Row {
     loop_wall_s: f64,
     real_time_factor: f64,
     ticks_per_s: f64,
+    /// Each run's figure, in the order run.
+    ticks_per_s_runs: Vec<f64>,
     /// Wall time of one tick, µs.
     tick_wall_us: f64,
     vs_datagram_skeleton: Option<f64>,
@@ -708,6 +713,10 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 ticks,
                 loop_wall_s: wall,
                 ticks_per_s: ticks as f64 / wall,
+                ticks_per_s_runs: runs
+                    .iter()
+                    .map(|r| ticks as f64 / r.wall.as_secs_f64().max(1e-9))
+                    .collect(),
                 world_cpu_us: median(runs.iter().map(|r| r.world_cpu_us_per_tick).collect()),
                 agent_cpu_us: median(
                     runs.iter()
@@ -719,11 +728,12 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             skeletons.push(row);
         }
         for c in configs {
-            let (Some(wall), Some(run)) = (median(c.walls), c.last) else {
+            let (Some(wall), Some(run)) = (median(c.walls.clone()), c.last) else {
                 continue;
             };
             let [world_cpu, agent_cpu, agent_max_cpu] = c.cpus.map(median);
             let r = &run.report;
+            let ticks_per_s_runs = c.walls.iter().map(|w| r.ticks as f64 / w).collect();
             let ticks_per_s = r.ticks as f64 / wall;
             let tick_wall_us = 1e6 / ticks_per_s;
             let t = c.scenario.transport.resolved(n);
@@ -737,6 +747,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 loop_wall_s: wall,
                 real_time_factor: r.sim_time_s / wall,
                 ticks_per_s,
+                ticks_per_s_runs,
                 tick_wall_us,
                 vs_datagram_skeleton: skeleton_rate
                     .get(&(TransportKind::Ipc, SkeletonWake::Broadcast, spin))
@@ -908,7 +919,56 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
         );
     }
     cpu_table(doc, &mut out);
+    if doc.repeat > 1 {
+        runs_table(doc, &mut out);
+    }
     out
+}
+
+/// Each run's ticks/s in the order run, under the medians: a run the guest slowed shows.
+fn runs_table(doc: &LockstepDoc, out: &mut String) {
+    use std::fmt::Write;
+    let list = |v: &[f64]| {
+        v.iter()
+            .map(|t| format!("{t:.0}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let _ = writeln!(
+        out,
+        "\nEach run's ticks/s, in the order run (framework and skeletons take turns):\n"
+    );
+    let _ = writeln!(out, "| N | run | ticks/s |");
+    let _ = writeln!(out, "|---:|---|---|");
+    for r in &doc.rows {
+        let _ = writeln!(
+            out,
+            "| {} | framework, {}, {} | {} |",
+            r.agents,
+            r.transport_used,
+            r.info.label(),
+            list(&r.ticks_per_s_runs)
+        );
+    }
+    for s in &doc.skeletons {
+        let _ = writeln!(
+            out,
+            "| {} | {}, spin {} µs | {} |",
+            s.agents,
+            skeleton_name(s.transport, s.wake),
+            s.spin_us,
+            list(&s.ticks_per_s_runs)
+        );
+    }
+}
+
+/// A skeleton as the tables name it.
+fn skeleton_name(kind: TransportKind, wake: SkeletonWake) -> &'static str {
+    match (kind, wake) {
+        (TransportKind::Ipc, _) => "datagram skeleton",
+        (TransportKind::IpcFutex, SkeletonWake::Broadcast) => "futex skeleton",
+        (TransportKind::IpcFutex, SkeletonWake::Chain) => "futex chain skeleton",
+    }
 }
 
 /// Where the tick goes: CPU µs per tick of the world and of an agent, framework beside the
@@ -1065,6 +1125,7 @@ mod tests {
             loop_wall_s: 0.001,
             real_time_factor: 10.0,
             ticks_per_s: 10_000.0,
+            ticks_per_s_runs: vec![10_000.0],
             tick_wall_us: 100.0,
             vs_datagram_skeleton: Some(0.5),
             vs_futex_skeleton: Some(0.25),
@@ -1095,6 +1156,7 @@ mod tests {
                     ticks: 10,
                     loop_wall_s: 0.01,
                     ticks_per_s: 1_000.0,
+                    ticks_per_s_runs: vec![1_000.0],
                     world_cpu_us: Some(99.0),
                     agent_cpu_us: Some(99.0),
                 },
@@ -1106,6 +1168,7 @@ mod tests {
                     ticks: 10,
                     loop_wall_s: 0.0005,
                     ticks_per_s: 20_000.0,
+                    ticks_per_s_runs: vec![20_000.0],
                     world_cpu_us: Some(20.0),
                     agent_cpu_us: Some(8.0),
                 },
@@ -1117,6 +1180,7 @@ mod tests {
                     ticks: 10,
                     loop_wall_s: 0.00025,
                     ticks_per_s: 40_000.0,
+                    ticks_per_s_runs: vec![40_000.0],
                     world_cpu_us: Some(10.0),
                     agent_cpu_us: None,
                 },
@@ -1128,6 +1192,7 @@ mod tests {
                     ticks: 10,
                     loop_wall_s: 0.0002,
                     ticks_per_s: 50_000.0,
+                    ticks_per_s_runs: vec![50_000.0],
                     world_cpu_us: Some(5.0),
                     agent_cpu_us: Some(4.0),
                 },
