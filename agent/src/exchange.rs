@@ -129,9 +129,7 @@ impl NeighbourSlots {
     #[must_use]
     pub fn complete(&self, tick: u64) -> bool {
         let want = tick.wrapping_sub(1);
-        self.slots
-            .iter()
-            .all(|pair| pair.iter().flatten().any(|m| m.tick == want))
+        (0..self.slots.len()).all(|n| self.holds(n, want))
     }
 
     /// The tick-(k−1) terms of every neighbour, in neighbour order.
