@@ -129,7 +129,7 @@ pub struct WakePlan {
     cpus: Vec<Option<usize>>,
     pinned: bool,
     /// Per agent index: (chain, position in it). An agent looks itself up every tick, and a
-    /// scan of its chain read up to 16 cold cache lines at N = 256.
+    /// scan of its chain read up to 1 KiB (128 indices at N = 256).
     place: Vec<(usize, usize)>,
 }
 
