@@ -191,6 +191,34 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             r["ticks_per_s"].as_f64().expect("ticks/s"),
             &r["ticks_per_s_runs"],
         );
+        // A ratio is the median of the two rounds' ratios (the upper one, as the bench's
+        // median of an even count), not the ratio of the medians.
+        for (key, transport, wake) in [
+            ("vs_datagram_skeleton", "ipc", "broadcast"),
+            ("vs_futex_skeleton", "ipc-futex", "broadcast"),
+            ("vs_chain_skeleton", "ipc-futex", "chain"),
+        ] {
+            let s = skeletons
+                .iter()
+                .find(|s| {
+                    s["transport"] == transport && s["wake"] == wake && s["spin_us"] == r["spin_us"]
+                })
+                .unwrap_or_else(|| panic!("no {transport} {wake} skeleton for {r}"));
+            let runs = |v: &serde_json::Value| -> Vec<f64> {
+                v.as_array()
+                    .expect("runs")
+                    .iter()
+                    .map(|x| x.as_f64().expect("ticks/s"))
+                    .collect()
+            };
+            let (fw, sk) = (runs(&r["ticks_per_s_runs"]), runs(&s["ticks_per_s_runs"]));
+            let paired = (fw[0] / sk[0]).max(fw[1] / sk[1]);
+            let got = r[key].as_f64().expect("ratio");
+            assert!(
+                (got - paired).abs() <= 1e-9 * paired,
+                "{key} = {got}, the rounds' ratios give {paired}: {r} against {s}"
+            );
+        }
         assert!(
             r["agent_max_cpu_us"].as_f64() >= r["agent_cpu_us"].as_f64(),
             "{r}"

@@ -30,7 +30,10 @@ pub enum BenchCommand {
     /// (three skeletons per poll budget among the rows; at the defaults, 50 µs up to 64
     /// agents, blocking above). The framework: a flock on a ring graph at 1 kHz, every agent
     /// its own process, tick loop only (start-up excluded). Each figure is the
-    /// median of `--repeat` runs, framework and skeletons taking turns. The per-agent tick
+    /// median of `--repeat` runs, framework and skeletons taking turns: a round runs each
+    /// configuration once, back to back. A ratio to a skeleton is the median of the rounds'
+    /// ratios (the framework's run ÷ the skeleton's of the same round; a failed run drops its
+    /// round), so that the machine's drift between rounds cancels. The per-agent tick
     /// cost is the framework's tick wall time ÷ N, in same-CPU hand-offs (p50; futex and
     /// pipe). Beside it, where the tick goes: each process's CPU time per tick (the
     /// scheduler's account, from the end of the first timed tick on), the world's and an
@@ -456,6 +459,18 @@ pub(super) fn load_1min() -> f64 {
         .unwrap_or(f64::NAN)
 }
 
+/// The median over the rounds in which both ran of `a`'s figure ÷ `b`'s (`None`: no such
+/// round). Runs of one round are seconds apart, the rounds minutes: the ratio within a round
+/// is the one the machine's drift disturbs least.
+fn paired_ratio(a: &[Option<f64>], b: &[Option<f64>]) -> Option<f64> {
+    median(
+        a.iter()
+            .zip(b)
+            .filter_map(|(a, b)| Some(a.as_ref()? / b.as_ref()?))
+            .collect(),
+    )
+}
+
 pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
     if v.is_empty() {
         return None;
@@ -470,7 +485,8 @@ struct FrameworkConfig {
     wake: String,
     spin_us: Option<u64>,
     scenario: Scenario,
-    walls: Vec<f64>,
+    /// Per round: the run's tick-loop wall, `None` where it failed.
+    walls: Vec<Option<f64>>,
     /// Per run: world, agent mean and agent max CPU µs per tick.
     cpus: [Vec<f64>; 3],
     last: Option<crate::launcher::Launched>,
@@ -579,30 +595,31 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
         }
         skeleton_spins.sort_unstable();
         skeleton_spins.dedup();
-        let mut skeleton_runs: Vec<(SkeletonShape, Vec<super::bench_floor::SkeletonRun>)> =
-            skeleton_spins
-                .iter()
-                .flat_map(|&spin| {
-                    let spin = std::time::Duration::from_micros(spin);
-                    [
-                        (TransportKind::Ipc, SkeletonWake::Broadcast),
-                        (TransportKind::IpcFutex, SkeletonWake::Broadcast),
-                        (TransportKind::IpcFutex, SkeletonWake::Chain),
-                    ]
-                    .map(|(kind, wake)| {
-                        let exchange = super::bench_floor::Exchange::None;
-                        (
-                            SkeletonShape {
-                                kind,
-                                wake,
-                                exchange,
-                                spin,
-                            },
-                            Vec::new(),
-                        )
-                    })
+        // Per shape, per round: the run, `None` where it failed.
+        type Rounds = Vec<Option<super::bench_floor::SkeletonRun>>;
+        let mut skeleton_runs: Vec<(SkeletonShape, Rounds)> = skeleton_spins
+            .iter()
+            .flat_map(|&spin| {
+                let spin = std::time::Duration::from_micros(spin);
+                [
+                    (TransportKind::Ipc, SkeletonWake::Broadcast),
+                    (TransportKind::IpcFutex, SkeletonWake::Broadcast),
+                    (TransportKind::IpcFutex, SkeletonWake::Chain),
+                ]
+                .map(|(kind, wake)| {
+                    let exchange = super::bench_floor::Exchange::None;
+                    (
+                        SkeletonShape {
+                            kind,
+                            wake,
+                            exchange,
+                            spin,
+                        },
+                        Vec::new(),
+                    )
                 })
-                .collect();
+            })
+            .collect();
         let warmup = (ticks / 10).min(100);
         for r in 0..repeat {
             for c in &mut configs {
@@ -638,10 +655,11 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                             c.wake,
                             c.kind
                         );
+                        c.walls.push(None);
                         failures += 1;
                     }
                     Ok(run) => {
-                        c.walls.push(run.report.tick_loop_wall_s.max(1e-9));
+                        c.walls.push(Some(run.report.tick_loop_wall_s.max(1e-9)));
                         if let Some(cpu) = run.report.cpu {
                             let figures = [
                                 cpu.world_us_per_tick,
@@ -661,6 +679,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                             c.wake,
                             c.kind
                         );
+                        c.walls.push(None);
                         failures += 1;
                     }
                 }
@@ -679,7 +698,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                     r + 1
                 );
                 match super::bench_floor::skeleton(shape, n, ticks, warmup) {
-                    Ok(run) => skeleton_runs[i].1.push(run),
+                    Ok(run) => skeleton_runs[i].1.push(Some(run)),
                     Err(e)
                         if e.downcast_ref::<super::bench_floor::Interrupted>()
                             .is_some() =>
@@ -690,14 +709,19 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         tracing::error!(
                             "skeleton N = {n}, {kind}, {wake:?}, spin {spin} µs: {e:#}"
                         );
+                        skeleton_runs[i].1.push(None);
                         failures += 1;
                     }
                 }
             }
         }
         let mut skeleton_rate = std::collections::HashMap::new();
-        for (shape, runs) in skeleton_runs {
+        for (shape, rounds) in skeleton_runs {
             let spin = u64::try_from(shape.spin.as_micros()).unwrap_or(u64::MAX);
+            let rate =
+                |r: &super::bench_floor::SkeletonRun| ticks as f64 / r.wall.as_secs_f64().max(1e-9);
+            let by_round: Vec<Option<f64>> = rounds.iter().map(|r| r.as_ref().map(rate)).collect();
+            let runs: Vec<_> = rounds.into_iter().flatten().collect();
             let Some(wall) = median(
                 runs.iter()
                     .map(|r| r.wall.as_secs_f64().max(1e-9))
@@ -713,10 +737,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 ticks,
                 loop_wall_s: wall,
                 ticks_per_s: ticks as f64 / wall,
-                ticks_per_s_runs: runs
-                    .iter()
-                    .map(|r| ticks as f64 / r.wall.as_secs_f64().max(1e-9))
-                    .collect(),
+                ticks_per_s_runs: runs.iter().map(rate).collect(),
                 world_cpu_us: median(runs.iter().map(|r| r.world_cpu_us_per_tick).collect()),
                 agent_cpu_us: median(
                     runs.iter()
@@ -724,20 +745,32 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         .collect(),
                 ),
             };
-            skeleton_rate.insert((shape.kind, shape.wake, spin), row.ticks_per_s);
+            skeleton_rate.insert((shape.kind, shape.wake, spin), by_round);
             skeletons.push(row);
         }
         for c in configs {
-            let (Some(wall), Some(run)) = (median(c.walls.clone()), c.last) else {
+            let (Some(wall), Some(run)) =
+                (median(c.walls.iter().flatten().copied().collect()), c.last)
+            else {
                 continue;
             };
             let [world_cpu, agent_cpu, agent_max_cpu] = c.cpus.map(median);
             let r = &run.report;
-            let ticks_per_s_runs = c.walls.iter().map(|w| r.ticks as f64 / w).collect();
+            let by_round: Vec<Option<f64>> = c
+                .walls
+                .iter()
+                .map(|w| w.map(|w| r.ticks as f64 / w))
+                .collect();
+            let ticks_per_s_runs = by_round.iter().flatten().copied().collect();
             let ticks_per_s = r.ticks as f64 / wall;
             let tick_wall_us = 1e6 / ticks_per_s;
             let t = c.scenario.transport.resolved(n);
             let spin = t.spin_us.unwrap_or(0);
+            let vs = |kind, wake| {
+                skeleton_rate
+                    .get(&(kind, wake, spin))
+                    .and_then(|s| paired_ratio(&by_round, s))
+            };
             let row = Row {
                 agents: n,
                 transport: c.kind,
@@ -749,15 +782,9 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 ticks_per_s,
                 ticks_per_s_runs,
                 tick_wall_us,
-                vs_datagram_skeleton: skeleton_rate
-                    .get(&(TransportKind::Ipc, SkeletonWake::Broadcast, spin))
-                    .map(|s| ticks_per_s / s),
-                vs_futex_skeleton: skeleton_rate
-                    .get(&(TransportKind::IpcFutex, SkeletonWake::Broadcast, spin))
-                    .map(|s| ticks_per_s / s),
-                vs_chain_skeleton: skeleton_rate
-                    .get(&(TransportKind::IpcFutex, SkeletonWake::Chain, spin))
-                    .map(|s| ticks_per_s / s),
+                vs_datagram_skeleton: vs(TransportKind::Ipc, SkeletonWake::Broadcast),
+                vs_futex_skeleton: vs(TransportKind::IpcFutex, SkeletonWake::Broadcast),
+                vs_chain_skeleton: vs(TransportKind::IpcFutex, SkeletonWake::Chain),
                 tick_cost_per_agent_handoffs: futex_us
                     .map(|h| tick_wall_us / n.max(1) as f64 / h.max(1e-9)),
                 tick_cost_per_agent_pipe_handoffs: pipe_us
@@ -1034,6 +1061,17 @@ mod tests {
     struct Cli {
         #[command(subcommand)]
         bench: BenchCommand,
+    }
+
+    #[test]
+    fn a_ratio_pairs_the_runs_of_one_round_and_drops_a_round_with_a_failure() {
+        // The framework ran 100, 50 (a slow phase), –, 90; the skeleton 50, 25, 40, –.
+        let framework = [Some(100.0), Some(50.0), None, Some(90.0)];
+        let skeleton = [Some(50.0), Some(25.0), Some(40.0), None];
+        // Rounds 1 and 2 count: 2.0 and 2.0. The medians' ratio (90 ÷ 40) would say 2.25.
+        assert_eq!(paired_ratio(&framework, &skeleton), Some(2.0));
+        assert_eq!(paired_ratio(&framework[2..], &skeleton[2..]), None);
+        assert_eq!(paired_ratio(&[Some(3.0)], &[Some(2.0)]), Some(1.5));
     }
 
     #[test]
