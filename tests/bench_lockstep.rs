@@ -74,6 +74,14 @@ fn bench_json(sb: &Sandbox, bench: &str, args: &[&str]) -> (u32, serde_json::Val
     (pid, json(&out))
 }
 
+/// The processes cannot use more CPU time than the CPUs have in the tick's wall (a little
+/// slack: each process's account starts at its own first timed tick, and the world's holds
+/// the stop broadcast after the last).
+fn at_most_one_busy(busy: &serde_json::Value) {
+    let b = positive("CPU busy", busy);
+    assert!(b <= 1.25, "busy {b}");
+}
+
 /// Each of the two runs of `--repeat 2` is there, and the median lies between them.
 fn within_runs(median: f64, runs: &serde_json::Value) {
     let runs: Vec<f64> = runs
@@ -163,6 +171,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             positive("skeleton wall", &s["loop_wall_s"]);
             positive("skeleton world CPU", &s["world_cpu_us"]);
             positive("skeleton agent CPU", &s["agent_cpu_us"]);
+            at_most_one_busy(&s["cpu_busy"]);
         }
     }
 
@@ -187,6 +196,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         ] {
             positive(k, &r[k]);
         }
+        at_most_one_busy(&r["cpu_busy"]);
         within_runs(
             r["ticks_per_s"].as_f64().expect("ticks/s"),
             &r["ticks_per_s_runs"],

@@ -44,13 +44,13 @@ pub enum BenchCommand {
     /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "load_1min": [at start, at end],
     /// "repeat", "handoff": [{"mechanism", "placement", "cpus", "one_way"}], "skeletons": [{"agents",
     /// "transport", "wake", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "ticks_per_s_runs",
-    /// "world_cpu_us", "agent_cpu_us"}],
+    /// "world_cpu_us", "agent_cpu_us", "cpu_busy"}],
     /// "rows": [{"agents", "transport",
     /// "transport_used", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s",
     /// "real_time_factor", "ticks_per_s", "ticks_per_s_runs", "tick_wall_us", "vs_datagram_skeleton",
     /// "vs_futex_skeleton", "vs_chain_skeleton", "tick_cost_per_agent_handoffs",
     /// "tick_cost_per_agent_pipe_handoffs", "world_cpu_us", "agent_cpu_us",
-    /// "agent_max_cpu_us"}]},
+    /// "agent_max_cpu_us", "cpu_busy"}]},
     /// where "mechanism" is "futex" | "pipe", "placement" is "same-cpu" | "across-cpus", a
     /// skeleton's "wake" is "broadcast" | "chain",
     /// "cpus" is [this process, peer], "one_way" is {"count",
@@ -389,6 +389,8 @@ struct SkeletonRow {
     /// over the agents).
     world_cpu_us: Option<f64>,
     agent_cpu_us: Option<f64>,
+    /// [`cpu_busy`], median over the repeats.
+    cpu_busy: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -421,6 +423,8 @@ struct Row {
     world_cpu_us: Option<f64>,
     agent_cpu_us: Option<f64>,
     agent_max_cpu_us: Option<f64>,
+    /// [`cpu_busy`], median over the repeats.
+    cpu_busy: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -471,6 +475,14 @@ fn paired_ratio(a: &[Option<f64>], b: &[Option<f64>]) -> Option<f64> {
     )
 }
 
+/// How busy one tick keeps the machine's `cpus` CPUs: the CPU time all the run's processes
+/// spent on it (the world's, and `n` agents' at their mean) ÷ the CPUs' time in its wall time
+/// (1: never idle). The guest's drift slows work and wall alike and divides out, so this
+/// shows what the wake plan leaves idle when ticks/s cannot (docs/benchmarks.md).
+fn cpu_busy(world_us: f64, agent_us: f64, n: usize, tick_wall_us: f64, cpus: usize) -> f64 {
+    (world_us + n as f64 * agent_us) / (cpus.max(1) as f64 * tick_wall_us.max(1e-9))
+}
+
 pub(super) fn median(mut v: Vec<f64>) -> Option<f64> {
     if v.is_empty() {
         return None;
@@ -489,6 +501,8 @@ struct FrameworkConfig {
     walls: Vec<Option<f64>>,
     /// Per run: world, agent mean and agent max CPU µs per tick.
     cpus: [Vec<f64>; 3],
+    /// Per run: [`cpu_busy`].
+    busy: Vec<f64>,
     last: Option<crate::launcher::Launched>,
 }
 
@@ -512,6 +526,8 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
 
     // The hand-off floors first, on a machine not yet busy with this benchmark.
     let allowed = vtolflock_common::rt::allowed_cpus().context("reading this process's CPUs")?;
+    // The runs' processes inherit this set.
+    let cpus = allowed.len();
     let mut placements = vec![("same-cpu", [allowed[0], allowed[0]])];
     if let Some(&second) = allowed.get(1) {
         placements.push(("across-cpus", [allowed[0], second]));
@@ -574,6 +590,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                             scenario,
                             walls: Vec::new(),
                             cpus: Default::default(),
+                            busy: Vec::new(),
                             last: None,
                         });
                     }
@@ -669,6 +686,13 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                             for (v, f) in c.cpus.iter_mut().zip(figures) {
                                 v.extend(f);
                             }
+                            if let (Some(w), Some(a)) =
+                                (cpu.world_us_per_tick, cpu.agent_us_per_tick)
+                            {
+                                let wall_us = run.report.tick_loop_wall_s * 1e6
+                                    / run.report.ticks.max(1) as f64;
+                                c.busy.push(cpu_busy(w, a, n, wall_us, cpus));
+                            }
                         }
                         c.last = Some(run);
                     }
@@ -739,6 +763,20 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 ticks_per_s: ticks as f64 / wall,
                 ticks_per_s_runs: runs.iter().map(rate).collect(),
                 world_cpu_us: median(runs.iter().map(|r| r.world_cpu_us_per_tick).collect()),
+                cpu_busy: median(
+                    runs.iter()
+                        .filter_map(|r| {
+                            let wall_us = r.wall.as_secs_f64() * 1e6 / ticks.max(1) as f64;
+                            Some(cpu_busy(
+                                r.world_cpu_us_per_tick,
+                                r.agent_cpu_us_per_tick?,
+                                n,
+                                wall_us,
+                                cpus,
+                            ))
+                        })
+                        .collect(),
+                ),
                 agent_cpu_us: median(
                     runs.iter()
                         .filter_map(|r| r.agent_cpu_us_per_tick)
@@ -792,6 +830,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 world_cpu_us: world_cpu,
                 agent_cpu_us: agent_cpu,
                 agent_max_cpu_us: agent_max_cpu,
+                cpu_busy: median(c.busy),
             };
             tracing::info!(n, wake = %c.wake, spin = ?c.spin_us, rtf = row.real_time_factor, "bench run done");
             rows.push(row);
@@ -1003,18 +1042,26 @@ fn skeleton_name(kind: TransportKind, wake: SkeletonWake) -> &'static str {
 fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     use std::fmt::Write;
     let us = |v: Option<f64>| fmt_opt(v, |v| format!("{v:.1}"));
+    let busy = |v: Option<f64>| v.map_or(String::new(), |v| format!(", busy {v:.2}"));
     let skeleton = |n: usize, kind: TransportKind, wake: SkeletonWake, spin: u64| {
         doc.skeletons
             .iter()
             .find(|s| s.agents == n && s.transport == kind && s.wake == wake && s.spin_us == spin)
             .map_or_else(
                 || "—".to_string(),
-                |s| format!("{} / {}", us(s.world_cpu_us), us(s.agent_cpu_us)),
+                |s| {
+                    format!(
+                        "{} / {}{}",
+                        us(s.world_cpu_us),
+                        us(s.agent_cpu_us),
+                        busy(s.cpu_busy)
+                    )
+                },
             )
     };
     let _ = writeln!(
         out,
-        "\nCPU time per tick, µs (world / agent: the agents' mean; framework also the busiest agent):\n"
+        "\nCPU time per tick, µs (world / agent: the agents' mean; framework also the busiest agent; busy: the CPU time of all the processes ÷ the CPUs' time in the tick's wall, 1 = never idle):\n"
     );
     let _ = writeln!(
         out,
@@ -1024,12 +1071,13 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     for r in &doc.rows {
         let _ = writeln!(
             out,
-            "| {} | {} | {} / {} ({}) | {} | {} | {} |",
+            "| {} | {} | {} / {} ({}){} | {} | {} | {} |",
             r.agents,
             r.transport,
             us(r.world_cpu_us),
             us(r.agent_cpu_us),
             us(r.agent_max_cpu_us),
+            busy(r.cpu_busy),
             skeleton(
                 r.agents,
                 TransportKind::Ipc,
@@ -1061,6 +1109,14 @@ mod tests {
     struct Cli {
         #[command(subcommand)]
         bench: BenchCommand,
+    }
+
+    #[test]
+    fn busy_is_the_processes_cpu_time_over_the_cpus_time_in_the_tick() {
+        // A world of 100 µs and 20 agents of 10 µs in a 250 µs tick on 2 CPUs: 300 of 500.
+        assert!((cpu_busy(100.0, 10.0, 20, 250.0, 2) - 0.6).abs() < 1e-12);
+        // Work that fills both CPUs for the whole tick.
+        assert!((cpu_busy(0.0, 50.0, 4, 100.0, 2) - 1.0).abs() < 1e-12);
     }
 
     #[test]
@@ -1173,6 +1229,7 @@ mod tests {
             world_cpu_us: Some(40.0),
             agent_cpu_us: Some(12.5),
             agent_max_cpu_us: Some(30.0),
+            cpu_busy: Some(0.9),
         };
         let doc = LockstepDoc {
             machine: super::super::bench_latency::machine(),
@@ -1197,6 +1254,7 @@ mod tests {
                     ticks_per_s_runs: vec![1_000.0],
                     world_cpu_us: Some(99.0),
                     agent_cpu_us: Some(99.0),
+                    cpu_busy: Some(0.5),
                 },
                 SkeletonRow {
                     agents: 5,
@@ -1209,6 +1267,7 @@ mod tests {
                     ticks_per_s_runs: vec![20_000.0],
                     world_cpu_us: Some(20.0),
                     agent_cpu_us: Some(8.0),
+                    cpu_busy: None,
                 },
                 SkeletonRow {
                     agents: 5,
@@ -1221,6 +1280,7 @@ mod tests {
                     ticks_per_s_runs: vec![40_000.0],
                     world_cpu_us: Some(10.0),
                     agent_cpu_us: None,
+                    cpu_busy: None,
                 },
                 SkeletonRow {
                     agents: 5,
@@ -1233,6 +1293,7 @@ mod tests {
                     ticks_per_s_runs: vec![50_000.0],
                     world_cpu_us: Some(5.0),
                     agent_cpu_us: Some(4.0),
+                    cpu_busy: Some(0.95),
                 },
             ],
             rows: vec![row(TransportKind::Ipc), row(TransportKind::IpcFutex)],
@@ -1240,7 +1301,9 @@ mod tests {
         let t = lockstep_table(&doc);
         let (speed, cpu) = t.split_once("CPU time per tick").expect("two tables");
         assert!(
-            cpu.contains("| 5 | ipc | 40.0 / 12.5 (30.0) | 20.0 / 8.0 | 10.0 / — | 5.0 / 4.0 |"),
+            cpu.contains(
+                "| 5 | ipc | 40.0 / 12.5 (30.0), busy 0.90 | 20.0 / 8.0 | 10.0 / — | 5.0 / 4.0, busy 0.95 |"
+            ),
             "{t}"
         );
         let rows: Vec<&str> = speed.lines().filter(|l| l.starts_with("| ")).collect();
