@@ -11,7 +11,7 @@ use vtolflock_common::latency::{AgentExitFile, HopRecorder, LatencyError};
 use vtolflock_common::messages::{CommandMsg, NeighbourMsg, monotonic_ns};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
-use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::services::{self, EventPorts, PubSubPorts, ServiceError, Sizing, port_err};
 use vtolflock_common::spin::AdaptiveSpin;
 use vtolflock_common::transport::TransportService;
 use vtolflock_common::wake::pin_to_cpu;
@@ -85,46 +85,21 @@ pub fn run<S: TransportService>(
         tracing::warn!("agent {id}: cannot pin to CPU {cpu} ({e}); running unpinned");
     }
 
-    let sense = services::sense(&node, sizing, id)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| port_err("sense")(&e))?;
-    let wake = services::agent_wake(&node, sizing, id)?
-        .listener_builder()
-        .create()
-        .map_err(|e| port_err("agent wake")(&e))?;
-    let own_out = services::neighbour(&node, sizing, id)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port_err("neighbour")(&e))?;
+    let sense = services::sense(&node, sizing, id)?.subscriber()?;
+    let wake = services::agent_wake(&node, sizing, id)?.listener()?;
+    let own_out = services::neighbour(&node, sizing, id)?.publisher()?;
     // One subscriber per graph neighbour for the whole run: a neighbour that leaves and
     // rejoins (a new process, a new publisher) reaches the same subscriber again.
     let mut inbox = Vec::with_capacity(machine.graph_neighbour_ids().len());
     for &j in machine.graph_neighbour_ids() {
-        inbox.push(
-            services::neighbour(&node, sizing, j)?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| port_err("neighbour")(&e))?,
-        );
+        inbox.push(services::neighbour(&node, sizing, j)?.subscriber()?);
     }
     let waypoints = match scenario.mission {
-        Some(_) => Some(
-            services::waypoint(&node, sizing)?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| port_err("waypoint")(&e))?,
-        ),
+        Some(_) => Some(services::waypoint(&node, sizing)?.subscriber()?),
         None => None,
     };
-    let command = services::command(&node, sizing, id)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port_err("command")(&e))?;
-    let world = services::world_wake(&node, sizing)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| port_err("world wake")(&e))?;
+    let command = services::command(&node, sizing, id)?.publisher()?;
+    let world = services::world_wake(&node, sizing)?.notifier()?;
     // Notifiers of the chain members after this one, made when first needed: normally only
     // the next; a later one once the members between are out of the flock.
     let mut successors: Vec<(usize, iceoryx2::port::notifier::Notifier<S>)> = Vec::with_capacity(1);
@@ -132,10 +107,7 @@ pub fn run<S: TransportService>(
     // milliseconds, and made at tick 0 it would cost every chain member that in turn, in
     // series (≈ 0.3 s of tick 0 at N = 100, more than 250 steady ticks).
     if let vtolflock_common::wake::Next::Agent(j) = plan.next(index) {
-        let n = services::agent_wake(&node, sizing, scenario.agents[j].id)?
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("agent wake")(&e))?;
+        let n = services::agent_wake(&node, sizing, scenario.agents[j].id)?.notifier()?;
         successors.push((j, n));
     }
     let publish_command = |msg: CommandMsg| -> Result<(), ServiceError> {
@@ -192,9 +164,7 @@ pub fn run<S: TransportService>(
                         Some(at) => at,
                         None => {
                             let n = services::agent_wake(&node, sizing, scenario.agents[j].id)?
-                                .notifier_builder()
-                                .create()
-                                .map_err(|e| port_err("agent wake")(&e))?;
+                                .notifier()?;
                             successors.push((j, n));
                             successors.len() - 1
                         }

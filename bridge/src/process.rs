@@ -29,7 +29,7 @@ use vtolflock_common::remote::{self, Batch, Frame, WIRE_VERSION};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::{FaultKind, FaultTarget, Scenario};
-use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::services::{self, EventPorts, PubSubPorts, ServiceError, Sizing, port_err};
 use vtolflock_common::transport::TransportService;
 use zenoh::Wait;
 
@@ -621,63 +621,27 @@ impl<S: TransportService> Outbound<S> {
         let mut sense = Vec::new();
         let mut agent_wake = Vec::new();
         for &(id, h) in &plan.remote_agents {
-            sense.push((
-                id,
-                h,
-                services::sense(node, sizing, id)?
-                    .subscriber_builder()
-                    .create()
-                    .map_err(|e| port_err("sense")(&e))?,
-            ));
-            agent_wake.push(
-                services::agent_wake(node, sizing, id)?
-                    .listener_builder()
-                    .create()
-                    .map_err(|e| port_err("agent wake")(&e))?,
-            );
+            sense.push((id, h, services::sense(node, sizing, id)?.subscriber()?));
+            agent_wake.push(services::agent_wake(node, sizing, id)?.listener()?);
         }
-        let world_wake = services::world_wake(node, sizing)?
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err("world wake")(&e))?;
+        let world_wake = services::world_wake(node, sizing)?.listener()?;
         let mut neighbours = Vec::new();
         for (id, _) in &plan.neighbours_out {
-            neighbours.push((
-                *id,
-                services::neighbour(node, sizing, *id)?
-                    .subscriber_builder()
-                    .create()
-                    .map_err(|e| port_err("neighbour")(&e))?,
-            ));
+            neighbours.push((*id, services::neighbour(node, sizing, *id)?.subscriber()?));
         }
         let waypoint = if plan.world_here && s.mission.is_some() {
-            Some(
-                services::waypoint(node, sizing)?
-                    .subscriber_builder()
-                    .create()
-                    .map_err(|e| port_err("waypoint")(&e))?,
-            )
+            Some(services::waypoint(node, sizing)?.subscriber()?)
         } else {
             None
         };
         let mut command = Vec::new();
         if !plan.world_here {
             for &id in &plan.local_agents {
-                command.push(
-                    services::command(node, sizing, id)?
-                        .subscriber_builder()
-                        .create()
-                        .map_err(|e| port_err("command")(&e))?,
-                );
+                command.push(services::command(node, sizing, id)?.subscriber()?);
             }
         }
         let status = if plan.world_here {
-            Some(
-                services::status(node)?
-                    .subscriber_builder()
-                    .create()
-                    .map_err(|e| port_err("status")(&e))?,
-            )
+            Some(services::status(node)?.subscriber()?)
         } else {
             None
         };
@@ -830,58 +794,25 @@ fn inbound_loop<S: TransportService>(
         let mut sense = Vec::new();
         let mut wake = Vec::new();
         for &id in &plan.local_agents {
-            sense.push((
-                id,
-                services::sense(&node, sizing, id)?
-                    .publisher_builder()
-                    .create()
-                    .map_err(|e| port_err("sense")(&e))?,
-            ));
-            wake.push(
-                services::agent_wake(&node, sizing, id)?
-                    .notifier_builder()
-                    .create()
-                    .map_err(|e| port_err("agent wake")(&e))?,
-            );
+            sense.push((id, services::sense(&node, sizing, id)?.publisher()?));
+            wake.push(services::agent_wake(&node, sizing, id)?.notifier()?);
         }
         let mut neighbours = Vec::new();
         for &id in &plan.neighbours_in {
-            neighbours.push((
-                id,
-                services::neighbour(&node, sizing, id)?
-                    .publisher_builder()
-                    .create()
-                    .map_err(|e| port_err("neighbour")(&e))?,
-            ));
+            neighbours.push((id, services::neighbour(&node, sizing, id)?.publisher()?));
         }
         // One command publisher per far agent, on that agent's service, as if it were here.
         let mut command = Vec::new();
         for &(id, _) in &plan.remote_agents {
-            command.push((
-                id,
-                services::command(&node, sizing, id)?
-                    .publisher_builder()
-                    .create()
-                    .map_err(|e| port_err("command")(&e))?,
-            ));
+            command.push((id, services::command(&node, sizing, id)?.publisher()?));
         }
         let world_wake = if plan.world_here {
-            Some(
-                services::world_wake(&node, sizing)?
-                    .notifier_builder()
-                    .create()
-                    .map_err(|e| port_err("world wake")(&e))?,
-            )
+            Some(services::world_wake(&node, sizing)?.notifier()?)
         } else {
             None
         };
         let waypoint = if !plan.world_here && s.mission.is_some() {
-            Some(
-                services::waypoint(&node, sizing)?
-                    .publisher_builder()
-                    .create()
-                    .map_err(|e| port_err("waypoint")(&e))?,
-            )
+            Some(services::waypoint(&node, sizing)?.publisher()?)
         } else {
             None
         };

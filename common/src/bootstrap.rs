@@ -3,7 +3,7 @@
 
 use crate::events::Signal;
 use crate::scenario::Scenario;
-use crate::services::{self, Ipc, ServiceError, TransportService, port_err};
+use crate::services::{self, EventPorts, Ipc, ServiceError, TransportService, port_err};
 use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
 
@@ -56,18 +56,13 @@ pub fn receive_scenario<S: TransportService>(
     timeout: Duration,
 ) -> Result<(Scenario, Bootstrap<S>), BootstrapError> {
     let (config, hello, ready) = services::bootstrap_open(node)?;
+    // The config is a byte slice, which the typed helpers do not take.
     let subscriber = config
         .subscriber_builder()
         .create()
-        .map_err(|e| port_err("bootstrap/config")(&e))?;
-    let listener = ready
-        .listener_builder()
-        .create()
-        .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
-    let notifier = hello
-        .notifier_builder()
-        .create()
-        .map_err(|e| port_err("bootstrap/hello")(&e))?;
+        .map_err(|e| port_err(config.name().as_str())(&e))?;
+    let listener = ready.listener()?;
+    let notifier = hello.notifier()?;
     notifier
         .notify_with_custom_event_id(Signal::Hello.id())
         .map_err(|e| port_err("bootstrap/hello")(&e))?;

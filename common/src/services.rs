@@ -743,6 +743,57 @@ pub fn bootstrap_open<S: TransportService>(
     Ok((config, hello, ready))
 }
 
+/// The two ports of a publish-subscribe service, made with the service's own settings. A
+/// failure is a [`ServiceError::Port`] that names the service.
+pub trait PubSubPorts<S: iceoryx2::service::Service, T: std::fmt::Debug + ZeroCopySend> {
+    /// # Errors
+    /// [`ServiceError::Port`] when iceoryx2 cannot make the publisher.
+    fn publisher(&self) -> Result<iceoryx2::port::publisher::Publisher<S, T, ()>, ServiceError>;
+    /// # Errors
+    /// [`ServiceError::Port`] when iceoryx2 cannot make the subscriber.
+    fn subscriber(&self) -> Result<iceoryx2::port::subscriber::Subscriber<S, T, ()>, ServiceError>;
+}
+
+impl<S: iceoryx2::service::Service, T: std::fmt::Debug + ZeroCopySend> PubSubPorts<S, T>
+    for PubSub<S, T>
+{
+    fn publisher(&self) -> Result<iceoryx2::port::publisher::Publisher<S, T, ()>, ServiceError> {
+        self.publisher_builder()
+            .create()
+            .map_err(|e| port_err(self.name().as_str())(&e))
+    }
+
+    fn subscriber(&self) -> Result<iceoryx2::port::subscriber::Subscriber<S, T, ()>, ServiceError> {
+        self.subscriber_builder()
+            .create()
+            .map_err(|e| port_err(self.name().as_str())(&e))
+    }
+}
+
+/// The two ports of an event service, as [`PubSubPorts`] for publish-subscribe.
+pub trait EventPorts<S: iceoryx2::service::Service> {
+    /// # Errors
+    /// [`ServiceError::Port`] when iceoryx2 cannot make the listener.
+    fn listener(&self) -> Result<iceoryx2::port::listener::Listener<S>, ServiceError>;
+    /// # Errors
+    /// [`ServiceError::Port`] when iceoryx2 cannot make the notifier.
+    fn notifier(&self) -> Result<iceoryx2::port::notifier::Notifier<S>, ServiceError>;
+}
+
+impl<S: iceoryx2::service::Service> EventPorts<S> for Event<S> {
+    fn listener(&self) -> Result<iceoryx2::port::listener::Listener<S>, ServiceError> {
+        self.listener_builder()
+            .create()
+            .map_err(|e| port_err(self.name().as_str())(&e))
+    }
+
+    fn notifier(&self) -> Result<iceoryx2::port::notifier::Notifier<S>, ServiceError> {
+        self.notifier_builder()
+            .create()
+            .map_err(|e| port_err(self.name().as_str())(&e))
+    }
+}
+
 /// Maps an iceoryx2 port error (creating a port, loaning, sending, receiving, notifying,
 /// waiting) into [`ServiceError::Port`], keeping the error itself as the source.
 pub fn port_err<E>(service: &str) -> impl Fn(&E) -> ServiceError + '_
@@ -953,10 +1004,7 @@ mod tests {
         run.create_dir().expect("run dir");
         let result = (|| -> Result<(), ServiceError> {
             let node = node::<S>(&run, Role::Tool("test"))?;
-            let listener = planner_wake(&node)?
-                .listener_builder()
-                .create()
-                .map_err(|e| port_err("planner wake")(&e))?;
+            let listener = planner_wake(&node)?.listener()?;
             let started = std::time::Instant::now();
             wait_events(&listener, |_| {}, std::time::Duration::ZERO, "planner wake")?;
             let seen = spin_then_wait(
@@ -993,6 +1041,56 @@ mod tests {
     #[test]
     fn zero_timeout_waits_return_at_once_on_futexes() {
         zero_timeout_waits_return_at_once::<IpcFutex>();
+    }
+
+    /// A port iceoryx2 refuses (here: one more than the service allows) is an error that
+    /// names its service and keeps iceoryx2's own as the source.
+    #[test]
+    fn a_refused_port_names_its_service() {
+        let run = RunId::fresh();
+        run.create_dir().expect("run dir");
+        let result = (|| -> Result<(), ServiceError> {
+            let node = node::<IpcFutex>(&run, Role::Tool("test"))?;
+            let scenario = Scenario::paper().expect("the paper scenario");
+            let sense = sense(&node, Sizing::of(&scenario), 3)?;
+            let mut publishers = Vec::new();
+            let refused = loop {
+                match sense.publisher() {
+                    Ok(p) if publishers.len() < 16 => publishers.push(p),
+                    Ok(_) => panic!("more than 16 publishers on one sense service"),
+                    Err(e) => break e,
+                }
+            };
+            match refused {
+                ServiceError::Port { service, source } => {
+                    assert_eq!(service, "vtolflock/sense/3");
+                    assert!(
+                        source
+                            .downcast_ref::<iceoryx2::port::publisher::PublisherCreateError>()
+                            .is_some(),
+                        "{source:?}"
+                    );
+                }
+                other => panic!("not a port error: {other:?}"),
+            }
+            let wake = planner_wake(&node)?;
+            let mut listeners = Vec::new();
+            let refused = loop {
+                match wake.listener() {
+                    Ok(l) if listeners.len() < 16 => listeners.push(l),
+                    Ok(_) => panic!("more than 16 listeners on the planner's wake-up"),
+                    Err(e) => break e,
+                }
+            };
+            assert!(
+                matches!(&refused, ServiceError::Port { service, .. } if service == "vtolflock/planner/wake"),
+                "{refused:?}"
+            );
+            Ok(())
+        })();
+        let _ = run.remove_all();
+        result.expect("iceoryx2 set-up");
+        assert!(run.leftovers().is_empty());
     }
 
     /// Retries follow iceoryx2's variants, not the text of their `Debug` output.

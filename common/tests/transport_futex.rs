@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use vtolflock_common::events::Signal;
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
-use vtolflock_common::services::{self, Ipc, IpcFutex, ServiceError, Sizing, port_err};
+use vtolflock_common::services::{self, EventPorts, Ipc, IpcFutex, ServiceError, Sizing};
 
 /// Set in a child: which part to play.
 const CHILD_ENV: &str = "VTF_TRANSPORT_TEST_CHILD";
@@ -522,10 +522,7 @@ fn runs_stay_isolated() {
 fn a_datagram_listener_attaches_to_a_waitset() -> Result<(), ServiceError> {
     let scene = Scene::new();
     let node = services::node::<Ipc>(&scene.run, Role::World)?;
-    let listener = services::world_wake(&node, sizing())?
-        .listener_builder()
-        .create()
-        .map_err(|e| port_err("world wake")(&e))?;
+    let listener = services::world_wake(&node, sizing())?.listener()?;
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
         .expect("datagram waitset");

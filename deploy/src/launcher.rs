@@ -15,7 +15,7 @@ use vtolflock_common::role::Role;
 use vtolflock_common::run::{RunId, stale_runs};
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::scenario::{FaultKind, FaultTarget};
-use vtolflock_common::services::{self, port_err};
+use vtolflock_common::services::{self, EventPorts, PubSubPorts, port_err};
 use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 use vtolflock_world::event_log::{LoggedEvent, read_events};
 use vtolflock_world::report::{Outcome, RunReport};
@@ -397,14 +397,8 @@ impl<S: TransportService> ScenarioServer<S> {
             .write_from_slice(&bytes)
             .send()
             .map_err(|e| port_err("bootstrap/config")(&e))?;
-        let hello = hello
-            .listener_builder()
-            .create()
-            .map_err(|e| port_err("bootstrap/hello")(&e))?;
-        let config_ready = ready
-            .notifier_builder()
-            .create()
-            .map_err(|e| port_err("bootstrap/config-ready")(&e))?;
+        let hello = hello.listener()?;
+        let config_ready = ready.notifier()?;
         Ok(Self {
             resolved,
             publisher,
@@ -512,18 +506,9 @@ fn launch_in<S: TransportService>(
     let children = s.agents.len() + 3;
     let server = ScenarioServer::new(&node, s, children)?;
     let resolved = server.resolved();
-    let status = services::status(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| port_err("status")(&e))?;
-    let fault_requests = services::fault_request(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| port_err("fault")(&e))?;
-    let world_wake = services::world_wake(&node, services::Sizing::of(s))?
-        .notifier_builder()
-        .create()
-        .map_err(|e| port_err("world wake")(&e))?;
+    let status = services::status(&node)?.subscriber()?;
+    let fault_requests = services::fault_request(&node)?.subscriber()?;
+    let world_wake = services::world_wake(&node, services::Sizing::of(s))?.notifier()?;
 
     let interrupted = || node.wait(Duration::ZERO).is_err();
     let fail_on_exit = |guard: &mut RunGuard| -> Result<()> {

@@ -8,7 +8,7 @@ use vtolflock_common::events::Signal;
 use vtolflock_common::messages::{WaypointMsg, monotonic_ns};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
-use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::services::{self, EventPorts, PubSubPorts, ServiceError, Sizing, port_err};
 use vtolflock_common::transport::TransportService;
 
 pub use crate::protocol::mission_planner;
@@ -59,22 +59,10 @@ pub fn run<S: TransportService>(
     let sizing = Sizing::of(&scenario);
     let world_pid = services::node_pid(&node, Role::World).ok_or(PlannerProcessError::NoWorld)?;
 
-    let scans = services::scan(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| port_err("scan")(&e))?;
-    let wake = services::planner_wake(&node)?
-        .listener_builder()
-        .create()
-        .map_err(|e| port_err("planner wake")(&e))?;
-    let waypoints = services::waypoint(&node, sizing)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port_err("waypoint")(&e))?;
-    let world = services::world_wake(&node, sizing)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| port_err("world wake")(&e))?;
+    let scans = services::scan(&node)?.subscriber()?;
+    let wake = services::planner_wake(&node)?.listener()?;
+    let waypoints = services::waypoint(&node, sizing)?.publisher()?;
+    let world = services::world_wake(&node, sizing)?.notifier()?;
     let publish = |msg: WaypointMsg| -> Result<(), ServiceError> {
         waypoints
             .loan_uninit()

@@ -14,7 +14,7 @@ use vtolflock_common::events::Signal;
 use vtolflock_common::messages::monotonic_ns;
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
-use vtolflock_common::services::{self, ServiceError, Sizing, port_err};
+use vtolflock_common::services::{self, EventPorts, PubSubPorts, ServiceError, Sizing, port_err};
 use vtolflock_common::spin::AdaptiveSpin;
 use vtolflock_common::transport::TransportService;
 use vtolflock_common::wake::pin_to_cpu;
@@ -89,58 +89,22 @@ pub fn run<S: TransportService>(
     let mut wake = Vec::with_capacity(ids.len());
     let mut commands = Vec::with_capacity(ids.len());
     for &id in &ids {
-        commands.push(
-            services::command(&node, sizing, id)?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| port_err("command")(&e))?,
-        );
-        sense.push(
-            services::sense(&node, sizing, id)?
-                .publisher_builder()
-                .create()
-                .map_err(|e| port_err("sense")(&e))?,
-        );
-        wake.push(
-            services::agent_wake(&node, sizing, id)?
-                .notifier_builder()
-                .create()
-                .map_err(|e| port_err("agent wake")(&e))?,
-        );
+        commands.push(services::command(&node, sizing, id)?.subscriber()?);
+        sense.push(services::sense(&node, sizing, id)?.publisher()?);
+        wake.push(services::agent_wake(&node, sizing, id)?.notifier()?);
     }
-    let listener = services::world_wake(&node, sizing)?
-        .listener_builder()
-        .create()
-        .map_err(|e| port_err("world wake")(&e))?;
-    let status = services::status(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port_err("status")(&e))?;
-    let fault_requests = services::fault_request(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port_err("fault")(&e))?;
+    let listener = services::world_wake(&node, sizing)?.listener()?;
+    let status = services::status(&node)?.publisher()?;
+    let fault_requests = services::fault_request(&node)?.publisher()?;
     let mission_ports = match &scenario.mission {
         Some(_) => Some((
-            services::scan(&node)?
-                .publisher_builder()
-                .create()
-                .map_err(|e| port_err("scan")(&e))?,
-            services::planner_wake(&node)?
-                .notifier_builder()
-                .create()
-                .map_err(|e| port_err("planner wake")(&e))?,
-            services::waypoint(&node, sizing)?
-                .subscriber_builder()
-                .create()
-                .map_err(|e| port_err("waypoint")(&e))?,
+            services::scan(&node)?.publisher()?,
+            services::planner_wake(&node)?.notifier()?,
+            services::waypoint(&node, sizing)?.subscriber()?,
         )),
         None => None,
     };
-    let snapshots = services::snapshot(&node)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port_err("snapshot")(&e))?;
+    let snapshots = services::snapshot(&node)?.publisher()?;
     let mut snap = Snapshotter::new(&scenario);
     bootstrap.announce_ready()?;
 

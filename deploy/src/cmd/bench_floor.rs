@@ -40,7 +40,7 @@ use vtolflock_common::role::Role;
 use vtolflock_common::rt;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{
-    self, Ipc, IpcFutex, TransportKind, TransportService, Woken, port_err,
+    self, EventPorts, Ipc, IpcFutex, PubSubPorts, TransportKind, TransportService, Woken, port_err,
 };
 use vtolflock_common::spin::AdaptiveSpin;
 use vtolflock_common::wake::{Next, TransportParams, WakePlan, WakeStrategy, pin_to_cpu};
@@ -651,14 +651,8 @@ fn skeleton_world<S: TransportService>(
             )?);
         }
     }
-    let answers = services::skeleton_answer(&node, n)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| port_err("skeleton answer")(&e))?;
-    let listener = services::skeleton_world_wake(&node, n)?
-        .listener_builder()
-        .create()
-        .map_err(|e| port_err("skeleton world wake")(&e))?;
+    let answers = services::skeleton_answer(&node, n)?.subscriber()?;
+    let listener = services::skeleton_world_wake(&node, n)?.listener()?;
     for id in 0..n32 {
         let mut args: Vec<String> = vec![
             "skeleton-agent".into(),
@@ -724,18 +718,8 @@ fn skeleton_world<S: TransportService>(
     let mut senses = Vec::with_capacity(n);
     let mut wakes = Vec::with_capacity(n);
     for id in 0..n32 {
-        senses.push(
-            services::skeleton_sense(&node, id)?
-                .publisher_builder()
-                .create()
-                .map_err(|e| port_err("skeleton sense")(&e))?,
-        );
-        wakes.push(
-            services::skeleton_agent_wake(&node, id)?
-                .notifier_builder()
-                .create()
-                .map_err(|e| port_err("skeleton agent wake")(&e))?,
-        );
+        senses.push(services::skeleton_sense(&node, id)?.publisher()?);
+        wakes.push(services::skeleton_agent_wake(&node, id)?.notifier()?);
     }
     for p in &senses {
         use iceoryx2::port::update_connections::UpdateConnections;
@@ -941,10 +925,7 @@ impl Watchdog {
             let ports = services::node::<S>(&run, Role::Tool("bench-watchdog"))
                 .map_err(anyhow::Error::from)
                 .and_then(|node| {
-                    let wake = services::skeleton_world_wake(&node, n)?
-                        .notifier_builder()
-                        .create()
-                        .map_err(|e| port_err("skeleton world wake")(&e))?;
+                    let wake = services::skeleton_world_wake(&node, n)?.notifier()?;
                     Ok((node, wake))
                 });
             // Without its ports the watchdog could not end a hung tick: the run must not start.
@@ -1061,18 +1042,10 @@ impl<S: TransportService> Terms<S> {
         Ok(match exchange {
             Exchange::None => Self::None,
             Exchange::PubSub => Self::PubSub {
-                own: services::skeleton_terms(node, id)?
-                    .publisher_builder()
-                    .create()
-                    .map_err(|e| port_err("skeleton terms")(&e))?,
+                own: services::skeleton_terms(node, id)?.publisher()?,
                 neighbours: ring
                     .iter()
-                    .map(|&j| {
-                        services::skeleton_terms(node, j)?
-                            .subscriber_builder()
-                            .create()
-                            .map_err(|e| port_err("skeleton terms")(&e))
-                    })
+                    .map(|&j| services::skeleton_terms(node, j)?.subscriber())
                     .collect::<Result<_, _>>()?,
                 seen: vec![[SKELETON_READY; 2]; ring.len()],
             },
@@ -1177,30 +1150,13 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
     if node.wait(Duration::ZERO).is_err() {
         return Ok(0);
     }
-    let sense = services::skeleton_sense(&node, id)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| port_err("skeleton sense")(&e))?;
-    let listener = services::skeleton_agent_wake(&node, id)?
-        .listener_builder()
-        .create()
-        .map_err(|e| port_err("skeleton agent wake")(&e))?;
-    let answer = services::skeleton_answer(&node, agents)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port_err("skeleton answer")(&e))?;
-    let world = services::skeleton_world_wake(&node, agents)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| port_err("skeleton world wake")(&e))?;
+    let sense = services::skeleton_sense(&node, id)?.subscriber()?;
+    let listener = services::skeleton_agent_wake(&node, id)?.listener()?;
+    let answer = services::skeleton_answer(&node, agents)?.publisher()?;
+    let world = services::skeleton_world_wake(&node, agents)?.notifier()?;
     let mut terms = Terms::open(&node, id, agents, args.exchange)?;
     let successor = match args.next {
-        Some(j) => Some(
-            services::skeleton_agent_wake(&node, j)?
-                .notifier_builder()
-                .create()
-                .map_err(|e| port_err("skeleton agent wake")(&e))?,
-        ),
+        Some(j) => Some(services::skeleton_agent_wake(&node, j)?.notifier()?),
         None => None,
     };
     answer
