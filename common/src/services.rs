@@ -1043,6 +1043,18 @@ mod tests {
         zero_timeout_waits_return_at_once::<IpcFutex>();
     }
 
+    /// Makes ports with `make`, keeping them open, until iceoryx2 refuses one.
+    fn first_refusal<P>(mut make: impl FnMut() -> Result<P, ServiceError>) -> ServiceError {
+        let mut open = Vec::new();
+        loop {
+            match make() {
+                Ok(p) if open.len() < 16 => open.push(p),
+                Ok(_) => panic!("more than 16 ports on a service sized for a few"),
+                Err(e) => return e,
+            }
+        }
+    }
+
     /// A port iceoryx2 refuses (here: one more than the service allows) is an error that
     /// names its service and keeps iceoryx2's own as the source.
     #[test]
@@ -1053,15 +1065,7 @@ mod tests {
             let node = node::<IpcFutex>(&run, Role::Tool("test"))?;
             let scenario = Scenario::paper().expect("the paper scenario");
             let sense = sense(&node, Sizing::of(&scenario), 3)?;
-            let mut publishers = Vec::new();
-            let refused = loop {
-                match sense.publisher() {
-                    Ok(p) if publishers.len() < 16 => publishers.push(p),
-                    Ok(_) => panic!("more than 16 publishers on one sense service"),
-                    Err(e) => break e,
-                }
-            };
-            match refused {
+            match first_refusal(|| sense.publisher()) {
                 ServiceError::Port { service, source } => {
                     assert_eq!(service, "vtolflock/sense/3");
                     assert!(
@@ -1074,14 +1078,7 @@ mod tests {
                 other => panic!("not a port error: {other:?}"),
             }
             let wake = planner_wake(&node)?;
-            let mut listeners = Vec::new();
-            let refused = loop {
-                match wake.listener() {
-                    Ok(l) if listeners.len() < 16 => listeners.push(l),
-                    Ok(_) => panic!("more than 16 listeners on the planner's wake-up"),
-                    Err(e) => break e,
-                }
-            };
+            let refused = first_refusal(|| wake.listener());
             assert!(
                 matches!(&refused, ServiceError::Port { service, .. } if service == "vtolflock/planner/wake"),
                 "{refused:?}"

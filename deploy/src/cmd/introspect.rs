@@ -20,7 +20,7 @@ use vtolflock_common::messages::{
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Scenario;
-use vtolflock_common::services::{self, Sizing};
+use vtolflock_common::services::{self, PubSubPorts, Sizing};
 use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 
 #[derive(Debug, clap::Args)]
@@ -121,10 +121,7 @@ fn latest_snapshot_on<S: TransportService>(
     timeout: Duration,
 ) -> Result<Option<SnapshotMsg>> {
     let node = services::node::<S>(run, Role::Tool("ps"))?;
-    let sub = services::snapshot(&node)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| services::port_err("snapshot")(&e))?;
+    let sub = services::snapshot(&node)?.subscriber()?;
     let until = Instant::now() + timeout;
     loop {
         let mut newest = None;
@@ -311,11 +308,7 @@ fn subscribe_on<S: TransportService>(
     ) -> Result<()> {
         let subs = ports
             .iter()
-            .map(|p| {
-                p.subscriber_builder()
-                    .create()
-                    .map_err(|e| services::port_err("subscriber")(&e))
-            })
+            .map(PubSubPorts::subscriber)
             .collect::<Result<Vec<_>, _>>()?;
         let launcher = run.launcher_pid().unwrap_or(0);
         loop {

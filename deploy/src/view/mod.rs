@@ -27,7 +27,7 @@ use vtolflock_common::messages::{
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Scenario;
-use vtolflock_common::services;
+use vtolflock_common::services::{self, PubSubPorts};
 use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 use vtolflock_world::record::snapshot::cause_name;
 
@@ -214,10 +214,7 @@ fn read_snapshots<S: TransportService>(
 ) {
     let result = (|| -> Result<()> {
         let node = services::node::<S>(run, Role::Tool("view"))?;
-        let sub = services::snapshot(&node)?
-            .subscriber_builder()
-            .create()
-            .map_err(|e| services::port_err("snapshot")(&e))?;
+        let sub = services::snapshot(&node)?.subscriber()?;
         let launcher = run.launcher_pid().unwrap_or(0);
         let period = Duration::from_millis(1000 / FRAME_HZ);
         while !stop.load(Ordering::Relaxed) {
