@@ -1098,6 +1098,24 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
             ),
         );
     }
+    // `--floors-only`, or an N whose framework rows all failed: the skeletons alone.
+    let mut alone: Vec<(usize, u64)> = doc
+        .skeletons
+        .iter()
+        .filter(|s| !doc.rows.iter().any(|r| r.agents == s.agents))
+        .map(|s| (s.agents, s.spin_us))
+        .collect();
+    alone.sort_unstable();
+    alone.dedup();
+    for (n, spin) in alone {
+        let _ = writeln!(
+            out,
+            "| {n} | — | — | {} | {} | {} |",
+            skeleton(n, TransportKind::Ipc, SkeletonWake::Broadcast, spin),
+            skeleton(n, TransportKind::IpcFutex, SkeletonWake::Broadcast, spin),
+            skeleton(n, TransportKind::IpcFutex, SkeletonWake::Chain, spin),
+        );
+    }
 }
 
 #[cfg(test)]
@@ -1316,5 +1334,44 @@ mod tests {
             "{t}"
         );
         assert!(t.contains("hand-off floor (futex ping-pong"), "{t}");
+    }
+
+    #[test]
+    fn the_cpu_table_shows_skeletons_that_ran_without_a_framework_row() {
+        let skeleton = |kind, wake, world: f64, agent: f64| SkeletonRow {
+            agents: 100,
+            transport: kind,
+            wake,
+            spin_us: 0,
+            ticks: 500,
+            loop_wall_s: 1.0,
+            ticks_per_s: 500.0,
+            ticks_per_s_runs: vec![500.0],
+            world_cpu_us: Some(world),
+            agent_cpu_us: Some(agent),
+            cpu_busy: Some(0.8),
+        };
+        let doc = LockstepDoc {
+            machine: super::super::bench_latency::machine(),
+            load_1min: [1.0, 1.0],
+            repeat: 1,
+            handoff: Vec::new(),
+            skeletons: vec![
+                skeleton(TransportKind::Ipc, SkeletonWake::Broadcast, 700.0, 18.0),
+                skeleton(TransportKind::IpcFutex, SkeletonWake::Chain, 178.0, 14.6),
+            ],
+            rows: Vec::new(),
+        };
+        let t = lockstep_table(&doc);
+        let (_, cpu) = t.split_once("CPU time per tick").expect("two tables");
+        assert!(
+            cpu.contains("| 100 | — | — | 700.0 / 18.0, busy 0.80 | — | 178.0 / 14.6, busy 0.80 |"),
+            "{t}"
+        );
+        assert_eq!(
+            cpu.lines().filter(|l| l.starts_with("| 100 ")).count(),
+            1,
+            "{t}"
+        );
     }
 }
