@@ -1,0 +1,135 @@
+/*
+ * ring_handoff: what one hand-off costs among P processes on one CPU, by how they wait.
+ *
+ * P processes, all pinned to one CPU, pass a token round a ring: each waits for the word of
+ * its own slot in one shared page to change, then bumps the next slot's word. Waiting is
+ * either FUTEX_WAIT (the passer then FUTEX_WAKEs the next) or a look at the word with
+ * sched_yield() between looks; the class is SCHED_OTHER or SCHED_FIFO priority 10 (root or
+ * CAP_SYS_NICE). Under SCHED_FIFO a yield puts the caller at the tail of its priority's run
+ * queue, so a ring of yielding processes runs round in order without any wake-up.
+ *
+ * Used by docs/benchmarks.md ("The wake-up is not where the turn goes"). Not part of the
+ * build: cc -O2 -o ring_handoff docs/experiments/ring_handoff.c
+ *
+ *   ring_handoff MODE P ROUNDS [CPU]     MODE: futex | futex-fifo | yield | yield-fifo
+ *
+ * Prints the mean wall time per hand-off, µs: the whole ring's time ÷ (ROUNDS × P).
+ */
+#define _GNU_SOURCE
+#include <errno.h>
+#include <linux/futex.h>
+#include <sched.h>
+#include <stdatomic.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/mman.h>
+#include <sys/syscall.h>
+#include <sys/wait.h>
+#include <time.h>
+#include <unistd.h>
+
+/* One slot per cache line pair, so that no two processes' words share a line. */
+#define SLOT_WORDS 32
+
+static long long now_ns(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_MONOTONIC, &t);
+    return (long long)t.tv_sec * 1000000000LL + t.tv_nsec;
+}
+
+static void futex_wait(_Atomic unsigned *w, unsigned seen) {
+    syscall(SYS_futex, w, FUTEX_WAIT, seen, NULL, NULL, 0);
+}
+
+static void futex_wake(_Atomic unsigned *w) {
+    syscall(SYS_futex, w, FUTEX_WAKE, 1, NULL, NULL, 0);
+}
+
+int main(int argc, char **argv) {
+    if (argc < 4) {
+        fprintf(stderr, "usage: %s futex|futex-fifo|yield|yield-fifo P ROUNDS [CPU]\n", argv[0]);
+        return 2;
+    }
+    const char *mode = argv[1];
+    int use_futex = strncmp(mode, "futex", 5) == 0;
+    int fifo = strstr(mode, "-fifo") != NULL;
+    if (!use_futex && strncmp(mode, "yield", 5) != 0) {
+        fprintf(stderr, "unknown mode %s\n", mode);
+        return 2;
+    }
+    int procs = atoi(argv[2]);
+    long rounds = atol(argv[3]);
+    int cpu = argc > 4 ? atoi(argv[4]) : 0;
+    if (procs < 2 || rounds < 1) {
+        fprintf(stderr, "need P >= 2 and ROUNDS >= 1\n");
+        return 2;
+    }
+    size_t bytes = (size_t)procs * SLOT_WORDS * sizeof(unsigned);
+    _Atomic unsigned *slots =
+        mmap(NULL, bytes, PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
+    if (slots == MAP_FAILED) {
+        perror("mmap");
+        return 1;
+    }
+    cpu_set_t set;
+    CPU_ZERO(&set);
+    CPU_SET(cpu, &set);
+    if (sched_setaffinity(0, sizeof set, &set) != 0) {
+        perror("sched_setaffinity");
+        return 1;
+    }
+    if (fifo) {
+        struct sched_param p = {.sched_priority = 10};
+        if (sched_setscheduler(0, SCHED_FIFO, &p) != 0) {
+            perror("sched_setscheduler(SCHED_FIFO)");
+            return 1;
+        }
+    }
+    long long start = now_ns();
+    for (int i = 0; i < procs; i++) {
+        pid_t pid = fork();
+        if (pid < 0) {
+            perror("fork");
+            return 1;
+        }
+        if (pid > 0) {
+            continue;
+        }
+        _Atomic unsigned *mine = &slots[i * SLOT_WORDS];
+        _Atomic unsigned *next = &slots[((i + 1) % procs) * SLOT_WORDS];
+        unsigned seen = 0;
+        for (long r = 0; r < rounds; r++) {
+            unsigned w;
+            while ((w = atomic_load(mine)) == seen) {
+                if (use_futex) {
+                    futex_wait(mine, seen);
+                } else {
+                    sched_yield();
+                }
+            }
+            seen = w;
+            atomic_fetch_add(next, 1);
+            if (use_futex) {
+                futex_wake(next);
+            }
+        }
+        _exit(0);
+    }
+    /* The first token; the parent then only waits (it is not one of the ring). */
+    atomic_fetch_add(&slots[0], 1);
+    if (use_futex) {
+        futex_wake(&slots[0]);
+    }
+    int status, failed = 0;
+    while (wait(&status) > 0) {
+        failed |= !WIFEXITED(status) || WEXITSTATUS(status) != 0;
+    }
+    if (errno != ECHILD || failed) {
+        fprintf(stderr, "a ring member failed\n");
+        return 1;
+    }
+    double per = (double)(now_ns() - start) / 1000.0 / ((double)rounds * procs);
+    printf("%s P=%d: %.2f us per hand-off\n", mode, procs, per);
+    return 0;
+}
