@@ -2,7 +2,7 @@
  * ring_handoff: what one hand-off costs among P processes on one CPU, by how they wait.
  *
  * P processes, all pinned to one CPU, pass a token round a ring: each waits for the word of
- * its own slot in one shared page to change, then bumps the next slot's word. Waiting is
+ * its own slot in one shared mapping to change, then bumps the next slot's word. Waiting is
  * either FUTEX_WAIT (the passer then FUTEX_WAKEs the next) or a look at the word with
  * sched_yield() between looks; the class is SCHED_OTHER or SCHED_FIFO priority 10 (root or
  * CAP_SYS_NICE). Under SCHED_FIFO a yield puts the caller at the tail of its priority's run
@@ -13,7 +13,9 @@
  *
  *   ring_handoff MODE P ROUNDS [CPU]     MODE: futex | futex-fifo | yield | yield-fifo
  *
- * Prints the mean wall time per hand-off, µs: the whole ring's time ÷ (ROUNDS × P).
+ * Prints the mean wall time per hand-off, µs: from the first member's receipt of token
+ * ROUNDS/10 (the rounds before warm the caches up) to the last member's last pass, ÷ the
+ * hand-offs between, (ROUNDS − ROUNDS/10) × P. Forks and exits are not in it.
  */
 #define _GNU_SOURCE
 #include <errno.h>
@@ -65,7 +67,8 @@ int main(int argc, char **argv) {
         fprintf(stderr, "need P >= 2 and ROUNDS >= 1\n");
         return 2;
     }
-    size_t bytes = (size_t)procs * SLOT_WORDS * sizeof(unsigned);
+    /* The members' slots, then one for the parent: members ready, and the end stamp. */
+    size_t bytes = (size_t)(procs + 1) * SLOT_WORDS * sizeof(unsigned);
     _Atomic unsigned *slots =
         mmap(NULL, bytes, PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
     if (slots == MAP_FAILED) {
@@ -86,7 +89,10 @@ int main(int argc, char **argv) {
             return 1;
         }
     }
-    long long start = now_ns();
+    _Atomic unsigned *ready = &slots[procs * SLOT_WORDS];
+    _Atomic long long *end_ns = (_Atomic long long *)&slots[procs * SLOT_WORDS + 2];
+    _Atomic long long *start_ns = (_Atomic long long *)&slots[procs * SLOT_WORDS + 4];
+    long warmup = rounds / 10;
     for (int i = 0; i < procs; i++) {
         pid_t pid = fork();
         if (pid < 0) {
@@ -99,6 +105,7 @@ int main(int argc, char **argv) {
         _Atomic unsigned *mine = &slots[i * SLOT_WORDS];
         _Atomic unsigned *next = &slots[((i + 1) % procs) * SLOT_WORDS];
         unsigned seen = 0;
+        atomic_fetch_add(ready, 1);
         for (long r = 0; r < rounds; r++) {
             unsigned w;
             while ((w = atomic_load(mine)) == seen) {
@@ -109,14 +116,23 @@ int main(int argc, char **argv) {
                 }
             }
             seen = w;
+            if (i == 0 && r == warmup) {
+                atomic_store(start_ns, now_ns());
+            }
             atomic_fetch_add(next, 1);
             if (use_futex) {
                 futex_wake(next);
             }
         }
+        if (i == procs - 1) {
+            atomic_store(end_ns, now_ns());
+        }
         _exit(0);
     }
-    /* The first token; the parent then only waits (it is not one of the ring). */
+    /* The first token once all are in; the parent then only waits (it is not one of the ring). */
+    while (atomic_load(ready) < (unsigned)procs) {
+        usleep(1000);
+    }
     atomic_fetch_add(&slots[0], 1);
     if (use_futex) {
         futex_wake(&slots[0]);
@@ -129,7 +145,8 @@ int main(int argc, char **argv) {
         fprintf(stderr, "a ring member failed\n");
         return 1;
     }
-    double per = (double)(now_ns() - start) / 1000.0 / ((double)rounds * procs);
+    double span_us = (double)(atomic_load(end_ns) - atomic_load(start_ns)) / 1000.0;
+    double per = span_us / ((double)(rounds - warmup) * procs);
     printf("%s P=%d: %.2f us per hand-off\n", mode, procs, per);
     return 0;
 }
