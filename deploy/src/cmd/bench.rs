@@ -1043,21 +1043,32 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     use std::fmt::Write;
     let us = |v: Option<f64>| fmt_opt(v, |v| format!("{v:.1}"));
     let busy = |v: Option<f64>| v.map_or(String::new(), |v| format!(", busy {v:.2}"));
-    let skeleton = |n: usize, kind: TransportKind, wake: SkeletonWake, spin: u64| {
-        doc.skeletons
-            .iter()
-            .find(|s| s.agents == n && s.transport == kind && s.wake == wake && s.spin_us == spin)
-            .map_or_else(
-                || "—".to_string(),
-                |s| {
-                    format!(
-                        "{} / {}{}",
-                        us(s.world_cpu_us),
-                        us(s.agent_cpu_us),
-                        busy(s.cpu_busy)
-                    )
-                },
-            )
+    // The datagram, futex and futex chain skeletons of N that poll `spin` µs, as three cells.
+    let skeleton_cells = |n: usize, spin: u64| {
+        [
+            (TransportKind::Ipc, SkeletonWake::Broadcast),
+            (TransportKind::IpcFutex, SkeletonWake::Broadcast),
+            (TransportKind::IpcFutex, SkeletonWake::Chain),
+        ]
+        .map(|(kind, wake)| {
+            doc.skeletons
+                .iter()
+                .find(|s| {
+                    s.agents == n && s.transport == kind && s.wake == wake && s.spin_us == spin
+                })
+                .map_or_else(
+                    || "—".to_string(),
+                    |s| {
+                        format!(
+                            "{} / {}{}",
+                            us(s.world_cpu_us),
+                            us(s.agent_cpu_us),
+                            busy(s.cpu_busy)
+                        )
+                    },
+                )
+        })
+        .join(" | ")
     };
     let _ = writeln!(
         out,
@@ -1071,31 +1082,14 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     for r in &doc.rows {
         let _ = writeln!(
             out,
-            "| {} | {} | {} / {} ({}){} | {} | {} | {} |",
+            "| {} | {} | {} / {} ({}){} | {} |",
             r.agents,
             r.transport,
             us(r.world_cpu_us),
             us(r.agent_cpu_us),
             us(r.agent_max_cpu_us),
             busy(r.cpu_busy),
-            skeleton(
-                r.agents,
-                TransportKind::Ipc,
-                SkeletonWake::Broadcast,
-                r.info.spin_us
-            ),
-            skeleton(
-                r.agents,
-                TransportKind::IpcFutex,
-                SkeletonWake::Broadcast,
-                r.info.spin_us
-            ),
-            skeleton(
-                r.agents,
-                TransportKind::IpcFutex,
-                SkeletonWake::Chain,
-                r.info.spin_us
-            ),
+            skeleton_cells(r.agents, r.info.spin_us),
         );
     }
     // `--floors-only`, or an N whose framework rows all failed: the skeletons alone.
@@ -1108,13 +1102,7 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     alone.sort_unstable();
     alone.dedup();
     for (n, spin) in alone {
-        let _ = writeln!(
-            out,
-            "| {n} | — | — | {} | {} | {} |",
-            skeleton(n, TransportKind::Ipc, SkeletonWake::Broadcast, spin),
-            skeleton(n, TransportKind::IpcFutex, SkeletonWake::Broadcast, spin),
-            skeleton(n, TransportKind::IpcFutex, SkeletonWake::Chain, spin),
-        );
+        let _ = writeln!(out, "| {n} | — | — | {} |", skeleton_cells(n, spin));
     }
 }
 
