@@ -149,6 +149,50 @@ fn both_transports_give_the_simulators_hash_faults_included() {
     }
 }
 
+/// Issue 9: gang wake-ups (each CPU's agents on one futex word, the last answer waking the
+/// world) change who wakes whom, never a number. The paper run with agent 5 killed at 8 s
+/// (two groups on a 2-CPU machine: agents 1–3 and 4–5, one of them dying) ends bit-identical
+/// to the simulator and leaves nothing behind; over datagrams the same file is refused with
+/// the reason.
+#[test]
+fn gang_wake_ups_give_the_simulators_hash_faults_included() {
+    let sb = Sandbox::new("gang");
+    let kill5 = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-kill5.toml");
+    let text = std::fs::read_to_string(kill5).expect("paper-kill5.toml");
+    let file = sb.files.join("gang.toml");
+    std::fs::write(&file, format!("{text}\n[transport]\nwake = \"gang\"\n")).expect("write");
+    let file = file.to_str().expect("utf-8 path");
+    let gang = support::success_json(sb.run(
+        &["run", file, "--duration-s", "10", "--format", "json"],
+        LONG,
+    ));
+    let sim = json(&sb.run(
+        &["sim", kill5, "--duration-s", "10", "--format", "json"],
+        LONG,
+    ));
+    assert_eq!(gang["wake"], "gang");
+    assert_eq!(gang["transport"], "ipc-futex");
+    assert_eq!(gang["final_state_hash"], sim["final_state_hash"]);
+    assert_eq!(gang["final_states"], sim["final_states"]);
+    let faults = gang["faults"].as_array().expect("faults");
+    assert_eq!(faults.len(), 1, "{}", gang["faults"]);
+    assert_eq!(faults[0]["agent_id"], 5);
+    support::assert_no_counters(&gang);
+    assert_clean(&sb, &gang);
+
+    let out = sb.run(
+        &["run", file, "--transport", "ipc", "--duration-s", "1"],
+        LONG,
+    );
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("--transport ipc") && stderr.contains("gang"),
+        "{stderr}"
+    );
+    sb.assert_empty();
+}
+
 /// `run --verify` runs `vtolflock sim` beside the processes and compares the final states bit
 /// for bit: equal on the paper scenario; a run whose agents drop a NaN from their neighbours
 /// at tick 1000 (so tick 1001 runs on older values, which the simulator never does) differs,

@@ -7,6 +7,7 @@ use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
+use vtolflock_common::gang::Gang;
 use vtolflock_common::latency::{AgentExitFile, HopRecorder, LatencyError};
 use vtolflock_common::messages::{CommandMsg, NeighbourMsg, monotonic_ns};
 use vtolflock_common::role::Role;
@@ -56,6 +57,8 @@ pub enum AgentProcessError {
     Latency(#[from] LatencyError),
     #[error("agent {id}: no world node in this run")]
     NoWorld { id: u32 },
+    #[error("agent {id}: cannot open the gang wake-up segment: {source}")]
+    Gang { id: u32, source: std::io::Error },
 }
 
 /// Runs agent `opts.id` of run `run` until the world stops it.
@@ -85,6 +88,16 @@ pub fn run<S: TransportService>(
         tracing::warn!("agent {id}: cannot pin to CPU {cpu} ({e}); running unpinned");
     }
 
+    // Gang: this agent sleeps on its group's word (and the last word it saw), not on its
+    // own listener. Read before Ready: the world bumps it only once every agent is ready.
+    let mut gang = match plan.gang_of(index) {
+        Some(group) => {
+            let g = Gang::open(run).map_err(|source| AgentProcessError::Gang { id, source })?;
+            let word = g.seq(group);
+            Some((g, group, word))
+        }
+        None => None,
+    };
     let sense = services::sense(&node, sizing, id)?.subscriber()?;
     let wake = services::agent_wake(&node, sizing, id)?.listener()?;
     let own_out = services::neighbour(&node, sizing, id)?.publisher()?;
@@ -175,9 +188,14 @@ pub fn run<S: TransportService>(
                         .map_err(|e| port_err("agent wake")(&e))?;
                 }
                 AgentAction::WakeWorld(signal) => {
-                    world
-                        .notify_with_custom_event_id(signal.id())
-                        .map_err(|e| port_err("world wake")(&e))?;
+                    // Gang: an answer only counts itself in, and the last one wakes the world.
+                    let counted_only = signal == Signal::Command
+                        && gang.as_ref().is_some_and(|(g, _, _)| !g.arrive());
+                    if !counted_only {
+                        world
+                            .notify_with_custom_event_id(signal.id())
+                            .map_err(|e| port_err("world wake")(&e))?;
+                    }
                 }
                 AgentAction::Stop => {
                     let c = machine.counters();
@@ -203,18 +221,31 @@ pub fn run<S: TransportService>(
         let mut tokens = 0;
         // The wait is for the tick after the last one run.
         let budget = spin.budget(machine.last_tick().wrapping_add(1));
-        let woke = services::spin_then_wait(
-            &wake,
-            |e| {
-                if Signal::from(e.id) == Signal::Tick {
-                    tokens += e.count;
-                }
-            },
-            budget,
-            opts.watchdog,
-            "agent wake",
-        )?;
-        spin.record(budget, woke.caught);
+        let caught = match &mut gang {
+            // Each bump of the group's word is a turn handed over (the world sends no
+            // listener event to a gang member).
+            Some((g, group, word)) => {
+                let (now, caught) = g.await_change(*group, *word, budget, opts.watchdog);
+                tokens = u64::from(now.wrapping_sub(*word));
+                *word = now;
+                caught
+            }
+            None => {
+                services::spin_then_wait(
+                    &wake,
+                    |e| {
+                        if Signal::from(e.id) == Signal::Tick {
+                            tokens += e.count;
+                        }
+                    },
+                    budget,
+                    opts.watchdog,
+                    "agent wake",
+                )?
+                .caught
+            }
+        };
+        spin.record(budget, caught);
         while let Some(s) = sense.receive().map_err(|e| port_err("sense")(&e))? {
             sense_hop.record_since(s.payload().send_ns, monotonic_ns());
             machine.handle(AgentInput::Sense(s.payload()), &mut out)?;

@@ -28,13 +28,22 @@ pub fn wait(word: &AtomicU32, value: u32, timeout: Duration) {
 
 /// Wakes one waiter sleeping on `word`.
 pub fn wake_one(word: &AtomicU32) {
+    wake(word, 1);
+}
+
+/// Wakes every waiter sleeping on `word`, in one syscall.
+pub fn wake_all(word: &AtomicU32) {
+    wake(word, i32::MAX);
+}
+
+fn wake(word: &AtomicU32, count: i32) {
     // SAFETY: FUTEX_WAKE on a valid, aligned u32; it does not touch the word.
     unsafe {
         libc::syscall(
             libc::SYS_futex,
             word.as_ptr(),
             libc::FUTEX_WAKE,
-            1,
+            count,
             std::ptr::null::<libc::timespec>(),
             std::ptr::null::<u32>(),
             0,

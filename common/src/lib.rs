@@ -4,6 +4,7 @@ pub mod bootstrap;
 pub mod cpu;
 pub mod events;
 pub mod futex;
+pub mod gang;
 pub mod graph;
 pub mod handoff;
 pub mod latency;

@@ -19,16 +19,34 @@ pub const AGENT_TICK: Duration = Duration::from_micros(8);
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum WakeStrategy {
-    /// Chosen by N, the wait and the machine (docs/benchmarks.md): up to 16 agents that poll,
-    /// broadcast; otherwise chains, one per CPU, except for a small flock on a machine
-    /// whose cross-CPU wake-up costs more than the agents it would move
-    /// ([`WakePlan::small_flock_chains`]).
+    /// Chosen by N, the wait, the transport and the machine (docs/benchmarks.md): up to 16
+    /// agents that poll, broadcast; otherwise on `ipc-futex` a gang per CPU; on `ipc`
+    /// chains, one per CPU, except for a small flock on a machine whose cross-CPU wake-up
+    /// costs more than the agents it would move ([`WakePlan::small_flock_chains`]).
     #[default]
     Auto,
     /// One wake-up chain per CPU (see the module doc).
     Chain,
     /// The world wakes every agent; every agent wakes the world.
     Broadcast,
+    /// The world wakes each CPU's group of agents with one `FUTEX_WAKE` on a word they all
+    /// sleep on, and the last answer of the tick wakes the world ([`crate::gang`]): no
+    /// agent wakes another, and the world makes one wake-up call per group, not per agent.
+    /// `ipc-futex` only, one host only.
+    Gang,
+}
+
+impl WakeStrategy {
+    /// The name a scenario gives it.
+    #[must_use]
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Chain => "chain",
+            Self::Broadcast => "broadcast",
+            Self::Gang => "gang",
+        }
+    }
 }
 
 /// `[transport]` of a scenario.
@@ -40,7 +58,7 @@ pub struct TransportParams {
     pub kind: crate::transport::TransportKind,
     /// Default `auto`.
     pub wake: WakeStrategy,
-    /// Number of chains; 0 picks by N and, for a small flock, by what a cross-CPU wake-up
+    /// Number of chains (with `gang`: of groups); 0 picks by N and, for a small flock, by what a cross-CPU wake-up
     /// costs here (see [`WakePlan::small_flock_chains`]). Default 0.
     pub chains: usize,
     /// Pin chain c (and its agents) to CPU c mod #CPUs, the world to CPU 0, counted inside
@@ -86,9 +104,12 @@ impl TransportParams {
         }
         if self.wake == WakeStrategy::Auto {
             // A small flock that polls is fastest woken all at once (the poll catches the
-            // wake-up on either CPU); one that blocks, in chains (docs/benchmarks.md).
+            // wake-up on either CPU); one that blocks, in gangs on futex words, else in
+            // chains (docs/benchmarks.md).
             self.wake = if n <= SMALL_FLOCK && self.spin_us.unwrap_or(0) > 0 {
                 WakeStrategy::Broadcast
+            } else if self.kind == crate::transport::TransportKind::IpcFutex {
+                WakeStrategy::Gang
             } else {
                 WakeStrategy::Chain
             };
@@ -96,7 +117,9 @@ impl TransportParams {
         if self.chains == 0 {
             let per_cpu = WakePlan::auto_chains(n, self.cpus);
             let small_chain = n <= SMALL_FLOCK && self.wake == WakeStrategy::Chain;
-            self.chains = if small_chain && per_cpu > 1 {
+            self.chains = if self.wake == WakeStrategy::Gang {
+                per_cpu.min(crate::gang::MAX_GANGS)
+            } else if small_chain && per_cpu > 1 {
                 // Measured only where there is a choice to make (not on one CPU).
                 WakePlan::small_flock_chains(n, self.cpus, crate::handoff::cross_cpu_extra())
             } else {
@@ -131,6 +154,8 @@ pub struct WakePlan {
     /// Per agent index: (chain, position in it). An agent looks itself up every tick, and a
     /// scan of its chain read up to 1 KiB (128 indices at N = 256).
     place: Vec<(usize, usize)>,
+    /// Gang: each agent's group (contiguous blocks, as chains are cut); empty otherwise.
+    gang_of: Vec<usize>,
 }
 
 /// What one agent does after publishing.
@@ -181,7 +206,9 @@ impl WakePlan {
         };
         let t = &t.resolved(n);
         let chains: Vec<Vec<usize>> = match t.wake {
-            WakeStrategy::Broadcast | WakeStrategy::Auto => (0..n).map(|i| vec![i]).collect(),
+            WakeStrategy::Broadcast | WakeStrategy::Auto | WakeStrategy::Gang => {
+                (0..n).map(|i| vec![i]).collect()
+            }
             WakeStrategy::Chain => {
                 let k = if t.chains == 0 {
                     Self::auto_chains(n, cpus)
@@ -196,11 +223,18 @@ impl WakePlan {
                     .collect()
             }
         };
-        let pinned = t.pin_cpus && t.wake == WakeStrategy::Chain;
+        let gang_of: Vec<usize> = if t.wake == WakeStrategy::Gang {
+            let k = t.chains.clamp(1, n.max(1)).min(crate::gang::MAX_GANGS);
+            (0..n).map(|i| i * k / n).collect()
+        } else {
+            Vec::new()
+        };
+        let pinned = t.pin_cpus && matches!(t.wake, WakeStrategy::Chain | WakeStrategy::Gang);
+        // A gang's singleton chain c is agent c, pinned with its group.
         let cpus_of = chains
             .iter()
             .enumerate()
-            .map(|(c, _)| pinned.then_some(c % cpus))
+            .map(|(c, _)| pinned.then_some(gang_of.get(c).copied().unwrap_or(c) % cpus))
             .collect();
         let mut place = vec![(0, 0); n];
         for (c, chain) in chains.iter().enumerate() {
@@ -213,7 +247,21 @@ impl WakePlan {
             cpus: cpus_of,
             pinned,
             place,
+            gang_of,
         }
+    }
+
+    /// Gang: agent `agent`'s group, the word it sleeps on ([`crate::gang::Gang`]); `None` for
+    /// the other strategies.
+    #[must_use]
+    pub fn gang_of(&self, agent: usize) -> Option<usize> {
+        self.gang_of.get(agent).copied()
+    }
+
+    /// Whether this is a gang plan.
+    #[must_use]
+    pub fn is_gang(&self) -> bool {
+        !self.gang_of.is_empty()
     }
 
     /// Agent indices per chain, in wake order.
@@ -305,6 +353,50 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_gang_plan_groups_contiguous_blocks_pinned_one_per_cpu() {
+        let t = TransportParams {
+            wake: WakeStrategy::Gang,
+            cpus: 2,
+            ..TransportParams::default()
+        };
+        let plan = WakePlan::new(7, &t);
+        assert!(plan.is_gang());
+        let groups: Vec<_> = (0..7).map(|i| plan.gang_of(i).expect("grouped")).collect();
+        assert_eq!(groups, [0, 0, 0, 0, 1, 1, 1]);
+        let cpus: Vec<_> = (0..7).map(|i| plan.cpu_of_agent(i)).collect();
+        assert_eq!(cpus, groups.iter().map(|&g| Some(g)).collect::<Vec<_>>());
+        assert_eq!(plan.world_cpu(), Some(0));
+        // Every agent is woken by the world and answers it: no agent wakes another.
+        assert_eq!(plan.heads(), (0..7).collect::<Vec<_>>());
+        assert!((0..7).all(|i| plan.next(i) == Next::World));
+        // Three groups asked for on two CPUs: the third shares CPU 0.
+        let three = WakePlan::new(9, &TransportParams { chains: 3, ..t });
+        assert_eq!(three.gang_of(8), Some(2));
+        assert_eq!(three.cpu_of_agent(8), Some(0));
+        // Unpinned, the groups stay and nobody is pinned.
+        let free = WakePlan::new(
+            9,
+            &TransportParams {
+                pin_cpus: false,
+                ..t
+            },
+        );
+        assert_eq!(free.gang_of(8), Some(1));
+        assert_eq!(free.cpu_of_agent(8), None);
+        assert_eq!(free.world_cpu(), None);
+        // Other strategies have no groups.
+        let chain = WakePlan::new(
+            9,
+            &TransportParams {
+                wake: WakeStrategy::Chain,
+                ..t
+            },
+        );
+        assert!(!chain.is_gang());
+        assert_eq!(chain.gang_of(0), None);
+    }
+
+    #[test]
     fn every_agent_is_woken_exactly_once_per_tick() {
         for (n, wake, chains) in [
             (5, WakeStrategy::Chain, 0),
@@ -312,6 +404,7 @@ mod tests {
             (7, WakeStrategy::Chain, 3),
             (6, WakeStrategy::Broadcast, 0),
             (1, WakeStrategy::Chain, 4),
+            (100, WakeStrategy::Gang, 0),
         ] {
             let plan = WakePlan::new(
                 n,
@@ -350,12 +443,19 @@ mod tests {
             cpus: 2,
             ..TransportParams::default()
         };
-        // Small flocks on futex wake-ups block, so they are woken in chains: one or one per
-        // CPU, as the machine's cross-CPU wake-up says.
-        assert_eq!(auto.resolved(5).spin_us, Some(0));
-        assert_eq!(auto.resolved(5).wake, WakeStrategy::Chain);
-        let expected = WakePlan::small_flock_chains(5, 2, crate::handoff::cross_cpu_extra());
-        assert_eq!(auto.resolved(5).chains, expected);
+        // Futex wake-ups block, so every flock is woken in gangs, a pinned one per CPU.
+        for n in [5, 100, 256] {
+            let t = auto.resolved(n);
+            assert_eq!(
+                (t.spin_us, t.wake, t.chains),
+                (Some(0), WakeStrategy::Gang, 2),
+                "{n}"
+            );
+        }
+        let big = WakePlan::new(100, &auto);
+        assert!(big.is_gang());
+        assert_eq!(big.gang_of(49), Some(0));
+        assert_eq!(big.cpu_of_agent(99), Some(1));
         // Datagram wake-ups poll 50 µs up to 64 agents; a small flock that polls is broadcast.
         let datagram = TransportParams {
             kind: crate::transport::TransportKind::Ipc,
@@ -366,11 +466,19 @@ mod tests {
         let small = WakePlan::new(5, &datagram);
         assert_eq!(small.heads(), vec![0, 1, 2, 3, 4]);
         assert_eq!(small.world_cpu(), None);
-        // Large flocks: a pinned chain per CPU, no spinning, whatever the machine.
-        let big = WakePlan::new(100, &auto);
+        // A small flock on datagrams that blocks: chains, one or one per CPU, as the
+        // machine's cross-CPU wake-up says.
+        let blocking = TransportParams {
+            spin_us: Some(0),
+            ..datagram
+        };
+        assert_eq!(blocking.resolved(5).wake, WakeStrategy::Chain);
+        let expected = WakePlan::small_flock_chains(5, 2, crate::handoff::cross_cpu_extra());
+        assert_eq!(blocking.resolved(5).chains, expected);
+        // Large flocks on datagrams: a pinned chain per CPU, no spinning, whatever the machine.
+        let big = WakePlan::new(100, &datagram);
         assert_eq!(big.heads(), vec![0, 50]);
         assert_eq!(big.cpu_of_agent(99), Some(1));
-        assert_eq!(auto.resolved(100).spin_us, Some(0));
         // An explicit chain count wins.
         let one = WakePlan::new(
             5,

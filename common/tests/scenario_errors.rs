@@ -498,3 +498,40 @@ fn bad_hosts_name_the_host_and_its_line() {
         "host \"c\" is not in the scenario's [[hosts]] table (hosts: a, b)"
     );
 }
+
+/// Issue 9: a gang shares one futex word per CPU, so it needs `ipc-futex` and one host, and
+/// a segment holds 64 groups; each refusal names the key and says why.
+#[test]
+fn a_gang_wake_up_is_refused_where_it_cannot_work() {
+    use vtolflock_common::wake::WakeStrategy;
+    let ok = format!("{PAPER_TOML}\n[transport]\nwake = \"gang\"\n");
+    let s = Scenario::from_toml_str(&ok, "test.toml").expect("gang on ipc-futex");
+    assert_eq!(s.transport.wake, WakeStrategy::Gang);
+
+    let text = format!("{PAPER_TOML}\n[transport]\nkind = \"ipc\"\nwake = \"gang\"\n");
+    let (line, key, problem) = invalid(&text);
+    assert_eq!(key, "transport.wake");
+    assert_eq!(line, Some(line_of(&text, "wake = \"gang\"")));
+    assert!(
+        problem.to_string().contains("kind = \"ipc\"") && problem.to_string().contains("ipc-futex"),
+        "{problem}"
+    );
+
+    let text = format!("{PAPER_TOML}\n[transport]\nwake = \"gang\"\nchains = 65\n");
+    let (_, key, problem) = invalid(&text);
+    assert_eq!(key, "transport.chains");
+    assert_eq!(
+        problem.to_string(),
+        "must be at most 64 groups with wake = \"gang\", got 65"
+    );
+
+    let text = format!(
+        "{PAPER_TOML}\n[transport]\nwake = \"gang\"\n\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.0.0.1:7447\"\nagents = [1, 2, 3]\n\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.0.0.2:7447\"\nagents = [4, 5]\n"
+    );
+    let (_, key, problem) = invalid(&text);
+    assert_eq!(key, "transport.wake");
+    assert!(
+        problem.to_string().contains("cannot cross hosts"),
+        "{problem}"
+    );
+}

@@ -24,6 +24,9 @@ pub struct Summary {
     pub runner: &'static str,
     /// The iceoryx2 service type the processes ran on (`ipc` or `ipc-futex`); null in-process.
     pub transport: Option<&'static str>,
+    /// How the processes woke each other (`chain`, `broadcast` or `gang`, as `auto`
+    /// resolved for this N and machine); null in-process.
+    pub wake: Option<&'static str>,
     pub agents: usize,
     /// One per agent, ascending id; in-process runs repeat the simulator's own pid.
     pub agent_pids: Vec<u32>,
@@ -160,6 +163,8 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         mode: s.mode.as_str(),
         runner: ctx.runner,
         transport: (ctx.runner == "processes").then(|| s.transport.kind.as_str()),
+        wake: (ctx.runner == "processes")
+            .then(|| s.transport.resolved(s.agents.len()).wake.as_str()),
         agents: s.agents.len(),
         agent_pids: ctx.agent_pids,
         world_pid: ctx.world_pid,
@@ -244,7 +249,11 @@ impl Summary {
             self.runner,
             self.transport
                 .map(|t| format!(" on {t}"))
-                .unwrap_or_default(),
+                .unwrap_or_default()
+                + &self
+                    .wake
+                    .map(|w| format!(", {w} wake-ups"))
+                    .unwrap_or_default(),
             self.agents,
             self.rate_hz
         );

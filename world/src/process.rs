@@ -11,6 +11,7 @@ use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
+use vtolflock_common::gang::Gang;
 use vtolflock_common::messages::monotonic_ns;
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
@@ -46,6 +47,8 @@ pub enum WorldProcessError {
     Protocol(#[from] WorldError),
     #[error(transparent)]
     Record(#[from] RecordError),
+    #[error("cannot open the gang wake-up segment: {0}")]
+    Gang(std::io::Error),
     #[error("cannot write the report to {path}: {detail}")]
     Report { path: String, detail: String },
 }
@@ -94,6 +97,14 @@ pub fn run<S: TransportService>(
         wake.push(services::agent_wake(&node, sizing, id)?.notifier()?);
     }
     let listener = services::world_wake(&node, sizing)?.listener()?;
+    let gang = match machine.plan().is_gang() {
+        true => Some(Gang::open(run).map_err(WorldProcessError::Gang)?),
+        false => None,
+    };
+    // Gang: the groups woken by this drain of actions, one bit each, and the count of
+    // answers before the command ports were last read.
+    let mut due_gangs: u64 = 0;
+    let mut arrivals_before_read: u32 = 0;
     let status = services::status(&node)?.publisher()?;
     let fault_requests = services::fault_request(&node)?.publisher()?;
     let mission_ports = match &scenario.mission {
@@ -140,9 +151,13 @@ pub fn run<S: TransportService>(
                         return Err(e.into());
                     }
                 }
-                WorldAction::WakeAgent { index } => {
-                    let _ = wake[index].notify_with_custom_event_id(Signal::Tick.id());
-                }
+                WorldAction::WakeAgent { index } => match machine.plan().gang_of(index) {
+                    // A gang member takes its group's next bump, below, as its turn.
+                    Some(g) => due_gangs |= 1 << g,
+                    None => {
+                        let _ = wake[index].notify_with_custom_event_id(Signal::Tick.id());
+                    }
+                },
                 WorldAction::Scan => {
                     if let Some((scans, _, _)) = &mission_ports {
                         let msg = vtolflock_common::messages::ScanMsg {
@@ -176,6 +191,14 @@ pub fn run<S: TransportService>(
                     tracing::debug!(?cleaned, "dead nodes cleaned");
                 }
                 WorldAction::Log(e) => events.append(&e),
+            }
+        }
+        if let Some(g) = &gang {
+            // Other CPUs' groups first, as the chains go: their wake-up takes longest to land.
+            while due_gangs != 0 {
+                let group = 63 - due_gangs.leading_zeros() as usize;
+                g.wake(group);
+                due_gangs &= !(1 << group);
             }
         }
         let now = monotonic_ns();
@@ -213,10 +236,17 @@ pub fn run<S: TransportService>(
         let left = Duration::from_nanos(until_ns.saturating_sub(now));
         // (poll, block): an adaptive poll of at most `max` then a timed block, or a poll of
         // all the time left.
-        let (spin, block) = match max_spin {
+        let (mut spin, mut block) = match max_spin {
             Some(max) => (adaptive.budget(machine.tick()).min(max), left),
             None => (left, Duration::ZERO),
         };
+        // Gang: the answer that completes the tick wakes the world; if all are in already,
+        // nobody will, so look without sleeping.
+        if let (Some(g), Some(owed)) = (&gang, machine.commands_owed())
+            && g.expect(arrivals_before_read, owed)
+        {
+            (spin, block) = (Duration::ZERO, Duration::ZERO);
+        }
         let (mut fault_done, mut node_died) = (false, false);
         let woke = services::spin_then_wait(
             &listener,
@@ -233,6 +263,9 @@ pub fn run<S: TransportService>(
             adaptive.record(spin, woke.caught);
         }
         let woke = woke.seen;
+        if let Some(g) = &gang {
+            arrivals_before_read = g.arrivals();
+        }
         let mut received = 0;
         if fault_done {
             received += 1;

@@ -86,6 +86,10 @@ pub enum HostProblem {
     NoTable { name: String },
     #[error("wake = \"chain\" cannot cross hosts; use \"broadcast\" (or \"auto\") with [[hosts]]")]
     ChainAcrossHosts,
+    #[error(
+        "wake = \"gang\" cannot cross hosts (its agents share a futex word); use \"broadcast\" (or \"auto\") with [[hosts]]"
+    )]
+    GangAcrossHosts,
 }
 
 /// The host part of an endpoint, checked: `tcp/<ip>:<port>`.

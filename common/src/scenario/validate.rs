@@ -325,7 +325,32 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
             crate::wake::WakeStrategy::Auto => {
                 transport.wake = crate::wake::WakeStrategy::Broadcast;
             }
+            crate::wake::WakeStrategy::Gang => {
+                return Err(c.err(
+                    &[Key("transport"), Key("wake")],
+                    Problem::Host(Box::new(super::hosts::HostProblem::GangAcrossHosts)),
+                ));
+            }
             crate::wake::WakeStrategy::Broadcast => {}
+        }
+    }
+    if transport.wake == crate::wake::WakeStrategy::Gang {
+        if transport.kind != crate::transport::TransportKind::IpcFutex {
+            return Err(c.err(
+                &[Key("transport"), Key("wake")],
+                Problem::NotApplicable {
+                    when: "kind = \"ipc\": a gang sleeps on a futex word (use kind = \"ipc-futex\")",
+                },
+            ));
+        }
+        if transport.chains > crate::gang::MAX_GANGS {
+            return Err(c.err(
+                &[Key("transport"), Key("chains")],
+                Problem::OutOfRange {
+                    rule: "at most 64 groups with wake = \"gang\"",
+                    value: transport.chains as f64,
+                },
+            ));
         }
     }
     Ok(Scenario {

@@ -23,9 +23,10 @@ pub enum BenchCommand {
     /// lockstep skeletons with the same N agent processes on raw iceoryx2: each tick the world
     /// publishes one sample to every agent and wakes it, every agent answers with one sample
     /// and wakes the world; one on `ipc` (unix-datagram events), one on `ipc-futex` (futex
-    /// events), and a third on `ipc-futex` woken as the framework is (its chains, pinned: the
-    /// world wakes the heads, each agent its successor, the tails the world), which is what
-    /// the framework's pattern costs with none of its work. The skeletons wait as the
+    /// events), and a third on `ipc-futex` woken by the framework's chains (pinned: the world
+    /// wakes the heads, each agent its successor, the tails the world), which is what that
+    /// pattern costs with none of the framework's work (the default on `ipc`; `ipc-futex`
+    /// now wakes gangs, which no skeleton copies yet). The skeletons wait as the
     /// framework rows they are compared with: blocking, or with the same adaptive poll first
     /// (three skeletons per poll budget among the rows; at the defaults, 50 µs up to 64
     /// agents, blocking above). The framework: a flock on a ring graph at 1 kHz, every agent
@@ -339,21 +340,23 @@ pub(crate) struct TransportInfo {
 impl TransportInfo {
     /// The resolved transport `t` of a flock of `n`.
     pub(crate) fn of(t: &vtolflock_common::wake::TransportParams, n: usize) -> Self {
-        let chain = t.wake == WakeStrategy::Chain;
+        // Chains and gangs both come in a number, pinned or not; a broadcast is n of one.
+        let grouped = matches!(t.wake, WakeStrategy::Chain | WakeStrategy::Gang);
         Self {
-            wake: format!("{:?}", t.wake).to_lowercase(),
-            chains: if chain { t.chains.min(n) } else { n },
-            pinned: chain && t.pin_cpus,
+            wake: t.wake.as_str().to_string(),
+            chains: if grouped { t.chains.min(n) } else { n },
+            pinned: grouped && t.pin_cpus,
             spin_us: t.spin_us.unwrap_or(0),
         }
     }
 
-    /// "broadcast, spin 50 µs" or "2 chains, pinned, spin 0 µs".
+    /// "broadcast, spin 50 µs", "2 chains, pinned, spin 0 µs" or "2 gangs, pinned, …".
     fn label(&self) -> String {
-        if self.wake == "chain" {
+        if self.wake == "chain" || self.wake == "gang" {
             format!(
-                "{} chain{}, {}, spin {} µs",
+                "{} {}{}, {}, spin {} µs",
                 self.chains,
+                self.wake,
                 if self.chains == 1 { "" } else { "s" },
                 if self.pinned { "pinned" } else { "unpinned" },
                 self.spin_us

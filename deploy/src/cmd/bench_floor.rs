@@ -13,7 +13,7 @@
 //!   membership: the naive design on raw iceoryx2, once per [`TransportKind`], waiting as the
 //!   framework rows they stand beside: blocking (`blocking_wait`: a socket `recv` for
 //!   datagrams, a futex sleep for futexes), or after the same adaptive poll
-//!   ([`AdaptiveSpin`]). A third is woken as the framework is ([`SkeletonWake::Chain`]),
+//!   ([`AdaptiveSpin`]). A third is woken by the framework's chains ([`SkeletonWake::Chain`]),
 //!   and `bench exchange` adds a ring of terms to that one ([`Exchange`]).
 //!
 //! Every run gets its own namespace (`RunId::fresh`); a guard kills its peers by pid if they

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 use vtolflock_common::scenario::{Mode, Overrides, Scenario};
 use vtolflock_common::transport::TransportKind;
+use vtolflock_common::wake::WakeStrategy;
 use vtolflock_world::report::{Outcome, RunReport};
 
 /// The scenario fields a command line may override (`run`, `sim`, `plot`); re-checked by the
@@ -169,6 +170,11 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
     });
     let mut s = args.overrides.apply(s, mode)?;
     if let Some(kind) = args.transport {
+        if kind != TransportKind::IpcFutex && s.transport.wake == WakeStrategy::Gang {
+            anyhow::bail!(
+                "--transport {kind}: the scenario's [transport] wake = \"gang\" sleeps on a futex word and needs ipc-futex"
+            );
+        }
         s.transport.kind = kind;
     }
     Ok(s)

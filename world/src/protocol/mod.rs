@@ -324,6 +324,14 @@ impl WorldMachine {
         &self.plan
     }
 
+    /// The commands of the tick being collected that are not in yet (`None`: not
+    /// collecting). A gang driver waits for that many answers ([`vtolflock_common::gang`]).
+    /// A hint, as [`Self::awaits_command_from`] is.
+    #[must_use]
+    pub fn commands_owed(&self) -> Option<usize> {
+        (self.stage == Stage::Collect).then_some(self.pending)
+    }
+
     /// Whether the driver should read on from agent `i`'s command port now: not once its
     /// command of the tick being collected is in. It sends nothing more before its next
     /// sense sample, and whatever else is there (a new process's Ready) may wait a tick in

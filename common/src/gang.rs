@@ -1,0 +1,398 @@
+//! Gang wake-ups ([`crate::wake::WakeStrategy::Gang`]): one futex word per CPU's group of
+//! agents, and a count of answers that wakes the world once, when the last one is in.
+//!
+//! A wake-up chain costs every agent a `FUTEX_WAKE` of its successor, and a broadcast costs
+//! the world one per agent (and an iceoryx2 notify each). Here the agents of a group all
+//! sleep on their group's word: the world publishes their sense samples, then bumps the
+//! group's word and wakes the whole group with one `FUTEX_WAKE`. Each bump an agent sees is
+//! a turn handed to it, as a chain's token is: one with no new sample in its port is
+//! dropped, as a chain's is. Each agent answers by counting itself in ([`Gang::arrive`]);
+//! only the arrival that reaches the world's target ([`Gang::expect`]) notifies the world.
+//!
+//! The count is a hint, as the chains' tails are: the world still reads every command port
+//! and decides by what it finds. An arrival the world did not expect (a late agent of an
+//! earlier tick) can only wake it early; it then finds a command missing and sets a new
+//! target. A missing one (a dead agent) leaves it asleep until its watchdog, as a broken
+//! chain does.
+//!
+//! The segment is `/dev/shm/<run prefix>gang`, so the run's clean-up by prefix
+//! ([`crate::run::RunId::remove_all`]) removes it with iceoryx2's files.
+
+use crate::run::RunId;
+use std::ffi::CString;
+use std::io;
+use std::ptr::NonNull;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::Duration;
+
+/// Groups a segment holds: one per CPU a run plans for, at most.
+pub const MAX_GANGS: usize = 64;
+
+/// One cache-line pair per slot, so that no two groups' words (nor the count) share a line.
+const SLOT_BYTES: usize = 128;
+const SEGMENT_BYTES: usize = (MAX_GANGS + 1) * SLOT_BYTES;
+
+#[repr(C)]
+struct GroupSlot {
+    /// Bumped once per wake-up of the group: the futex word.
+    seq: AtomicU32,
+    /// Agents of the group inside `FUTEX_WAIT`: a bump without sleepers makes no syscall.
+    sleepers: AtomicU32,
+}
+
+#[repr(C)]
+struct CountSlot {
+    /// Answers counted in since the run began (wrapping).
+    arrived: AtomicU32,
+    /// The arrival that should wake the world.
+    target: AtomicU32,
+}
+
+/// A run's gang segment, mapped.
+#[derive(Debug)]
+pub struct Gang {
+    base: NonNull<u8>,
+}
+
+// SAFETY: the mapping is shared memory touched only through atomics; it stays mapped until
+// drop, whichever thread drops it.
+unsafe impl Send for Gang {}
+// SAFETY: as above: every access is an atomic operation.
+unsafe impl Sync for Gang {}
+
+impl Gang {
+    /// Opens the run's segment, creating it if this process is the first (the world and the
+    /// agents start in any order; a new segment is all zeros, which is a valid state).
+    ///
+    /// # Errors
+    /// The OS error of `shm_open`, `ftruncate` or `mmap`, with the segment's name.
+    pub fn open(run: &RunId) -> io::Result<Self> {
+        let name = format!("/{}gang", run.shm_prefix());
+        let cname = CString::new(name.clone()).map_err(io::Error::other)?;
+        let with_name = |e: io::Error| io::Error::new(e.kind(), format!("{name}: {e}"));
+        // SAFETY: a valid C string; the flags and mode are plain values.
+        let fd = unsafe { libc::shm_open(cname.as_ptr(), libc::O_RDWR | libc::O_CREAT, 0o600) };
+        if fd < 0 {
+            return Err(with_name(io::Error::last_os_error()));
+        }
+        // Every opener sets the same size: growing a new segment, a no-op on an existing one.
+        // SAFETY: fd is the descriptor just opened.
+        let sized = unsafe { libc::ftruncate(fd, SEGMENT_BYTES as libc::off_t) };
+        let err = (sized != 0).then(io::Error::last_os_error);
+        // SAFETY: a shared read-write mapping of the whole segment; fd is valid.
+        let addr = unsafe {
+            libc::mmap(
+                std::ptr::null_mut(),
+                SEGMENT_BYTES,
+                libc::PROT_READ | libc::PROT_WRITE,
+                libc::MAP_SHARED,
+                fd,
+                0,
+            )
+        };
+        let map_err = (addr == libc::MAP_FAILED).then(io::Error::last_os_error);
+        // SAFETY: fd is ours; the mapping (if any) does not need it.
+        unsafe { libc::close(fd) };
+        if let Some(e) = err.or(map_err) {
+            if addr != libc::MAP_FAILED {
+                // SAFETY: the mapping just made, of SEGMENT_BYTES.
+                unsafe { libc::munmap(addr, SEGMENT_BYTES) };
+            }
+            return Err(with_name(e));
+        }
+        let base = NonNull::new(addr.cast::<u8>())
+            .ok_or_else(|| with_name(io::Error::other("null mapping")))?;
+        Ok(Self { base })
+    }
+
+    fn group(&self, g: usize) -> &GroupSlot {
+        assert!(g < MAX_GANGS, "gang group {g} out of range");
+        // SAFETY: slot g lies inside the mapping (checked above), is 128-byte aligned in a
+        // page-aligned mapping, and holds only atomics, for which any bytes are valid.
+        unsafe { &*self.base.as_ptr().add(g * SLOT_BYTES).cast::<GroupSlot>() }
+    }
+
+    fn count(&self) -> &CountSlot {
+        // SAFETY: the last slot, inside the mapping, aligned, atomics only (as in `group`).
+        unsafe {
+            &*self
+                .base
+                .as_ptr()
+                .add(MAX_GANGS * SLOT_BYTES)
+                .cast::<CountSlot>()
+        }
+    }
+
+    /// Group `g`'s word now: read it before looking for work, then [`Self::wait`] on it.
+    #[must_use]
+    pub fn seq(&self, g: usize) -> u32 {
+        self.group(g).seq.load(Ordering::SeqCst)
+    }
+
+    /// Wakes every agent of group `g` that sleeps, and makes the next [`Self::wait`] of one
+    /// that does not yet return at once.
+    pub fn wake(&self, g: usize) {
+        let slot = self.group(g);
+        slot.seq.fetch_add(1, Ordering::SeqCst);
+        if slot.sleepers.load(Ordering::SeqCst) > 0 {
+            crate::futex::wake_all(&slot.seq);
+        }
+    }
+
+    /// Looks at group `g`'s word until it is not `seen` or `spin` is over, yielding the CPU
+    /// between looks, then sleeps for the rest of `timeout` if it still is: the word when it
+    /// returns, and whether the look caught the change. A signal returns early, as a
+    /// wake-up does.
+    pub fn await_change(
+        &self,
+        g: usize,
+        seen: u32,
+        spin: Duration,
+        timeout: Duration,
+    ) -> (u32, bool) {
+        if !spin.is_zero() {
+            let until = std::time::Instant::now() + spin;
+            loop {
+                let now = self.seq(g);
+                if now != seen {
+                    return (now, std::time::Instant::now() <= until);
+                }
+                if std::time::Instant::now() >= until {
+                    break;
+                }
+                // SAFETY: sched_yield has no preconditions.
+                unsafe { libc::sched_yield() };
+            }
+        }
+        (self.wait(g, seen, timeout), false)
+    }
+
+    /// Sleeps while group `g`'s word is still `seen`, at most `timeout`; the word when it
+    /// returns. A signal returns early, as a wake-up does.
+    pub fn wait(&self, g: usize, seen: u32, timeout: Duration) -> u32 {
+        let slot = self.group(g);
+        // The sleeper count goes up before the kernel compares the word, and the waker bumps
+        // the word before it reads the count (both SeqCst): one of them sees the other.
+        slot.sleepers.fetch_add(1, Ordering::SeqCst);
+        if slot.seq.load(Ordering::SeqCst) == seen {
+            crate::futex::wait(&slot.seq, seen, timeout);
+        }
+        slot.sleepers.fetch_sub(1, Ordering::SeqCst);
+        slot.seq.load(Ordering::SeqCst)
+    }
+
+    /// An agent has answered: whether it is the arrival the world waits for, and so must
+    /// wake it.
+    #[must_use]
+    pub fn arrive(&self) -> bool {
+        let c = self.count();
+        let now = c.arrived.fetch_add(1, Ordering::SeqCst).wrapping_add(1);
+        now == c.target.load(Ordering::SeqCst)
+    }
+
+    /// The count of answers now. The world reads it before it reads the command ports, and
+    /// hands it to [`Self::expect`] after: an answer it did not find there comes after this.
+    #[must_use]
+    pub fn arrivals(&self) -> u32 {
+        self.count().arrived.load(Ordering::SeqCst)
+    }
+
+    /// The world still lacks `owed` answers, none of them counted by `since` (an
+    /// [`Self::arrivals`] from before it last read the ports): the arrival `owed` after
+    /// `since` wakes it. Returns whether that many are in already; then it must not sleep,
+    /// since nobody will wake it.
+    #[must_use]
+    pub fn expect(&self, since: u32, owed: usize) -> bool {
+        let c = self.count();
+        let owed = owed as u32;
+        c.target.store(since.wrapping_add(owed), Ordering::SeqCst);
+        // An arrival before the store read the old target and woke nobody: count it here.
+        c.arrived.load(Ordering::SeqCst).wrapping_sub(since) >= owed
+    }
+}
+
+impl Drop for Gang {
+    fn drop(&mut self) {
+        // SAFETY: the mapping made in `open`, of SEGMENT_BYTES, no longer borrowed (every
+        // borrow is tied to &self).
+        unsafe { libc::munmap(self.base.as_ptr().cast(), SEGMENT_BYTES) };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::Arc;
+    use std::time::Instant;
+
+    struct Segment(RunId, Gang);
+
+    impl Segment {
+        fn new() -> Self {
+            let run = RunId::fresh();
+            let gang = Gang::open(&run).expect("open");
+            Self(run, gang)
+        }
+    }
+
+    impl Drop for Segment {
+        fn drop(&mut self) {
+            let _ = self.0.remove_all();
+        }
+    }
+
+    #[test]
+    fn two_openers_share_one_segment_and_the_run_cleanup_removes_it() {
+        let s = Segment::new();
+        let other = Gang::open(&s.0).expect("second open");
+        s.1.wake(3);
+        assert_eq!(other.seq(3), 1);
+        assert_eq!(other.seq(2), 0);
+        drop(other);
+        assert_eq!(s.0.leftovers().len(), 1, "{:?}", s.0.leftovers());
+        let removed = s.0.remove_all();
+        assert_eq!(removed.len(), 1);
+        assert!(s.0.leftovers().is_empty());
+    }
+
+    #[test]
+    fn a_wake_before_the_wait_is_not_lost() {
+        let s = Segment::new();
+        let seen = s.1.seq(0);
+        s.1.wake(0);
+        let t = Instant::now();
+        assert_eq!(s.1.wait(0, seen, Duration::from_secs(5)), seen + 1);
+        assert!(t.elapsed() < Duration::from_secs(1));
+    }
+
+    #[test]
+    fn a_look_catches_a_change_within_its_spin_and_a_sleep_one_after() {
+        let s = Arc::new(Segment::new());
+        s.1.wake(2);
+        assert_eq!(
+            s.1.await_change(2, 0, Duration::from_millis(50), Duration::from_secs(5)),
+            (1, true)
+        );
+        let waker = {
+            let s = Arc::clone(&s);
+            std::thread::spawn(move || {
+                std::thread::sleep(Duration::from_millis(40));
+                s.1.wake(2);
+            })
+        };
+        let (word, caught) =
+            s.1.await_change(2, 1, Duration::from_millis(1), Duration::from_secs(5));
+        waker.join().expect("waker");
+        assert_eq!((word, caught), (2, false));
+    }
+
+    #[test]
+    fn a_wait_without_a_wake_ends_at_its_timeout() {
+        let s = Segment::new();
+        let t = Instant::now();
+        assert_eq!(s.1.wait(1, 0, Duration::from_millis(30)), 0);
+        assert!(t.elapsed() >= Duration::from_millis(25));
+    }
+
+    #[test]
+    fn one_wake_rouses_every_sleeper_of_its_group_and_none_of_another() {
+        let s = Arc::new(Segment::new());
+        let sleeper = |g: usize| {
+            let s = Arc::clone(&s);
+            std::thread::spawn(move || s.1.wait(g, 0, Duration::from_secs(2)))
+        };
+        let woken: Vec<_> = (0..4).map(|_| sleeper(0)).collect();
+        let other = sleeper(1);
+        // Until all five sleep (or a generous while), then one wake of group 0.
+        let t = Instant::now();
+        while s.1.group(0).sleepers.load(Ordering::SeqCst) < 4
+            && t.elapsed() < Duration::from_secs(1)
+        {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        s.1.wake(0);
+        for h in woken {
+            assert_eq!(h.join().expect("sleeper"), 1);
+        }
+        let t = Instant::now();
+        assert_eq!(other.join().expect("other group"), 0);
+        assert!(
+            t.elapsed() > Duration::from_millis(500),
+            "group 1 woke with group 0"
+        );
+    }
+
+    #[test]
+    fn only_the_arrival_that_completes_the_owed_answers_wakes_the_world() {
+        let s = Segment::new();
+        let since = s.1.arrivals();
+        assert!(!s.1.expect(since, 3));
+        assert!(!s.1.arrive());
+        assert!(!s.1.arrive());
+        assert!(s.1.arrive());
+        // Nothing more owed: one more does not wake the world again.
+        assert!(!s.1.arrive());
+    }
+
+    #[test]
+    fn answers_in_before_the_world_expects_them_tell_it_not_to_sleep() {
+        let s = Segment::new();
+        // The world reads the count, then the ports (both answers not there yet)...
+        let since = s.1.arrivals();
+        // ...the two publish and count themselves in, seeing no target of theirs...
+        assert!(!s.1.arrive());
+        assert!(!s.1.arrive());
+        // ...and the world, owing two, must not sleep: nobody would wake it.
+        assert!(s.1.expect(since, 2));
+    }
+
+    #[test]
+    fn an_answer_read_before_it_was_counted_wakes_the_world_early_not_late() {
+        let s = Segment::new();
+        let since = s.1.arrivals();
+        // The world read agent a's command, but a counts itself in only now; b is owed.
+        assert!(!s.1.expect(since, 1));
+        assert!(s.1.arrive(), "a's count wakes the world early");
+        // It reads again, finds b missing, expects b from a fresh count.
+        let since = s.1.arrivals();
+        assert!(!s.1.expect(since, 1));
+        assert!(s.1.arrive(), "b wakes it");
+    }
+
+    #[test]
+    fn a_straggler_of_an_earlier_tick_only_wakes_the_world_early() {
+        let s = Segment::new();
+        // Tick k: three owed, one never answers in time; the world gives up on it.
+        let since = s.1.arrivals();
+        assert!(!s.1.expect(since, 3));
+        assert!(!s.1.arrive());
+        assert!(!s.1.arrive());
+        // Tick k+1: two owed. The straggler of tick k counts itself in first.
+        let since = s.1.arrivals();
+        assert!(!s.1.expect(since, 2));
+        assert!(!s.1.arrive());
+        assert!(s.1.arrive(), "woken one answer early");
+        let since = s.1.arrivals();
+        assert!(!s.1.expect(since, 1));
+        assert!(s.1.arrive(), "and again by the last");
+    }
+
+    #[test]
+    fn counts_wrap_around() {
+        let s = Segment::new();
+        s.1.count().arrived.store(u32::MAX - 1, Ordering::SeqCst);
+        let since = s.1.arrivals();
+        assert!(!s.1.expect(since, 3));
+        assert!(!s.1.arrive());
+        assert!(!s.1.arrive());
+        assert!(s.1.arrive());
+        assert_eq!(s.1.arrivals(), 1);
+    }
+
+    #[test]
+    #[should_panic(expected = "out of range")]
+    fn a_group_beyond_the_segment_is_refused() {
+        let s = Segment::new();
+        s.1.wake(MAX_GANGS);
+    }
+}
