@@ -410,6 +410,42 @@ fn the_chain_skeleton_hands_every_tick_down_its_chains() {
     assert_nothing_left(&sb, pid);
 }
 
+/// `--wake gang` beside the default `--transport both`: a gang sleeps on a futex word, so
+/// the bench runs its `ipc-futex` row, one group per CPU (at most N), and none on datagrams.
+#[test]
+fn a_gang_row_runs_on_futex_words_only() {
+    let sb = Sandbox::new("benchgang");
+    let (pid, doc) = bench_json(
+        &sb,
+        "lockstep",
+        &[
+            "--agents",
+            "2",
+            "--wake",
+            "gang",
+            "--ticks",
+            "300",
+            "--repeat",
+            "1",
+            "--handoff-samples",
+            "10",
+            "--handoff-warmup",
+            "1",
+        ],
+    );
+    let rows = doc["rows"].as_array().expect("framework rows");
+    assert_eq!(rows.len(), 1, "{doc}");
+    let r = &rows[0];
+    assert_eq!(r["transport"], "ipc-futex", "{r}");
+    assert_eq!(r["transport_used"], "ipc-futex", "{r}");
+    assert_eq!(r["wake"], "gang", "{r}");
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    assert_eq!(r["chains"], cpus.min(2), "{r}");
+    assert_eq!(r["pinned"], true, "{r}");
+    positive("gang ticks/s", &r["ticks_per_s"]);
+    assert_nothing_left(&sb, pid);
+}
+
 /// `bench exchange`: the three chain skeletons of each N (no terms, pub/sub, blackboard)
 /// tick through their run, checking every neighbour's tick k−1 terms, beside the floor; no
 /// process or namespace is left.

@@ -582,6 +582,15 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
         if !args.floors_only {
             for kind in args.transport.kinds() {
                 for wake in &args.wake {
+                    // A gang sleeps on a futex word: there is no gang row on datagrams.
+                    if wake == "gang" && kind != TransportKind::IpcFutex {
+                        if n == smallest {
+                            tracing::warn!(
+                                "--wake gang runs on ipc-futex only: no {kind} row for it"
+                            );
+                        }
+                        continue;
+                    }
                     for &spin_us in &spins {
                         let scenario = swarm(n, wake, spin_us, kind, ticks).with_context(|| {
                             format!("bench scenario N = {n}, wake = {wake}, transport = {kind}")
