@@ -15,13 +15,12 @@
 //! target. A missing one (a dead agent) leaves it asleep until its watchdog, as a broken
 //! chain does.
 //!
-//! The segment is `/dev/shm/<run prefix>gang`, so the run's clean-up by prefix
-//! ([`crate::run::RunId::remove_all`]) removes it with iceoryx2's files.
+//! The segment is `/dev/shm/<run prefix>gang` ([`crate::shm_map`]), so the run's clean-up by
+//! prefix removes it with iceoryx2's files.
 
 use crate::run::RunId;
-use std::ffi::CString;
+use crate::shm_map::{self, Creation, ShmMap};
 use std::io;
-use std::ptr::NonNull;
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::Duration;
 
@@ -51,72 +50,32 @@ struct CountSlot {
 /// A run's gang segment, mapped.
 #[derive(Debug)]
 pub struct Gang {
-    base: NonNull<u8>,
+    map: ShmMap,
 }
-
-// SAFETY: the mapping is shared memory touched only through atomics; it stays mapped until
-// drop, whichever thread drops it.
-unsafe impl Send for Gang {}
-// SAFETY: as above: every access is an atomic operation.
-unsafe impl Sync for Gang {}
 
 impl Gang {
     /// Opens the run's segment, creating it if this process is the first (the world and the
     /// agents start in any order; a new segment is all zeros, which is a valid state).
     ///
     /// # Errors
-    /// The OS error of `shm_open`, `ftruncate` or `mmap`, with the segment's name.
+    /// The OS error of opening, sizing or mapping it, with its path.
     pub fn open(run: &RunId) -> io::Result<Self> {
-        let name = format!("/{}gang", run.shm_prefix());
-        let cname = CString::new(name.clone()).map_err(io::Error::other)?;
-        let with_name = |e: io::Error| io::Error::new(e.kind(), format!("{name}: {e}"));
-        // SAFETY: a valid C string; the flags and mode are plain values.
-        let fd = unsafe { libc::shm_open(cname.as_ptr(), libc::O_RDWR | libc::O_CREAT, 0o600) };
-        if fd < 0 {
-            return Err(with_name(io::Error::last_os_error()));
-        }
-        // Every opener sets the same size: growing a new segment, a no-op on an existing one.
-        // SAFETY: fd is the descriptor just opened.
-        let sized = unsafe { libc::ftruncate(fd, SEGMENT_BYTES as libc::off_t) };
-        let err = (sized != 0).then(io::Error::last_os_error);
-        // SAFETY: a shared read-write mapping of the whole segment; fd is valid.
-        let addr = unsafe {
-            libc::mmap(
-                std::ptr::null_mut(),
-                SEGMENT_BYTES,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                fd,
-                0,
-            )
-        };
-        let map_err = (addr == libc::MAP_FAILED).then(io::Error::last_os_error);
-        // SAFETY: fd is ours; the mapping (if any) does not need it.
-        unsafe { libc::close(fd) };
-        if let Some(e) = err.or(map_err) {
-            if addr != libc::MAP_FAILED {
-                // SAFETY: the mapping just made, of SEGMENT_BYTES.
-                unsafe { libc::munmap(addr, SEGMENT_BYTES) };
-            }
-            return Err(with_name(e));
-        }
-        let base = NonNull::new(addr.cast::<u8>())
-            .ok_or_else(|| with_name(io::Error::other("null mapping")))?;
-        Ok(Self { base })
+        let map = ShmMap::open(&shm_map::path(run, "gang"), SEGMENT_BYTES, Creation::Either)?;
+        Ok(Self { map })
     }
 
     fn group(&self, g: usize) -> &GroupSlot {
         assert!(g < MAX_GANGS, "gang group {g} out of range");
         // SAFETY: slot g lies inside the mapping (checked above), is 128-byte aligned in a
         // page-aligned mapping, and holds only atomics, for which any bytes are valid.
-        unsafe { &*self.base.as_ptr().add(g * SLOT_BYTES).cast::<GroupSlot>() }
+        unsafe { &*self.map.as_ptr().add(g * SLOT_BYTES).cast::<GroupSlot>() }
     }
 
     fn count(&self) -> &CountSlot {
         // SAFETY: the last slot, inside the mapping, aligned, atomics only (as in `group`).
         unsafe {
             &*self
-                .base
+                .map
                 .as_ptr()
                 .add(MAX_GANGS * SLOT_BYTES)
                 .cast::<CountSlot>()
@@ -208,14 +167,6 @@ impl Gang {
         c.target.store(since.wrapping_add(owed), Ordering::SeqCst);
         // An arrival before the store read the old target and woke nobody: count it here.
         c.arrived.load(Ordering::SeqCst).wrapping_sub(since) >= owed
-    }
-}
-
-impl Drop for Gang {
-    fn drop(&mut self) {
-        // SAFETY: the mapping made in `open`, of SEGMENT_BYTES, no longer borrowed (every
-        // borrow is tied to &self).
-        unsafe { libc::munmap(self.base.as_ptr().cast(), SEGMENT_BYTES) };
     }
 }
 

@@ -19,6 +19,7 @@ pub mod rt;
 pub mod run;
 pub mod scenario;
 pub mod services;
+pub mod shm_map;
 pub mod spin;
 pub mod transport;
 pub mod vehicle;

@@ -21,34 +21,14 @@
  */
 #define _GNU_SOURCE
 #include <errno.h>
-#include <linux/futex.h>
 #include <sched.h>
-#include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/mman.h>
-#include <sys/syscall.h>
 #include <sys/wait.h>
-#include <time.h>
-#include <unistd.h>
 
-/* One slot per cache line pair, so that no two words share a line. */
-#define SLOT_WORDS 32
-
-static long long now_ns(void) {
-    struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
-    return (long long)t.tv_sec * 1000000000LL + t.tv_nsec;
-}
-
-static void futex_wait(_Atomic unsigned *w, unsigned seen) {
-    syscall(SYS_futex, w, FUTEX_WAIT, seen, NULL, NULL, 0);
-}
-
-static void futex_wake(_Atomic unsigned *w, int count) {
-    syscall(SYS_futex, w, FUTEX_WAKE, count, NULL, NULL, 0);
-}
+#include "futex_helpers.h"
 
 /* Waits until *w differs from *seen and takes the new value. */
 static void await_change(_Atomic unsigned *w, unsigned *seen) {

@@ -19,34 +19,14 @@
  */
 #define _GNU_SOURCE
 #include <errno.h>
-#include <linux/futex.h>
 #include <sched.h>
-#include <stdatomic.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 #include <sys/mman.h>
-#include <sys/syscall.h>
 #include <sys/wait.h>
-#include <time.h>
-#include <unistd.h>
 
-/* One slot per cache line pair, so that no two processes' words share a line. */
-#define SLOT_WORDS 32
-
-static long long now_ns(void) {
-    struct timespec t;
-    clock_gettime(CLOCK_MONOTONIC, &t);
-    return (long long)t.tv_sec * 1000000000LL + t.tv_nsec;
-}
-
-static void futex_wait(_Atomic unsigned *w, unsigned seen) {
-    syscall(SYS_futex, w, FUTEX_WAIT, seen, NULL, NULL, 0);
-}
-
-static void futex_wake(_Atomic unsigned *w) {
-    syscall(SYS_futex, w, FUTEX_WAKE, 1, NULL, NULL, 0);
-}
+#include "futex_helpers.h"
 
 int main(int argc, char **argv) {
     if (argc < 4) {
@@ -121,7 +101,7 @@ int main(int argc, char **argv) {
             }
             atomic_fetch_add(next, 1);
             if (use_futex) {
-                futex_wake(next);
+                futex_wake(next, 1);
             }
         }
         if (i == procs - 1) {
@@ -135,7 +115,7 @@ int main(int argc, char **argv) {
     }
     atomic_fetch_add(&slots[0], 1);
     if (use_futex) {
-        futex_wake(&slots[0]);
+        futex_wake(&slots[0], 1);
     }
     int status, failed = 0;
     while (wait(&status) > 0) {

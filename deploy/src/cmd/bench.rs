@@ -328,6 +328,14 @@ impl TransportChoice {
     }
 }
 
+/// The three skeletons of every N and poll budget, in the tables' order: datagram and futex
+/// broadcast, and futex woken in chains.
+const SKELETONS: [(TransportKind, SkeletonWake); 3] = [
+    (TransportKind::Ipc, SkeletonWake::Broadcast),
+    (TransportKind::IpcFutex, SkeletonWake::Broadcast),
+    (TransportKind::IpcFutex, SkeletonWake::Chain),
+];
+
 /// How a benchmark run's processes were woken, as the tables and the JSON report it.
 #[derive(Debug, Clone, Serialize)]
 pub(crate) struct TransportInfo {
@@ -630,12 +638,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
             .iter()
             .flat_map(|&spin| {
                 let spin = std::time::Duration::from_micros(spin);
-                [
-                    (TransportKind::Ipc, SkeletonWake::Broadcast),
-                    (TransportKind::IpcFutex, SkeletonWake::Broadcast),
-                    (TransportKind::IpcFutex, SkeletonWake::Chain),
-                ]
-                .map(|(kind, wake)| {
+                SKELETONS.map(|(kind, wake)| {
                     let exchange = super::bench_floor::Exchange::None;
                     (
                         SkeletonShape {
@@ -906,12 +909,7 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
     // The skeletons of N (datagram, futex, futex in chains) that wait as a row with poll
     // `spin` does (any, without).
     let skeletons = |n: usize, spin: Option<u64>| {
-        [
-            (TransportKind::Ipc, SkeletonWake::Broadcast),
-            (TransportKind::IpcFutex, SkeletonWake::Broadcast),
-            (TransportKind::IpcFutex, SkeletonWake::Chain),
-        ]
-        .map(|(kind, wake)| {
+        SKELETONS.map(|(kind, wake)| {
             doc.skeletons
                 .iter()
                 .find(|s| {
@@ -1057,30 +1055,26 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     let busy = |v: Option<f64>| v.map_or(String::new(), |v| format!(", busy {v:.2}"));
     // The datagram, futex and futex chain skeletons of N that poll `spin` µs, as three cells.
     let skeleton_cells = |n: usize, spin: u64| {
-        [
-            (TransportKind::Ipc, SkeletonWake::Broadcast),
-            (TransportKind::IpcFutex, SkeletonWake::Broadcast),
-            (TransportKind::IpcFutex, SkeletonWake::Chain),
-        ]
-        .map(|(kind, wake)| {
-            doc.skeletons
-                .iter()
-                .find(|s| {
-                    s.agents == n && s.transport == kind && s.wake == wake && s.spin_us == spin
-                })
-                .map_or_else(
-                    || "—".to_string(),
-                    |s| {
-                        format!(
-                            "{} / {}{}",
-                            us(s.world_cpu_us),
-                            us(s.agent_cpu_us),
-                            busy(s.cpu_busy)
-                        )
-                    },
-                )
-        })
-        .join(" | ")
+        SKELETONS
+            .map(|(kind, wake)| {
+                doc.skeletons
+                    .iter()
+                    .find(|s| {
+                        s.agents == n && s.transport == kind && s.wake == wake && s.spin_us == spin
+                    })
+                    .map_or_else(
+                        || "—".to_string(),
+                        |s| {
+                            format!(
+                                "{} / {}{}",
+                                us(s.world_cpu_us),
+                                us(s.agent_cpu_us),
+                                busy(s.cpu_busy)
+                            )
+                        },
+                    )
+            })
+            .join(" | ")
     };
     let _ = writeln!(
         out,

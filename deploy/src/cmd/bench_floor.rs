@@ -42,6 +42,7 @@ use vtolflock_common::run::RunId;
 use vtolflock_common::services::{
     self, EventPorts, Ipc, IpcFutex, PubSubPorts, TransportKind, TransportService, Woken, port_err,
 };
+use vtolflock_common::shm_map::{self, Creation, ShmMap};
 use vtolflock_common::spin::AdaptiveSpin;
 use vtolflock_common::wake::{Next, TransportParams, WakePlan, WakeStrategy, pin_to_cpu};
 
@@ -294,62 +295,29 @@ struct HandoffCell {
 const STOP: u32 = u32::MAX;
 const CELL_BYTES: usize = std::mem::size_of::<HandoffCell>();
 
-/// The cell's file: in `/dev/shm` under the run's prefix, so the namespace's removal takes it.
-fn cell_path(run: &RunId) -> std::path::PathBuf {
-    std::path::PathBuf::from(format!("/dev/shm/{}handoff", run.shm_prefix()))
-}
-
-/// A mapping of the cell; unmapped on drop (the file goes with the namespace).
+/// A mapping of the cell, whose file is the run's (`/dev/shm/<prefix>handoff`), so the
+/// namespace's removal takes it.
 struct CellMap {
-    ptr: *mut HandoffCell,
+    map: ShmMap,
 }
 
 impl CellMap {
     /// Maps the cell file, creating it (0600, zeroed) when `create`.
-    fn open(path: &std::path::Path, create: bool) -> Result<Self> {
-        use std::os::unix::fs::OpenOptionsExt;
-        use std::os::unix::io::AsRawFd;
-        let file = std::fs::OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create_new(create)
-            .mode(0o600)
-            .open(path)
-            .with_context(|| format!("opening {}", path.display()))?;
-        file.set_len(CELL_BYTES as u64)
-            .with_context(|| format!("sizing {}", path.display()))?;
-        // SAFETY: a shared mapping of a file of CELL_BYTES we just opened read-write; the
-        // mapping outlives the fd, and is unmapped in Drop.
-        let ptr = unsafe {
-            libc::mmap(
-                std::ptr::null_mut(),
-                CELL_BYTES,
-                libc::PROT_READ | libc::PROT_WRITE,
-                libc::MAP_SHARED,
-                file.as_raw_fd(),
-                0,
-            )
+    fn open(run: &RunId, create: bool) -> Result<Self> {
+        let how = if create {
+            Creation::New
+        } else {
+            Creation::Existing
         };
-        if ptr == libc::MAP_FAILED {
-            return Err(std::io::Error::last_os_error())
-                .with_context(|| format!("mapping {}", path.display()));
-        }
-        Ok(Self {
-            ptr: ptr.cast::<HandoffCell>(),
-        })
+        let map = ShmMap::open(&shm_map::path(run, "handoff"), CELL_BYTES, how)
+            .context("the hand-off cell")?;
+        Ok(Self { map })
     }
 
     fn cell(&self) -> &HandoffCell {
         // SAFETY: the mapping is page-aligned, CELL_BYTES long, zero-initialised by the
         // file (a valid HandoffCell: all atomics), and lives as long as `self`.
-        unsafe { &*self.ptr }
-    }
-}
-
-impl Drop for CellMap {
-    fn drop(&mut self) {
-        // SAFETY: the mapping made in `open`, not used after this.
-        unsafe { libc::munmap(self.ptr.cast(), CELL_BYTES) };
+        unsafe { &*self.map.as_ptr().cast::<HandoffCell>() }
     }
 }
 
@@ -432,7 +400,7 @@ pub fn handoff(
     };
     match mechanism {
         Handoff::Futex => {
-            let map = CellMap::open(&cell_path(&guard.run), true)?;
+            let map = CellMap::open(&guard.run, true)?;
             let cell = map.cell();
             let args = peer_args(&guard.run);
             guard.spawn(&args)?;
@@ -548,7 +516,7 @@ pub fn handoff_peer(args: HandoffPeerArgs) -> Result<u8> {
             output.flush()?;
         }
     }
-    let map = CellMap::open(&cell_path(&run), false)?;
+    let map = CellMap::open(&run, false)?;
     let cell = map.cell();
     cell.turn.store(1, Ordering::Release);
     futex::wake_one(&cell.turn);
