@@ -82,16 +82,6 @@ impl ShmMap {
     pub fn as_ptr(&self) -> *mut u8 {
         self.ptr.as_ptr()
     }
-
-    #[must_use]
-    pub fn len(&self) -> usize {
-        self.len
-    }
-
-    #[must_use]
-    pub fn is_empty(&self) -> bool {
-        self.len == 0
-    }
 }
 
 impl Drop for ShmMap {
@@ -127,7 +117,6 @@ mod tests {
             *a.as_ptr().add(7) = 42;
             assert_eq!(*c.as_ptr().add(7), 42);
         }
-        assert_eq!((a.len(), a.is_empty()), (64, false));
         drop((a, b, c));
         assert_eq!(
             run.leftovers(),

@@ -19,16 +19,14 @@
  * Prints the mean wall time per member per turn, µs, over the rounds after the first tenth
  * (which warm the caches up); forks and exits are not in it.
  */
-#define _GNU_SOURCE
+/* First: it defines _GNU_SOURCE, which the system headers must see. */
+#include "futex_helpers.h"
+
 #include <errno.h>
-#include <sched.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/mman.h>
 #include <sys/wait.h>
-
-#include "futex_helpers.h"
 
 /* Waits until *w differs from *seen and takes the new value. */
 static void await_change(_Atomic unsigned *w, unsigned *seen) {
@@ -65,20 +63,13 @@ int main(int argc, char **argv) {
         return 2;
     }
     /* Slots: one per member, then the gang word, the leader's word, the count. */
-    size_t bytes = (size_t)(procs + 3) * SLOT_WORDS * sizeof(unsigned);
-    _Atomic unsigned *slots =
-        mmap(NULL, bytes, PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
-    if (slots == MAP_FAILED) {
-        perror("mmap");
+    _Atomic unsigned *slots = map_slots((size_t)(procs + 3));
+    if (slots == NULL) {
         return 1;
     }
 #define SLOT(i) (&slots[(size_t)(i) * SLOT_WORDS])
     _Atomic unsigned *gang = SLOT(procs), *leader = SLOT(procs + 1), *count = SLOT(procs + 2);
-    cpu_set_t set;
-    CPU_ZERO(&set);
-    CPU_SET(cpu, &set);
-    if (sched_setaffinity(0, sizeof set, &set) != 0) {
-        perror("sched_setaffinity");
+    if (pin_to(cpu) != 0) {
         return 1;
     }
     for (int i = 0; i < procs; i++) {

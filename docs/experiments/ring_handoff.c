@@ -17,16 +17,15 @@
  * ROUNDS/10 (the rounds before warm the caches up) to the last member's last pass, ÷ the
  * hand-offs between, (ROUNDS − ROUNDS/10) × P. Forks and exits are not in it.
  */
-#define _GNU_SOURCE
+/* First: it defines _GNU_SOURCE, which the system headers must see. */
+#include "futex_helpers.h"
+
 #include <errno.h>
 #include <sched.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/mman.h>
 #include <sys/wait.h>
-
-#include "futex_helpers.h"
 
 int main(int argc, char **argv) {
     if (argc < 4) {
@@ -48,18 +47,11 @@ int main(int argc, char **argv) {
         return 2;
     }
     /* The members' slots, then one for the parent: members ready, and the end stamp. */
-    size_t bytes = (size_t)(procs + 1) * SLOT_WORDS * sizeof(unsigned);
-    _Atomic unsigned *slots =
-        mmap(NULL, bytes, PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS, -1, 0);
-    if (slots == MAP_FAILED) {
-        perror("mmap");
+    _Atomic unsigned *slots = map_slots((size_t)(procs + 1));
+    if (slots == NULL) {
         return 1;
     }
-    cpu_set_t set;
-    CPU_ZERO(&set);
-    CPU_SET(cpu, &set);
-    if (sched_setaffinity(0, sizeof set, &set) != 0) {
-        perror("sched_setaffinity");
+    if (pin_to(cpu) != 0) {
         return 1;
     }
     if (fifo) {
