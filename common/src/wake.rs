@@ -58,8 +58,9 @@ pub struct TransportParams {
     pub kind: crate::transport::TransportKind,
     /// Default `auto`.
     pub wake: WakeStrategy,
-    /// Number of chains (with `gang`: of groups); 0 picks by N and, for a small flock, by what a cross-CPU wake-up
-    /// costs here (see [`WakePlan::small_flock_chains`]). Default 0.
+    /// Number of chains (with `gang`: of groups); 0 picks by N and, for a small flock of
+    /// chains, by what a cross-CPU wake-up costs here (see [`WakePlan::small_flock_chains`]).
+    /// Default 0.
     pub chains: usize,
     /// Pin chain c (and its agents) to CPU c mod #CPUs, the world to CPU 0, counted inside
     /// the processes' CPU set (see [`pin_to_cpu`]). Default true.

@@ -17,6 +17,7 @@ use vtolflock_common::scenario::Scenario;
 use vtolflock_common::scenario::{FaultKind, FaultTarget};
 use vtolflock_common::services::{self, EventPorts, PubSubPorts, port_err};
 use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
+use vtolflock_common::wake::WakeStrategy;
 use vtolflock_world::event_log::{LoggedEvent, read_events};
 use vtolflock_world::report::{Outcome, RunReport};
 
@@ -72,6 +73,8 @@ pub struct Launched {
     pub injected: Vec<Injected>,
     /// The service type the processes ran on.
     pub transport: TransportKind,
+    /// How they woke each other: the plan the launcher resolved and handed every child.
+    pub wake: WakeStrategy,
     /// `run --host` on the world's host: what the bridge reported.
     pub bridge: Option<vtolflock_bridge::process::BridgeReport>,
     /// The world left its report yet exited with an error: it could not finish what it
@@ -506,6 +509,7 @@ fn launch_in<S: TransportService>(
     let children = s.agents.len() + 3;
     let server = ScenarioServer::new(&node, s, children)?;
     let resolved = server.resolved();
+    let wake = resolved.transport.wake;
     let status = services::status(&node)?.subscriber()?;
     let fault_requests = services::fault_request(&node)?.subscriber()?;
     let world_wake = services::world_wake(&node, services::Sizing::of(s))?.notifier()?;
@@ -908,6 +912,7 @@ fn launch_in<S: TransportService>(
         restarts,
         injected,
         transport: s.transport.kind,
+        wake,
         world_failed_after_report,
     })
 }

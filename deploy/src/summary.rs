@@ -145,6 +145,9 @@ pub struct RunContext {
     pub wall_time_s: f64,
     pub restarts: Vec<crate::launcher::Restart>,
     pub injected: Vec<crate::launcher::Injected>,
+    /// The wake-up the processes were handed ([`crate::launcher::Launched::wake`]); `None`
+    /// in-process.
+    pub wake: Option<vtolflock_common::wake::WakeStrategy>,
 }
 
 #[must_use]
@@ -163,8 +166,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         mode: s.mode.as_str(),
         runner: ctx.runner,
         transport: (ctx.runner == "processes").then(|| s.transport.kind.as_str()),
-        wake: (ctx.runner == "processes")
-            .then(|| s.transport.resolved(s.agents.len()).wake.as_str()),
+        wake: ctx.wake.map(vtolflock_common::wake::WakeStrategy::as_str),
         agents: s.agents.len(),
         agent_pids: ctx.agent_pids,
         world_pid: ctx.world_pid,
@@ -529,6 +531,7 @@ mod tests {
                 wall_time_s: 10.25,
                 restarts: Vec::new(),
                 injected: Vec::new(),
+                wake: None,
             },
         );
         let text = summary.to_text();

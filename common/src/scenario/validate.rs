@@ -343,6 +343,8 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
                 },
             ));
         }
+        // The rule below spells the limit out.
+        const _: () = assert!(crate::gang::MAX_GANGS == 64);
         if transport.chains > crate::gang::MAX_GANGS {
             return Err(c.err(
                 &[Key("transport"), Key("chains")],

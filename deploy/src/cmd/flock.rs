@@ -390,6 +390,7 @@ pub fn run(args: FlockArgs, format: Format) -> Result<u8> {
             wall_time_s: launched.wall_time.as_secs_f64(),
             restarts: launched.restarts.clone(),
             injected: launched.injected.clone(),
+            wake: Some(launched.wake),
         },
     );
     if let Some(hosts) = &s.hosts
@@ -505,6 +506,7 @@ pub fn sim(args: FlockArgs, format: Format) -> Result<u8> {
             wall_time_s: started.elapsed().as_secs_f64(),
             restarts: Vec::new(),
             injected: crate::launcher::Injected::scripted(&s),
+            wake: None,
         },
     );
     let code = finish(&s, &args, &report, &summary, format)?;
