@@ -14,7 +14,8 @@ use support::{Sandbox, assert_clean, json};
 
 const IN_FORMATION: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-realtime.toml");
 
-/// Misses add up per agent, and the rate is over every agent-tick.
+/// Misses add up per agent, and the rate is over every agent-tick against the clock (the
+/// warm-up's two ticks, collected as in lockstep, cannot miss).
 fn assert_misses_add_up(s: &serde_json::Value) {
     let rt = &s["realtime"];
     let per_agent: u64 = rt["misses"]
@@ -24,7 +25,10 @@ fn assert_misses_add_up(s: &serde_json::Value) {
         .map(|v| v.as_u64().expect("count"))
         .sum();
     assert_eq!(rt["total_misses"].as_u64(), Some(per_agent), "{rt}");
-    let ticks = s["ticks"].as_f64().expect("ticks");
+    let warmup = rt["warmup_ticks"].as_u64().expect("warm-up ticks");
+    let ticks = s["ticks"].as_u64().expect("ticks");
+    assert_eq!(warmup, ticks.min(2), "{rt}");
+    let ticks = (ticks - warmup) as f64;
     let rate = rt["miss_rate"].as_f64().expect("rate");
     assert!(
         (rate - per_agent as f64 / (ticks * 5.0)).abs() < 1e-12,

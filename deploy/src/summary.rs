@@ -93,7 +93,8 @@ pub struct Summary {
     /// CPU time per tick, µs, from the end of the first tick on: {world_us_per_tick,
     /// agent_us_per_tick (mean), agent_max_us_per_tick}; null in-process.
     pub cpu: Option<vtolflock_world::report::CpuReport>,
-    /// Real-time runs: {misses (per agent id), total_misses, miss_rate, overruns}; else null.
+    /// Real-time runs: {misses (per agent id), total_misses, miss_rate, overruns,
+    /// warmup_ticks}; else null.
     pub realtime: Option<RealtimeSummary>,
     /// `run --verify`: {sim_final_state_hash, matches}, the in-process simulator's run of the
     /// same scenario beside this one; null otherwise.
@@ -123,10 +124,13 @@ pub struct RealtimeSummary {
     /// Ticks whose command missed its deadline, by agent id.
     pub misses: BTreeMap<String, u64>,
     pub total_misses: u64,
-    /// total_misses / (ticks · agents).
+    /// total_misses / (ticks against the clock · agents).
     pub miss_rate: f64,
     /// Ticks the world itself started more than a period late.
     pub overruns: u64,
+    /// The first ticks, collected as in lockstep before the clock started: no deadline, so
+    /// never a miss.
+    pub warmup_ticks: u64,
 }
 
 /// Multi-host runs: one agent and the host it ran on.
@@ -229,6 +233,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
                 total_misses: total,
                 miss_rate: total as f64 / (rt.ticks.max(1) as f64 * s.agents.len().max(1) as f64),
                 overruns: rt.overruns,
+                warmup_ticks: rt.warmup_ticks,
             }
         }),
     }
@@ -324,10 +329,12 @@ impl Summary {
         if let Some(rt) = &self.realtime {
             let _ = writeln!(
                 o,
-                "deadlines      {} missed commands ({:.4} % of agent-ticks), {} world overruns",
+                "deadlines      {} missed commands ({:.4} % of agent-ticks), {} world overruns, \
+                 after {} warm-up ticks",
                 rt.total_misses,
                 100.0 * rt.miss_rate,
-                rt.overruns
+                rt.overruns,
+                rt.warmup_ticks
             );
         }
         if let Some(l) = &self.latency {

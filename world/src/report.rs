@@ -131,7 +131,12 @@ pub struct RealtimeReport {
     pub misses: Vec<u64>,
     /// Ticks the world started later than one period after their deadline.
     pub overruns: u64,
+    /// Ticks run against the clock (after the warm-up).
     pub ticks: u64,
+    /// Ticks collected as in lockstep before the clock started
+    /// ([`crate::protocol::WARMUP_TICKS`]).
+    #[serde(default)]
+    pub warmup_ticks: u64,
 }
 
 /// Why an agent was removed.

@@ -42,6 +42,14 @@ use vtolflock_common::wake::WakePlan;
 
 /// Real time: share of the period by which a tick's commands must be in.
 const COMMAND_BUDGET: f64 = 0.8;
+
+/// Real time: the ticks run before the clock starts, collected as in lockstep (every
+/// command in, the liveness watchdog), with the deadlines from the tick after. A process's
+/// first turns pay its page faults and its ports' first connections: in lockstep at N = 256,
+/// tick 0 took 26 ms and tick 1 8 ms against 6–7 ms from then on; under deadlines those two
+/// ticks, and the catch-up behind them, cost the first two or three ticks of every agent's
+/// commands (docs/benchmarks.md, "Real time with `--rt`").
+pub const WARMUP_TICKS: u64 = 2;
 /// Progress reports at most this often, ns.
 const STATUS_EVERY_NS: u64 = 100_000_000;
 /// Start-up progress at least this often, ns.
@@ -202,6 +210,17 @@ struct Deadlines {
     held_tick: Vec<Option<u64>>,
     /// The end of tick k's command budget.
     collect_until_ns: u64,
+    /// Ticks before the deadlines apply ([`WARMUP_TICKS`]).
+    warmup_ticks: u64,
+    /// t0 of the schedule (tick k starts at t0 + k·dt), fixed when the warm-up ends.
+    origin_ns: Option<u64>,
+}
+
+impl Deadlines {
+    /// Whether tick `k` runs against the clock (past the warm-up).
+    fn apply_at(&self, k: u64) -> bool {
+        k >= self.warmup_ticks
+    }
 }
 
 pub struct WorldMachine {
@@ -253,10 +272,13 @@ impl WorldMachine {
                 misses: vec![0; n],
                 overruns: 0,
                 ticks: 0,
+                warmup_ticks: 0,
             },
             last_heard: vec![0; n],
             held_tick: vec![None; n],
             collect_until_ns: 0,
+            warmup_ticks: WARMUP_TICKS,
+            origin_ns: None,
         });
         let planner = match &s.mission {
             Some(m) => Some(PlannerLink::new(MissionMonitor::new(m, n)?, m, s.rate_hz)),
@@ -386,7 +408,7 @@ impl WorldMachine {
             Stage::Sleep { until_ns } => Wait::Sleep {
                 until_ns: *until_ns,
             },
-            Stage::Collect => match &self.realtime {
+            Stage::Collect => match self.deadlines() {
                 Some(d) => Wait::Poll {
                     until_ns: d.collect_until_ns,
                 },
@@ -445,7 +467,8 @@ impl WorldMachine {
         }
         report.faults = self.faults;
         if let Some(mut d) = self.realtime {
-            d.report.ticks = report.ticks;
+            d.report.warmup_ticks = report.ticks.min(d.warmup_ticks);
+            d.report.ticks = report.ticks - d.report.warmup_ticks;
             report.realtime = Some(d.report);
         }
         report.latency = Some(LatencyReport {
@@ -454,6 +477,12 @@ impl WorldMachine {
             ..LatencyReport::default()
         });
         report
+    }
+
+    /// Real time, past the warm-up: tick k's deadlines; `None` in lockstep and while the
+    /// warm-up's ticks collect as lockstep does.
+    fn deadlines(&self) -> Option<&Deadlines> {
+        self.realtime.as_ref().filter(|d| d.apply_at(self.k))
     }
 
     /// When tick 0 began (the driver's clock), ns.
@@ -625,7 +654,7 @@ impl WorldMachine {
                     self.begin_collect(until_ns, now_ns, out);
                 }
             }
-            Stage::Collect => match &self.realtime {
+            Stage::Collect => match self.deadlines() {
                 Some(d) if now_ns >= d.collect_until_ns => self.close_collect(gone, now_ns, out),
                 Some(_) => {}
                 None => {

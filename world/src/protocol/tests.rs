@@ -329,7 +329,7 @@ fn a_termination_request_ends_a_run_as_interrupted_and_fails_a_start_up() {
 
 #[test]
 fn real_time_counts_misses_holds_commands_and_never_waits_past_the_budget() {
-    let s = scenario(4, "")
+    let s = scenario(WARMUP_TICKS + 4, "")
         .with_overrides(&vtolflock_common::scenario::Overrides {
             mode: Some(Mode::Realtime),
             ..Default::default()
@@ -337,29 +337,55 @@ fn real_time_counts_misses_holds_commands_and_never_waits_past_the_budget() {
         .expect("real time");
     let mut h = Harness::new(&s);
     h.all_ready(5);
-    // Tick 0 starts at once; its commands are due by 0.8 ms.
-    assert_eq!(h.m.wait(h.now), Wait::Poll { until_ns: 800_000 });
-    h.answer(&[0, 1, 2], 0);
+    // The warm-up collects as lockstep does: no budget, every command however late.
+    for k in 0..WARMUP_TICKS {
+        assert!(
+            matches!(h.m.wait(h.now), Wait::Events { .. }),
+            "warm-up tick {k} waits for its commands"
+        );
+        h.answer(&[0, 1, 2], k);
+        let acts = h.timeout_after(5 * MS_NS, &[]);
+        assert!(senses(&acts).is_empty(), "tick {k} still collects");
+        assert_eq!(senses(&h.answer(&[3, 4], k)).len(), 5, "tick {k} closed");
+    }
+    // The clock starts with the next tick, at once; its commands are due 0.8 ms later.
+    let t0 = h.now;
+    let w = WARMUP_TICKS;
+    assert_eq!(
+        h.m.wait(h.now),
+        Wait::Poll {
+            until_ns: t0 + 800_000
+        }
+    );
+    h.answer(&[0, 1, 2], w);
     let acts = h.timeout_after(800_000, &[]);
-    // The budget is spent: tick 1 is scheduled at 1 ms, with nothing waited for.
+    // The budget is spent: the next tick is scheduled at t0 + 1 ms, with nothing waited for.
     assert!(senses(&acts).is_empty());
-    assert_eq!(h.m.wait(h.now), Wait::Sleep { until_ns: MS_NS });
-    h.now = MS_NS;
+    assert_eq!(
+        h.m.wait(h.now),
+        Wait::Sleep {
+            until_ns: t0 + MS_NS
+        }
+    );
+    h.now = t0 + MS_NS;
     let acts = h.input(WorldInput::Timeout { gone: &[] });
     assert_eq!(senses(&acts).len(), 5);
-    // Late commands of tick 0 arrive during tick 1: held, still misses of tick 1.
-    h.answer(&[3, 4], 0);
+    // Late commands of tick w arrive during tick w + 1: held, still misses of tick w + 1.
+    h.answer(&[3, 4], w);
     h.timeout_after(800_000, &[]);
-    h.now = 2 * MS_NS;
+    h.now = t0 + 2 * MS_NS;
     h.input(WorldInput::Timeout { gone: &[] });
-    h.answer(&ALL, 2);
-    h.now = 3 * MS_NS;
+    h.answer(&ALL, w + 2);
+    h.now = t0 + 3 * MS_NS;
     h.input(WorldInput::Timeout { gone: &[] });
-    h.answer(&ALL, 3);
+    h.answer(&ALL, w + 3);
     assert_eq!(h.m.wait(h.now), Wait::Finished);
     let rt = h.m.into_report(0).realtime.expect("real-time report");
     assert_eq!(rt.misses, [1, 1, 1, 2, 2]);
-    assert_eq!(rt.ticks, 4);
+    assert_eq!(
+        (rt.ticks, rt.warmup_ticks, rt.overruns),
+        (4, WARMUP_TICKS, 0)
+    );
 }
 
 /// The launcher takes a world silent for a minute as hung, so a slow lockstep flock (here

@@ -194,17 +194,23 @@ impl WorldMachine {
 
     pub(super) fn after_frame(&mut self, now_ns: u64, out: &mut Vec<WorldAction>) {
         self.log_planner_events(out);
-        match &self.realtime {
-            Some(d) => {
-                // Tick k starts at t0 + k·dt (absolute, so lateness never drifts).
-                let start = self.loop_started_ns + d.period_ns.saturating_mul(self.k);
+        let k = self.k;
+        match &mut self.realtime {
+            Some(d) if d.apply_at(k) => {
+                // Tick k starts at t0 + k·dt (absolute, so lateness never drifts), t0 set
+                // so that the first tick past the warm-up starts now.
+                let origin = *d
+                    .origin_ns
+                    .get_or_insert(now_ns.saturating_sub(d.period_ns.saturating_mul(k)));
+                let start = origin + d.period_ns.saturating_mul(k);
                 if now_ns < start {
                     self.stage = Stage::Sleep { until_ns: start };
                 } else {
                     self.begin_collect(start, now_ns, out);
                 }
             }
-            None => self.begin_collect(now_ns, now_ns, out),
+            // Lockstep, and the warm-up of real time: the tick starts when the last ended.
+            _ => self.begin_collect(now_ns, now_ns, out),
         }
     }
 
