@@ -146,16 +146,17 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         }
     }
 
-    // Three skeletons per wait among the rows (N = 2: `ipc` polls 50 µs, `ipc-futex`
+    // Four skeletons per wait among the rows (N = 2: `ipc` polls 50 µs, `ipc-futex`
     // blocks), each waiting as the rows it is compared with: datagram and futex broadcast,
-    // and futex woken in the framework's chains.
+    // and futex woken in the framework's chains and in its gangs.
     let skeletons = doc["skeletons"].as_array().expect("skeleton rows");
-    assert_eq!(skeletons.len(), 6, "{doc}");
+    assert_eq!(skeletons.len(), 8, "{doc}");
     for spin in [0, 50] {
         for (transport, wake) in [
             ("ipc", "broadcast"),
             ("ipc-futex", "broadcast"),
             ("ipc-futex", "chain"),
+            ("ipc-futex", "gang"),
         ] {
             let s = skeletons
                 .iter()
@@ -188,6 +189,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             "vs_datagram_skeleton",
             "vs_futex_skeleton",
             "vs_chain_skeleton",
+            "vs_gang_skeleton",
             "tick_cost_per_agent_handoffs",
             "tick_cost_per_agent_pipe_handoffs",
             "world_cpu_us",
@@ -207,6 +209,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
             ("vs_datagram_skeleton", "ipc", "broadcast"),
             ("vs_futex_skeleton", "ipc-futex", "broadcast"),
             ("vs_chain_skeleton", "ipc-futex", "chain"),
+            ("vs_gang_skeleton", "ipc-futex", "gang"),
         ] {
             let s = skeletons
                 .iter()
@@ -289,7 +292,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         .split_once("Each run's ticks/s")
         .unwrap_or_else(|| panic!("no table of runs: {table}"));
     let runs: Vec<&str> = runs.lines().filter(|l| l.starts_with("| ")).collect();
-    assert_eq!(runs.len(), 1 + 2 + 6, "{table}");
+    assert_eq!(runs.len(), 1 + 2 + 8, "{table}");
     for row in &runs[1..] {
         let last = row.trim_end_matches('|').rsplit('|').next().unwrap_or("");
         let figures: Vec<&str> = last.split(',').map(str::trim).collect();
@@ -371,11 +374,13 @@ fn an_interrupted_bench_leaves_nothing() {
     assert_nothing_left(&sb, pid);
 }
 
-/// The chain skeleton at a size where its chains have members after their heads (N = 20:
-/// one chain per CPU, or one of 20): every tick completes (a member that answered a sample
-/// its predecessor had not yet handed on woke the world early, and the tick never ended).
+/// The chain and gang skeletons at a size where a chain has members after its head and a
+/// group more than one member (N = 20: one chain or group per CPU, or one of 20): every
+/// tick completes. (A chain member that answered a sample its predecessor had not yet
+/// handed on woke the world early, and the tick never ended; a gang's world that lost an
+/// arrival would sleep until the watchdog killed the run.)
 #[test]
-fn the_chain_skeleton_hands_every_tick_down_its_chains() {
+fn the_chain_and_gang_skeletons_hand_every_tick_to_every_member() {
     let sb = Sandbox::new("benchchain");
     let (pid, doc) = bench_json(
         &sb,
@@ -396,17 +401,19 @@ fn the_chain_skeleton_hands_every_tick_down_its_chains() {
             "--floors-only",
         ],
     );
-    let chain = doc["skeletons"]
-        .as_array()
-        .expect("skeleton rows")
-        .iter()
-        .find(|s| s["wake"] == "chain")
-        .unwrap_or_else(|| panic!("no chain skeleton in {doc}"));
-    assert_eq!(chain["agents"], 20, "{chain}");
-    assert_eq!(chain["transport"], "ipc-futex", "{chain}");
-    assert_eq!(chain["ticks"], 600, "{chain}");
-    positive("chain skeleton ticks/s", &chain["ticks_per_s"]);
-    positive("chain skeleton agent CPU", &chain["agent_cpu_us"]);
+    for wake in ["chain", "gang"] {
+        let s = doc["skeletons"]
+            .as_array()
+            .expect("skeleton rows")
+            .iter()
+            .find(|s| s["wake"] == wake)
+            .unwrap_or_else(|| panic!("no {wake} skeleton in {doc}"));
+        assert_eq!(s["agents"], 20, "{s}");
+        assert_eq!(s["transport"], "ipc-futex", "{s}");
+        assert_eq!(s["ticks"], 600, "{s}");
+        positive("skeleton ticks/s", &s["ticks_per_s"]);
+        positive("skeleton agent CPU", &s["agent_cpu_us"]);
+    }
     assert_nothing_left(&sb, pid);
 }
 

@@ -19,16 +19,17 @@ pub enum BenchCommand {
     ///
     /// The floors: a raw hand-off (two processes passing a turn back and forth through one
     /// futex word, and through a pipe each way as `perf bench sched pipe`; one-way µs, both
-    /// pinned to one CPU, and across two CPUs for reference), and three bare
+    /// pinned to one CPU, and across two CPUs for reference), and four bare
     /// lockstep skeletons with the same N agent processes on raw iceoryx2: each tick the world
     /// publishes one sample to every agent and wakes it, every agent answers with one sample
     /// and wakes the world; one on `ipc` (unix-datagram events), one on `ipc-futex` (futex
-    /// events), and a third on `ipc-futex` woken by the framework's chains (pinned: the world
-    /// wakes the heads, each agent its successor, the tails the world), which is what that
-    /// pattern costs with none of the framework's work (the default on `ipc`; `ipc-futex`
-    /// now wakes gangs, which no skeleton copies yet). The skeletons wait as the
+    /// events), and two more on `ipc-futex` woken as the framework wakes its agents, which is
+    /// what each pattern costs with none of the framework's work: in chains (pinned: the world
+    /// wakes the heads, each agent its successor, the tails the world; the default on `ipc`)
+    /// and in gangs (pinned: one futex word per CPU's group, bumped once a tick, the last
+    /// answer waking the world; the default on `ipc-futex`). The skeletons wait as the
     /// framework rows they are compared with: blocking, or with the same adaptive poll first
-    /// (three skeletons per poll budget among the rows; at the defaults, 50 µs up to 64
+    /// (four skeletons per poll budget among the rows; at the defaults, 50 µs up to 64
     /// agents, blocking above). The framework: a flock on a ring graph at 1 kHz, every agent
     /// its own process, tick loop only (start-up excluded). Each figure is the
     /// median of `--repeat` runs, framework and skeletons taking turns: a round runs each
@@ -49,11 +50,11 @@ pub enum BenchCommand {
     /// "rows": [{"agents", "transport",
     /// "transport_used", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s",
     /// "real_time_factor", "ticks_per_s", "ticks_per_s_runs", "tick_wall_us", "vs_datagram_skeleton",
-    /// "vs_futex_skeleton", "vs_chain_skeleton", "tick_cost_per_agent_handoffs",
+    /// "vs_futex_skeleton", "vs_chain_skeleton", "vs_gang_skeleton", "tick_cost_per_agent_handoffs",
     /// "tick_cost_per_agent_pipe_handoffs", "world_cpu_us", "agent_cpu_us",
     /// "agent_max_cpu_us", "cpu_busy"}]},
     /// where "mechanism" is "futex" | "pipe", "placement" is "same-cpu" | "across-cpus", a
-    /// skeleton's "wake" is "broadcast" | "chain",
+    /// skeleton's "wake" is "broadcast" | "chain" | "gang",
     /// "cpus" is [this process, peer], "one_way" is {"count",
     /// "p50_us", "p90_us", "p99_us", "p999_us", "max_us"}, "transport" is "ipc" | "ipc-futex"
     /// ("transport_used": what the framework's processes ran on), and the ratios are null when
@@ -328,12 +329,13 @@ impl TransportChoice {
     }
 }
 
-/// The three skeletons of every N and poll budget, in the tables' order: datagram and futex
-/// broadcast, and futex woken in chains.
-const SKELETONS: [(TransportKind, SkeletonWake); 3] = [
+/// The four skeletons of every N and poll budget, in the tables' order: datagram and futex
+/// broadcast, and futex woken in chains and in gangs.
+const SKELETONS: [(TransportKind, SkeletonWake); 4] = [
     (TransportKind::Ipc, SkeletonWake::Broadcast),
     (TransportKind::IpcFutex, SkeletonWake::Broadcast),
     (TransportKind::IpcFutex, SkeletonWake::Chain),
+    (TransportKind::IpcFutex, SkeletonWake::Gang),
 ];
 
 /// How a benchmark run's processes were woken, as the tables and the JSON report it.
@@ -425,6 +427,8 @@ struct Row {
     vs_futex_skeleton: Option<f64>,
     /// ÷ the futex skeleton woken in the framework's chains.
     vs_chain_skeleton: Option<f64>,
+    /// ÷ the futex skeleton woken in the framework's gangs.
+    vs_gang_skeleton: Option<f64>,
     /// Tick wall time ÷ N ÷ the same-CPU futex hand-off's p50.
     tick_cost_per_agent_handoffs: Option<f64>,
     /// The same in same-CPU pipe hand-offs (`perf bench sched pipe`'s unit).
@@ -838,6 +842,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                 vs_datagram_skeleton: vs(TransportKind::Ipc, SkeletonWake::Broadcast),
                 vs_futex_skeleton: vs(TransportKind::IpcFutex, SkeletonWake::Broadcast),
                 vs_chain_skeleton: vs(TransportKind::IpcFutex, SkeletonWake::Chain),
+                vs_gang_skeleton: vs(TransportKind::IpcFutex, SkeletonWake::Gang),
                 tick_cost_per_agent_handoffs: futex_us
                     .map(|h| tick_wall_us / n.max(1) as f64 / h.max(1e-9)),
                 tick_cost_per_agent_pipe_handoffs: pipe_us
@@ -923,11 +928,11 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
     };
     let _ = writeln!(
         out,
-        "| N | transport | wake | framework ticks/s | datagram skeleton ticks/s | futex skeleton ticks/s | futex chain skeleton ticks/s | framework ÷ datagram | framework ÷ futex | framework ÷ chain | futex ÷ datagram | chain ÷ datagram | per-agent tick cost (futex / pipe hand-offs) |"
+        "| N | transport | wake | framework ticks/s | datagram skeleton ticks/s | futex skeleton ticks/s | futex chain skeleton ticks/s | futex gang skeleton ticks/s | framework ÷ datagram | framework ÷ futex | framework ÷ chain | framework ÷ gang | futex ÷ datagram | chain ÷ datagram | gang ÷ datagram | per-agent tick cost (futex / pipe hand-offs) |"
     );
     let _ = writeln!(
         out,
-        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     );
     let mut sizes: Vec<usize> = doc.skeletons.iter().map(|s| s.agents).collect();
     sizes.extend(doc.rows.iter().map(|r| r.agents));
@@ -938,15 +943,17 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
     let mut not_wired = false;
     for n in sizes {
         let floors = |out: &mut String, lead: String| {
-            let [d, f, c] = skeletons(n, None);
+            let [d, f, c, g] = skeletons(n, None);
             let _ = writeln!(
                 out,
-                "{lead} {} | {} | {} | — | — | — | {} | {} | — |",
+                "{lead} {} | {} | {} | {} | — | — | — | — | {} | {} | {} | — |",
                 fmt_opt(d, rate),
                 fmt_opt(f, rate),
                 fmt_opt(c, rate),
+                fmt_opt(g, rate),
                 fmt_opt(d.zip(f).map(|(d, f)| f / d), ratio),
-                fmt_opt(d.zip(c).map(|(d, c)| c / d), ratio)
+                fmt_opt(d.zip(c).map(|(d, c)| c / d), ratio),
+                fmt_opt(d.zip(g).map(|(d, g)| g / d), ratio)
             );
         };
         let rows: Vec<&Row> = doc.rows.iter().filter(|r| r.agents == n).collect();
@@ -954,7 +961,7 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
             floors(&mut out, format!("| {n} | — | — | — |"));
         }
         for r in rows {
-            let [d, f, c] = skeletons(n, Some(r.info.spin_us));
+            let [d, f, c, g] = skeletons(n, Some(r.info.spin_us));
             let transport = if r.transport == r.transport_used {
                 r.transport.to_string()
             } else {
@@ -963,17 +970,20 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
             };
             let _ = writeln!(
                 out,
-                "| {n} | {transport} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {n} | {transport} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 r.info.label(),
                 r.ticks_per_s,
                 fmt_opt(d, rate),
                 fmt_opt(f, rate),
                 fmt_opt(c, rate),
+                fmt_opt(g, rate),
                 fmt_opt(r.vs_datagram_skeleton, ratio),
                 fmt_opt(r.vs_futex_skeleton, ratio),
                 fmt_opt(r.vs_chain_skeleton, ratio),
+                fmt_opt(r.vs_gang_skeleton, ratio),
                 fmt_opt(d.zip(f).map(|(d, f)| f / d), ratio),
                 fmt_opt(d.zip(c).map(|(d, c)| c / d), ratio),
+                fmt_opt(d.zip(g).map(|(d, g)| g / d), ratio),
                 match (
                     r.tick_cost_per_agent_handoffs,
                     r.tick_cost_per_agent_pipe_handoffs
@@ -1044,6 +1054,7 @@ fn skeleton_name(kind: TransportKind, wake: SkeletonWake) -> &'static str {
         (TransportKind::Ipc, _) => "datagram skeleton",
         (TransportKind::IpcFutex, SkeletonWake::Broadcast) => "futex skeleton",
         (TransportKind::IpcFutex, SkeletonWake::Chain) => "futex chain skeleton",
+        (TransportKind::IpcFutex, SkeletonWake::Gang) => "futex gang skeleton",
     }
 }
 
@@ -1053,7 +1064,8 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     use std::fmt::Write;
     let us = |v: Option<f64>| fmt_opt(v, |v| format!("{v:.1}"));
     let busy = |v: Option<f64>| v.map_or(String::new(), |v| format!(", busy {v:.2}"));
-    // The datagram, futex and futex chain skeletons of N that poll `spin` µs, as three cells.
+    // The datagram, futex, futex chain and futex gang skeletons of N that poll `spin` µs, as
+    // four cells.
     let skeleton_cells = |n: usize, spin: u64| {
         SKELETONS
             .map(|(kind, wake)| {
@@ -1082,9 +1094,9 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     );
     let _ = writeln!(
         out,
-        "| N | transport | framework world / agent (max) | datagram skeleton world / agent | futex skeleton world / agent | futex chain skeleton world / agent |"
+        "| N | transport | framework world / agent (max) | datagram skeleton world / agent | futex skeleton world / agent | futex chain skeleton world / agent | futex gang skeleton world / agent |"
     );
-    let _ = writeln!(out, "|---:|---|---:|---:|---:|---:|");
+    let _ = writeln!(out, "|---:|---|---:|---:|---:|---:|---:|");
     for r in &doc.rows {
         let _ = writeln!(
             out,
@@ -1236,6 +1248,7 @@ mod tests {
             vs_datagram_skeleton: Some(0.5),
             vs_futex_skeleton: Some(0.25),
             vs_chain_skeleton: Some(0.2),
+            vs_gang_skeleton: Some(0.1),
             tick_cost_per_agent_handoffs: Some(10.0),
             tick_cost_per_agent_pipe_handoffs: None,
             world_cpu_us: Some(40.0),
@@ -1307,6 +1320,19 @@ mod tests {
                     agent_cpu_us: Some(4.0),
                     cpu_busy: Some(0.95),
                 },
+                SkeletonRow {
+                    agents: 5,
+                    transport: TransportKind::IpcFutex,
+                    wake: SkeletonWake::Gang,
+                    spin_us: 50,
+                    ticks: 10,
+                    loop_wall_s: 0.000125,
+                    ticks_per_s: 80_000.0,
+                    ticks_per_s_runs: vec![80_000.0],
+                    world_cpu_us: Some(6.0),
+                    agent_cpu_us: Some(2.0),
+                    cpu_busy: None,
+                },
             ],
             rows: vec![row(TransportKind::Ipc), row(TransportKind::IpcFutex)],
         };
@@ -1314,7 +1340,7 @@ mod tests {
         let (speed, cpu) = t.split_once("CPU time per tick").expect("two tables");
         assert!(
             cpu.contains(
-                "| 5 | ipc | 40.0 / 12.5 (30.0), busy 0.90 | 20.0 / 8.0 | 10.0 / — | 5.0 / 4.0, busy 0.95 |"
+                "| 5 | ipc | 40.0 / 12.5 (30.0), busy 0.90 | 20.0 / 8.0 | 10.0 / — | 5.0 / 4.0, busy 0.95 | 6.0 / 2.0 |"
             ),
             "{t}"
         );
@@ -1322,7 +1348,7 @@ mod tests {
         assert_eq!(rows.len(), 3, "{t}");
         let cells = rows[0].matches('|').count();
         assert!(rows.iter().all(|r| r.matches('|').count() == cells), "{t}");
-        assert!(t.contains("| 5 | ipc | broadcast, spin 50 µs | 10000 | 20000 | 40000 | 50000 | 0.50× | 0.25× | 0.20× | 2.00× | 2.50× | 10.0 / — |"), "{t}");
+        assert!(t.contains("| 5 | ipc | broadcast, spin 50 µs | 10000 | 20000 | 40000 | 50000 | 80000 | 0.50× | 0.25× | 0.20× | 0.10× | 2.00× | 2.50× | 4.00× | 10.0 / — |"), "{t}");
         assert!(
             t.contains("ipc-futex (ran ipc)*") && t.contains("\n* the process drivers"),
             "{t}"
@@ -1353,13 +1379,16 @@ mod tests {
             skeletons: vec![
                 skeleton(TransportKind::Ipc, SkeletonWake::Broadcast, 700.0, 18.0),
                 skeleton(TransportKind::IpcFutex, SkeletonWake::Chain, 178.0, 14.6),
+                skeleton(TransportKind::IpcFutex, SkeletonWake::Gang, 190.0, 9.1),
             ],
             rows: Vec::new(),
         };
         let t = lockstep_table(&doc);
         let (_, cpu) = t.split_once("CPU time per tick").expect("two tables");
         assert!(
-            cpu.contains("| 100 | — | — | 700.0 / 18.0, busy 0.80 | — | 178.0 / 14.6, busy 0.80 |"),
+            cpu.contains(
+                "| 100 | — | — | 700.0 / 18.0, busy 0.80 | — | 178.0 / 14.6, busy 0.80 | 190.0 / 9.1, busy 0.80 |"
+            ),
             "{t}"
         );
         assert_eq!(

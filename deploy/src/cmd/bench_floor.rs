@@ -13,8 +13,9 @@
 //!   membership: the naive design on raw iceoryx2, once per [`TransportKind`], waiting as the
 //!   framework rows they stand beside: blocking (`blocking_wait`: a socket `recv` for
 //!   datagrams, a futex sleep for futexes), or after the same adaptive poll
-//!   ([`AdaptiveSpin`]). A third is woken by the framework's chains ([`SkeletonWake::Chain`]),
-//!   and `bench exchange` adds a ring of terms to that one ([`Exchange`]).
+//!   ([`AdaptiveSpin`]). Two more are woken as the framework wakes its agents: in its chains
+//!   ([`SkeletonWake::Chain`]), and in its gangs ([`SkeletonWake::Gang`]); `bench exchange`
+//!   adds a ring of terms to the chain one ([`Exchange`]).
 //!
 //! Every run gets its own namespace (`RunId::fresh`); a guard kills its peers by pid if they
 //! are still there, reaps them, restores this process's CPU affinity and removes the
@@ -34,6 +35,7 @@ use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use vtolflock_common::events::Signal;
 use vtolflock_common::futex;
+use vtolflock_common::gang::Gang;
 use vtolflock_common::latency::{HopRecorder, HopStats};
 use vtolflock_common::messages::{SKELETON_FLAG_STOP, SKELETON_READY, SkeletonMsg, monotonic_ns};
 use vtolflock_common::role::Role;
@@ -120,6 +122,10 @@ pub struct SkeletonAgentArgs {
     /// Pin to this CPU of the wake plan (as `wake::pin_to_cpu` counts them).
     #[arg(long)]
     pub cpu: Option<usize>,
+    /// Sleep on this group's word of the run's gang segment, and count the answer in there
+    /// (a gang member); without it, wait on the agent's listener.
+    #[arg(long, conflicts_with = "next")]
+    pub gang: Option<usize>,
     /// Also pass terms to and from the two ring neighbours each tick (`bench exchange`).
     #[arg(long, value_enum, default_value_t = Exchange::None)]
     pub exchange: Exchange,
@@ -178,6 +184,11 @@ pub enum SkeletonWake {
     /// pins them); each agent wakes its successor, the tails wake the world. The same
     /// pattern as the framework's, with none of its work.
     Chain,
+    /// The framework's gangs (`vtolflock_common::gang`, pinned per group as it pins them):
+    /// one futex word per CPU's group, bumped once per tick; every answer counts itself in,
+    /// and only the last one wakes the world. The default on `ipc-futex`, with none of its
+    /// work.
+    Gang,
 }
 
 /// Owns one floor's namespace, peers and this process's affinity (see the module doc).
@@ -574,15 +585,21 @@ pub fn skeleton(shape: SkeletonShape, n: usize, ticks: u64, warmup: u64) -> Resu
     }
 }
 
-/// The framework's wake plan for `n` agents on chains, as `shape` waits.
-fn chain_plan(shape: SkeletonShape, n: usize) -> WakePlan {
+/// The framework's wake plan for `n` agents in chains or gangs, as `shape` waits; `None`
+/// for a broadcast.
+fn wake_plan(shape: SkeletonShape, n: usize) -> Option<WakePlan> {
+    let wake = match shape.wake {
+        SkeletonWake::Broadcast => return None,
+        SkeletonWake::Chain => WakeStrategy::Chain,
+        SkeletonWake::Gang => WakeStrategy::Gang,
+    };
     let params = TransportParams {
         kind: shape.kind,
-        wake: WakeStrategy::Chain,
+        wake,
         spin_us: Some(u64::try_from(shape.spin.as_micros()).unwrap_or(u64::MAX)),
         ..TransportParams::default()
     };
-    WakePlan::new(n, &params.resolved(n))
+    Some(WakePlan::new(n, &params.resolved(n)))
 }
 
 fn skeleton_world<S: TransportService>(
@@ -594,8 +611,19 @@ fn skeleton_world<S: TransportService>(
     let spin = shape.spin;
     let n32 = u32::try_from(n).map_err(|_| anyhow!("{n} skeleton agents are too many"))?;
     let mut guard = FloorGuard::new()?;
-    let plan = (shape.wake == SkeletonWake::Chain).then(|| chain_plan(shape, n));
+    if shape.wake == SkeletonWake::Gang && S::KIND != TransportKind::IpcFutex {
+        bail!(
+            "a gang skeleton sleeps on futex words: it runs on ipc-futex, not {}",
+            S::KIND
+        );
+    }
+    let plan = wake_plan(shape, n);
     let node = services::node::<S>(&guard.run, Role::World)?;
+    // Made before the agents start, inside the run's namespace (the guard removes it).
+    let gang = match shape.wake {
+        SkeletonWake::Gang => Some(Gang::open(&guard.run).context("opening the gang segment")?),
+        _ => None,
+    };
     // Installs iceoryx2's SIGINT/SIGTERM handler, so that Ctrl-C ends the blocking waits. The
     // call also consumes a termination request already pending (iceoryx2 resets it when
     // asked), so it must not be ignored.
@@ -638,7 +666,9 @@ fn skeleton_world<S: TransportService>(
             shape.exchange.as_str().into(),
         ];
         if let Some(plan) = &plan {
-            if let Next::Agent(j) = plan.next(id as usize) {
+            if let Some(g) = plan.gang_of(id as usize) {
+                args.extend(["--gang".into(), g.to_string()]);
+            } else if let Next::Agent(j) = plan.next(id as usize) {
                 args.extend(["--next".into(), j.to_string()]);
             }
             if let Some(cpu) = plan.cpu_of_agent(id as usize) {
@@ -708,9 +738,18 @@ fn skeleton_world<S: TransportService>(
             .sum()
     };
     let mut at_start = (0, None);
-    let woken_first: Vec<usize> = plan
-        .as_ref()
-        .map_or_else(|| (0..n).collect(), WakePlan::heads);
+    // Gang: every group, other CPUs' first as the framework's world goes; no listener.
+    let mut groups: Vec<usize> = match &plan {
+        Some(p) if gang.is_some() => (0..n).filter_map(|i| p.gang_of(i)).collect(),
+        _ => Vec::new(),
+    };
+    groups.sort_unstable_by(|a, b| b.cmp(a));
+    groups.dedup();
+    let woken_first: Vec<usize> = match &plan {
+        _ if gang.is_some() => Vec::new(),
+        Some(p) => p.heads(),
+        None => (0..n).collect(),
+    };
     let ports = WorldPorts {
         node: &node,
         listener: &listener,
@@ -718,6 +757,7 @@ fn skeleton_world<S: TransportService>(
         senses: &senses,
         wakes: &wakes,
         woken_first: &woken_first,
+        gang: gang.as_ref().map(|g| (g, groups.as_slice())),
     };
     let result = tick_loop(&ports, ticks, warmup, spin, &mut || {
         at_start = (vtolflock_common::cpu::thread_cpu_ns(), agent_cpu_ns());
@@ -745,6 +785,9 @@ fn skeleton_world<S: TransportService>(
         w.notify_with_custom_event_id(Signal::Tick.id())
             .map_err(|e| port_err("skeleton agent wake")(&e))?;
     }
+    if let Some((g, groups)) = ports.gang {
+        groups.iter().for_each(|&group| g.wake(group));
+    }
     // The measurement is done; exiting is not part of it. Hundreds of agents leaving at once
     // each clean up after the others (iceoryx2 removes dead nodes on node drop), which takes
     // seconds on a loaded machine: wait generously, then let the guard kill the rest.
@@ -770,8 +813,11 @@ struct WorldPorts<'a, S: TransportService> {
     answers: &'a Subscriber<S>,
     senses: &'a [Publisher<S>],
     wakes: &'a [iceoryx2::port::notifier::Notifier<S>],
-    /// The agents the world wakes each tick: all of them, or the chains' heads.
+    /// The agents the world wakes each tick: all of them, or the chains' heads (none for
+    /// gangs).
     woken_first: &'a [usize],
+    /// Gangs: the segment and the groups to bump each tick, in order.
+    gang: Option<(&'a Gang, &'a [usize])>,
 }
 
 /// The timed part: per tick one sample to each agent and a wake-up to each of
@@ -792,8 +838,11 @@ fn tick_loop<S: TransportService>(
         senses,
         wakes,
         woken_first,
+        gang,
     } = *ports;
     let n = senses.len();
+    // Gang: the count of answers before the answers were last read ([`Gang::expect`]).
+    let mut arrivals_before_read = gang.map_or(0, |(g, _)| g.arrivals());
     let mut t0 = Instant::now();
     for k in 0..warmup + ticks {
         if k == warmup {
@@ -829,22 +878,34 @@ fn tick_loop<S: TransportService>(
                 bail!("tick {k}: agent {i}'s wake-up reached no listener (file descriptors out?)");
             }
         }
+        if let Some((g, groups)) = gang {
+            groups.iter().for_each(|&group| g.wake(group));
+        }
         let mut got = 0;
         while got < n {
-            let mut dead = false;
-            let budget = adaptive.budget(k);
-            let (woken, caught) = services::spin_then_block(
-                listener,
-                |e| dead |= Signal::from(e.id) == Signal::NotifierDead,
-                budget,
-                "skeleton world wake",
-            )?;
-            adaptive.record(budget, caught);
-            if dead {
-                bail!("tick {k}: an agent died");
+            // Gang: the last answer wakes the world; if all are in already, nobody will.
+            let all_in = gang.is_some_and(|(g, _)| g.expect(arrivals_before_read, n - got));
+            if !all_in {
+                let mut dead = false;
+                let budget = adaptive.budget(k);
+                let (woken, caught) = services::spin_then_block(
+                    listener,
+                    |e| dead |= Signal::from(e.id) == Signal::NotifierDead,
+                    budget,
+                    "skeleton world wake",
+                )?;
+                adaptive.record(budget, caught);
+                if dead {
+                    bail!("tick {k}: an agent died");
+                }
+                if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
+                    return Err(
+                        anyhow::Error::new(Interrupted).context(format!("skeleton tick {k}"))
+                    );
+                }
             }
-            if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
-                return Err(anyhow::Error::new(Interrupted).context(format!("skeleton tick {k}")));
+            if let Some((g, _)) = gang {
+                arrivals_before_read = g.arrivals();
             }
             while let Some(a) = answers
                 .receive()
@@ -1106,6 +1167,9 @@ impl<S: TransportService> Terms<S> {
     }
 }
 
+/// A gang member's longest sleep between looks for a termination request.
+const GANG_WAIT: Duration = Duration::from_secs(1);
+
 fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Result<u8> {
     let (id, agents) = (args.id, args.agents);
     if let Some(cpu) = args.cpu {
@@ -1127,6 +1191,16 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
         Some(j) => Some(services::skeleton_agent_wake(&node, j)?.notifier()?),
         None => None,
     };
+    // Gang: the segment, the group, and its word as last seen (read before READY, so that
+    // no bump of the world's is missed).
+    let mut gang = match args.gang {
+        Some(group) => {
+            let g = Gang::open(run).with_context(|| format!("agent {id}: the gang segment"))?;
+            let word = g.seq(group);
+            Some((g, group, word))
+        }
+        None => None,
+    };
     answer
         .send_copy(SkeletonMsg {
             tick: SKELETON_READY,
@@ -1144,16 +1218,31 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
     let mut tokens = 0;
     loop {
         let budget = adaptive.budget(next_tick);
-        let (woken, caught) = services::spin_then_block(
-            &listener,
-            |e| {
-                if Signal::from(e.id) == Signal::Tick {
-                    tokens += e.count;
-                }
-            },
-            budget,
-            "skeleton agent wake",
-        )?;
+        let (woken, caught) = match &mut gang {
+            // Each bump of the group's word is a turn; the timeout only lets a termination
+            // request be seen (a signal also ends the sleep).
+            Some((g, group, word)) => {
+                let (now, caught) = g.await_change(*group, *word, budget, GANG_WAIT);
+                tokens += u64::from(now.wrapping_sub(*word));
+                let woken = if now == *word {
+                    Woken::Signal
+                } else {
+                    Woken::Events(1)
+                };
+                *word = now;
+                (woken, caught)
+            }
+            None => services::spin_then_block(
+                &listener,
+                |e| {
+                    if Signal::from(e.id) == Signal::Tick {
+                        tokens += e.count;
+                    }
+                },
+                budget,
+                "skeleton agent wake",
+            )?,
+        };
         adaptive.record(budget, caught);
         if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
             return Ok(0);
@@ -1176,11 +1265,13 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
                 .write_payload(SkeletonMsg { agent_id: id, ..m })
                 .send()
                 .map_err(|e| port_err("skeleton answer")(&e))?;
-            let woken = match &successor {
-                Some(s) => s
+            let woken = match (&successor, &gang) {
+                (Some(s), _) => s
                     .notify_with_custom_event_id(Signal::Tick.id())
                     .map_err(|e| port_err("skeleton agent wake")(&e))?,
-                None => world
+                // Counted in; only the answer the world waits for wakes it.
+                (None, Some((g, _, _))) if !g.arrive() => 1,
+                (None, _) => world
                     .notify_with_custom_event_id(Signal::Command.id())
                     .map_err(|e| port_err("skeleton world wake")(&e))?,
             };
