@@ -49,7 +49,9 @@ pub struct FlockArgs {
     pub scenario: Option<PathBuf>,
     #[command(flatten)]
     pub overrides: OverrideArgs,
-    /// Override `mode`.
+    /// Override `mode`: `lockstep` (every tick waits for every command; bit-reproducible) or
+    /// `realtime` (ticks on the wall clock after a two-tick lockstep warm-up; a command late
+    /// for its tick's budget, 0.8·dt, is counted as a miss and the previous one held).
     #[arg(long, value_enum)]
     pub mode: Option<ModeArg>,
     /// Override `[transport] kind`: `ipc` (unix-datagram wake-ups) or `ipc-futex` (a futex
