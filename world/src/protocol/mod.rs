@@ -211,17 +211,8 @@ struct Deadlines {
     held_tick: Vec<Option<u64>>,
     /// The end of tick k's command budget.
     collect_until_ns: u64,
-    /// Ticks before the deadlines apply ([`WARMUP_TICKS`]).
-    warmup_ticks: u64,
     /// t0 of the schedule (tick k starts at t0 + k·dt), fixed when the warm-up ends.
     origin_ns: Option<u64>,
-}
-
-impl Deadlines {
-    /// Whether tick `k` runs against the clock (past the warm-up).
-    fn apply_at(&self, k: u64) -> bool {
-        k >= self.warmup_ticks
-    }
 }
 
 pub struct WorldMachine {
@@ -278,7 +269,6 @@ impl WorldMachine {
             last_heard: vec![0; n],
             held_tick: vec![None; n],
             collect_until_ns: 0,
-            warmup_ticks: WARMUP_TICKS,
             origin_ns: None,
         });
         let planner = match &s.mission {
@@ -468,7 +458,7 @@ impl WorldMachine {
         }
         report.faults = self.faults;
         if let Some(mut d) = self.realtime {
-            d.report.warmup_ticks = report.ticks.min(d.warmup_ticks);
+            d.report.warmup_ticks = report.ticks.min(WARMUP_TICKS);
             d.report.ticks = report.ticks - d.report.warmup_ticks;
             report.realtime = Some(d.report);
         }
@@ -483,7 +473,7 @@ impl WorldMachine {
     /// Real time, past the warm-up: tick k's deadlines; `None` in lockstep and while the
     /// warm-up's ticks collect as lockstep does.
     fn deadlines(&self) -> Option<&Deadlines> {
-        self.realtime.as_ref().filter(|d| d.apply_at(self.k))
+        self.realtime.as_ref().filter(|_| self.k >= WARMUP_TICKS)
     }
 
     /// When tick 0 began (the driver's clock), ns.

@@ -2,7 +2,7 @@
 //! and the end of the run.
 
 use super::planner::PlannerLink;
-use super::{STATUS_EVERY_NS, Stage, WorldAction, WorldError, WorldMachine, faults};
+use super::{STATUS_EVERY_NS, Stage, WARMUP_TICKS, WorldAction, WorldError, WorldMachine, faults};
 use crate::event_log::LoggedEvent;
 use crate::report::{FaultEvent, Outcome};
 use vtolflock_common::messages::{RunPhase, SENSE_FLAG_STOP, SenseMsg};
@@ -196,7 +196,7 @@ impl WorldMachine {
         self.log_planner_events(out);
         let k = self.k;
         match &mut self.realtime {
-            Some(d) if d.apply_at(k) => {
+            Some(d) if k >= WARMUP_TICKS => {
                 // Tick k starts at t0 + k·dt (absolute, so lateness never drifts), t0 set
                 // so that the first tick past the warm-up starts now.
                 let origin = *d
