@@ -37,6 +37,8 @@ struct GroupSlot {
     seq: AtomicU32,
     /// Agents of the group inside `FUTEX_WAIT`: a bump without sleepers makes no syscall.
     sleepers: AtomicU32,
+    /// The last word whose wake-up was passed on to the whole group ([`Gang::relay`]).
+    relayed: AtomicU32,
 }
 
 #[repr(C)]
@@ -92,7 +94,48 @@ impl Gang {
     /// that does not yet return at once.
     pub fn wake(&self, g: usize) {
         let slot = self.group(g);
+        let word = slot.seq.fetch_add(1, Ordering::SeqCst).wrapping_add(1);
+        // Woken here: no member need pass it on.
+        slot.relayed.store(word, Ordering::SeqCst);
+        if slot.sleepers.load(Ordering::SeqCst) > 0 {
+            crate::futex::wake_all(&slot.seq);
+        }
+    }
+
+    /// As [`Self::wake`], but wakes one sleeper only, and the first member to see the new
+    /// word wakes the rest ([`Self::relay`]). For a group on another CPU than the caller:
+    /// every wake-up of a task on another CPU costs the waker an interrupt to that CPU
+    /// (a VM exit on a VM), and from a member the group's wake-ups are all local.
+    pub fn wake_one_to_relay(&self, g: usize) {
+        let slot = self.group(g);
         slot.seq.fetch_add(1, Ordering::SeqCst);
+        if slot.sleepers.load(Ordering::SeqCst) > 0 {
+            crate::futex::wake_one(&slot.seq);
+        }
+    }
+
+    /// A member of group `g` has seen its word at `word`: if neither that word's wake-up
+    /// nor a later one has been passed on yet (a [`Self::wake_one_to_relay`]), this member
+    /// wakes the group's other sleepers. Every member calls it on every change it sees; all
+    /// but one only read.
+    pub fn relay(&self, g: usize, word: u32) {
+        let slot = self.group(g);
+        let mut passed = slot.relayed.load(Ordering::SeqCst);
+        loop {
+            // Words wrap: `word` is newer when it is less than half the range ahead.
+            if word.wrapping_sub(passed) as i32 <= 0 {
+                return;
+            }
+            match slot.relayed.compare_exchange_weak(
+                passed,
+                word,
+                Ordering::SeqCst,
+                Ordering::SeqCst,
+            ) {
+                Ok(_) => break,
+                Err(now) => passed = now,
+            }
+        }
         if slot.sleepers.load(Ordering::SeqCst) > 0 {
             crate::futex::wake_all(&slot.seq);
         }
@@ -271,6 +314,58 @@ mod tests {
             t.elapsed() > Duration::from_millis(500),
             "group 1 woke with group 0"
         );
+    }
+
+    fn sleepers_of(s: &Segment, g: usize) -> u32 {
+        s.1.group(g).sleepers.load(Ordering::SeqCst)
+    }
+
+    /// Until group `g` has `n` sleepers, or a generous while.
+    fn until_sleepers(s: &Segment, g: usize, n: u32) {
+        let t = Instant::now();
+        while sleepers_of(s, g) != n && t.elapsed() < Duration::from_secs(2) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
+    #[test]
+    fn a_wake_to_relay_rouses_one_sleeper_and_the_first_relay_the_rest() {
+        let s = Arc::new(Segment::new());
+        let sleepers: Vec<_> = (0..3)
+            .map(|_| {
+                let s = Arc::clone(&s);
+                std::thread::spawn(move || s.1.wait(0, 0, Duration::from_secs(5)))
+            })
+            .collect();
+        until_sleepers(&s, 0, 3);
+        s.1.wake_one_to_relay(0);
+        until_sleepers(&s, 0, 2);
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(sleepers_of(&s, 0), 2, "the world's wake-up is for one");
+        // The first member to see word 1 (here the test) passes it on.
+        s.1.relay(0, 1);
+        for h in sleepers {
+            assert_eq!(h.join().expect("sleeper"), 1);
+        }
+        assert_eq!(sleepers_of(&s, 0), 0);
+
+        // A word already passed on, or woken whole by the world, is not passed on again,
+        // nor is an older one seen late: a sleeper on the newer word sleeps on to its
+        // timeout.
+        s.1.wake(0);
+        let late = {
+            let s = Arc::clone(&s);
+            std::thread::spawn(move || {
+                let t = Instant::now();
+                (s.1.wait(0, 2, Duration::from_millis(300)), t.elapsed())
+            })
+        };
+        until_sleepers(&s, 0, 1);
+        s.1.relay(0, 1);
+        s.1.relay(0, 2);
+        let (word, slept) = late.join().expect("late sleeper");
+        assert_eq!(word, 2);
+        assert!(slept >= Duration::from_millis(250), "woken after {slept:?}");
     }
 
     #[test]

@@ -157,6 +157,8 @@ pub struct WakePlan {
     place: Vec<(usize, usize)>,
     /// Gang: each agent's group (contiguous blocks, as chains are cut); empty otherwise.
     gang_of: Vec<usize>,
+    /// CPUs the plan spreads its chains or groups over.
+    cpu_count: usize,
 }
 
 /// What one agent does after publishing.
@@ -249,6 +251,7 @@ impl WakePlan {
             pinned,
             place,
             gang_of,
+            cpu_count: cpus,
         }
     }
 
@@ -257,6 +260,14 @@ impl WakePlan {
     #[must_use]
     pub fn gang_of(&self, agent: usize) -> Option<usize> {
         self.gang_of.get(agent).copied()
+    }
+
+    /// Gang: whether the world leaves group `g`'s wake-up to a member of it
+    /// ([`crate::gang::Gang::wake_one_to_relay`]): when the group is pinned to another CPU
+    /// than the world's, so that one wake-up, not one per member, crosses the CPUs.
+    #[must_use]
+    pub fn gang_relays(&self, g: usize) -> bool {
+        self.is_gang() && self.pinned && Some(g % self.cpu_count.max(1)) != self.world_cpu()
     }
 
     /// Whether this is a gang plan.
@@ -370,10 +381,16 @@ mod tests {
         // Every agent is woken by the world and answers it: no agent wakes another.
         assert_eq!(plan.heads(), (0..7).collect::<Vec<_>>());
         assert!((0..7).all(|i| plan.next(i) == Next::World));
+        // The world (CPU 0) wakes its own CPU's group whole, and one member of the other.
+        assert_eq!((plan.gang_relays(0), plan.gang_relays(1)), (false, true));
         // Three groups asked for on two CPUs: the third shares CPU 0.
         let three = WakePlan::new(9, &TransportParams { chains: 3, ..t });
         assert_eq!(three.gang_of(8), Some(2));
         assert_eq!(three.cpu_of_agent(8), Some(0));
+        assert_eq!(
+            (0..3).map(|g| three.gang_relays(g)).collect::<Vec<_>>(),
+            [false, true, false]
+        );
         // Unpinned, the groups stay and nobody is pinned.
         let free = WakePlan::new(
             9,
@@ -385,6 +402,10 @@ mod tests {
         assert_eq!(free.gang_of(8), Some(1));
         assert_eq!(free.cpu_of_agent(8), None);
         assert_eq!(free.world_cpu(), None);
+        assert!(
+            !free.gang_relays(1),
+            "unpinned, no group is known to be elsewhere"
+        );
         // Other strategies have no groups.
         let chain = WakePlan::new(
             9,

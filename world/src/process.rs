@@ -197,7 +197,11 @@ pub fn run<S: TransportService>(
             // Other CPUs' groups first, as the chains go: their wake-up takes longest to land.
             while due_gangs != 0 {
                 let group = 63 - due_gangs.leading_zeros() as usize;
-                g.wake(group);
+                if machine.plan().gang_relays(group) {
+                    g.wake_one_to_relay(group);
+                } else {
+                    g.wake(group);
+                }
                 due_gangs &= !(1 << group);
             }
         }

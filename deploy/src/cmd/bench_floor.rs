@@ -739,8 +739,11 @@ fn skeleton_world<S: TransportService>(
     };
     let mut at_start = (0, None);
     // Gang: every group, other CPUs' first as the framework's world goes; no listener.
-    let mut groups: Vec<usize> = match &plan {
-        Some(p) if gang.is_some() => (0..n).filter_map(|i| p.gang_of(i)).collect(),
+    let mut groups: Vec<(usize, bool)> = match &plan {
+        Some(p) if gang.is_some() => (0..n)
+            .filter_map(|i| p.gang_of(i))
+            .map(|g| (g, p.gang_relays(g)))
+            .collect(),
         _ => Vec::new(),
     };
     groups.sort_unstable_by(|a, b| b.cmp(a));
@@ -786,7 +789,7 @@ fn skeleton_world<S: TransportService>(
             .map_err(|e| port_err("skeleton agent wake")(&e))?;
     }
     if let Some((g, groups)) = ports.gang {
-        groups.iter().for_each(|&group| g.wake(group));
+        groups.iter().for_each(|&(group, _)| g.wake(group));
     }
     // The measurement is done; exiting is not part of it. Hundreds of agents leaving at once
     // each clean up after the others (iceoryx2 removes dead nodes on node drop), which takes
@@ -816,8 +819,9 @@ struct WorldPorts<'a, S: TransportService> {
     /// The agents the world wakes each tick: all of them, or the chains' heads (none for
     /// gangs).
     woken_first: &'a [usize],
-    /// Gangs: the segment and the groups to bump each tick, in order.
-    gang: Option<(&'a Gang, &'a [usize])>,
+    /// Gangs: the segment and the groups to bump each tick, in order, with whether a
+    /// member passes the wake-up on ([`vtolflock_common::wake::WakePlan::gang_relays`]).
+    gang: Option<(&'a Gang, &'a [(usize, bool)])>,
 }
 
 /// The timed part: per tick one sample to each agent and a wake-up to each of
@@ -879,7 +883,13 @@ fn tick_loop<S: TransportService>(
             }
         }
         if let Some((g, groups)) = gang {
-            groups.iter().for_each(|&group| g.wake(group));
+            for &(group, relays) in groups {
+                if relays {
+                    g.wake_one_to_relay(group);
+                } else {
+                    g.wake(group);
+                }
+            }
         }
         let mut got = 0;
         while got < n {
@@ -1223,6 +1233,9 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
             // request be seen (a signal also ends the sleep).
             Some((g, group, word)) => {
                 let (now, caught) = g.await_change(*group, *word, budget, GANG_WAIT);
+                if now != *word {
+                    g.relay(*group, now);
+                }
                 tokens += u64::from(now.wrapping_sub(*word));
                 let woken = if now == *word {
                     Woken::Signal
