@@ -980,6 +980,8 @@ impl Watchdog {
             };
             let started = Instant::now();
             let mut why = None;
+            let mut exited = false;
+            let mut told = 0u32;
             while !flag.load(Ordering::Acquire) {
                 if why.is_none() && started.elapsed() > deadline {
                     why = Some(format!("no progress within {deadline:?}; peers killed"));
@@ -988,17 +990,21 @@ impl Watchdog {
                         unsafe { libc::kill(p, libc::SIGKILL) };
                     }
                 }
-                if let Some(pid) = exited_child() {
-                    let why =
-                        why.unwrap_or_else(|| format!("agent process {pid} exited during the run"));
-                    // Delivers NotifierDead to the world's listener.
+                if !exited && let Some(pid) = exited_child() {
+                    exited = true;
+                    why.get_or_insert_with(|| format!("agent process {pid} exited during the run"));
                     let _ = node.try_cleanup_dead_nodes();
-                    let _ = wake.notify_with_custom_event_id(Signal::NotifierDead.id());
-                    return Some(why);
                 }
+                // Told again every 200 ms until the world stops the watchdog: a world that
+                // missed the notice would block for good (a bench once hung so, its agents
+                // gone, the notice sent once and never seen).
+                if exited && told.is_multiple_of(10) {
+                    let _ = wake.notify_with_custom_event_id(Signal::NotifierDead.id());
+                }
+                told += u32::from(exited);
                 std::thread::sleep(Duration::from_millis(20));
             }
-            None
+            why
         });
         let watchdog = Self {
             stop,
