@@ -123,14 +123,11 @@ pub fn run<S: TransportService>(
         let n = services::agent_wake(&node, sizing, scenario.agents[j].id)?.notifier()?;
         successors.push((j, n));
     }
-    let publish_command = |msg: CommandMsg| -> Result<(), ServiceError> {
+    let publish_command = |msg: CommandMsg, send_ns: u64| -> Result<(), ServiceError> {
         command
             .loan_uninit()
             .map_err(|e| port_err("command")(&e))?
-            .write_payload(CommandMsg {
-                send_ns: monotonic_ns(),
-                ..msg
-            })
+            .write_payload(CommandMsg { send_ns, ..msg })
             .send()
             .map_err(|e| port_err("command")(&e))?;
         Ok(())
@@ -146,11 +143,14 @@ pub fn run<S: TransportService>(
     let mut failure: Option<AgentCoreError> = None;
     let mut cpu = TickCpu::new();
     loop {
+        // One send stamp for what this turn publishes: a clock read is a cold vDSO page,
+        // and the samples go out within a microsecond of each other.
+        let mut stamp: Option<u64> = None;
         for action in out.drain(..) {
             match action {
                 AgentAction::Neighbour(n) => {
                     let mut n = NeighbourMsg {
-                        send_ns: monotonic_ns(),
+                        send_ns: *stamp.get_or_insert_with(monotonic_ns),
                         ..n
                     };
                     if opts.test_nan_tick == Some(n.tick) {
@@ -169,8 +169,9 @@ pub fn run<S: TransportService>(
                 AgentAction::Command(c) => {
                     if c.tick != u64::MAX && !opts.test_delay.is_zero() {
                         std::thread::sleep(opts.test_delay);
+                        stamp = None;
                     }
-                    publish_command(c)?;
+                    publish_command(c, *stamp.get_or_insert_with(monotonic_ns))?;
                 }
                 AgentAction::WakeAgent { index: j } => {
                     let at = match successors.iter().position(|(a, _)| *a == j) {
@@ -226,6 +227,9 @@ pub fn run<S: TransportService>(
             // listener event to a gang member).
             Some((g, group, word)) => {
                 let (now, caught) = g.await_change(*group, *word, budget, opts.watchdog);
+                if now != *word {
+                    g.relay(*group, now);
+                }
                 tokens = u64::from(now.wrapping_sub(*word));
                 *word = now;
                 caught
@@ -246,15 +250,17 @@ pub fn run<S: TransportService>(
             }
         };
         spin.record(budget, caught);
+        // The samples' arrival, as this turn sees it: one clock read for all of them.
+        let woke_ns = monotonic_ns();
         while let Some(s) = sense.receive().map_err(|e| port_err("sense")(&e))? {
-            sense_hop.record_since(s.payload().send_ns, monotonic_ns());
+            sense_hop.record_since(s.payload().send_ns, woke_ns);
             machine.handle(AgentInput::Sense(s.payload()), &mut out)?;
         }
         for (slot, sub) in inbox.iter().enumerate() {
             while machine.awaits_neighbour(slot)
                 && let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))?
             {
-                neighbour_hop.record_since(s.payload().send_ns, monotonic_ns());
+                neighbour_hop.record_since(s.payload().send_ns, woke_ns);
                 let input = AgentInput::Neighbour {
                     slot,
                     msg: s.payload(),
