@@ -328,16 +328,44 @@ mod tests {
         }
     }
 
+    /// Until every thread of `tids` sleeps in the kernel (state S in its stat), or a
+    /// generous while: counted in as a sleeper is not yet inside FUTEX_WAIT, and on a busy
+    /// machine a thread may be preempted between the two.
+    fn until_asleep(tids: &[i32]) {
+        let asleep = |tid: i32| {
+            std::fs::read_to_string(format!("/proc/self/task/{tid}/stat"))
+                .ok()
+                .and_then(|st| {
+                    st.rsplit(')')
+                        .next()
+                        .map(|rest| rest.trim_start().starts_with('S'))
+                })
+                .unwrap_or(false)
+        };
+        let t = Instant::now();
+        while !tids.iter().all(|&tid| asleep(tid)) && t.elapsed() < Duration::from_secs(2) {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
     #[test]
     fn a_wake_to_relay_rouses_one_sleeper_and_the_first_relay_the_rest() {
         let s = Arc::new(Segment::new());
+        let (tid_tx, tid_rx) = std::sync::mpsc::channel();
         let sleepers: Vec<_> = (0..3)
             .map(|_| {
                 let s = Arc::clone(&s);
-                std::thread::spawn(move || s.1.wait(0, 0, Duration::from_secs(5)))
+                let tid_tx = tid_tx.clone();
+                std::thread::spawn(move || {
+                    // SAFETY: gettid has no preconditions.
+                    let _ = tid_tx.send(unsafe { libc::gettid() });
+                    s.1.wait(0, 0, Duration::from_secs(5))
+                })
             })
             .collect();
+        let tids: Vec<i32> = tid_rx.iter().take(3).collect();
         until_sleepers(&s, 0, 3);
+        until_asleep(&tids);
         s.1.wake_one_to_relay(0);
         until_sleepers(&s, 0, 2);
         std::thread::sleep(Duration::from_millis(200));

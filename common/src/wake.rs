@@ -157,8 +157,9 @@ pub struct WakePlan {
     place: Vec<(usize, usize)>,
     /// Gang: each agent's group (contiguous blocks, as chains are cut); empty otherwise.
     gang_of: Vec<usize>,
-    /// CPUs the plan spreads its chains or groups over.
-    cpu_count: usize,
+    /// Gang: bit g set when group g is pinned to another CPU than the world's
+    /// ([`Self::gang_relays`]).
+    relaying_groups: u64,
 }
 
 /// What one agent does after publishing.
@@ -233,12 +234,20 @@ impl WakePlan {
             Vec::new()
         };
         let pinned = t.pin_cpus && matches!(t.wake, WakeStrategy::Chain | WakeStrategy::Gang);
+        // Chain c, or group c, runs on CPU c mod cpus; the world on the first chain's.
+        let cpu_of = |c: usize| c % cpus.max(1);
         // A gang's singleton chain c is agent c, pinned with its group.
         let cpus_of = chains
             .iter()
             .enumerate()
-            .map(|(c, _)| pinned.then_some(gang_of.get(c).copied().unwrap_or(c) % cpus))
+            .map(|(c, _)| pinned.then_some(cpu_of(gang_of.get(c).copied().unwrap_or(c))))
             .collect();
+        let relaying_groups = match gang_of.last() {
+            Some(&last) if pinned => (0..=last)
+                .filter(|&g| cpu_of(g) != cpu_of(0))
+                .fold(0, |mask, g| mask | 1 << g),
+            _ => 0,
+        };
         let mut place = vec![(0, 0); n];
         for (c, chain) in chains.iter().enumerate() {
             for (p, &a) in chain.iter().enumerate() {
@@ -251,7 +260,7 @@ impl WakePlan {
             pinned,
             place,
             gang_of,
-            cpu_count: cpus,
+            relaying_groups,
         }
     }
 
@@ -267,7 +276,7 @@ impl WakePlan {
     /// than the world's, so that one wake-up, not one per member, crosses the CPUs.
     #[must_use]
     pub fn gang_relays(&self, g: usize) -> bool {
-        self.is_gang() && self.pinned && Some(g % self.cpu_count.max(1)) != self.world_cpu()
+        g < crate::gang::MAX_GANGS && self.relaying_groups & (1 << g) != 0
     }
 
     /// Whether this is a gang plan.
