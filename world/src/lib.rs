@@ -11,3 +11,4 @@ pub mod process;
 pub mod protocol;
 pub mod record;
 pub mod report;
+pub mod wake_order;

@@ -7,6 +7,7 @@ use crate::protocol::{Wait, WorldAction, WorldError, WorldInput, WorldMachine, W
 use crate::record::snapshot::Snapshotter;
 use crate::record::{RecordError, RecordOptions, Recorder};
 use crate::report::RunReport;
+use crate::wake_order::take_other_cpus_first;
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::cpu::TickCpu;
@@ -122,6 +123,8 @@ pub fn run<S: TransportService>(
     let mut events = EventLog::new(Some(&run.events_path()));
     // Sized for the busiest tick (every sample, every wake-up, the stop): no growth per tick.
     let mut out: Vec<WorldAction> = Vec::with_capacity(4 * ids.len() + 16);
+    // Gang: the other CPUs' part of a drain, carried out first (crate::wake_order).
+    let mut early: Vec<WorldAction> = Vec::with_capacity(2 * ids.len());
     let mut gone: Vec<i32> = Vec::new();
     machine.start(monotonic_ns(), &mut out);
     if let Some(r) = &mut recorder {
@@ -132,25 +135,22 @@ pub fn run<S: TransportService>(
     let mut adaptive = AdaptiveSpin::new(scenario.transport.spin());
     loop {
         cpu.start_after_first(machine.tick());
+        if let Some(g) = &gang {
+            let mut due = take_other_cpus_first(machine.plan(), &mut out, &mut early);
+            for action in early.drain(..) {
+                if let WorldAction::Sense { index, msg } = action {
+                    publish_sense(&sense[index], msg)?;
+                }
+            }
+            while due != 0 {
+                let group = 63 - due.leading_zeros() as usize;
+                g.wake_one_to_relay(group);
+                due &= !(1 << group);
+            }
+        }
         for action in out.drain(..) {
             match action {
-                WorldAction::Sense { index, msg } => {
-                    let msg = vtolflock_common::messages::SenseMsg {
-                        send_ns: monotonic_ns(),
-                        ..msg
-                    };
-                    // A stop or a removal notice to a vanished agent may fail: nobody reads it.
-                    let sent = sense[index]
-                        .loan_uninit()
-                        .map(|s| s.write_payload(msg))
-                        .map_err(|e| port_err("sense")(&e))
-                        .and_then(|s| s.send().map_err(|e| port_err("sense")(&e)));
-                    if let Err(e) = sent
-                        && msg.flags == 0
-                    {
-                        return Err(e.into());
-                    }
-                }
+                WorldAction::Sense { index, msg } => publish_sense(&sense[index], msg)?,
                 WorldAction::WakeAgent { index } => match machine.plan().gang_of(index) {
                     // A gang member takes its group's next bump, below, as its turn.
                     Some(g) => due_gangs |= 1 << g,
@@ -194,14 +194,10 @@ pub fn run<S: TransportService>(
             }
         }
         if let Some(g) = &gang {
-            // Other CPUs' groups first, as the chains go: their wake-up takes longest to land.
+            // The groups on the world's own CPU: the others were woken first, above.
             while due_gangs != 0 {
                 let group = 63 - due_gangs.leading_zeros() as usize;
-                if machine.plan().gang_relays(group) {
-                    g.wake_one_to_relay(group);
-                } else {
-                    g.wake(group);
-                }
+                g.wake(group);
                 due_gangs &= !(1 << group);
             }
         }
@@ -363,6 +359,27 @@ fn step(
     let result = crate::record::handle(machine, recorder.as_mut(), input, now_ns, out);
     snap.observe(machine, &input, &out[from..], now_ns);
     result
+}
+
+/// Publishes a sense sample, stamped now. A stop or a removal notice (nonzero flags) to a
+/// vanished agent may fail: nobody reads it.
+fn publish_sense<S: TransportService>(
+    port: &iceoryx2::port::publisher::Publisher<S, vtolflock_common::messages::SenseMsg, ()>,
+    msg: vtolflock_common::messages::SenseMsg,
+) -> Result<(), ServiceError> {
+    let msg = vtolflock_common::messages::SenseMsg {
+        send_ns: monotonic_ns(),
+        ..msg
+    };
+    let sent = port
+        .loan_uninit()
+        .map(|s| s.write_payload(msg))
+        .map_err(|e| port_err("sense")(&e))
+        .and_then(|s| s.send().map_err(|e| port_err("sense")(&e)));
+    match sent {
+        Err(e) if msg.flags == 0 => Err(e),
+        _ => Ok(()),
+    }
 }
 
 /// Publishes a snapshot; a failure costs the viewers a frame, never the run.

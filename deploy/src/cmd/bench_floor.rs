@@ -748,6 +748,12 @@ fn skeleton_world<S: TransportService>(
     };
     groups.sort_unstable_by(|a, b| b.cmp(a));
     groups.dedup();
+    let relaying: Vec<bool> = match &plan {
+        Some(p) if gang.is_some() => (0..n)
+            .map(|i| p.gang_of(i).is_some_and(|g| p.gang_relays(g)))
+            .collect(),
+        _ => Vec::new(),
+    };
     let woken_first: Vec<usize> = match &plan {
         _ if gang.is_some() => Vec::new(),
         Some(p) => p.heads(),
@@ -760,7 +766,11 @@ fn skeleton_world<S: TransportService>(
         senses: &senses,
         wakes: &wakes,
         woken_first: &woken_first,
-        gang: gang.as_ref().map(|g| (g, groups.as_slice())),
+        gang: gang.as_ref().map(|segment| SkeletonGang {
+            segment,
+            groups: &groups,
+            relaying: &relaying,
+        }),
     };
     let result = tick_loop(&ports, ticks, warmup, spin, &mut || {
         at_start = (vtolflock_common::cpu::thread_cpu_ns(), agent_cpu_ns());
@@ -788,8 +798,10 @@ fn skeleton_world<S: TransportService>(
         w.notify_with_custom_event_id(Signal::Tick.id())
             .map_err(|e| port_err("skeleton agent wake")(&e))?;
     }
-    if let Some((g, groups)) = ports.gang {
-        groups.iter().for_each(|&(group, _)| g.wake(group));
+    if let Some(sg) = ports.gang {
+        sg.groups
+            .iter()
+            .for_each(|&(group, _)| sg.segment.wake(group));
     }
     // The measurement is done; exiting is not part of it. Hundreds of agents leaving at once
     // each clean up after the others (iceoryx2 removes dead nodes on node drop), which takes
@@ -819,9 +831,18 @@ struct WorldPorts<'a, S: TransportService> {
     /// The agents the world wakes each tick: all of them, or the chains' heads (none for
     /// gangs).
     woken_first: &'a [usize],
-    /// Gangs: the segment and the groups to bump each tick, in order, with whether a
-    /// member passes the wake-up on ([`vtolflock_common::wake::WakePlan::gang_relays`]).
-    gang: Option<(&'a Gang, &'a [(usize, bool)])>,
+    gang: Option<SkeletonGang<'a>>,
+}
+
+/// A gang skeleton's world side.
+#[derive(Clone, Copy)]
+struct SkeletonGang<'a> {
+    segment: &'a Gang,
+    /// The groups to bump each tick, in order, with whether a member passes the wake-up on
+    /// ([`vtolflock_common::wake::WakePlan::gang_relays`]).
+    groups: &'a [(usize, bool)],
+    /// Per agent: whether its group's wake-up is passed on.
+    relaying: &'a [bool],
 }
 
 /// The timed part: per tick one sample to each agent and a wake-up to each of
@@ -846,7 +867,7 @@ fn tick_loop<S: TransportService>(
     } = *ports;
     let n = senses.len();
     // Gang: the count of answers before the answers were last read ([`Gang::expect`]).
-    let mut arrivals_before_read = gang.map_or(0, |(g, _)| g.arrivals());
+    let mut arrivals_before_read = gang.map_or(0, |sg| sg.segment.arrivals());
     let mut t0 = Instant::now();
     for k in 0..warmup + ticks {
         if k == warmup {
@@ -858,12 +879,11 @@ fn tick_loop<S: TransportService>(
         if k % 1024 == 0 && node.wait(Duration::ZERO).is_err() {
             return Err(anyhow::Error::new(Interrupted).context(format!("skeleton tick {k}")));
         }
-        // All samples first, as the framework's world does: a chain member must find its
-        // sample when its predecessor wakes it.
-        for (i, p) in senses.iter().enumerate() {
+        let publish = |i: usize| -> Result<()> {
             let mut state = [0.0; 6];
             state[0] = k as f64;
-            p.loan_uninit()
+            senses[i]
+                .loan_uninit()
                 .map_err(|e| port_err("skeleton sense")(&e))?
                 .write_payload(SkeletonMsg {
                     tick: k,
@@ -873,6 +893,36 @@ fn tick_loop<S: TransportService>(
                 })
                 .send()
                 .map_err(|e| port_err("skeleton sense")(&e))?;
+            Ok(())
+        };
+        match gang {
+            // As the framework's world goes (`vtolflock_world::wake_order`): the samples of
+            // the groups on other CPUs and their wake-ups first, then the world's own CPU's.
+            Some(SkeletonGang {
+                segment: g,
+                groups,
+                relaying,
+            }) => {
+                for first in [true, false] {
+                    for i in (0..n).filter(|&i| relaying[i] == first) {
+                        publish(i)?;
+                    }
+                    for &(group, relays) in groups.iter().filter(|(_, r)| *r == first) {
+                        if relays {
+                            g.wake_one_to_relay(group);
+                        } else {
+                            g.wake(group);
+                        }
+                    }
+                }
+            }
+            // All samples first, as the framework's world does: a chain member must find
+            // its sample when its predecessor wakes it.
+            None => {
+                for i in 0..n {
+                    publish(i)?;
+                }
+            }
         }
         for &i in woken_first {
             let woken = wakes[i]
@@ -882,19 +932,10 @@ fn tick_loop<S: TransportService>(
                 bail!("tick {k}: agent {i}'s wake-up reached no listener (file descriptors out?)");
             }
         }
-        if let Some((g, groups)) = gang {
-            for &(group, relays) in groups {
-                if relays {
-                    g.wake_one_to_relay(group);
-                } else {
-                    g.wake(group);
-                }
-            }
-        }
         let mut got = 0;
         while got < n {
             // Gang: the last answer wakes the world; if all are in already, nobody will.
-            let all_in = gang.is_some_and(|(g, _)| g.expect(arrivals_before_read, n - got));
+            let all_in = gang.is_some_and(|sg| sg.segment.expect(arrivals_before_read, n - got));
             if !all_in {
                 let mut dead = false;
                 let budget = adaptive.budget(k);
@@ -914,8 +955,8 @@ fn tick_loop<S: TransportService>(
                     );
                 }
             }
-            if let Some((g, _)) = gang {
-                arrivals_before_read = g.arrivals();
+            if let Some(sg) = gang {
+                arrivals_before_read = sg.segment.arrivals();
             }
             while let Some(a) = answers
                 .receive()
