@@ -27,6 +27,18 @@ use std::time::Duration;
 /// Groups a segment holds: one per CPU a run plans for, at most.
 pub const MAX_GANGS: usize = 64;
 
+/// The groups of a mask (bit g for group g), highest first: the order the world wakes them.
+pub fn groups_in(mut mask: u64) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        if mask == 0 {
+            return None;
+        }
+        let group = 63 - mask.leading_zeros() as usize;
+        mask &= !(1 << group);
+        Some(group)
+    })
+}
+
 /// One cache-line pair per slot, so that no two groups' words (nor the count) share a line.
 const SLOT_BYTES: usize = 128;
 const SEGMENT_BYTES: usize = (MAX_GANGS + 1) * SLOT_BYTES;
@@ -233,6 +245,16 @@ mod tests {
         fn drop(&mut self) {
             let _ = self.0.remove_all();
         }
+    }
+
+    #[test]
+    fn the_groups_of_a_mask_come_highest_first_each_once() {
+        assert_eq!(groups_in(0).count(), 0);
+        assert_eq!(groups_in(0b1011).collect::<Vec<_>>(), vec![3, 1, 0]);
+        assert_eq!(
+            groups_in(1 << 63 | 1).collect::<Vec<_>>(),
+            vec![MAX_GANGS - 1, 0]
+        );
     }
 
     #[test]

@@ -12,7 +12,7 @@ use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
-use vtolflock_common::gang::Gang;
+use vtolflock_common::gang::{Gang, groups_in};
 use vtolflock_common::messages::monotonic_ns;
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
@@ -136,17 +136,13 @@ pub fn run<S: TransportService>(
     loop {
         cpu.start_after_first(machine.tick());
         if let Some(g) = &gang {
-            let mut due = take_other_cpus_first(machine.plan(), &mut out, &mut early);
+            let due = take_other_cpus_first(machine.plan(), &mut out, &mut early);
             for action in early.drain(..) {
                 if let WorldAction::Sense { index, msg } = action {
                     publish_sense(&sense[index], msg)?;
                 }
             }
-            while due != 0 {
-                let group = 63 - due.leading_zeros() as usize;
-                g.wake_one_to_relay(group);
-                due &= !(1 << group);
-            }
+            groups_in(due).for_each(|group| g.wake_one_to_relay(group));
         }
         for action in out.drain(..) {
             match action {
@@ -195,11 +191,8 @@ pub fn run<S: TransportService>(
         }
         if let Some(g) = &gang {
             // The groups on the world's own CPU: the others were woken first, above.
-            while due_gangs != 0 {
-                let group = 63 - due_gangs.leading_zeros() as usize;
-                g.wake(group);
-                due_gangs &= !(1 << group);
-            }
+            groups_in(due_gangs).for_each(|group| g.wake(group));
+            due_gangs = 0;
         }
         let now = monotonic_ns();
         if snap.due(now) {
