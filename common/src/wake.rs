@@ -279,6 +279,12 @@ impl WakePlan {
         g < crate::gang::MAX_GANGS && self.relaying_groups & (1 << g) != 0
     }
 
+    /// Gang: whether any group's wake-up is passed on by a member ([`Self::gang_relays`]).
+    #[must_use]
+    pub fn any_gang_relays(&self) -> bool {
+        self.relaying_groups != 0
+    }
+
     /// Whether this is a gang plan.
     #[must_use]
     pub fn is_gang(&self) -> bool {

@@ -18,6 +18,10 @@ pub fn take_other_cpus_first(
     early: &mut Vec<WorldAction>,
 ) -> u64 {
     early.clear();
+    // Unpinned, or all on the world's CPU: nothing to look at in every drain.
+    if !plan.any_gang_relays() {
+        return 0;
+    }
     let relaying = |index: usize| plan.gang_of(index).filter(|&g| plan.gang_relays(g));
     let mut due = 0_u64;
     out.retain(|action| {
@@ -74,7 +78,7 @@ mod tests {
     fn the_other_cpus_samples_and_wake_ups_come_out_first_in_their_order() {
         // Four agents, two groups on two CPUs: agents 2 and 3 are on the world's other CPU.
         let plan = gang_plan(4, 2, 2, true);
-        assert!(plan.gang_relays(1) && !plan.gang_relays(0));
+        assert!(plan.gang_relays(1) && !plan.gang_relays(0) && plan.any_gang_relays());
         let mut out = vec![
             sense(0, 7),
             sense(2, 7),
@@ -124,6 +128,7 @@ mod tests {
     #[test]
     fn nothing_moves_when_no_group_is_on_another_cpu() {
         for plan in [gang_plan(4, 2, 2, false), gang_plan(4, 2, 1, true)] {
+            assert!(!plan.any_gang_relays());
             let mut out = vec![sense(3, 1), WorldAction::WakeAgent { index: 3 }];
             let before = out.clone();
             let mut early = Vec::new();
