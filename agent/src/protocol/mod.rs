@@ -45,7 +45,13 @@ pub enum AgentInput<'a> {
 /// What the driver must do, in order.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum AgentAction {
-    /// Publish this agent's error terms of a tick to its neighbours.
+    /// Publish this agent's error terms of a tick to its neighbours. It comes before the
+    /// tick's [`Self::Command`] and must go out first, in a sample of its own: iceoryx2 0.10
+    /// delivers a sample to its subscribers one connection after another, so a world that
+    /// holds the command may step before a neighbour's copy of a shared sample has landed.
+    /// Only terms whose send has returned before the command's begins are sure to be in
+    /// every neighbour's queue once the world has the command (docs/benchmarks.md, "One
+    /// sample a turn").
     Neighbour(NeighbourMsg),
     /// Publish on the command service (a command, or a Ready sentinel of tick `u64::MAX`).
     Command(CommandMsg),

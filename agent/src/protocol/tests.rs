@@ -92,7 +92,9 @@ fn a_tick_runs_for_its_token_not_for_its_sample_and_hands_on_down_the_chain() {
     assert!(!a.m.has_work());
     let acts = a.tick_token();
     assert_eq!(commands(&acts), [0]);
+    // The terms first: the world steps once it holds the command (AgentAction::Neighbour).
     assert!(matches!(acts[0], AgentAction::Neighbour(n) if n.tick == 0 && n.sender_id == 2));
+    assert!(matches!(acts[1], AgentAction::Command(c) if c.tick == 0));
     // Agent 2 (index 1) wakes agent 3 (index 2).
     assert_eq!(acts.last(), Some(&AgentAction::WakeAgent { index: 2 }));
     assert_eq!(a.m.counters().ticks, 1);
