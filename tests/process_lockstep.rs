@@ -153,14 +153,19 @@ fn both_transports_give_the_simulators_hash_faults_included() {
 /// world) change who wakes whom, never a number. The paper run with agent 5 killed at 8 s
 /// (two groups on a 2-CPU machine: agents 1–3 and 4–5, one of them dying) ends bit-identical
 /// to the simulator and leaves nothing behind; over datagrams the same file is refused with
-/// the reason.
+/// the reason. The two groups are asked for: left to choose, a flock this small takes one
+/// group on a machine whose cross-CPU wake-up is dear.
 #[test]
 fn gang_wake_ups_give_the_simulators_hash_faults_included() {
     let sb = Sandbox::new("gang");
     let kill5 = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-kill5.toml");
     let text = std::fs::read_to_string(kill5).expect("paper-kill5.toml");
     let file = sb.files.join("gang.toml");
-    std::fs::write(&file, format!("{text}\n[transport]\nwake = \"gang\"\n")).expect("write");
+    std::fs::write(
+        &file,
+        format!("{text}\n[transport]\nwake = \"gang\"\nchains = 2\n"),
+    )
+    .expect("write");
     let file = file.to_str().expect("utf-8 path");
     let gang = support::success_json(sb.run(
         &["run", file, "--duration-s", "10", "--format", "json"],

@@ -20,9 +20,10 @@ pub const AGENT_TICK: Duration = Duration::from_micros(8);
 #[serde(rename_all = "snake_case")]
 pub enum WakeStrategy {
     /// Chosen by N, the wait, the transport and the machine (docs/benchmarks.md): up to 16
-    /// agents that poll, broadcast; otherwise on `ipc-futex` a gang per CPU; on `ipc`
-    /// chains, one per CPU, except for a small flock on a machine whose cross-CPU wake-up
-    /// costs more than the agents it would move ([`WakePlan::small_flock_chains`]).
+    /// agents that poll, broadcast; otherwise on `ipc-futex` a gang per CPU, on `ipc` a
+    /// chain per CPU, except that a small flock on a machine whose cross-CPU wake-up costs
+    /// more than the agents it would move gets one gang or chain
+    /// ([`WakePlan::small_flock_chains`]).
     #[default]
     Auto,
     /// One wake-up chain per CPU (see the module doc).
@@ -58,8 +59,8 @@ pub struct TransportParams {
     pub kind: crate::transport::TransportKind,
     /// Default `auto`.
     pub wake: WakeStrategy,
-    /// Number of chains (with `gang`: of groups); 0 picks by N and, for a small flock of
-    /// chains, by what a cross-CPU wake-up costs here (see [`WakePlan::small_flock_chains`]).
+    /// Number of chains (with `gang`: of groups); 0 picks by N and, for a small flock, by
+    /// what a cross-CPU wake-up costs here (see [`WakePlan::small_flock_chains`]).
     /// Default 0.
     pub chains: usize,
     /// Pin chain c (and its agents) to CPU c mod #CPUs, the world to CPU 0, counted inside
@@ -117,15 +118,20 @@ impl TransportParams {
         }
         if self.chains == 0 {
             let per_cpu = WakePlan::auto_chains(n, self.cpus);
-            let small_chain = n <= SMALL_FLOCK && self.wake == WakeStrategy::Chain;
-            self.chains = if self.wake == WakeStrategy::Gang {
-                per_cpu.min(crate::gang::MAX_GANGS)
-            } else if small_chain && per_cpu > 1 {
+            // A small flock split over the CPUs, in chains or in gangs, pays two cross-CPU
+            // wake-ups a tick (out to the other CPU's agents, back from the last of them).
+            let small = n <= SMALL_FLOCK
+                && matches!(self.wake, WakeStrategy::Chain | WakeStrategy::Gang)
+                && per_cpu > 1;
+            self.chains = if small {
                 // Measured only where there is a choice to make (not on one CPU).
                 WakePlan::small_flock_chains(n, self.cpus, crate::handoff::cross_cpu_extra())
             } else {
                 per_cpu
             };
+            if self.wake == WakeStrategy::Gang {
+                self.chains = self.chains.min(crate::gang::MAX_GANGS);
+            }
         }
         self
     }
@@ -381,9 +387,12 @@ mod tests {
 
     #[test]
     fn a_gang_plan_groups_contiguous_blocks_pinned_one_per_cpu() {
+        // A group per CPU asked for: left to choose, a flock this small may get one group
+        // on this machine (`auto_plan_follows_the_measurements`).
         let t = TransportParams {
             wake: WakeStrategy::Gang,
             cpus: 2,
+            chains: 2,
             ..TransportParams::default()
         };
         let plan = WakePlan::new(7, &t);
@@ -480,8 +489,10 @@ mod tests {
             cpus: 2,
             ..TransportParams::default()
         };
-        // Futex wake-ups block, so every flock is woken in gangs, a pinned one per CPU.
-        for n in [5, 100, 256] {
+        // Futex wake-ups block, so every flock is woken in gangs, a pinned one per CPU; a
+        // small flock only where the machine's cross-CPU wake-up costs less than the turns
+        // that splitting it saves, as for chains.
+        for n in [100, 256] {
             let t = auto.resolved(n);
             assert_eq!(
                 (t.spin_us, t.wake, t.chains),
@@ -489,6 +500,12 @@ mod tests {
                 "{n}"
             );
         }
+        let small = auto.resolved(5);
+        assert_eq!((small.spin_us, small.wake), (Some(0), WakeStrategy::Gang));
+        let expected = WakePlan::small_flock_chains(5, 2, crate::handoff::cross_cpu_extra());
+        assert_eq!(small.chains, expected);
+        let plan = WakePlan::new(5, &auto);
+        assert_eq!(plan.cpu_of_agent(4), Some(expected - 1));
         let big = WakePlan::new(100, &auto);
         assert!(big.is_gang());
         assert_eq!(big.gang_of(49), Some(0));
