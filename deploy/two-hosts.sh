@@ -70,7 +70,7 @@ descendants() {
 stop_launchers() {
     local p
     for p in $(descendants); do
-        if [[ $(tr '\0' ' ' <"/proc/$p/cmdline" 2>/dev/null) == "$bin run "*" --host "* ]]; then
+        if [[ $(tr '\0' ' ' 2>/dev/null <"/proc/$p/cmdline") == "$bin run "*" --host "* ]]; then
             kill -TERM "$p" 2>/dev/null || true
         fi
     done
@@ -155,7 +155,7 @@ if [[ -n ${KILL_BRIDGE_AFTER_S:-} ]]; then
         while [[ ${#todo[@]} -gt 0 ]]; do
             p=${todo[0]}
             todo=("${todo[@]:1}")
-            if [[ $(tr '\0' ' ' <"/proc/$p/cmdline" 2>/dev/null) == *" bridge --run-id "* ]]; then
+            if [[ $(tr '\0' ' ' 2>/dev/null <"/proc/$p/cmdline") == *" bridge --run-id "* ]]; then
                 echo "two-hosts: killing host $host_b's bridge (pid $p)" >&2
                 kill -KILL "$p"
                 break
