@@ -2,7 +2,8 @@
 //! process, for the wake plan's choice between one chain and one per CPU.
 //!
 //! On one 2-vCPU VM a hand-off across CPUs cost 35 µs against 1.1 µs on one CPU; on another,
-//! 7.5 against 3.8 µs (docs/benchmarks.md). Which wake plan is fastest for a small flock
+//! 7.5 against 3.8 µs (docs/performance-log.md); on the one of docs/benchmarks.md, 32
+//! against 3.7 µs. Which wake plan is fastest for a small flock
 //! turns on that difference, so it is measured rather than assumed: two threads pass a turn
 //! through a futex word, first both on the first CPU, then on the first and the second.
 //! Threads, not processes, so no address-space switch is counted; the difference between

@@ -141,7 +141,7 @@ impl TransportService for IpcFutex {
 /// Which service type a run's processes use. Changes speed, never results.
 ///
 /// The default is [`Self::IpcFutex`]: `bench lockstep` measured it 1.2–1.4× faster than
-/// datagram wake-ups at N = 5 to 100 in one run (docs/benchmarks.md), and nothing the project
+/// datagram wake-ups at N = 5 to 100 in one run (docs/performance-log.md), and nothing the project
 /// uses needs the datagram kind (no WaitSet on file descriptors).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

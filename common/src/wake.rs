@@ -11,15 +11,15 @@ use std::time::Duration;
 /// The largest flock that [`WakeStrategy::Auto`] may broadcast to, or keep in one chain.
 pub const SMALL_FLOCK: usize = 16;
 
-/// An agent's tick on the VMs of docs/benchmarks.md (its CPU time, wake-up included:
-/// 5.5–10 µs at N = 5), for [`WakePlan::small_flock_chains`].
+/// An agent's tick on the VMs of docs/performance-log.md (its CPU time, wake-up included:
+/// 5.5–10 µs at N = 5; 5.7 µs in docs/benchmarks.md), for [`WakePlan::small_flock_chains`].
 pub const AGENT_TICK: Duration = Duration::from_micros(8);
 
 /// How the world and agents wake each other.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum WakeStrategy {
-    /// Chosen by N, the wait, the transport and the machine (docs/benchmarks.md): up to 16
+    /// Chosen by N, the wait, the transport and the machine (docs/performance-log.md): up to 16
     /// agents that poll, broadcast; otherwise on `ipc-futex` a gang per CPU, on `ipc` a
     /// chain per CPU, except that a small flock on a machine whose cross-CPU wake-up costs
     /// more than the agents it would move gets one gang or chain
@@ -96,7 +96,7 @@ impl TransportParams {
             // On a quiet 2-vCPU VM a 50 µs poll made N = 5 3.5× faster on futex wake-ups, but
             // the polls then fill both CPUs, and `--record`'s writer thread, which needs about
             // 5 µs of CPU a tick, cost 24 % of the real-time factor instead of 4 % (issue 10
-            // allows 10 %): futex wake-ups block unless asked (docs/benchmarks.md). Datagram
+            // allows 10 %): futex wake-ups block unless asked (docs/performance-log.md). Datagram
             // wake-ups keep their measured 50 µs, now adaptive.
             self.spin_us = Some(match self.kind {
                 crate::transport::TransportKind::IpcFutex => 0,
@@ -107,7 +107,7 @@ impl TransportParams {
         if self.wake == WakeStrategy::Auto {
             // A small flock that polls is fastest woken all at once (the poll catches the
             // wake-up on either CPU); one that blocks, in gangs on futex words, else in
-            // chains (docs/benchmarks.md).
+            // chains (docs/performance-log.md).
             self.wake = if n <= SMALL_FLOCK && self.spin_us.unwrap_or(0) > 0 {
                 WakeStrategy::Broadcast
             } else if self.kind == crate::transport::TransportKind::IpcFutex {
@@ -191,7 +191,7 @@ impl WakePlan {
     /// when the turns it takes out of the longest series, at [`AGENT_TICK`] each, outweigh
     /// those two wake-ups. Measured: 34 µs extra on one VM (one chain up to 16 agents),
     /// 3.5–5.8 µs on another, where a chain per CPU ran the paper's N = 5 1.5× as fast as one
-    /// chain and 1.2× as fast as broadcast (docs/benchmarks.md).
+    /// chain and 1.2× as fast as broadcast (docs/performance-log.md).
     #[must_use]
     pub fn small_flock_chains(n: usize, cpus: usize, cross_cpu_extra: Option<Duration>) -> usize {
         let per_cpu = Self::auto_chains(n, cpus);

@@ -11,7 +11,7 @@
  *   chain  a word per member: the leader wakes the first, each member wakes the next after
  *          answering, the last answers the leader (the pattern of `wake = "chain"`).
  *
- * Used by docs/benchmarks.md ("Gang wake-ups"). Not part of the build:
+ * Used by docs/performance-log.md ("Gang wake-ups"). Not part of the build:
  *   cc -O2 -o gang_wake docs/experiments/gang_wake.c
  *
  *   gang_wake MODE P ROUNDS [CPU]     MODE: gang | each | chain

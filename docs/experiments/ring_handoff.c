@@ -8,7 +8,7 @@
  * CAP_SYS_NICE). Under SCHED_FIFO a yield puts the caller at the tail of its priority's run
  * queue, so a ring of yielding processes runs round in order without any wake-up.
  *
- * Used by docs/benchmarks.md ("The wake-up is not where the turn goes"). Not part of the
+ * Used by docs/performance-log.md ("The wake-up is not where the turn goes"). Not part of the
  * build: cc -O2 -o ring_handoff docs/experiments/ring_handoff.c
  *
  *   ring_handoff MODE P ROUNDS [CPU]     MODE: futex | futex-fifo | yield | yield-fifo

@@ -50,7 +50,7 @@ pub enum AgentAction {
     /// delivers a sample to its subscribers one connection after another, so a world that
     /// holds the command may step before a neighbour's copy of a shared sample has landed.
     /// Only terms whose send has returned before the command's begins are sure to be in
-    /// every neighbour's queue once the world has the command (docs/benchmarks.md, "One
+    /// every neighbour's queue once the world has the command (docs/performance-log.md, "One
     /// sample a turn").
     Neighbour(NeighbourMsg),
     /// Publish on the command service (a command, or a Ready sentinel of tick `u64::MAX`).
@@ -204,7 +204,7 @@ impl AgentMachine {
     /// In lockstep, once that neighbour's message of the tick before the next sense sample
     /// is in, anything else it sent is of a later tick and may wait in the port: reading
     /// each port to its empty end looked at cold shared memory twice more a tick (6.25
-    /// reads a tick instead of 4, docs/benchmarks.md). A hint only: handing everything over
+    /// reads a tick instead of 4, docs/performance-log.md). A hint only: handing everything over
     /// at once gives the same ticks (the in-memory driver does so).
     #[must_use]
     pub fn awaits_neighbour(&self, slot: usize) -> bool {

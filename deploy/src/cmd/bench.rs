@@ -493,7 +493,7 @@ fn paired_ratio(a: &[Option<f64>], b: &[Option<f64>]) -> Option<f64> {
 /// How busy one tick keeps the machine's `cpus` CPUs: the CPU time all the run's processes
 /// spent on it (the world's, and `n` agents' at their mean) ÷ the CPUs' time in its wall time
 /// (1: never idle). The guest's drift slows work and wall alike and divides out, so this
-/// shows what the wake plan leaves idle when ticks/s cannot (docs/benchmarks.md).
+/// shows what the wake plan leaves idle when ticks/s cannot (docs/performance-log.md).
 fn cpu_busy(world_us: f64, agent_us: f64, n: usize, tick_wall_us: f64, cpus: usize) -> f64 {
     (world_us + n as f64 * agent_us) / (cpus.max(1) as f64 * tick_wall_us.max(1e-9))
 }

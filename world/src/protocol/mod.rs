@@ -48,7 +48,7 @@ const COMMAND_BUDGET: f64 = 0.8;
 /// first turns pay its page faults and its ports' first connections: in lockstep at N = 256,
 /// tick 0 took 26 ms and tick 1 8 ms against 6–7 ms from then on; under deadlines those two
 /// ticks, and the catch-up behind them, cost the first one to three ticks of every agent's
-/// commands (docs/benchmarks.md, "A gang skeleton, and a warm-up before the real-time
+/// commands (docs/performance-log.md, "A gang skeleton, and a warm-up before the real-time
 /// clock").
 pub const WARMUP_TICKS: u64 = 2;
 /// Progress reports at most this often, ns.
