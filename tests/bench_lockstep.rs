@@ -418,7 +418,10 @@ fn the_chain_and_gang_skeletons_hand_every_tick_to_every_member() {
 }
 
 /// `--wake gang` beside the default `--transport both`: a gang sleeps on a futex word, so
-/// the bench runs its `ipc-futex` row, one group per CPU (at most N), and none on datagrams.
+/// the bench runs its `ipc-futex` row, pinned, and none on datagrams. How many groups a
+/// flock this small gets (one, or one per CPU up to N) turns on the launcher's measurement of
+/// this machine's cross-CPU wake-up (`WakePlan::small_flock_chains`, tested in
+/// `common/src/wake.rs`), so the test checks the range only.
 #[test]
 fn a_gang_row_runs_on_futex_words_only() {
     let sb = Sandbox::new("benchgang");
@@ -447,7 +450,8 @@ fn a_gang_row_runs_on_futex_words_only() {
     assert_eq!(r["transport_used"], "ipc-futex", "{r}");
     assert_eq!(r["wake"], "gang", "{r}");
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-    assert_eq!(r["chains"], cpus.min(2), "{r}");
+    let groups = r["chains"].as_u64().expect("a group count") as usize;
+    assert!((1..=cpus.min(2)).contains(&groups), "{r}");
     assert_eq!(r["pinned"], true, "{r}");
     positive("gang ticks/s", &r["ticks_per_s"]);
     assert_nothing_left(&sb, pid);
