@@ -206,13 +206,16 @@ fn figure(
     Ok(())
 }
 
+/// How an axis prints a tick's value.
+type TickLabel = dyn Fn(&f64) -> String;
+
 /// A chart on `area` with the common margins, grid and axis descriptions.
 fn axes<'a, 'b, X, Y>(
     area: &'a Area<'b>,
     x: X,
     y: Y,
     [x_desc, y_desc]: [&str; 2],
-    y_fmt: Option<&dyn Fn(&f64) -> String>,
+    [x_fmt, y_fmt]: [Option<&TickLabel>; 2],
 ) -> Result<Chart<'a, 'b, X::CoordDescType, Y::CoordDescType>>
 where
     X: AsRangedCoord<Value = f64>,
@@ -226,6 +229,9 @@ where
         .y_label_area_size(Y_LABEL_AREA)
         .build_cartesian_2d(x, y)?;
     let mut mesh = chart.configure_mesh();
+    if let Some(f) = x_fmt {
+        mesh.x_label_formatter(f);
+    }
     if let Some(f) = y_fmt {
         mesh.y_label_formatter(f);
     }
@@ -522,7 +528,7 @@ fn fig3_trajectories(run: &Run<'_>, path: &Path) -> Result<()> {
                 w - 2 * MARGIN - Y_LABEL_AREA,
                 h - 2 * MARGIN - X_LABEL_AREA,
             );
-            let mut chart = axes(&plot_area, x, y, ["x [m]", "y [m]"], None)?;
+            let mut chart = axes(&plot_area, x, y, ["x [m]", "y [m]"], [None, None])?;
             let mut keys = Vec::new();
             if let Some(map) = &run.map {
                 chart.draw_series(
@@ -758,7 +764,7 @@ fn centroid_axis(
         .filter_map(|(&t, c)| c.map(|c| (t, c[k])))
         .collect();
     let y = padded(centre.iter().chain(&reference).map(|p| p.1));
-    let mut chart = axes(area, time_range(series), y, ["t [s]", y_desc], None)?;
+    let mut chart = axes(area, time_range(series), y, ["t [s]", y_desc], [None, None])?;
     curve(&mut chart, centre.into_iter(), colour(0), None)?;
     if !reference.is_empty() {
         chart.draw_series(DashedLineSeries::new(
@@ -802,7 +808,7 @@ fn fig5_formation_error(run: &Run<'_>, path: &Path) -> Result<()> {
                 time_range(series),
                 y.log_scale(),
                 ["t [s]", "error [m]"],
-                Some(&decade),
+                [None, Some(&decade)],
             )?;
             let clamp = |(t, e): (f64, f64)| (t, e.max(floor));
             let formation = t
@@ -836,6 +842,15 @@ fn fig5_formation_error(run: &Run<'_>, path: &Path) -> Result<()> {
             legend(&mut chart, SeriesLabelPosition::UpperRight)
         },
     )
+}
+
+/// A count's tick label: whole numbers without a fraction (`50`, not `50.0`).
+fn count(v: &f64) -> String {
+    if v.fract() == 0.0 {
+        format!("{v:.0}")
+    } else {
+        format!("{v:.1}")
+    }
 }
 
 /// A decade tick as "0.01" near 1 and "1e-5" far from it (plotters prints 9.9999999e-5).
@@ -911,7 +926,7 @@ fn sample_figure(
     let series = run.series;
     let y = padded(series.agents.iter().flatten().map(|a| a[k] * scale));
     figure(path, SIZE, &run.title(what), |area| {
-        let mut chart = axes(area, time_range(series), y, ["t [s]", y_desc], None)?;
+        let mut chart = axes(area, time_range(series), y, ["t [s]", y_desc], [None, None])?;
         for i in 0..series.ids.len() {
             agent_curve(&mut chart, run, i, |t, a| (t, a[k] * scale), true)?;
         }
@@ -938,7 +953,13 @@ pub fn xy_log_plot(
     let floor = y.start;
     let lift = move |&(x, v): &(f64, f64)| (x, if v > 0.0 { v } else { floor });
     figure(path, SIZE, title, |area| {
-        let mut chart = axes(area, padded(xs), y.log_scale(), descs, Some(&decade))?;
+        let mut chart = axes(
+            area,
+            padded(xs),
+            y.log_scale(),
+            descs,
+            [Some(&count), Some(&decade)],
+        )?;
         for (k, (label, points)) in series.iter().enumerate() {
             let style = colour(k).stroke_width(2);
             chart
@@ -1150,6 +1171,13 @@ mod tests {
         );
         let r = log_range([0.0, f64::NAN]);
         assert_eq!(r, 1e-3..1.0);
+    }
+
+    #[test]
+    fn counts_print_whole() {
+        assert_eq!(count(&50.0), "50");
+        assert_eq!(count(&0.0), "0");
+        assert_eq!(count(&2.5), "2.5");
     }
 
     #[test]
