@@ -146,17 +146,18 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         }
     }
 
-    // Four skeletons per wait among the rows (N = 2: `ipc` polls 50 µs, `ipc-futex`
+    // Five skeletons per wait among the rows (N = 2: `ipc` polls 50 µs, `ipc-futex`
     // blocks), each waiting as the rows it is compared with: datagram and futex broadcast,
-    // and futex woken in the framework's chains and in its gangs.
+    // futex woken in the framework's chains and in its gangs, and the gangs over a table.
     let skeletons = doc["skeletons"].as_array().expect("skeleton rows");
-    assert_eq!(skeletons.len(), 8, "{doc}");
+    assert_eq!(skeletons.len(), 10, "{doc}");
     for spin in [0, 50] {
         for (transport, wake) in [
             ("ipc", "broadcast"),
             ("ipc-futex", "broadcast"),
             ("ipc-futex", "chain"),
             ("ipc-futex", "gang"),
+            ("ipc-futex", "gang_table"),
         ] {
             let s = skeletons
                 .iter()
@@ -292,7 +293,7 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
         .split_once("Each run's ticks/s")
         .unwrap_or_else(|| panic!("no table of runs: {table}"));
     let runs: Vec<&str> = runs.lines().filter(|l| l.starts_with("| ")).collect();
-    assert_eq!(runs.len(), 1 + 2 + 8, "{table}");
+    assert_eq!(runs.len(), 1 + 2 + 10, "{table}");
     for row in &runs[1..] {
         let last = row.trim_end_matches('|').rsplit('|').next().unwrap_or("");
         let figures: Vec<&str> = last.split(',').map(str::trim).collect();
@@ -374,7 +375,7 @@ fn an_interrupted_bench_leaves_nothing() {
     assert_nothing_left(&sb, pid);
 }
 
-/// The chain and gang skeletons at a size where a chain has members after its head and a
+/// The chain, gang and gang table skeletons at a size where a chain has members after its head and a
 /// group more than one member (N = 20: one chain or group per CPU, or one of 20): every
 /// tick completes. (A chain member that answered a sample its predecessor had not yet
 /// handed on woke the world early, and the tick never ended; a gang's world that lost an
@@ -401,7 +402,7 @@ fn the_chain_and_gang_skeletons_hand_every_tick_to_every_member() {
             "--floors-only",
         ],
     );
-    for wake in ["chain", "gang"] {
+    for wake in ["chain", "gang", "gang_table"] {
         let s = doc["skeletons"]
             .as_array()
             .expect("skeleton rows")

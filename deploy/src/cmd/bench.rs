@@ -19,7 +19,7 @@ pub enum BenchCommand {
     ///
     /// The floors: a raw hand-off (two processes passing a turn back and forth through one
     /// futex word, and through a pipe each way as `perf bench sched pipe`; one-way µs, both
-    /// pinned to one CPU, and across two CPUs for reference), and four bare
+    /// pinned to one CPU, and across two CPUs for reference), and five bare
     /// lockstep skeletons with the same N agent processes on raw iceoryx2: each tick the world
     /// publishes one sample to every agent and wakes it, every agent answers with one sample
     /// and wakes the world; one on `ipc` (unix-datagram events), one on `ipc-futex` (futex
@@ -27,9 +27,11 @@ pub enum BenchCommand {
     /// what each pattern costs with none of the framework's work: in chains (pinned: the world
     /// wakes the heads, each agent its successor, the tails the world; the default on `ipc`)
     /// and in gangs (pinned: one futex word per CPU's group, bumped once a tick, the last
-    /// answer waking the world; the default on `ipc-futex`). The skeletons wait as the
-    /// framework rows they are compared with: blocking, or with the same adaptive poll first
-    /// (four skeletons per poll budget among the rows; at the defaults, 50 µs up to 64
+    /// answer waking the world; the default on `ipc-futex`); the fifth is woken in gangs
+    /// too, but passes its samples and answers through one shared-memory table of a row per
+    /// agent, written in place, instead of iceoryx2 ports (the floor of a table transport).
+    /// The skeletons wait as the framework rows they are compared with: blocking, or with the
+    /// same adaptive poll first (five skeletons per poll budget among the rows; at the defaults, 50 µs up to 64
     /// agents, blocking above). The framework: a flock on a ring graph at 1 kHz, every agent
     /// its own process, tick loop only (start-up excluded). Each figure is the
     /// median of `--repeat` runs, framework and skeletons taking turns: a round runs each
@@ -54,7 +56,7 @@ pub enum BenchCommand {
     /// "tick_cost_per_agent_pipe_handoffs", "world_cpu_us", "agent_cpu_us",
     /// "agent_max_cpu_us", "cpu_busy"}]},
     /// where "mechanism" is "futex" | "pipe", "placement" is "same-cpu" | "across-cpus", a
-    /// skeleton's "wake" is "broadcast" | "chain" | "gang",
+    /// skeleton's "wake" is "broadcast" | "chain" | "gang" | "gang_table",
     /// "cpus" is [this process, peer], "one_way" is {"count",
     /// "p50_us", "p90_us", "p99_us", "p999_us", "max_us"}, "transport" is "ipc" | "ipc-futex"
     /// ("transport_used": what the framework's processes ran on), and the ratios are null when
@@ -329,13 +331,15 @@ impl TransportChoice {
     }
 }
 
-/// The four skeletons of every N and poll budget, in the tables' order: datagram and futex
-/// broadcast, and futex woken in chains and in gangs.
-const SKELETONS: [(TransportKind, SkeletonWake); 4] = [
+/// The five skeletons of every N and poll budget, in the tables' order: datagram and futex
+/// broadcast, futex woken in chains and in gangs, and the gangs with a shared table in place
+/// of the sample ports.
+const SKELETONS: [(TransportKind, SkeletonWake); 5] = [
     (TransportKind::Ipc, SkeletonWake::Broadcast),
     (TransportKind::IpcFutex, SkeletonWake::Broadcast),
     (TransportKind::IpcFutex, SkeletonWake::Chain),
     (TransportKind::IpcFutex, SkeletonWake::Gang),
+    (TransportKind::IpcFutex, SkeletonWake::GangTable),
 ];
 
 /// How a benchmark run's processes were woken, as the tables and the JSON report it.
@@ -928,11 +932,11 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
     };
     let _ = writeln!(
         out,
-        "| N | transport | wake | framework ticks/s | datagram skeleton ticks/s | futex skeleton ticks/s | futex chain skeleton ticks/s | futex gang skeleton ticks/s | framework ÷ datagram | framework ÷ futex | framework ÷ chain | framework ÷ gang | futex ÷ datagram | chain ÷ datagram | gang ÷ datagram | per-agent tick cost (futex / pipe hand-offs) |"
+        "| N | transport | wake | framework ticks/s | datagram skeleton ticks/s | futex skeleton ticks/s | futex chain skeleton ticks/s | futex gang skeleton ticks/s | futex gang table skeleton ticks/s | framework ÷ datagram | framework ÷ futex | framework ÷ chain | framework ÷ gang | futex ÷ datagram | chain ÷ datagram | gang ÷ datagram | gang table ÷ datagram | per-agent tick cost (futex / pipe hand-offs) |"
     );
     let _ = writeln!(
         out,
-        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
     );
     let mut sizes: Vec<usize> = doc.skeletons.iter().map(|s| s.agents).collect();
     sizes.extend(doc.rows.iter().map(|r| r.agents));
@@ -943,17 +947,19 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
     let mut not_wired = false;
     for n in sizes {
         let floors = |out: &mut String, lead: String| {
-            let [d, f, c, g] = skeletons(n, None);
+            let [d, f, c, g, t] = skeletons(n, None);
             let _ = writeln!(
                 out,
-                "{lead} {} | {} | {} | {} | — | — | — | — | {} | {} | {} | — |",
+                "{lead} {} | {} | {} | {} | {} | — | — | — | — | {} | {} | {} | {} | — |",
                 fmt_opt(d, rate),
                 fmt_opt(f, rate),
                 fmt_opt(c, rate),
                 fmt_opt(g, rate),
+                fmt_opt(t, rate),
                 fmt_opt(d.zip(f).map(|(d, f)| f / d), ratio),
                 fmt_opt(d.zip(c).map(|(d, c)| c / d), ratio),
-                fmt_opt(d.zip(g).map(|(d, g)| g / d), ratio)
+                fmt_opt(d.zip(g).map(|(d, g)| g / d), ratio),
+                fmt_opt(d.zip(t).map(|(d, t)| t / d), ratio)
             );
         };
         let rows: Vec<&Row> = doc.rows.iter().filter(|r| r.agents == n).collect();
@@ -961,7 +967,7 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
             floors(&mut out, format!("| {n} | — | — | — |"));
         }
         for r in rows {
-            let [d, f, c, g] = skeletons(n, Some(r.info.spin_us));
+            let [d, f, c, g, t] = skeletons(n, Some(r.info.spin_us));
             let transport = if r.transport == r.transport_used {
                 r.transport.to_string()
             } else {
@@ -970,13 +976,14 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
             };
             let _ = writeln!(
                 out,
-                "| {n} | {transport} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {n} | {transport} | {} | {:.0} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 r.info.label(),
                 r.ticks_per_s,
                 fmt_opt(d, rate),
                 fmt_opt(f, rate),
                 fmt_opt(c, rate),
                 fmt_opt(g, rate),
+                fmt_opt(t, rate),
                 fmt_opt(r.vs_datagram_skeleton, ratio),
                 fmt_opt(r.vs_futex_skeleton, ratio),
                 fmt_opt(r.vs_chain_skeleton, ratio),
@@ -984,6 +991,7 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
                 fmt_opt(d.zip(f).map(|(d, f)| f / d), ratio),
                 fmt_opt(d.zip(c).map(|(d, c)| c / d), ratio),
                 fmt_opt(d.zip(g).map(|(d, g)| g / d), ratio),
+                fmt_opt(d.zip(t).map(|(d, t)| t / d), ratio),
                 match (
                     r.tick_cost_per_agent_handoffs,
                     r.tick_cost_per_agent_pipe_handoffs
@@ -1055,6 +1063,7 @@ fn skeleton_name(kind: TransportKind, wake: SkeletonWake) -> &'static str {
         (TransportKind::IpcFutex, SkeletonWake::Broadcast) => "futex skeleton",
         (TransportKind::IpcFutex, SkeletonWake::Chain) => "futex chain skeleton",
         (TransportKind::IpcFutex, SkeletonWake::Gang) => "futex gang skeleton",
+        (TransportKind::IpcFutex, SkeletonWake::GangTable) => "futex gang table skeleton",
     }
 }
 
@@ -1064,8 +1073,8 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     use std::fmt::Write;
     let us = |v: Option<f64>| fmt_opt(v, |v| format!("{v:.1}"));
     let busy = |v: Option<f64>| v.map_or(String::new(), |v| format!(", busy {v:.2}"));
-    // The datagram, futex, futex chain and futex gang skeletons of N that poll `spin` µs, as
-    // four cells.
+    // The datagram, futex, futex chain, futex gang and gang table skeletons of N that poll
+    // `spin` µs, as five cells.
     let skeleton_cells = |n: usize, spin: u64| {
         SKELETONS
             .map(|(kind, wake)| {
@@ -1094,9 +1103,9 @@ fn cpu_table(doc: &LockstepDoc, out: &mut String) {
     );
     let _ = writeln!(
         out,
-        "| N | transport | framework world / agent (max) | datagram skeleton world / agent | futex skeleton world / agent | futex chain skeleton world / agent | futex gang skeleton world / agent |"
+        "| N | transport | framework world / agent (max) | datagram skeleton world / agent | futex skeleton world / agent | futex chain skeleton world / agent | futex gang skeleton world / agent | futex gang table skeleton world / agent |"
     );
-    let _ = writeln!(out, "|---:|---|---:|---:|---:|---:|---:|");
+    let _ = writeln!(out, "|---:|---|---:|---:|---:|---:|---:|---:|");
     for r in &doc.rows {
         let _ = writeln!(
             out,

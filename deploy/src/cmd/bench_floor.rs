@@ -14,7 +14,9 @@
 //!   framework rows they stand beside: blocking (`blocking_wait`: a socket `recv` for
 //!   datagrams, a futex sleep for futexes), or after the same adaptive poll
 //!   ([`AdaptiveSpin`]). Two more are woken as the framework wakes its agents: in its chains
-//!   ([`SkeletonWake::Chain`]), and in its gangs ([`SkeletonWake::Gang`]); `bench exchange`
+//!   ([`SkeletonWake::Chain`]), and in its gangs ([`SkeletonWake::Gang`]); a fifth is woken
+//!   in gangs but passes the samples and answers through a shared-memory table in place of
+//!   the ports ([`SkeletonWake::GangTable`], [`super::skeleton_table`]); `bench exchange`
 //!   adds a ring of terms to the chain one ([`Exchange`]).
 //!
 //! Every run gets its own namespace (`RunId::fresh`); a guard kills its peers by pid if they
@@ -47,6 +49,8 @@ use vtolflock_common::services::{
 use vtolflock_common::shm_map::{self, Creation, ShmMap};
 use vtolflock_common::spin::AdaptiveSpin;
 use vtolflock_common::wake::{Next, TransportParams, WakePlan, WakeStrategy, pin_to_cpu};
+
+use super::skeleton_table::{Record, Table};
 
 /// A floor stopped by SIGINT/SIGTERM: the whole benchmark stops, not just this row.
 #[derive(Debug)]
@@ -126,6 +130,10 @@ pub struct SkeletonAgentArgs {
     /// (a gang member); without it, wait on the agent's listener.
     #[arg(long, conflicts_with = "next")]
     pub gang: Option<usize>,
+    /// Read the samples from, and write the answers and terms into, the run's skeleton
+    /// table instead of iceoryx2 ports (a gang member of a table skeleton).
+    #[arg(long, requires = "gang")]
+    pub table: bool,
     /// Also pass terms to and from the two ring neighbours each tick (`bench exchange`).
     #[arg(long, value_enum, default_value_t = Exchange::None)]
     pub exchange: Exchange,
@@ -189,6 +197,18 @@ pub enum SkeletonWake {
     /// and only the last one wakes the world. The default on `ipc-futex`, with none of its
     /// work.
     Gang,
+    /// The gangs, with the samples and answers in one shared-memory table instead of
+    /// iceoryx2 ports ([`super::skeleton_table`]): a row per agent, written in place. The
+    /// floor of a table transport.
+    GangTable,
+}
+
+impl SkeletonWake {
+    /// Whether the agents sleep on gang words.
+    #[must_use]
+    pub fn is_gang(self) -> bool {
+        matches!(self, Self::Gang | Self::GangTable)
+    }
 }
 
 /// Owns one floor's namespace, peers and this process's affinity (see the module doc).
@@ -591,7 +611,7 @@ fn wake_plan(shape: SkeletonShape, n: usize) -> Option<WakePlan> {
     let wake = match shape.wake {
         SkeletonWake::Broadcast => return None,
         SkeletonWake::Chain => WakeStrategy::Chain,
-        SkeletonWake::Gang => WakeStrategy::Gang,
+        SkeletonWake::Gang | SkeletonWake::GangTable => WakeStrategy::Gang,
     };
     let params = TransportParams {
         kind: shape.kind,
@@ -611,7 +631,7 @@ fn skeleton_world<S: TransportService>(
     let spin = shape.spin;
     let n32 = u32::try_from(n).map_err(|_| anyhow!("{n} skeleton agents are too many"))?;
     let mut guard = FloorGuard::new()?;
-    if shape.wake == SkeletonWake::Gang && S::KIND != TransportKind::IpcFutex {
+    if shape.wake.is_gang() && S::KIND != TransportKind::IpcFutex {
         bail!(
             "a gang skeleton sleeps on futex words: it runs on ipc-futex, not {}",
             S::KIND
@@ -621,7 +641,19 @@ fn skeleton_world<S: TransportService>(
     let node = services::node::<S>(&guard.run, Role::World)?;
     // Made before the agents start, inside the run's namespace (the guard removes it).
     let gang = match shape.wake {
-        SkeletonWake::Gang => Some(Gang::open(&guard.run).context("opening the gang segment")?),
+        w if w.is_gang() => Some(Gang::open(&guard.run).context("opening the gang segment")?),
+        _ => None,
+    };
+    let table = match shape.wake {
+        SkeletonWake::GangTable => {
+            if !matches!(shape.exchange, Exchange::None | Exchange::Blackboard) {
+                bail!(
+                    "a table skeleton passes terms in its table (--exchange blackboard), not over {}",
+                    shape.exchange.as_str()
+                );
+            }
+            Some(Table::open(&guard.run, n).context("opening the skeleton's table")?)
+        }
         _ => None,
     };
     // Installs iceoryx2's SIGINT/SIGTERM handler, so that Ctrl-C ends the blocking waits. The
@@ -633,7 +665,7 @@ fn skeleton_world<S: TransportService>(
     // A blackboard's entries are fixed by its creator: made here, before any agent opens it,
     // and kept until the agents are gone.
     let mut boards = Vec::new();
-    if shape.exchange == Exchange::Blackboard {
+    if shape.exchange == Exchange::Blackboard && table.is_none() {
         for id in 0..n32 {
             boards.push(services::create_skeleton_board(
                 &node,
@@ -668,6 +700,9 @@ fn skeleton_world<S: TransportService>(
         if let Some(plan) = &plan {
             if let Some(g) = plan.gang_of(id as usize) {
                 args.extend(["--gang".into(), g.to_string()]);
+                if table.is_some() {
+                    args.push("--table".into());
+                }
             } else if let Next::Agent(j) = plan.next(id as usize) {
                 args.extend(["--next".into(), j.to_string()]);
             }
@@ -771,6 +806,7 @@ fn skeleton_world<S: TransportService>(
             groups: &groups,
             relaying: &relaying,
         }),
+        table: table.as_ref(),
     };
     let result = tick_loop(&ports, ticks, warmup, spin, &mut || {
         at_start = (vtolflock_common::cpu::thread_cpu_ns(), agent_cpu_ns());
@@ -792,7 +828,11 @@ fn skeleton_world<S: TransportService>(
         flags: SKELETON_FLAG_STOP,
         state: [0.0; 6],
     };
-    for (p, w) in senses.iter().zip(&wakes) {
+    for (i, (p, w)) in senses.iter().zip(&wakes).enumerate() {
+        if let Some(t) = &table {
+            t.put_sense(i, &table_record(&stop));
+            continue;
+        }
         p.send_copy(stop)
             .map_err(|e| port_err("skeleton sense")(&e))?;
         w.notify_with_custom_event_id(Signal::Tick.id())
@@ -832,6 +872,17 @@ struct WorldPorts<'a, S: TransportService> {
     /// gangs).
     woken_first: &'a [usize],
     gang: Option<SkeletonGang<'a>>,
+    /// A table skeleton's table: the samples and answers go through it, not the ports.
+    table: Option<&'a Table>,
+}
+
+/// A skeleton message as a table line holds it.
+fn table_record(m: &SkeletonMsg) -> Record {
+    Record {
+        tick: m.tick,
+        flags: u64::from(m.flags),
+        values: m.state,
+    }
 }
 
 /// A gang skeleton's world side.
@@ -864,6 +915,7 @@ fn tick_loop<S: TransportService>(
         wakes,
         woken_first,
         gang,
+        table,
     } = *ports;
     let n = senses.len();
     // Gang: the count of answers before the answers were last read ([`Gang::expect`]).
@@ -882,6 +934,17 @@ fn tick_loop<S: TransportService>(
         let publish = |i: usize| -> Result<()> {
             let mut state = [0.0; 6];
             state[0] = k as f64;
+            if let Some(t) = table {
+                t.put_sense(
+                    i,
+                    &Record {
+                        tick: k,
+                        flags: 0,
+                        values: state,
+                    },
+                );
+                return Ok(());
+            }
             senses[i]
                 .loan_uninit()
                 .map_err(|e| port_err("skeleton sense")(&e))?
@@ -957,6 +1020,19 @@ fn tick_loop<S: TransportService>(
             }
             if let Some(sg) = gang {
                 arrivals_before_read = sg.segment.arrivals();
+            }
+            if let Some(t) = table {
+                // Every row is read again until all are in: the count says how many, not who.
+                got = 0;
+                for i in 0..n {
+                    match t.answer_tick(i) {
+                        Some(a) if a == k => got += 1,
+                        Some(a) if a + 1 == k => {}
+                        None if k == 0 => {}
+                        other => bail!("tick {k}: table answer of tick {other:?} from agent {i}"),
+                    }
+                }
+                continue;
             }
             while let Some(a) = answers
                 .receive()
@@ -1224,6 +1300,25 @@ impl<S: TransportService> Terms<S> {
     }
 }
 
+/// A table agent's terms for tick `m.tick`: its ring neighbours' of the tick before, read
+/// in their rows (a missing one fails the turn, as on the ports), then its own.
+fn table_exchange(t: &Table, id: u32, ring: &[u32], m: &Record) -> Result<()> {
+    let k = m.tick;
+    if k > 0 {
+        for (slot, &j) in ring.iter().enumerate() {
+            let got = t.terms_tick(j as usize, k - 1);
+            if got != Some(k - 1) {
+                bail!(
+                    "skeleton agent {id}, tick {k}: terms of tick {got:?} from neighbour slot {slot}, not of tick {}",
+                    k - 1
+                );
+            }
+        }
+    }
+    t.put_terms(id as usize, m);
+    Ok(())
+}
+
 /// A gang member's longest sleep between looks for a termination request.
 const GANG_WAIT: Duration = Duration::from_secs(1);
 
@@ -1243,7 +1338,16 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
     let listener = services::skeleton_agent_wake(&node, id)?.listener()?;
     let answer = services::skeleton_answer(&node, agents)?.publisher()?;
     let world = services::skeleton_world_wake(&node, agents)?.notifier()?;
-    let mut terms = Terms::open(&node, id, agents, args.exchange)?;
+    let table = if args.table {
+        Some(Table::open(run, agents).with_context(|| format!("agent {id}: the skeleton table"))?)
+    } else {
+        None
+    };
+    let mut terms = match &table {
+        Some(_) => Terms::None,
+        None => Terms::open(&node, id, agents, args.exchange)?,
+    };
+    let ring = ring_neighbours(id, agents);
     let successor = match args.next {
         Some(j) => Some(services::skeleton_agent_wake(&node, j)?.notifier()?),
         None => None,
@@ -1306,6 +1410,34 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
         adaptive.record(budget, caught);
         if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
             return Ok(0);
+        }
+        if let (Some(t), Some((g, _, _))) = (&table, &gang) {
+            tokens = 0;
+            // A bump with no new sample in the row is a turn dropped, as with the ports.
+            let Some(m) = t.sense(id as usize).filter(|m| m.tick >= next_tick) else {
+                continue;
+            };
+            if m.flags & u64::from(SKELETON_FLAG_STOP) != 0 {
+                return Ok(0);
+            }
+            next_tick = m.tick + 1;
+            if args.exchange == Exchange::Blackboard {
+                table_exchange(t, id, &ring, &m)?;
+            }
+            t.put_answer(id as usize, &m);
+            // Counted in; only the answer the world waits for wakes it.
+            if g.arrive()
+                && world
+                    .notify_with_custom_event_id(Signal::Command.id())
+                    .map_err(|e| port_err("skeleton world wake")(&e))?
+                    == 0
+            {
+                bail!(
+                    "agent {id}, tick {}: its wake-up reached no listener",
+                    m.tick
+                );
+            }
+            continue;
         }
         while tokens > 0
             && let Some(s) = sense

@@ -16,6 +16,7 @@ pub mod plot;
 pub mod replay;
 pub mod roles;
 pub mod scenario;
+pub mod skeleton_table;
 pub mod sweep;
 
 /// For `#[command(mut_args = ...)]`: a value that looks like a negative number (`-1`, `-0.5`)
