@@ -467,9 +467,65 @@ fn ps_echo_and_hz_see_a_live_run() {
     unsafe { libc::kill(run.pid() as i32, libc::SIGINT) };
     let out = run.finish(Duration::from_secs(60));
     assert_eq!(out.status.code(), Some(130));
-    support::assert_clean(&sb, &json(&out));
+    let summary = json(&out);
+    assert_eq!(
+        summary["samples"], "table",
+        "echo read the default sample table"
+    );
+    support::assert_clean(&sb, &summary);
     let out = sb.run(&["ps", "--format", "json"], Duration::from_secs(30));
     assert_eq!(json(&out), serde_json::json!([]));
+}
+
+/// `echo` reads the sense records, terms and commands wherever the run sends them: the test
+/// above reads them from the default sample table's rings (a reader of its own beside the
+/// agents' and the world's), this one from iceoryx2 ports (`--samples ports`).
+#[test]
+fn echo_reads_a_ports_runs_samples_from_its_services() {
+    let sb = Sandbox::new("echoports");
+    let mut run = sb.start(&[
+        "run",
+        "--duration-s",
+        "3000",
+        "--samples",
+        "ports",
+        "--format",
+        "json",
+    ]);
+    run.wait_for(support::TICKING, Duration::from_secs(60));
+    let lines = |topic: &str, field: &str| -> Vec<serde_json::Value> {
+        let out = sb.run(
+            &["echo", "latest", topic, "--count", "4"],
+            Duration::from_secs(30),
+        );
+        assert!(
+            out.status.success(),
+            "{topic}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).expect("a JSON line"))
+            .collect();
+        assert_eq!(v.len(), 4, "{topic}: {v:?}");
+        assert!(
+            v.windows(2)
+                .all(|w| w[1]["tick"].as_u64() > w[0]["tick"].as_u64()),
+            "{topic}: ticks go up: {v:?}"
+        );
+        assert!(v.iter().all(|l| l[field] == 3), "{topic}: {v:?}");
+        v
+    };
+    lines("sense/3", "agent_id");
+    lines("neighbour/3", "sender_id");
+    lines("command/3", "agent_id");
+    // SAFETY: the launcher is our child.
+    unsafe { libc::kill(run.pid() as i32, libc::SIGINT) };
+    let out = run.finish(Duration::from_secs(60));
+    assert_eq!(out.status.code(), Some(130));
+    let summary = json(&out);
+    assert_eq!(summary["samples"], "ports");
+    support::assert_clean(&sb, &summary);
 }
 
 /// `plan-bench` draws a bar on a terminal (a pty from `script`, with the logs quietened to

@@ -134,6 +134,8 @@ fn both_transports_give_the_simulators_hash_faults_included() {
     ));
     assert_eq!(futex["transport"], "ipc-futex");
     assert_eq!(datagram["transport"], "ipc");
+    assert_eq!(futex["samples"], "table", "the default on one host");
+    assert_eq!(datagram["samples"], "table");
     assert_eq!(sim["transport"], serde_json::Value::Null);
     for s in [&futex, &datagram] {
         assert_eq!(
@@ -146,6 +148,50 @@ fn both_transports_give_the_simulators_hash_faults_included() {
         assert_eq!(faults.len(), 1, "{}", s["faults"]);
         assert_eq!(faults[0]["agent_id"], 5);
         assert_clean(&sb, s);
+    }
+}
+
+/// Issue 9: where the sense records, terms and commands go changes where the bytes go,
+/// never a number. The test above runs on the default, the sample table (rings in one
+/// shared-memory file of the run); here the same run over iceoryx2 ports (`--samples
+/// ports`, what a run across hosts uses) ends bit-identical to the simulator on futex gangs
+/// and on datagram chains, says where its samples went, and leaves nothing behind.
+#[test]
+fn iceoryx2_ports_give_the_simulators_hash_on_both_transports() {
+    let sb = Sandbox::new("ports");
+    let kill5 = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-kill5.toml");
+    let sim = json(&sb.run(
+        &["sim", kill5, "--duration-s", "10", "--format", "json"],
+        LONG,
+    ));
+    assert_eq!(sim["samples"], serde_json::Value::Null, "no IPC in-process");
+    for transport in ["ipc-futex", "ipc"] {
+        let s = support::success_json(sb.run(
+            &[
+                "run",
+                kill5,
+                "--duration-s",
+                "10",
+                "--transport",
+                transport,
+                "--samples",
+                "ports",
+                "--format",
+                "json",
+            ],
+            LONG,
+        ));
+        assert_eq!(s["samples"], "ports", "{s}");
+        assert_eq!(s["transport"], transport);
+        assert_eq!(
+            s["final_state_hash"], sim["final_state_hash"],
+            "{transport}"
+        );
+        assert_eq!(s["final_states"], sim["final_states"], "{transport}");
+        let faults = s["faults"].as_array().expect("faults");
+        assert_eq!(faults.len(), 1, "{}", s["faults"]);
+        assert_eq!(faults[0]["agent_id"], 5);
+        assert_clean(&sb, &s);
     }
 }
 

@@ -9,7 +9,8 @@ use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
 use vtolflock_common::gang::Gang;
 use vtolflock_common::latency::{AgentExitFile, HopRecorder, LatencyError};
-use vtolflock_common::messages::{CommandMsg, NeighbourMsg, monotonic_ns};
+use vtolflock_common::mailbox::{Inbox, Outbox, SampleTable};
+use vtolflock_common::messages::{CommandMsg, NeighbourMsg, SenseMsg, monotonic_ns};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, EventPorts, PubSubPorts, ServiceError, Sizing, port_err};
@@ -59,6 +60,8 @@ pub enum AgentProcessError {
     NoWorld { id: u32 },
     #[error("agent {id}: cannot open the gang wake-up segment: {source}")]
     Gang { id: u32, source: std::io::Error },
+    #[error("agent {id}: cannot open the run's sample table: {source}")]
+    Table { id: u32, source: std::io::Error },
 }
 
 /// Runs agent `opts.id` of run `run` until the world stops it.
@@ -98,20 +101,58 @@ pub fn run<S: TransportService>(
         }
         None => None,
     };
-    let sense = services::sense(&node, sizing, id)?.subscriber()?;
+    let table = if scenario.transport.samples.uses_table() {
+        Some(
+            SampleTable::open(run, scenario.agents.len())
+                .map_err(|source| AgentProcessError::Table { id, source })?,
+        )
+    } else {
+        None
+    };
+    let mut sense: Inbox<'_, S, SenseMsg> = match &table {
+        Some(t) => Inbox::ring(t.sense(index)),
+        None => Inbox::Port {
+            port: services::sense(&node, sizing, id)?.subscriber()?,
+            service: "sense",
+        },
+    };
     let wake = services::agent_wake(&node, sizing, id)?.listener()?;
-    let own_out = services::neighbour(&node, sizing, id)?.publisher()?;
-    // One subscriber per graph neighbour for the whole run: a neighbour that leaves and
-    // rejoins (a new process, a new publisher) reaches the same subscriber again.
-    let mut inbox = Vec::with_capacity(machine.graph_neighbour_ids().len());
+    let own_out: Outbox<'_, S, NeighbourMsg> = match &table {
+        Some(t) => Outbox::Ring(t.neighbour(index)),
+        None => Outbox::Port {
+            port: services::neighbour(&node, sizing, id)?.publisher()?,
+            service: "neighbour",
+        },
+    };
+    // One reader per graph neighbour for the whole run: a neighbour that leaves and
+    // rejoins (a new process, a new publisher or ring writer) reaches the same reader again.
+    let mut inbox: Vec<Inbox<'_, S, NeighbourMsg>> =
+        Vec::with_capacity(machine.graph_neighbour_ids().len());
     for &j in machine.graph_neighbour_ids() {
-        inbox.push(services::neighbour(&node, sizing, j)?.subscriber()?);
+        inbox.push(match &table {
+            Some(t) => {
+                let at = scenario
+                    .index_of(j)
+                    .ok_or(AgentCoreError::UnknownId { id: j })?;
+                Inbox::ring(t.neighbour(at))
+            }
+            None => Inbox::Port {
+                port: services::neighbour(&node, sizing, j)?.subscriber()?,
+                service: "neighbour",
+            },
+        });
     }
     let waypoints = match scenario.mission {
         Some(_) => Some(services::waypoint(&node, sizing)?.subscriber()?),
         None => None,
     };
-    let command = services::command(&node, sizing, id)?.publisher()?;
+    let command: Outbox<'_, S, CommandMsg> = match &table {
+        Some(t) => Outbox::Ring(t.command(index)),
+        None => Outbox::Port {
+            port: services::command(&node, sizing, id)?.publisher()?,
+            service: "command",
+        },
+    };
     let world = services::world_wake(&node, sizing)?.notifier()?;
     // Notifiers of the chain members after this one, made when first needed: normally only
     // the next; a later one once the members between are out of the flock.
@@ -123,15 +164,8 @@ pub fn run<S: TransportService>(
         let n = services::agent_wake(&node, sizing, scenario.agents[j].id)?.notifier()?;
         successors.push((j, n));
     }
-    let publish_command = |msg: CommandMsg, send_ns: u64| -> Result<(), ServiceError> {
-        command
-            .loan_uninit()
-            .map_err(|e| port_err("command")(&e))?
-            .write_payload(CommandMsg { send_ns, ..msg })
-            .send()
-            .map_err(|e| port_err("command")(&e))?;
-        Ok(())
-    };
+    let publish_command =
+        |msg: CommandMsg, send_ns: u64| command.send(CommandMsg { send_ns, ..msg });
 
     std::thread::sleep(opts.test_startup_delay);
     let mut out: Vec<AgentAction> = Vec::with_capacity(8);
@@ -159,12 +193,7 @@ pub fn run<S: TransportService>(
                     if opts.test_silent_tick == Some(n.tick) {
                         continue;
                     }
-                    own_out
-                        .loan_uninit()
-                        .map_err(|e| port_err("neighbour")(&e))?
-                        .write_payload(n)
-                        .send()
-                        .map_err(|e| port_err("neighbour")(&e))?;
+                    own_out.send(n)?;
                 }
                 AgentAction::Command(c) => {
                     if c.tick != u64::MAX && !opts.test_delay.is_zero() {
@@ -252,19 +281,16 @@ pub fn run<S: TransportService>(
         spin.record(budget, caught);
         // The samples' arrival, as this turn sees it: one clock read for all of them.
         let woke_ns = monotonic_ns();
-        while let Some(s) = sense.receive().map_err(|e| port_err("sense")(&e))? {
-            sense_hop.record_since(s.payload().send_ns, woke_ns);
-            machine.handle(AgentInput::Sense(s.payload()), &mut out)?;
+        while let Some(s) = sense.receive()? {
+            sense_hop.record_since(s.send_ns, woke_ns);
+            machine.handle(AgentInput::Sense(&s), &mut out)?;
         }
-        for (slot, sub) in inbox.iter().enumerate() {
+        for (slot, reader) in inbox.iter_mut().enumerate() {
             while machine.awaits_neighbour(slot)
-                && let Some(s) = sub.receive().map_err(|e| port_err("neighbour")(&e))?
+                && let Some(n) = reader.receive()?
             {
-                neighbour_hop.record_since(s.payload().send_ns, woke_ns);
-                let input = AgentInput::Neighbour {
-                    slot,
-                    msg: s.payload(),
-                };
+                neighbour_hop.record_since(n.send_ns, woke_ns);
+                let input = AgentInput::Neighbour { slot, msg: &n };
                 if let Err(e) = machine.handle(input, &mut out) {
                     failure = Some(e);
                 }

@@ -77,6 +77,11 @@ pub struct TransportParams {
     /// agents, 0 above (a chain member waits most of the tick for its predecessor on the same
     /// CPU, and a poll there only takes that CPU from the others).
     pub spin_us: Option<u64>,
+    /// Where the sense records, neighbour terms and commands go: `ports` (an iceoryx2
+    /// service per agent and kind) or `table` (rings in one shared-memory file of the run,
+    /// [`crate::table`]; one host only). Default `auto`: the table on one host, ports with
+    /// `[[hosts]]`.
+    pub samples: crate::mailbox::SamplePath,
 }
 
 impl TransportParams {
@@ -146,6 +151,7 @@ impl Default for TransportParams {
             pin_cpus: true,
             cpus: 0,
             spin_us: None,
+            samples: crate::mailbox::SamplePath::Auto,
         }
     }
 }

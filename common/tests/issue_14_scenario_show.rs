@@ -106,8 +106,14 @@ fn the_shown_defaults_uncommented_are_the_defaults() {
         s.transport.wake,
         vtolflock_common::wake::WakeStrategy::Broadcast
     );
+    // ... and the samples go over ports, as every run with a [[hosts]] table's do.
+    assert_eq!(
+        s.transport.samples,
+        vtolflock_common::mailbox::SamplePath::Ports
+    );
     s.hosts = None;
     s.transport.wake = vtolflock_common::wake::WakeStrategy::Auto;
+    s.transport.samples = vtolflock_common::mailbox::SamplePath::Table;
     assert_eq!(s, Scenario::paper().expect("paper"));
 }
 

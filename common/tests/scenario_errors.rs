@@ -535,3 +535,45 @@ fn a_gang_wake_up_is_refused_where_it_cannot_work() {
         "{problem}"
     );
 }
+
+#[test]
+fn a_sample_table_is_one_hosts_and_a_bad_path_is_named() {
+    use vtolflock_common::mailbox::SamplePath;
+    let ok = format!("{PAPER_TOML}\n[transport]\nsamples = \"table\"\n");
+    let s = Scenario::from_toml_str(&ok, "test.toml").expect("a table on one host");
+    assert_eq!(s.transport.samples, SamplePath::Table);
+    let default = Scenario::from_toml_str(PAPER_TOML, "test.toml").expect("paper");
+    assert_eq!(
+        default.transport.samples,
+        SamplePath::Table,
+        "auto, on one host"
+    );
+    let ports = format!("{PAPER_TOML}\n[transport]\nsamples = \"ports\"\n");
+    let ports = Scenario::from_toml_str(&ports, "test.toml").expect("ports");
+    assert_eq!(ports.transport.samples, SamplePath::Ports);
+
+    let text = format!(
+        "{PAPER_TOML}\n[transport]\nsamples = \"table\"\n\n[[hosts]]\nname = \"a\"\nendpoint = \"tcp/10.0.0.1:7447\"\nagents = [1, 2, 3]\n\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.0.0.2:7447\"\nagents = [4, 5]\n"
+    );
+    let across = text.replace("samples = \"table\"\n", "");
+    let across = Scenario::from_toml_str(&across, "test.toml").expect("two hosts");
+    assert_eq!(
+        across.transport.samples,
+        SamplePath::Ports,
+        "auto, across hosts"
+    );
+    let (_, key, problem) = invalid(&text);
+    assert_eq!(key, "transport.samples");
+    assert!(
+        problem.to_string().contains("cannot cross hosts") && problem.to_string().contains("ports"),
+        "{problem}"
+    );
+
+    let text = format!("{PAPER_TOML}\n[transport]\nsamples = \"tables\"\n");
+    let err = Scenario::from_toml_str(&text, "test.toml").expect_err("unknown path");
+    let shown = err.to_string();
+    assert!(
+        shown.contains("test.toml") && shown.contains("samples") && shown.contains("tables"),
+        "{shown}"
+    );
+}

@@ -254,6 +254,7 @@ fn dispatch(cli: Cli) -> anyhow::Result<u8> {
                 overrides: cmd::flock::OverrideArgs::default(),
                 mode: None,
                 transport: None,
+                samples: None,
                 summary_json: None,
                 plots: None,
                 resolved: None,

@@ -24,6 +24,9 @@ pub struct Summary {
     pub runner: &'static str,
     /// The iceoryx2 service type the processes ran on (`ipc` or `ipc-futex`); null in-process.
     pub transport: Option<&'static str>,
+    /// Where the sense records, terms and commands went (`ports` or `table`); null
+    /// in-process.
+    pub samples: Option<&'static str>,
     /// How the processes woke each other (`chain`, `broadcast` or `gang`, as `auto`
     /// resolved for this N and machine); null in-process.
     pub wake: Option<&'static str>,
@@ -170,6 +173,7 @@ pub fn build(s: &Scenario, r: &RunReport, ctx: RunContext) -> Summary {
         mode: s.mode.as_str(),
         runner: ctx.runner,
         transport: (ctx.runner == "processes").then(|| s.transport.kind.as_str()),
+        samples: (ctx.runner == "processes").then(|| s.transport.samples.as_str()),
         wake: ctx.wake.map(vtolflock_common::wake::WakeStrategy::as_str),
         agents: s.agents.len(),
         agent_pids: ctx.agent_pids,
@@ -257,6 +261,10 @@ impl Summary {
             self.transport
                 .map(|t| format!(" on {t}"))
                 .unwrap_or_default()
+                + match self.samples {
+                    Some("table") => ", samples in a table",
+                    _ => "",
+                }
                 + &self
                     .wake
                     .map(|w| format!(", {w} wake-ups"))

@@ -13,7 +13,8 @@ use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
 use vtolflock_common::gang::{Gang, groups_in};
-use vtolflock_common::messages::monotonic_ns;
+use vtolflock_common::mailbox::{Inbox, Outbox, SampleTable};
+use vtolflock_common::messages::{CommandMsg, SenseMsg, monotonic_ns};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, EventPorts, PubSubPorts, ServiceError, Sizing, port_err};
@@ -50,6 +51,8 @@ pub enum WorldProcessError {
     Record(#[from] RecordError),
     #[error("cannot open the gang wake-up segment: {0}")]
     Gang(std::io::Error),
+    #[error("cannot open the run's sample table: {0}")]
+    Table(std::io::Error),
     #[error("cannot write the report to {path}: {detail}")]
     Report { path: String, detail: String },
 }
@@ -89,12 +92,31 @@ pub fn run<S: TransportService>(
         tracing::warn!("world: cannot pin to CPU {cpu} ({e}); running unpinned");
     }
     let ids: Vec<u32> = scenario.agents.iter().map(|a| a.id).collect();
-    let mut sense = Vec::with_capacity(ids.len());
+    let table = if scenario.transport.samples.uses_table() {
+        Some(SampleTable::open(run, ids.len()).map_err(WorldProcessError::Table)?)
+    } else {
+        None
+    };
+    let mut sense: Vec<Outbox<'_, S, SenseMsg>> = Vec::with_capacity(ids.len());
     let mut wake = Vec::with_capacity(ids.len());
-    let mut commands = Vec::with_capacity(ids.len());
-    for &id in &ids {
-        commands.push(services::command(&node, sizing, id)?.subscriber()?);
-        sense.push(services::sense(&node, sizing, id)?.publisher()?);
+    let mut commands: Vec<Inbox<'_, S, CommandMsg>> = Vec::with_capacity(ids.len());
+    for (index, &id) in ids.iter().enumerate() {
+        match &table {
+            Some(t) => {
+                commands.push(Inbox::ring(t.command(index)));
+                sense.push(Outbox::Ring(t.sense(index)));
+            }
+            None => {
+                commands.push(Inbox::Port {
+                    port: services::command(&node, sizing, id)?.subscriber()?,
+                    service: "command",
+                });
+                sense.push(Outbox::Port {
+                    port: services::sense(&node, sizing, id)?.publisher()?,
+                    service: "sense",
+                });
+            }
+        }
         wake.push(services::agent_wake(&node, sizing, id)?.notifier()?);
     }
     let listener = services::world_wake(&node, sizing)?.listener()?;
@@ -271,16 +293,16 @@ pub fn run<S: TransportService>(
                 &mut out,
             )?;
         }
-        for (i, sub) in commands.iter().enumerate() {
+        for (i, inbox) in commands.iter_mut().enumerate() {
             while machine.awaits_command_from(i)
-                && let Some(s) = sub.receive().map_err(|e| port_err("command")(&e))?
+                && let Some(c) = inbox.receive()?
             {
                 received += 1;
                 step(
                     &mut machine,
                     &mut recorder,
                     &mut snap,
-                    WorldInput::Command(s.payload()),
+                    WorldInput::Command(&c),
                     monotonic_ns(),
                     &mut out,
                 )?;
@@ -357,19 +379,14 @@ fn step(
 /// Publishes a sense sample, stamped now. A stop or a removal notice (nonzero flags) to a
 /// vanished agent may fail: nobody reads it.
 fn publish_sense<S: TransportService>(
-    port: &iceoryx2::port::publisher::Publisher<S, vtolflock_common::messages::SenseMsg, ()>,
-    msg: vtolflock_common::messages::SenseMsg,
+    out: &Outbox<'_, S, SenseMsg>,
+    msg: SenseMsg,
 ) -> Result<(), ServiceError> {
-    let msg = vtolflock_common::messages::SenseMsg {
+    let msg = SenseMsg {
         send_ns: monotonic_ns(),
         ..msg
     };
-    let sent = port
-        .loan_uninit()
-        .map(|s| s.write_payload(msg))
-        .map_err(|e| port_err("sense")(&e))
-        .and_then(|s| s.send().map_err(|e| port_err("sense")(&e)));
-    match sent {
+    match out.send(msg) {
         Err(e) if msg.flags == 0 => Err(e),
         _ => Ok(()),
     }

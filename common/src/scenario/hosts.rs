@@ -90,6 +90,10 @@ pub enum HostProblem {
         "wake = \"gang\" cannot cross hosts (its agents share a futex word); use \"broadcast\" (or \"auto\") with [[hosts]]"
     )]
     GangAcrossHosts,
+    #[error(
+        "samples = \"table\" cannot cross hosts (the table is one host's shared memory); use \"ports\" with [[hosts]]"
+    )]
+    TableAcrossHosts,
 }
 
 /// The host part of an endpoint, checked: `tcp/<ip>:<port>`.

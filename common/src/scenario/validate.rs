@@ -333,7 +333,14 @@ fn resolve(c: &Checker<'_>, raw: ScenarioFile) -> Result<Scenario, ScenarioError
             }
             crate::wake::WakeStrategy::Broadcast => {}
         }
+        if transport.samples == crate::mailbox::SamplePath::Table {
+            return Err(c.err(
+                &[Key("transport"), Key("samples")],
+                Problem::Host(Box::new(super::hosts::HostProblem::TableAcrossHosts)),
+            ));
+        }
     }
+    transport.samples = transport.samples.resolved(hosts.is_some());
     if transport.wake == crate::wake::WakeStrategy::Gang {
         if transport.kind != crate::transport::TransportKind::IpcFutex {
             return Err(c.err(

@@ -8,6 +8,7 @@ use anyhow::{Context, Result, bail};
 use serde::Serialize;
 use std::path::PathBuf;
 use vtolflock_common::latency::HopStats;
+use vtolflock_common::mailbox::SamplePath;
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::transport::TransportKind;
 use vtolflock_common::wake::WakeStrategy;
@@ -299,6 +300,11 @@ pub struct LockstepArgs {
     /// Service type of the framework rows (`both`: a row of each, side by side).
     #[arg(long, value_enum, default_value_t = TransportChoice::Both)]
     pub transport: TransportChoice,
+    /// Where the framework rows' sense records, terms and commands go, side by side:
+    /// `ports` (iceoryx2 services), `table` (the run's sample table; what `auto` picks on
+    /// one host), or both (`ports,table`).
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [SamplePath::Auto])]
+    pub samples: Vec<SamplePath>,
     /// Round trips of the hand-off floor per placement (two one-way samples each).
     #[arg(long, default_value_t = 20_000)]
     pub handoff_samples: u64,
@@ -349,6 +355,8 @@ pub(crate) struct TransportInfo {
     pub chains: usize,
     pub pinned: bool,
     pub spin_us: u64,
+    /// Where the sense records, terms and commands went (`[transport] samples`).
+    pub samples: SamplePath,
 }
 
 impl TransportInfo {
@@ -361,11 +369,22 @@ impl TransportInfo {
             chains: if grouped { t.chains.min(n) } else { n },
             pinned: grouped && t.pin_cpus,
             spin_us: t.spin_us.unwrap_or(0),
+            samples: t.samples,
         }
     }
 
-    /// "broadcast, spin 50 µs", "2 chains, pinned, spin 0 µs" or "2 gangs, pinned, …".
+    /// "broadcast, spin 50 µs", "2 chains, pinned, spin 0 µs" or "2 gangs, pinned, …", and
+    /// ", table" after a run whose samples went through the sample table.
     fn label(&self) -> String {
+        let wake = self.wake_label();
+        if self.samples.uses_table() {
+            format!("{wake}, table")
+        } else {
+            wake
+        }
+    }
+
+    fn wake_label(&self) -> String {
         if self.wake == "chain" || self.wake == "gang" {
             format!(
                 "{} {}{}, {}, spin {} µs",
@@ -607,10 +626,15 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         }
                         continue;
                     }
-                    for &spin_us in &spins {
-                        let scenario = swarm(n, wake, spin_us, kind, ticks).with_context(|| {
-                            format!("bench scenario N = {n}, wake = {wake}, transport = {kind}")
-                        })?;
+                    for (&spin_us, &samples) in spins
+                        .iter()
+                        .flat_map(|s| args.samples.iter().map(move |p| (s, p)))
+                    {
+                        let mut scenario =
+                            swarm(n, wake, spin_us, kind, ticks).with_context(|| {
+                                format!("bench scenario N = {n}, wake = {wake}, transport = {kind}")
+                            })?;
+                        scenario.transport.samples = samples.resolved(false);
                         configs.push(FrameworkConfig {
                             kind,
                             wake: wake.clone(),
@@ -1247,6 +1271,7 @@ mod tests {
                 chains: 5,
                 pinned: false,
                 spin_us: 50,
+                samples: SamplePath::Ports,
             },
             ticks: 10,
             loop_wall_s: 0.001,
@@ -1342,6 +1367,19 @@ mod tests {
                     agent_cpu_us: Some(2.0),
                     cpu_busy: None,
                 },
+                SkeletonRow {
+                    agents: 5,
+                    transport: TransportKind::IpcFutex,
+                    wake: SkeletonWake::GangTable,
+                    spin_us: 50,
+                    ticks: 10,
+                    loop_wall_s: 0.0000625,
+                    ticks_per_s: 160_000.0,
+                    ticks_per_s_runs: vec![160_000.0],
+                    world_cpu_us: Some(3.0),
+                    agent_cpu_us: Some(1.0),
+                    cpu_busy: None,
+                },
             ],
             rows: vec![row(TransportKind::Ipc), row(TransportKind::IpcFutex)],
         };
@@ -1349,7 +1387,7 @@ mod tests {
         let (speed, cpu) = t.split_once("CPU time per tick").expect("two tables");
         assert!(
             cpu.contains(
-                "| 5 | ipc | 40.0 / 12.5 (30.0), busy 0.90 | 20.0 / 8.0 | 10.0 / — | 5.0 / 4.0, busy 0.95 | 6.0 / 2.0 |"
+                "| 5 | ipc | 40.0 / 12.5 (30.0), busy 0.90 | 20.0 / 8.0 | 10.0 / — | 5.0 / 4.0, busy 0.95 | 6.0 / 2.0 | 3.0 / 1.0 |"
             ),
             "{t}"
         );
@@ -1357,12 +1395,28 @@ mod tests {
         assert_eq!(rows.len(), 3, "{t}");
         let cells = rows[0].matches('|').count();
         assert!(rows.iter().all(|r| r.matches('|').count() == cells), "{t}");
-        assert!(t.contains("| 5 | ipc | broadcast, spin 50 µs | 10000 | 20000 | 40000 | 50000 | 80000 | 0.50× | 0.25× | 0.20× | 0.10× | 2.00× | 2.50× | 4.00× | 10.0 / — |"), "{t}");
+        assert!(t.contains("| 5 | ipc | broadcast, spin 50 µs | 10000 | 20000 | 40000 | 50000 | 80000 | 160000 | 0.50× | 0.25× | 0.20× | 0.10× | 2.00× | 2.50× | 4.00× | 8.00× | 10.0 / — |"), "{t}");
         assert!(
             t.contains("ipc-futex (ran ipc)*") && t.contains("\n* the process drivers"),
             "{t}"
         );
         assert!(t.contains("hand-off floor (futex ping-pong"), "{t}");
+    }
+
+    #[test]
+    fn a_row_on_the_sample_table_says_so() {
+        let info = |samples| TransportInfo {
+            wake: "gang".into(),
+            chains: 2,
+            pinned: true,
+            spin_us: 0,
+            samples,
+        };
+        assert_eq!(info(SamplePath::Ports).label(), "2 gangs, pinned, spin 0 µs");
+        assert_eq!(
+            info(SamplePath::Table).label(),
+            "2 gangs, pinned, spin 0 µs, table"
+        );
     }
 
     #[test]

@@ -1032,6 +1032,7 @@ mod tests {
                     chains: 5,
                     pinned: false,
                     spin_us: 50,
+                    samples: vtolflock_common::mailbox::SamplePath::Ports,
                 },
                 ticks: 1,
                 hops: Hops {

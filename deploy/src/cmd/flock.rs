@@ -7,6 +7,7 @@ use crate::{Format, plot, sim};
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
+use vtolflock_common::mailbox::SamplePath;
 use vtolflock_common::scenario::{Mode, Overrides, Scenario};
 use vtolflock_common::transport::TransportKind;
 use vtolflock_common::wake::WakeStrategy;
@@ -58,6 +59,12 @@ pub struct FlockArgs {
     /// word in shared memory). Results are bit-identical either way; `sim` has no IPC.
     #[arg(long, value_name = "ipc|ipc-futex")]
     pub transport: Option<TransportKind>,
+    /// Override `[transport] samples`: `ports` (an iceoryx2 service per agent for the sense
+    /// records, neighbour terms and commands), `table` (rings in one shared-memory file of
+    /// the run, written in place; one host only) or `auto` (the default: the table on one
+    /// host, ports with `[[hosts]]`). Results are bit-identical either way.
+    #[arg(long, value_name = "auto|ports|table")]
+    pub samples: Option<SamplePath>,
     /// Write the summary as JSON to this file (the same document `--format json` prints).
     #[arg(long, value_name = "PATH")]
     pub summary_json: Option<PathBuf>,
@@ -178,6 +185,14 @@ pub fn load(args: &FlockArgs) -> Result<Scenario> {
             );
         }
         s.transport.kind = kind;
+    }
+    if let Some(samples) = args.samples {
+        if samples == SamplePath::Table && s.hosts.is_some() {
+            anyhow::bail!(
+                "--samples table: the scenario's [[hosts]] put agents on other hosts, and the table is one host's shared memory (use --samples ports)"
+            );
+        }
+        s.transport.samples = samples.resolved(s.hosts.is_some());
     }
     Ok(s)
 }

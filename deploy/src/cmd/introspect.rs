@@ -13,6 +13,7 @@ use crate::launcher::RunInfo;
 use anyhow::{Context, Result, bail};
 use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
+use vtolflock_common::mailbox::SampleTable;
 use vtolflock_common::messages::{
     CommandMsg, FaultRequestMsg, NeighbourMsg, ScanMsg, SenseMsg, SnapshotMsg, StatusMsg,
     WaypointMsg,
@@ -21,6 +22,7 @@ use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::scenario::Scenario;
 use vtolflock_common::services::{self, PubSubPorts, Sizing};
+use vtolflock_common::table::{Ring, TableRecord};
 use vtolflock_common::transport::{Ipc, IpcFutex, TransportKind, TransportService};
 
 #[derive(Debug, clap::Args)]
@@ -310,13 +312,46 @@ fn subscribe_on<S: TransportService>(
             .iter()
             .map(PubSubPorts::subscriber)
             .collect::<Result<Vec<_>, _>>()?;
+        let mut readers: Vec<_> = subs
+            .iter()
+            .map(|sub| {
+                move || -> Option<serde_json::Value> {
+                    sub.receive().ok().flatten().map(|s| s.payload().to_json())
+                }
+            })
+            .collect();
+        pump_readers(node, &mut readers, run, each)
+    }
+    /// The same for rings of the run's sample table, each with a reader of the tool's own.
+    fn pump_rings<S: TransportService, T: ToJson + TableRecord>(
+        node: &Node<S>,
+        rings: Vec<Ring<'_, T>>,
+        run: &RunId,
+        each: &mut dyn FnMut(Option<serde_json::Value>) -> Result<bool>,
+    ) -> Result<()> {
+        let mut readers: Vec<_> = rings
+            .into_iter()
+            .map(|ring| {
+                let mut cursor = ring.reader();
+                move || cursor.take(&ring).map(|r| r.to_json())
+            })
+            .collect();
+        pump_readers(node, &mut readers, run, each)
+    }
+    /// Everything each reader has, as it comes, until `each` says stop or the run is gone.
+    fn pump_readers<S: TransportService>(
+        node: &Node<S>,
+        readers: &mut [impl FnMut() -> Option<serde_json::Value>],
+        run: &RunId,
+        each: &mut dyn FnMut(Option<serde_json::Value>) -> Result<bool>,
+    ) -> Result<()> {
         let launcher = run.launcher_pid().unwrap_or(0);
         loop {
             let mut got = false;
-            for sub in &subs {
-                while let Ok(Some(sample)) = sub.receive() {
+            for read in readers.iter_mut() {
+                while let Some(m) = read() {
                     got = true;
-                    if !each(Some(sample.payload().to_json()))? {
+                    if !each(Some(m))? {
                         return Ok(());
                     }
                 }
@@ -340,6 +375,41 @@ fn subscribe_on<S: TransportService>(
             .and_then(|i| i.parse().ok())
             .with_context(|| format!("topic {topic:?}: no agent id"))
     };
+    // On a table run the sense records, terms and commands are in the run's sample table:
+    // read there with a reader of the tool's own, as a subscriber would.
+    let table = if s.transport.samples.uses_table() {
+        Some(
+            SampleTable::open_existing(run, s.agents.len())
+                .with_context(|| format!("run {run}: its sample table"))?,
+        )
+    } else {
+        None
+    };
+    let index = |id: u32| -> Result<usize> {
+        s.index_of(id)
+            .with_context(|| format!("topic {topic:?}: run {run} has no agent {id}"))
+    };
+    if let Some(t) = &table {
+        match topic {
+            "command" => {
+                let all = (0..s.agents.len()).map(|i| t.command(i)).collect();
+                return pump_rings(&node, all, run, each);
+            }
+            t2 if t2.starts_with("command/") => {
+                let ring = t.command(index(id("command/")?)?);
+                return pump_rings(&node, vec![ring], run, each);
+            }
+            t2 if t2.starts_with("sense/") => {
+                let ring = t.sense(index(id("sense/")?)?);
+                return pump_rings(&node, vec![ring], run, each);
+            }
+            t2 if t2.starts_with("neighbour/") => {
+                let ring = t.neighbour(index(id("neighbour/")?)?);
+                return pump_rings(&node, vec![ring], run, each);
+            }
+            _ => {}
+        }
+    }
     match topic {
         "status" => pump(&node, vec![services::status(&node)?], run, each),
         "snapshot" => pump(&node, vec![services::snapshot(&node)?], run, each),
