@@ -51,7 +51,7 @@ pub enum BenchCommand {
     /// "transport", "wake", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "ticks_per_s_runs",
     /// "world_cpu_us", "agent_cpu_us", "cpu_busy"}],
     /// "rows": [{"agents", "transport",
-    /// "transport_used", "wake", "chains", "pinned", "spin_us", "ticks", "loop_wall_s",
+    /// "transport_used", "wake", "chains", "pinned", "spin_us", "samples", "ticks", "loop_wall_s",
     /// "real_time_factor", "ticks_per_s", "ticks_per_s_runs", "tick_wall_us", "vs_datagram_skeleton",
     /// "vs_futex_skeleton", "vs_chain_skeleton", "vs_gang_skeleton", "tick_cost_per_agent_handoffs",
     /// "tick_cost_per_agent_pipe_handoffs", "world_cpu_us", "agent_cpu_us",
@@ -60,8 +60,8 @@ pub enum BenchCommand {
     /// skeleton's "wake" is "broadcast" | "chain" | "gang" | "gang_table",
     /// "cpus" is [this process, peer], "one_way" is {"count",
     /// "p50_us", "p90_us", "p99_us", "p999_us", "max_us"}, "transport" is "ipc" | "ipc-futex"
-    /// ("transport_used": what the framework's processes ran on), and the ratios are null when
-    /// their floor failed.
+    /// ("transport_used": what the framework's processes ran on), "samples" is "ports" |
+    /// "table", and the ratios are null when their floor failed.
     #[command(mut_args = super::negative_numbers)]
     Lockstep(LockstepArgs),
     /// Scaling curves by N: the lockstep real-time factor at 1 kHz, the real-time miss rate at
@@ -1412,7 +1412,10 @@ mod tests {
             spin_us: 0,
             samples,
         };
-        assert_eq!(info(SamplePath::Ports).label(), "2 gangs, pinned, spin 0 µs");
+        assert_eq!(
+            info(SamplePath::Ports).label(),
+            "2 gangs, pinned, spin 0 µs"
+        );
         assert_eq!(
             info(SamplePath::Table).label(),
             "2 gangs, pinned, spin 0 µs, table"
