@@ -174,15 +174,25 @@ mod tests {
 
     /// Both paths carry the same records in the same order, and neither shows a record
     /// written before its reader was made.
+    /// Removes the run's files, also when an assertion fails.
+    struct Cleanup(RunId);
+
+    impl Drop for Cleanup {
+        fn drop(&mut self) {
+            let _ = self.0.remove_all();
+        }
+    }
+
     #[test]
     fn ports_and_table_deliver_alike() {
-        let run = RunId::fresh();
-        let node = services::node::<IpcFutex>(&run, crate::role::Role::World).expect("node");
+        let cleanup = Cleanup(RunId::fresh());
+        let run = &cleanup.0;
+        let node = services::node::<IpcFutex>(run, crate::role::Role::World).expect("node");
         let sizing = Sizing {
             agents: 2,
             max_degree: 1,
         };
-        let table = SampleTable::open(&run, 2).expect("table");
+        let table = SampleTable::open(run, 2).expect("table");
         let service = services::command(&node, sizing, 1).expect("service");
         let early = Outbox::<IpcFutex, _>::Ring(table.command(1));
         early.send(command(99)).expect("ring");
@@ -210,7 +220,6 @@ mod tests {
         }
         drop(pairs);
         drop((service, node, table));
-        let _ = run.remove_all();
     }
 
     #[test]

@@ -1,7 +1,8 @@
 //! A small shared mapping of a file of the run's own in `/dev/shm`, beside iceoryx2's
 //! segments and under the same prefix, so the run's clean-up by prefix removes it too
-//! ([`crate::run::RunId::remove_all`]). For words that processes share outside iceoryx2:
-//! the gang wake-ups' ([`crate::gang`]) and the bench's hand-off cell.
+//! ([`crate::run::RunId::remove_all`]). For memory that processes share outside iceoryx2:
+//! the gang wake-ups' words ([`crate::gang`]), the sample table's rings ([`crate::table`])
+//! and the bench's hand-off cell.
 
 use std::io;
 use std::path::{Path, PathBuf};
@@ -55,8 +56,20 @@ impl ShmMap {
             .mode(0o600)
             .open(path)
             .map_err(with_path)?;
-        // Every opener sets the same size: growing a new file, a no-op on an existing one.
-        file.set_len(len as u64).map_err(with_path)?;
+        if how == Creation::Existing {
+            // Whoever made it sized it: a different size is another layout (another build,
+            // or another agent count), and resizing a live file would cut it under its users.
+            let size = file.metadata().map_err(with_path)?.len();
+            if size != len as u64 {
+                return Err(with_path(io::Error::new(
+                    io::ErrorKind::InvalidData,
+                    format!("is {size} bytes, expected {len}"),
+                )));
+            }
+        } else {
+            // Every creator sets the same size: growing a new file, a no-op on an existing one.
+            file.set_len(len as u64).map_err(with_path)?;
+        }
         // SAFETY: a shared mapping of `len` bytes of a file just opened read-write and sized
         // to them; it outlives the descriptor, and is unmapped in Drop.
         let addr = unsafe {
@@ -117,6 +130,16 @@ mod tests {
             *a.as_ptr().add(7) = 42;
             assert_eq!(*c.as_ptr().add(7), 42);
         }
+        let other = ShmMap::open(&p, 128, Creation::Existing).expect_err("another layout");
+        assert!(
+            other.to_string().contains("is 64 bytes, expected 128"),
+            "{other}"
+        );
+        assert_eq!(
+            std::fs::metadata(&p).expect("file").len(),
+            64,
+            "not resized"
+        );
         drop((a, b, c));
         assert_eq!(
             run.leftovers(),

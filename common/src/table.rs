@@ -17,7 +17,11 @@
 //! restarted process reads only what is written after it opened; a writer continues at the
 //! head it finds, so the readers of a restarted writer read on. A slot is a seqlock: its
 //! sequence is odd while it is written, and a read that overlaps a write (or finds the slot
-//! of a writer that died writing it) is dropped, as a lost record.
+//! of a writer that died writing it) is dropped, as a lost record. One difference: iceoryx2
+//! discards a dead publisher's unread samples once a subscriber sees it gone, while a ring
+//! keeps a dead writer's unread records (at most its capacity) for its readers; every
+//! reader matches each record by its tick, as it must for a late record anyway, so an old
+//! one is ignored either way.
 //!
 //! The file is `/dev/shm/<run prefix>samples` ([`crate::shm_map`]): the run's clean-up by
 //! prefix removes it with iceoryx2's files.
@@ -42,7 +46,7 @@ const LINE: usize = 64;
 /// A payload the table may carry: copied as whole 8-byte words.
 ///
 /// # Safety
-/// `#[repr(C)]`, a size that is a multiple of 8, alignment at most 8, no padding bytes (every
+/// `#[repr(C)]`, a size that is a multiple of 8, alignment 8, no padding bytes (every
 /// byte of a value is initialised), and no pointers: the bytes of a value read back in
 /// another process are that value.
 pub unsafe trait TableRecord: Copy + 'static {}
@@ -130,6 +134,7 @@ impl SampleTable {
             "sample table row {index} of {}",
             self.agents
         );
+        let () = Ring::<T>::FITS;
         // SAFETY: the ring lies inside row `index` of the mapping (checked above), at a
         // multiple of 64 bytes from its page-aligned start; it is read and written only
         // through the atomics of `Ring`, and lives as long as `self`.
@@ -154,7 +159,8 @@ pub struct Ring<'t, T> {
 unsafe impl<T> Send for Ring<'_, T> {}
 
 impl<T: TableRecord> Ring<'_, T> {
-    const FITS: () = assert!(size_of::<T>().is_multiple_of(8) && align_of::<T>() <= 8);
+    /// Whole 8-byte words, 8-aligned: the copies read and write `u64`s in place.
+    const FITS: () = assert!(size_of::<T>().is_multiple_of(8) && align_of::<T>() == 8);
 
     fn word(&self, offset_bytes: usize) -> &AtomicU64 {
         // SAFETY: every offset used is inside the ring's bytes and 8-aligned; an AtomicU64
@@ -180,7 +186,6 @@ impl<T: TableRecord> Ring<'_, T> {
 
     /// Writes `record` as the next one, over the oldest. One writer at a time per ring.
     pub fn push(&self, record: &T) {
-        let () = Self::FITS;
         let n = self.head().load(Ordering::Acquire);
         let (seq, data) = self.slot(n);
         seq.store(2 * n + 1, Ordering::Relaxed);
@@ -240,8 +245,13 @@ impl RingReader {
     /// The next record of `ring` not yet read, skipping those overwritten since (counted in
     /// [`Self::lost`]); `None` when it has read all that is written.
     pub fn take<T: TableRecord>(&mut self, ring: &Ring<'_, T>) -> Option<T> {
-        let written = ring.written();
-        while self.next < written {
+        loop {
+            // Read again each time round: a writer that laps this reader during the loop
+            // leaves newer records behind the ones it overwrote.
+            let written = ring.written();
+            if self.next >= written {
+                return None;
+            }
             let oldest = written.saturating_sub(ring.slots as u64);
             if self.next < oldest {
                 self.lost += oldest - self.next;
@@ -254,7 +264,6 @@ impl RingReader {
                 None => self.lost += 1,
             }
         }
-        None
     }
 
     /// Records this reader never got: overwritten before it looked, or torn.

@@ -626,15 +626,19 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         }
                         continue;
                     }
-                    for (&spin_us, &samples) in spins
-                        .iter()
-                        .flat_map(|s| args.samples.iter().map(move |p| (s, p)))
+                    // `auto` is `table` on one host: asked for both, one row.
+                    let mut paths: Vec<SamplePath> =
+                        args.samples.iter().map(|p| p.resolved(false)).collect();
+                    paths.sort_unstable_by_key(|p| p.as_str());
+                    paths.dedup();
+                    for (&spin_us, &samples) in
+                        spins.iter().flat_map(|s| paths.iter().map(move |p| (s, p)))
                     {
                         let mut scenario =
                             swarm(n, wake, spin_us, kind, ticks).with_context(|| {
                                 format!("bench scenario N = {n}, wake = {wake}, transport = {kind}")
                             })?;
-                        scenario.transport.samples = samples.resolved(false);
+                        scenario.transport.samples = samples;
                         configs.push(FrameworkConfig {
                             kind,
                             wake: wake.clone(),

@@ -377,10 +377,14 @@ fn subscribe_on<S: TransportService>(
     };
     // On a table run the sense records, terms and commands are in the run's sample table:
     // read there with a reader of the tool's own, as a subscriber would.
-    let table = if s.transport.samples.uses_table() {
+    let in_table = ["command", "command/", "sense/", "neighbour/"]
+        .iter()
+        .any(|p| topic == *p || (p.ends_with('/') && topic.starts_with(p)));
+    let table = if in_table && s.transport.samples.uses_table() {
         Some(
-            SampleTable::open_existing(run, s.agents.len())
-                .with_context(|| format!("run {run}: its sample table"))?,
+            SampleTable::open_existing(run, s.agents.len()).with_context(|| {
+                format!("run {run}: its sample table (not made yet, if the run is starting up)")
+            })?,
         )
     } else {
         None

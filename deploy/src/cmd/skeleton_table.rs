@@ -145,9 +145,10 @@ mod tests {
 
     #[test]
     fn each_line_shows_its_last_write_to_every_opener() {
-        let run = RunId::fresh();
-        let world = Table::open(&run, 3).expect("world");
-        let agent = Table::open(&run, 3).expect("agent");
+        let cleanup = Guard(RunId::fresh());
+        let run = &cleanup.0;
+        let world = Table::open(run, 3).expect("world");
+        let agent = Table::open(run, 3).expect("agent");
         assert_eq!(size_of::<Row>(), 256, "four lines a row");
         assert_eq!(agent.sense(1), None, "a new table holds nothing");
         assert_eq!(world.answer_tick(1), None);
@@ -166,30 +167,23 @@ mod tests {
         assert_eq!(world.terms_tick(2, 6), Some(4), "even ticks share a line");
         assert_eq!(world.terms_tick(2, 3), Some(5));
         drop((world, agent));
-        assert_eq!(
-            run.remove_all().len(),
-            1,
-            "one file, removed by the run's prefix"
-        );
+        assert_eq!(run.leftovers().len(), 1, "one file, under the run's prefix");
     }
 
     #[test]
     #[should_panic(expected = "table row 3 of 3")]
     fn a_row_past_the_end_is_refused() {
-        let run = RunId::fresh();
-        let t = Table::open(&run, 3).expect("table");
-        let _cleanup = scopeguard(run);
+        let cleanup = Guard(RunId::fresh());
+        let t = Table::open(&cleanup.0, 3).expect("table");
         let _ = t.sense(3);
     }
 
-    /// Removes the run's files when the test unwinds.
-    fn scopeguard(run: RunId) -> impl Drop {
-        struct G(RunId);
-        impl Drop for G {
-            fn drop(&mut self) {
-                let _ = self.0.remove_all();
-            }
+    /// Removes the run's files when the test ends, also when it fails.
+    struct Guard(RunId);
+
+    impl Drop for Guard {
+        fn drop(&mut self) {
+            let _ = self.0.remove_all();
         }
-        G(run)
     }
 }
