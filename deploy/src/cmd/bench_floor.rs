@@ -130,8 +130,8 @@ pub struct SkeletonAgentArgs {
     /// (a gang member); without it, wait on the agent's listener.
     #[arg(long, conflicts_with = "next")]
     pub gang: Option<usize>,
-    /// Read the samples from, and write the answers and terms into, the run's skeleton
-    /// table instead of iceoryx2 ports (a gang member of a table skeleton).
+    /// Read the samples from, and write the answers into, the run's skeleton table instead
+    /// of iceoryx2 ports (a gang member of a table skeleton; no terms).
     #[arg(long, requires = "gang")]
     pub table: bool,
     /// Also pass terms to and from the two ring neighbours each tick (`bench exchange`).
@@ -646,9 +646,9 @@ fn skeleton_world<S: TransportService>(
     };
     let table = match shape.wake {
         SkeletonWake::GangTable => {
-            if !matches!(shape.exchange, Exchange::None | Exchange::Blackboard) {
+            if shape.exchange != Exchange::None {
                 bail!(
-                    "a table skeleton passes terms in its table (--exchange blackboard), not over {}",
+                    "a table skeleton passes no terms (--exchange none), not {}",
                     shape.exchange.as_str()
                 );
             }
@@ -665,7 +665,7 @@ fn skeleton_world<S: TransportService>(
     // A blackboard's entries are fixed by its creator: made here, before any agent opens it,
     // and kept until the agents are gone.
     let mut boards = Vec::new();
-    if shape.exchange == Exchange::Blackboard && table.is_none() {
+    if shape.exchange == Exchange::Blackboard {
         for id in 0..n32 {
             boards.push(services::create_skeleton_board(
                 &node,
@@ -1300,25 +1300,6 @@ impl<S: TransportService> Terms<S> {
     }
 }
 
-/// A table agent's terms for tick `m.tick`: its ring neighbours' of the tick before, read
-/// in their rows (a missing one fails the turn, as on the ports), then its own.
-fn table_exchange(t: &Table, id: u32, ring: &[u32], m: &Record) -> Result<()> {
-    let k = m.tick;
-    if k > 0 {
-        for (slot, &j) in ring.iter().enumerate() {
-            let got = t.terms_tick(j as usize, k - 1);
-            if got != Some(k - 1) {
-                bail!(
-                    "skeleton agent {id}, tick {k}: terms of tick {got:?} from neighbour slot {slot}, not of tick {}",
-                    k - 1
-                );
-            }
-        }
-    }
-    t.put_terms(id as usize, m);
-    Ok(())
-}
-
 /// A gang member's longest sleep between looks for a termination request.
 const GANG_WAIT: Duration = Duration::from_secs(1);
 
@@ -1338,16 +1319,18 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
     let listener = services::skeleton_agent_wake(&node, id)?.listener()?;
     let answer = services::skeleton_answer(&node, agents)?.publisher()?;
     let world = services::skeleton_world_wake(&node, agents)?.notifier()?;
+    if args.table && args.exchange != Exchange::None {
+        bail!(
+            "agent {id}: a table skeleton passes no terms (--exchange none), not {}",
+            args.exchange.as_str()
+        );
+    }
     let table = if args.table {
         Some(Table::open(run, agents).with_context(|| format!("agent {id}: the skeleton table"))?)
     } else {
         None
     };
-    let mut terms = match &table {
-        Some(_) => Terms::None,
-        None => Terms::open(&node, id, agents, args.exchange)?,
-    };
-    let ring = ring_neighbours(id, agents);
+    let mut terms = Terms::open(&node, id, agents, args.exchange)?;
     let successor = match args.next {
         Some(j) => Some(services::skeleton_agent_wake(&node, j)?.notifier()?),
         None => None,
@@ -1421,9 +1404,6 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
                 return Ok(0);
             }
             next_tick = m.tick + 1;
-            if args.exchange == Exchange::Blackboard {
-                table_exchange(t, id, &ring, &m)?;
-            }
             t.put_answer(id as usize, &m);
             // Counted in; only the answer the world waits for wakes it.
             if g.arrive()

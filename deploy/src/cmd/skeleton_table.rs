@@ -1,15 +1,13 @@
 //! The table of a table skeleton ([`super::bench_floor::SkeletonWake::GangTable`]): one
 //! shared-memory file per run with a row per agent, in place of the iceoryx2 sample ports of
 //! the gang skeleton. The world writes agent i's sample into row i's sense line and bumps the
-//! group's gang word; the agent reads it, writes its answer (and, for `bench exchange`, its
-//! terms) into its own lines of the row and counts itself in. Nothing is loaned, queued or
-//! freed: a turn touches the row's lines and the neighbours' terms lines only.
+//! group's gang word; the agent reads it, writes its answer into its own line of the row and
+//! counts itself in. Nothing is loaned, queued or freed: a turn touches two lines.
 //!
 //! Each line has one writer. Its stamp is written last with `Release` and read first with
 //! `Acquire`, so a reader that sees a stamp sees the values written before it; the lockstep
 //! makes the rest safe: the world writes tick k + 1's sample only after every tick-k answer is
-//! in, that is after the agent is done reading tick k's, and terms are kept by tick parity,
-//! so a neighbour's tick k − 1 terms are not overwritten before tick k + 1.
+//! in, that is after the agent is done reading tick k's.
 //!
 //! The file is `/dev/shm/<run prefix>skeleton-table` ([`vtolflock_common::shm_map`]): the
 //! floor's guard removes it with the run's other files.
@@ -31,12 +29,11 @@ struct Line {
     values: [AtomicU64; 6],
 }
 
-/// An agent's row: the world's sample, the agent's answer, its terms by tick parity.
+/// An agent's row: the world's sample and the agent's answer.
 #[repr(C)]
 struct Row {
     sense: Line,
     answer: Line,
-    terms: [Line; 2],
 }
 
 /// What a line held when it was read.
@@ -93,26 +90,6 @@ impl Table {
     pub fn answer_tick(&self, i: usize) -> Option<u64> {
         stamp_tick(self.row(i).answer.stamp.load(Ordering::Acquire))
     }
-
-    /// Agent `i`'s terms of tick `r.tick`, in that tick parity's line.
-    pub fn put_terms(&self, i: usize, r: &Record) {
-        put(&self.row(i).terms[parity(r.tick)], r);
-    }
-
-    /// The tick of agent `i`'s terms in the line of `tick`'s parity (`tick` itself or two
-    /// ticks before or after), if any were written there.
-    #[must_use]
-    pub fn terms_tick(&self, i: usize, tick: u64) -> Option<u64> {
-        stamp_tick(
-            self.row(i).terms[parity(tick)]
-                .stamp
-                .load(Ordering::Acquire),
-        )
-    }
-}
-
-fn parity(tick: u64) -> usize {
-    (tick % 2) as usize
 }
 
 fn stamp_tick(stamp: u64) -> Option<u64> {
@@ -149,7 +126,7 @@ mod tests {
         let run = &cleanup.0;
         let world = Table::open(run, 3).expect("world");
         let agent = Table::open(run, 3).expect("agent");
-        assert_eq!(size_of::<Row>(), 256, "four lines a row");
+        assert_eq!(size_of::<Row>(), 128, "two lines a row");
         assert_eq!(agent.sense(1), None, "a new table holds nothing");
         assert_eq!(world.answer_tick(1), None);
         let r = Record {
@@ -162,10 +139,6 @@ mod tests {
         assert_eq!(agent.sense(0), None, "rows are apart");
         agent.put_answer(1, &Record { tick: 7, ..r });
         assert_eq!(world.answer_tick(1), Some(7));
-        agent.put_terms(2, &Record { tick: 4, ..r });
-        agent.put_terms(2, &Record { tick: 5, ..r });
-        assert_eq!(world.terms_tick(2, 6), Some(4), "even ticks share a line");
-        assert_eq!(world.terms_tick(2, 3), Some(5));
         drop((world, agent));
         assert_eq!(run.leftovers().len(), 1, "one file, under the run's prefix");
     }
