@@ -178,14 +178,28 @@ fn a_frozen_agent_is_detected_and_rejoins_when_continued() {
 
 /// deploy/scenarios/paper-chaos.toml: a scripted restart, a stop and continue, a lossy link
 /// and a late link. Everyone is back in formation at the end, and the run is the simulator's
-/// bit for bit.
+/// bit for bit: on the default sample table here, over iceoryx2 ports below.
 #[test]
 fn scripted_restart_stop_drop_and_delay_rejoin_and_match_the_simulator() {
-    let sb = Sandbox::new("script");
+    chaos_run_matches_the_simulator("script", &[], "table");
+}
+
+/// The same chaos run with its sense records, terms and commands over iceoryx2 ports
+/// (`--samples ports`) instead of the default sample table: the restart, the stop, the lossy
+/// and the late link happen as on the table, and the run is the simulator's bit for bit.
+#[test]
+fn iceoryx2_ports_carry_the_chaos_run_bit_for_bit() {
+    chaos_run_matches_the_simulator("portschaos", &["--samples", "ports"], "ports");
+}
+
+/// paper-chaos.toml run with `extra` arguments, whose samples must go over `samples`.
+fn chaos_run_matches_the_simulator(name: &str, extra: &[&str], samples: &str) {
+    let sb = Sandbox::new(name);
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-chaos.toml");
-    let s =
-        support::success_json(sb.run(&["run", path, "--format", "json"], Duration::from_secs(120)));
-    assert_eq!(s["samples"], "table", "the default on one host");
+    let mut args = vec!["run", path, "--format", "json"];
+    args.extend_from_slice(extra);
+    let s = support::success_json(sb.run(&args, Duration::from_secs(120)));
+    assert_eq!(s["samples"], samples, "{s}");
     let at = |id, cause: &str, tick| (id, cause.to_string(), tick);
     assert_eq!(
         support::fault_events(&s),
@@ -454,36 +468,4 @@ fn faults_inside_wake_up_chains_are_routed_around() {
     assert_clean(&sb, &s);
     let sim = json(&sb.run(&["sim", path, "--format", "json"], Duration::from_secs(60)));
     assert_eq!(sim["final_state_hash"], s["final_state_hash"]);
-}
-
-/// The same chaos run with its sense records, terms and commands over iceoryx2 ports
-/// (`--samples ports`) instead of the default sample table: the restart, the stop, the lossy
-/// and the late link happen as on the table, and the run is the simulator's bit for bit.
-#[test]
-fn iceoryx2_ports_carry_the_chaos_run_bit_for_bit() {
-    let sb = Sandbox::new("portschaos");
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/scenarios/paper-chaos.toml");
-    let s = support::success_json(sb.run(
-        &["run", path, "--samples", "ports", "--format", "json"],
-        Duration::from_secs(120),
-    ));
-    assert_eq!(s["samples"], "ports", "{s}");
-    let at = |id, cause: &str, tick| (id, cause.to_string(), tick);
-    assert_eq!(
-        support::fault_events(&s),
-        [
-            at(3, "restarted", 4000),
-            at(3, "rejoined", 4500),
-            at(2, "frozen", 6000),
-            at(2, "rejoined", 7000)
-        ]
-    );
-    let c = &s["counters"];
-    assert_eq!(c["stale_neighbour_ticks"], 0, "{c}");
-    assert_clean(&sb, &s);
-    let sim = json(&sb.run(&["sim", path, "--format", "json"], Duration::from_secs(60)));
-    assert_eq!(sim["final_state_hash"], s["final_state_hash"]);
-    assert!(c["link_dropped"].as_u64().expect("dropped") > 0, "{c}");
-    assert_eq!(sim["counters"]["link_dropped"], c["link_dropped"]);
-    assert_eq!(sim["counters"]["link_delayed"], c["link_delayed"]);
 }

@@ -155,7 +155,7 @@ impl<S: iceoryx2::service::Service, T: Debug + ZeroCopySend + TableRecord> Outbo
 mod tests {
     use super::*;
     use crate::messages::CommandMsg;
-    use crate::run::RunId;
+    use crate::run::ScratchRun;
     use crate::services::{self, PubSubPorts, Sizing};
     use crate::transport::IpcFutex;
 
@@ -174,19 +174,9 @@ mod tests {
 
     /// Both paths carry the same records in the same order, and neither shows a record
     /// written before its reader was made.
-    /// Removes the run's files, also when an assertion fails.
-    struct Cleanup(RunId);
-
-    impl Drop for Cleanup {
-        fn drop(&mut self) {
-            let _ = self.0.remove_all();
-        }
-    }
-
     #[test]
     fn ports_and_table_deliver_alike() {
-        let cleanup = Cleanup(RunId::fresh());
-        let run = &cleanup.0;
+        let run = &ScratchRun::new();
         let node = services::node::<IpcFutex>(run, crate::role::Role::World).expect("node");
         let sizing = Sizing {
             agents: 2,

@@ -252,6 +252,38 @@ impl RunId {
     }
 }
 
+/// A fresh run whose files go when it goes out of scope, also on a panic: for code that
+/// makes a run's shared files without a launcher to remove them (tests, above all).
+#[derive(Debug)]
+pub struct ScratchRun(RunId);
+
+impl ScratchRun {
+    #[must_use]
+    pub fn new() -> Self {
+        Self(RunId::fresh())
+    }
+}
+
+impl Default for ScratchRun {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl std::ops::Deref for ScratchRun {
+    type Target = RunId;
+
+    fn deref(&self) -> &RunId {
+        &self.0
+    }
+}
+
+impl Drop for ScratchRun {
+    fn drop(&mut self) {
+        let _ = self.0.remove_all();
+    }
+}
+
 impl std::fmt::Display for RunId {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(&self.0)
@@ -404,6 +436,29 @@ pub fn belongs_to(id: &RunId, path: &StdPath) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_scratch_run_takes_its_files_with_it_also_on_a_panic() {
+        let id = {
+            let run = ScratchRun::new();
+            let f = crate::shm_map::path(&run, "scratch");
+            std::fs::write(&f, b"x").expect("shm file");
+            assert_eq!(run.leftovers(), vec![f]);
+            (*run).clone()
+        };
+        assert!(id.leftovers().is_empty(), "dropped, removed");
+        let panicked = std::panic::catch_unwind(|| {
+            let run = ScratchRun::new();
+            std::fs::write(crate::shm_map::path(&run, "scratch"), b"x").expect("shm file");
+            panic!("{}", *run);
+        });
+        let shown = panicked.expect_err("it panicked");
+        let id = shown.downcast_ref::<String>().expect("the run id").clone();
+        assert!(
+            shm_files_with_prefix(&RunId(id).shm_prefix()).is_empty(),
+            "removed while unwinding"
+        );
+    }
 
     #[test]
     fn run_ids_parse_and_name_their_launcher() {

@@ -276,14 +276,7 @@ impl RingReader {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    struct Run(RunId);
-
-    impl Drop for Run {
-        fn drop(&mut self) {
-            let _ = self.0.remove_all();
-        }
-    }
+    use crate::run::ScratchRun;
 
     fn command(tick: u64) -> CommandMsg {
         CommandMsg {
@@ -303,8 +296,8 @@ mod tests {
         assert_eq!(slot_bytes::<CommandMsg>() % LINE, 0);
         assert!(slot_bytes::<SenseMsg>() >= 8 + size_of::<SenseMsg>());
         assert_eq!(ROW % LINE, 0);
-        let run = Run(RunId::fresh());
-        let t = SampleTable::open(&run.0, 3).expect("table");
+        let run = ScratchRun::new();
+        let t = SampleTable::open(&run, 3).expect("table");
         for i in 0..3 {
             t.command(i).push(&command(i as u64));
             t.neighbour(i).push(&NeighbourMsg {
@@ -329,9 +322,9 @@ mod tests {
 
     #[test]
     fn a_reader_gets_each_record_once_in_order_from_another_opener() {
-        let run = Run(RunId::fresh());
-        let writer = SampleTable::open(&run.0, 2).expect("writer");
-        let reader_side = SampleTable::open(&run.0, 2).expect("reader");
+        let run = ScratchRun::new();
+        let writer = SampleTable::open(&run, 2).expect("writer");
+        let reader_side = SampleTable::open(&run, 2).expect("reader");
         let ring = reader_side.command(1);
         let mut r = ring.reader();
         assert_eq!(r.take(&ring), None, "empty");
@@ -348,8 +341,8 @@ mod tests {
 
     #[test]
     fn a_slow_reader_loses_the_oldest_as_a_full_subscriber_buffer_does() {
-        let run = Run(RunId::fresh());
-        let t = SampleTable::open(&run.0, 1).expect("table");
+        let run = ScratchRun::new();
+        let t = SampleTable::open(&run, 1).expect("table");
         let ring = t.command(0);
         let mut r = ring.reader();
         for k in 0..(COMMAND_SLOTS as u64 + 3) {
@@ -364,8 +357,8 @@ mod tests {
 
     #[test]
     fn a_new_reader_starts_at_the_head_and_a_new_writer_continues_there() {
-        let run = Run(RunId::fresh());
-        let t = SampleTable::open(&run.0, 1).expect("table");
+        let run = ScratchRun::new();
+        let t = SampleTable::open(&run, 1).expect("table");
         t.sense(0).push(&SenseMsg {
             tick: 1,
             send_ns: 0,
@@ -380,7 +373,7 @@ mod tests {
         let mut old = ring.reader();
         ring.push(&command(1));
         // A restarted process: another mapping, a new reader and a new writer.
-        let again = SampleTable::open(&run.0, 1).expect("reopened");
+        let again = SampleTable::open(&run, 1).expect("reopened");
         let mut new = again.command(0).reader();
         assert_eq!(new.take(&again.command(0)), None, "no history");
         again.command(0).push(&command(2));
@@ -393,8 +386,8 @@ mod tests {
 
     #[test]
     fn a_slot_left_half_written_is_lost_not_read() {
-        let run = Run(RunId::fresh());
-        let t = SampleTable::open(&run.0, 1).expect("table");
+        let run = ScratchRun::new();
+        let t = SampleTable::open(&run, 1).expect("table");
         let ring = t.command(0);
         let mut r = ring.reader();
         ring.push(&command(0));
@@ -408,8 +401,8 @@ mod tests {
 
     #[test]
     fn readers_racing_a_writer_never_see_a_torn_record() {
-        let run = Run(RunId::fresh());
-        let t = std::sync::Arc::new(SampleTable::open(&run.0, 1).expect("table"));
+        let run = ScratchRun::new();
+        let t = std::sync::Arc::new(SampleTable::open(&run, 1).expect("table"));
         let writer = std::sync::Arc::clone(&t);
         let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
         let stop = std::sync::Arc::clone(&done);
@@ -441,21 +434,21 @@ mod tests {
 
     #[test]
     fn a_tool_opens_only_a_table_that_is_there() {
-        let run = Run(RunId::fresh());
-        let err = SampleTable::open_existing(&run.0, 2).expect_err("no table yet");
+        let run = ScratchRun::new();
+        let err = SampleTable::open_existing(&run, 2).expect_err("no table yet");
         assert_eq!(err.kind(), io::ErrorKind::NotFound);
-        assert!(run.0.leftovers().is_empty(), "the look made no file");
-        let t = SampleTable::open(&run.0, 2).expect("made");
+        assert!(run.leftovers().is_empty(), "the look made no file");
+        let t = SampleTable::open(&run, 2).expect("made");
         t.command(1).push(&command(5));
-        let tool = SampleTable::open_existing(&run.0, 2).expect("there now");
+        let tool = SampleTable::open_existing(&run, 2).expect("there now");
         assert_eq!(tool.command(1).written(), 1);
     }
 
     #[test]
     #[should_panic(expected = "sample table row 2 of 2")]
     fn a_row_past_the_end_is_refused() {
-        let run = Run(RunId::fresh());
-        let t = SampleTable::open(&run.0, 2).expect("table");
+        let run = ScratchRun::new();
+        let t = SampleTable::open(&run, 2).expect("table");
         let _ = t.command(2);
     }
 }

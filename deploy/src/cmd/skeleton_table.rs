@@ -119,11 +119,11 @@ fn get(line: &Line) -> Option<Record> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use vtolflock_common::run::ScratchRun;
 
     #[test]
     fn each_line_shows_its_last_write_to_every_opener() {
-        let cleanup = Guard(RunId::fresh());
-        let run = &cleanup.0;
+        let run = &ScratchRun::new();
         let world = Table::open(run, 3).expect("world");
         let agent = Table::open(run, 3).expect("agent");
         assert_eq!(size_of::<Row>(), 128, "two lines a row");
@@ -146,17 +146,8 @@ mod tests {
     #[test]
     #[should_panic(expected = "table row 3 of 3")]
     fn a_row_past_the_end_is_refused() {
-        let cleanup = Guard(RunId::fresh());
-        let t = Table::open(&cleanup.0, 3).expect("table");
+        let run = ScratchRun::new();
+        let t = Table::open(&run, 3).expect("table");
         let _ = t.sense(3);
-    }
-
-    /// Removes the run's files when the test ends, also when it fails.
-    struct Guard(RunId);
-
-    impl Drop for Guard {
-        fn drop(&mut self) {
-            let _ = self.0.remove_all();
-        }
     }
 }
