@@ -9,7 +9,7 @@ use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
 use vtolflock_common::gang::Gang;
 use vtolflock_common::latency::{AgentExitFile, HopRecorder, LatencyError};
-use vtolflock_common::mailbox::{Inbox, Outbox, SampleTable};
+use vtolflock_common::mailbox::{Channels, Inbox, Outbox, SampleTable};
 use vtolflock_common::messages::{CommandMsg, NeighbourMsg, SenseMsg, monotonic_ns};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
@@ -109,50 +109,29 @@ pub fn run<S: TransportService>(
     } else {
         None
     };
-    let mut sense: Inbox<'_, S, SenseMsg> = match &table {
-        Some(t) => Inbox::ring(t.sense(index)),
-        None => Inbox::Port {
-            port: services::sense(&node, sizing, id)?.subscriber()?,
-            service: "sense",
-        },
+    let channels = Channels {
+        node: &node,
+        sizing,
+        table: table.as_ref(),
     };
+    let mut sense: Inbox<'_, S, SenseMsg> = channels.sense_in(index, id)?;
     let wake = services::agent_wake(&node, sizing, id)?.listener()?;
-    let own_out: Outbox<'_, S, NeighbourMsg> = match &table {
-        Some(t) => Outbox::Ring(t.neighbour(index)),
-        None => Outbox::Port {
-            port: services::neighbour(&node, sizing, id)?.publisher()?,
-            service: "neighbour",
-        },
-    };
+    let own_out: Outbox<'_, S, NeighbourMsg> = channels.neighbour_out(index, id)?;
     // One reader per graph neighbour for the whole run: a neighbour that leaves and
     // rejoins (a new process, a new publisher or ring writer) reaches the same reader again.
     let mut inbox: Vec<Inbox<'_, S, NeighbourMsg>> =
         Vec::with_capacity(machine.graph_neighbour_ids().len());
     for &j in machine.graph_neighbour_ids() {
-        inbox.push(match &table {
-            Some(t) => {
-                let at = scenario
-                    .index_of(j)
-                    .ok_or(AgentCoreError::UnknownId { id: j })?;
-                Inbox::ring(t.neighbour(at))
-            }
-            None => Inbox::Port {
-                port: services::neighbour(&node, sizing, j)?.subscriber()?,
-                service: "neighbour",
-            },
-        });
+        let at = scenario
+            .index_of(j)
+            .ok_or(AgentCoreError::UnknownId { id: j })?;
+        inbox.push(channels.neighbour_in(at, j)?);
     }
     let waypoints = match scenario.mission {
         Some(_) => Some(services::waypoint(&node, sizing)?.subscriber()?),
         None => None,
     };
-    let command: Outbox<'_, S, CommandMsg> = match &table {
-        Some(t) => Outbox::Ring(t.command(index)),
-        None => Outbox::Port {
-            port: services::command(&node, sizing, id)?.publisher()?,
-            service: "command",
-        },
-    };
+    let command: Outbox<'_, S, CommandMsg> = channels.command_out(index, id)?;
     let world = services::world_wake(&node, sizing)?.notifier()?;
     // Notifiers of the chain members after this one, made when first needed: normally only
     // the next; a later one once the members between are out of the flock.

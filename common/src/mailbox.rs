@@ -2,6 +2,7 @@
 //! of the run's [`SampleTable`]. The process loops read an [`Inbox`] and write an
 //! [`Outbox`], and never ask which.
 
+use crate::messages::{CommandMsg, NeighbourMsg, SenseMsg};
 use crate::services::{ServiceError, port_err};
 use crate::table::{Ring, RingReader, TableRecord};
 use iceoryx2::port::publisher::Publisher;
@@ -151,12 +152,129 @@ impl<S: iceoryx2::service::Service, T: Debug + ZeroCopySend + TableRecord> Outbo
     }
 }
 
+/// Opens a process's tick channels where the run sends them: rings of `table`, or the
+/// iceoryx2 services of `node` (named and sized in [`crate::services`]). Agents by scenario
+/// index (the table's rows) and id (the services' names).
+pub struct Channels<'t, 'n, S: crate::transport::TransportService> {
+    pub node: &'n iceoryx2::node::Node<S>,
+    pub sizing: crate::services::Sizing,
+    pub table: Option<&'t SampleTable>,
+}
+
+impl<'t, S: crate::transport::TransportService> Channels<'t, '_, S> {
+    fn inbox<T: Debug + ZeroCopySend + TableRecord>(
+        &self,
+        ring: impl FnOnce(&'t SampleTable) -> Ring<'t, T>,
+        service: &'static str,
+        open: impl FnOnce() -> Result<crate::services::PubSub<S, T>, ServiceError>,
+    ) -> Result<Inbox<'t, S, T>, ServiceError> {
+        use crate::services::PubSubPorts;
+        Ok(match self.table {
+            Some(t) => Inbox::ring(ring(t)),
+            None => Inbox::Port {
+                port: open()?.subscriber()?,
+                service,
+            },
+        })
+    }
+
+    fn outbox<T: Debug + ZeroCopySend + TableRecord>(
+        &self,
+        ring: impl FnOnce(&'t SampleTable) -> Ring<'t, T>,
+        service: &'static str,
+        open: impl FnOnce() -> Result<crate::services::PubSub<S, T>, ServiceError>,
+    ) -> Result<Outbox<'t, S, T>, ServiceError> {
+        use crate::services::PubSubPorts;
+        Ok(match self.table {
+            Some(t) => Outbox::Ring(ring(t)),
+            None => Outbox::Port {
+                port: open()?.publisher()?,
+                service,
+            },
+        })
+    }
+
+    /// Agent `index` (id `id`) reads its sense records.
+    ///
+    /// # Errors
+    /// [`ServiceError`] opening the service or its port.
+    pub fn sense_in(&self, index: usize, id: u32) -> Result<Inbox<'t, S, SenseMsg>, ServiceError> {
+        let open = || crate::services::sense(self.node, self.sizing, id);
+        self.inbox(|t| t.sense(index), "sense", open)
+    }
+
+    /// The world writes agent `index`'s (id `id`'s) sense records.
+    ///
+    /// # Errors
+    /// As [`Self::sense_in`].
+    pub fn sense_out(
+        &self,
+        index: usize,
+        id: u32,
+    ) -> Result<Outbox<'t, S, SenseMsg>, ServiceError> {
+        let open = || crate::services::sense(self.node, self.sizing, id);
+        self.outbox(|t| t.sense(index), "sense", open)
+    }
+
+    /// A neighbour reads agent `index`'s (id `id`'s) terms.
+    ///
+    /// # Errors
+    /// As [`Self::sense_in`].
+    pub fn neighbour_in(
+        &self,
+        index: usize,
+        id: u32,
+    ) -> Result<Inbox<'t, S, NeighbourMsg>, ServiceError> {
+        let open = || crate::services::neighbour(self.node, self.sizing, id);
+        self.inbox(|t| t.neighbour(index), "neighbour", open)
+    }
+
+    /// Agent `index` (id `id`) writes its terms.
+    ///
+    /// # Errors
+    /// As [`Self::sense_in`].
+    pub fn neighbour_out(
+        &self,
+        index: usize,
+        id: u32,
+    ) -> Result<Outbox<'t, S, NeighbourMsg>, ServiceError> {
+        let open = || crate::services::neighbour(self.node, self.sizing, id);
+        self.outbox(|t| t.neighbour(index), "neighbour", open)
+    }
+
+    /// The world reads agent `index`'s (id `id`'s) commands.
+    ///
+    /// # Errors
+    /// As [`Self::sense_in`].
+    pub fn command_in(
+        &self,
+        index: usize,
+        id: u32,
+    ) -> Result<Inbox<'t, S, CommandMsg>, ServiceError> {
+        let open = || crate::services::command(self.node, self.sizing, id);
+        self.inbox(|t| t.command(index), "command", open)
+    }
+
+    /// Agent `index` (id `id`) writes its commands.
+    ///
+    /// # Errors
+    /// As [`Self::sense_in`].
+    pub fn command_out(
+        &self,
+        index: usize,
+        id: u32,
+    ) -> Result<Outbox<'t, S, CommandMsg>, ServiceError> {
+        let open = || crate::services::command(self.node, self.sizing, id);
+        self.outbox(|t| t.command(index), "command", open)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::messages::CommandMsg;
     use crate::run::ScratchRun;
-    use crate::services::{self, PubSubPorts, Sizing};
+    use crate::services::{self, Sizing};
     use crate::transport::IpcFutex;
 
     fn command(tick: u64) -> CommandMsg {
@@ -172,8 +290,9 @@ mod tests {
         }
     }
 
-    /// Both paths carry the same records in the same order, and neither shows a record
-    /// written before its reader was made.
+    /// Both paths, opened through [`Channels`], carry the same records in the same order,
+    /// and neither shows a record written before its reader was made; the ports path makes
+    /// no table file.
     #[test]
     fn ports_and_table_deliver_alike() {
         let run = &ScratchRun::new();
@@ -182,24 +301,31 @@ mod tests {
             agents: 2,
             max_degree: 1,
         };
+        let ports = Channels {
+            node: &node,
+            sizing,
+            table: None,
+        };
+        let early = ports.command_out(1, 7).expect("publisher");
+        early.send(command(99)).expect("before the subscriber");
+        let mut port_pair = (early, ports.command_in(1, 7).expect("subscriber"));
+        assert!(
+            run.leftovers().iter().all(|f| !f.ends_with("samples")),
+            "no table on ports"
+        );
         let table = SampleTable::open(run, 2).expect("table");
-        let service = services::command(&node, sizing, 1).expect("service");
-        let early = Outbox::<IpcFutex, _>::Ring(table.command(1));
-        early.send(command(99)).expect("ring");
-        let mut pairs: Vec<(Outbox<'_, IpcFutex, CommandMsg>, Inbox<'_, IpcFutex, _>)> = vec![
-            (
-                Outbox::Port {
-                    port: service.publisher().expect("publisher"),
-                    service: "command",
-                },
-                Inbox::Port {
-                    port: service.subscriber().expect("subscriber"),
-                    service: "command",
-                },
-            ),
-            (early, Inbox::ring(table.command(1))),
-        ];
-        for (out, inbox) in &mut pairs {
+        let rings = Channels {
+            node: &node,
+            sizing,
+            table: Some(&table),
+        };
+        let early = rings.command_out(1, 7).expect("ring writer");
+        early.send(command(99)).expect("before the reader");
+        let mut ring_pair = (early, rings.command_in(1, 7).expect("ring reader"));
+        for (out, inbox) in [
+            (&port_pair.0, &mut port_pair.1),
+            (&ring_pair.0, &mut ring_pair.1),
+        ] {
             for k in 0..3 {
                 out.send(command(k)).expect("send");
             }
@@ -208,8 +334,8 @@ mod tests {
                 .collect();
             assert_eq!(got, [0, 1, 2]);
         }
-        drop(pairs);
-        drop((service, node, table));
+        drop((port_pair, ring_pair));
+        drop((node, table));
     }
 
     #[test]

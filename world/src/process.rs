@@ -13,7 +13,7 @@ use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
 use vtolflock_common::gang::{Gang, groups_in};
-use vtolflock_common::mailbox::{Inbox, Outbox, SampleTable};
+use vtolflock_common::mailbox::{Channels, Inbox, Outbox, SampleTable};
 use vtolflock_common::messages::{CommandMsg, SenseMsg, monotonic_ns};
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
@@ -97,26 +97,17 @@ pub fn run<S: TransportService>(
     } else {
         None
     };
+    let channels = Channels {
+        node: &node,
+        sizing,
+        table: table.as_ref(),
+    };
     let mut sense: Vec<Outbox<'_, S, SenseMsg>> = Vec::with_capacity(ids.len());
     let mut wake = Vec::with_capacity(ids.len());
     let mut commands: Vec<Inbox<'_, S, CommandMsg>> = Vec::with_capacity(ids.len());
     for (index, &id) in ids.iter().enumerate() {
-        match &table {
-            Some(t) => {
-                commands.push(Inbox::ring(t.command(index)));
-                sense.push(Outbox::Ring(t.sense(index)));
-            }
-            None => {
-                commands.push(Inbox::Port {
-                    port: services::command(&node, sizing, id)?.subscriber()?,
-                    service: "command",
-                });
-                sense.push(Outbox::Port {
-                    port: services::sense(&node, sizing, id)?.publisher()?,
-                    service: "sense",
-                });
-            }
-        }
+        commands.push(channels.command_in(index, id)?);
+        sense.push(channels.sense_out(index, id)?);
         wake.push(services::agent_wake(&node, sizing, id)?.notifier()?);
     }
     let listener = services::world_wake(&node, sizing)?.listener()?;
