@@ -33,6 +33,8 @@ fn agent_5_killed_at_8_s_leaves_four_in_formation() {
         support::LOCKSTEP_MARGIN,
     );
     assert_eq!(s["counters"]["stale_neighbour_ticks"], 0);
+    // The rings are sized for lockstep: a flock that only loses an agent loses no record.
+    assert_eq!(s["counters"]["samples_lost"], 0, "{s}");
     let f = &s["faults"][0];
     assert_eq!(f["agent_id"], 5);
     assert_eq!(f["tick"], 8000);
@@ -222,6 +224,13 @@ fn chaos_run_matches_the_simulator(name: &str, extra: &[&str], samples: &str) {
         support::LOCKSTEP_MARGIN,
     );
     assert_eq!(c["stale_neighbour_ticks"], 0, "{c}");
+    // Agent 2's readers sat still for a second of its neighbours' terms: the table counts
+    // what the rings lapped it by; iceoryx2 drops a port's overflow uncounted.
+    let lost = c["samples_lost"].as_u64().expect("samples lost");
+    match samples {
+        "table" => assert!(lost > 0, "{c}"),
+        _ => assert_eq!(lost, 0, "{c}"),
+    }
     assert_clean(&sb, &s);
     let sim = json(&sb.run(&["sim", path, "--format", "json"], Duration::from_secs(60)));
     assert_eq!(sim["final_state_hash"], s["final_state_hash"]);

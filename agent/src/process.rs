@@ -216,6 +216,7 @@ pub fn run<S: TransportService>(
                         link_delayed: link.delayed,
                         rejoins: c.rejoins,
                         stale_ticks: machine.core().stale_ticks(),
+                        samples_lost: sense.lost() + inbox.iter().map(Inbox::lost).sum::<u64>(),
                         cpu_ns_per_tick: cpu.per_tick_ns(c.ticks),
                         ..AgentExitFile::default()
                     };

@@ -103,6 +103,8 @@ pub struct AgentExitFile {
     pub link_delayed: u64,
     pub rejoins: u64,
     pub stale_ticks: u64,
+    /// Records its sense and neighbour readers lost in the sample table ([`crate::mailbox::Inbox::lost`]).
+    pub samples_lost: u64,
     /// CPU time per tick from the end of the first tick on (see [`crate::cpu::TickCpu`]).
     pub cpu_ns_per_tick: Option<f64>,
     pub sense: Vec<u8>,

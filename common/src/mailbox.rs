@@ -118,6 +118,17 @@ impl<'t, S: iceoryx2::service::Service, T: Debug + ZeroCopySend + TableRecord> I
             Self::Ring { ring, reader } => Ok(reader.take(ring)),
         }
     }
+
+    /// Records this reader lost: on the table, those a writer lapped it by or left torn
+    /// ([`RingReader::lost`]); on a port, 0, since iceoryx2's safe overflow drops a sample
+    /// without telling the subscriber.
+    #[must_use]
+    pub fn lost(&self) -> u64 {
+        match self {
+            Self::Port { .. } => 0,
+            Self::Ring { reader, .. } => reader.lost(),
+        }
+    }
 }
 
 /// Where one process writes one channel to.

@@ -1018,7 +1018,8 @@ impl StartupProgress {
 /// nothing; its hops and counts are simply missing.
 fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
     use vtolflock_common::latency::{AgentExitFile, HopRecorder};
-    let mut counters = vtolflock_world::report::AgentCounters::default();
+    // The world's own (its command readers' losses) to start from.
+    let mut counters = report.counters.unwrap_or_default();
     let (Ok(mut sense), Ok(mut neighbour)) = (HopRecorder::new(), HopRecorder::new()) else {
         return;
     };
@@ -1036,6 +1037,7 @@ fn merge_agent_files(run: &RunId, s: &Scenario, report: &mut RunReport) {
         counters.link_delayed += file.link_delayed;
         counters.rejoin_requests += file.rejoins;
         counters.stale_neighbour_ticks += file.stale_ticks;
+        counters.samples_lost += file.samples_lost;
         agent_cpu.extend(file.cpu_ns_per_tick);
         if let (Ok(s1), Ok(n1)) = (
             HopRecorder::from_bytes(&file.sense),

@@ -87,8 +87,9 @@ pub struct Summary {
     /// process fault, pid null).
     pub injected_faults: Vec<crate::launcher::Injected>,
     /// {dropped_non_finite, ignored_strangers, link_dropped, link_delayed,
-    /// rejoin_requests, stale_neighbour_ticks}, summed over the agents (processes: from the
-    /// agents that exited cleanly), and clamped_commands: commands the actuator limits clamped.
+    /// rejoin_requests, stale_neighbour_ticks, samples_lost}, summed over the agents
+    /// (processes: from the agents that exited cleanly; samples_lost also the world's, and
+    /// only on the sample table), and clamped_commands: commands the actuator limits clamped.
     pub counters: CountersSummary,
     /// Per hop (`sense`, `neighbour`, `command`, `tick`): {count, p50_us, p90_us, p99_us,
     /// p999_us, max_us}; null in-process.
@@ -414,14 +415,15 @@ impl Summary {
         if c.agents != vtolflock_world::report::AgentCounters::default() || c.clamped_commands > 0 {
             let _ = writeln!(
                 o,
-                "counters       {} non-finite dropped, {} from strangers, {} lost and {} delayed by link faults, {} clamped commands, {} rejoin requests, {} stale neighbour ticks",
+                "counters       {} non-finite dropped, {} from strangers, {} lost and {} delayed by link faults, {} clamped commands, {} rejoin requests, {} stale neighbour ticks, {} samples lost in the table",
                 c.agents.dropped_non_finite,
                 c.agents.ignored_strangers,
                 c.agents.link_dropped,
                 c.agents.link_delayed,
                 c.clamped_commands,
                 c.agents.rejoin_requests,
-                c.agents.stale_neighbour_ticks
+                c.agents.stale_neighbour_ticks,
+                c.agents.samples_lost
             );
         }
         if let Some(m) = &self.mission {

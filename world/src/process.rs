@@ -338,6 +338,10 @@ pub fn run<S: TransportService>(
     let world_cpu = cpu.per_tick_ns(machine.tick());
     publish_snapshot(&snapshots, snap.fill(&machine, monotonic_ns()));
     let mut report = machine.into_report(loop_wall);
+    report.counters = Some(crate::report::AgentCounters {
+        samples_lost: commands.iter().map(Inbox::lost).sum(),
+        ..crate::report::AgentCounters::default()
+    });
     report.cpu = Some(crate::report::CpuReport {
         world_us_per_tick: world_cpu.map(|ns| ns / 1e3),
         agent_us_per_tick: None,

@@ -228,7 +228,7 @@ pub struct PlannerEvent {
     pub detection_ms: f64,
 }
 
-/// Summed over every agent.
+/// Summed over every agent (and the world, for [`Self::samples_lost`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct AgentCounters {
     /// Received payloads with a NaN or an infinity, dropped before they reached any state.
@@ -244,6 +244,10 @@ pub struct AgentCounters {
     /// Lockstep agent ticks that ran on a neighbour's older values, its previous message
     /// refused or lost.
     pub stale_neighbour_ticks: u64,
+    /// Sense records, neighbour terms and commands the sample table's readers lost: a ring
+    /// that lapped a reader while it was stopped, or a record a writer died writing. The
+    /// world's command readers count too; 0 on ports, whose overflow iceoryx2 does not count.
+    pub samples_lost: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
