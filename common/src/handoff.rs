@@ -1,5 +1,7 @@
 //! What a wake-up costs on this machine, across CPUs against on one CPU: measured once per
-//! process, for the wake plan's choice between one chain and one per CPU.
+//! process, for the wake plan's choice between one chain and one per CPU, and for how much
+//! longer the world's CPU's chain or group is than the others
+//! ([`crate::wake::WakePlan::world_group_extra_for`]).
 //!
 //! On one 2-vCPU VM a hand-off across CPUs cost 35 µs against 1.1 µs on one CPU; on another,
 //! 7.5 against 3.8 µs (docs/performance-log.md); on the one of docs/benchmarks.md, 32
@@ -18,7 +20,8 @@ use std::time::{Duration, Instant};
 const ROUND_TRIPS: usize = 200;
 
 /// A placement whose measurement takes longer than this (a machine too busy to say) gives
-/// up: every launch of a small flock pays the measurement, 5–10 ms on a quiet VM.
+/// up: every launch of a flock in pinned chains or groups pays the measurement, 5–10 ms on
+/// a quiet VM.
 const GIVE_UP: Duration = Duration::from_millis(250);
 
 /// The one-way hand-off across the first two allowed CPUs minus the one on the first CPU

@@ -82,6 +82,11 @@ pub struct TransportParams {
     /// [`crate::table`]; one host only). Default `auto`: the table on one host, ports with
     /// `[[hosts]]`.
     pub samples: crate::mailbox::SamplePath,
+    /// Chains or gangs pinned one per CPU: how many agents the world's CPU's chain or group
+    /// takes beyond each of the others' ([`WakePlan::world_group_extra_for`]). Default: for
+    /// gangs, from what a cross-CPU wake-up costs here, measured once by the launcher; 0 for
+    /// chains and where the plan has no group per CPU.
+    pub world_group_extra: Option<usize>,
 }
 
 impl TransportParams {
@@ -138,6 +143,19 @@ impl TransportParams {
                 self.chains = self.chains.min(crate::gang::MAX_GANGS);
             }
         }
+        if self.world_group_extra.is_none() {
+            // Only where every group has a CPU of its own (one that shares the world's wakes
+            // no differently from the world's own), and for gangs: on chains the measured
+            // rounds went either way (docs/performance-log.md).
+            let apart = self.pin_cpus
+                && self.wake == WakeStrategy::Gang
+                && (2..=self.cpus).contains(&self.chains.min(n));
+            let extra = match apart {
+                true => crate::handoff::cross_cpu_extra().map(WakePlan::world_group_extra_for),
+                false => None,
+            };
+            self.world_group_extra = Some(extra.unwrap_or(0));
+        }
         self
     }
 }
@@ -152,6 +170,7 @@ impl Default for TransportParams {
             cpus: 0,
             spin_us: None,
             samples: crate::mailbox::SamplePath::Auto,
+            world_group_extra: None,
         }
     }
 }
@@ -212,6 +231,19 @@ impl WakePlan {
         }
     }
 
+    /// Agents the world's CPU's chain or group takes beyond each other one, given what a
+    /// wake-up across CPUs costs beyond one on the same CPU. A group on another CPU starts
+    /// its tick one such wake-up late (the world's, or its relay's, reaches it from CPU 0)
+    /// and, when it answers last, ends it one later (its last answer wakes the world across);
+    /// the world's own group pays neither. So the world's group takes the turns, at
+    /// [`AGENT_TICK`] each, of those two wake-ups. Measured on the 2-vCPU VM at N = 100 in
+    /// gangs (docs/performance-log.md): 54 + 46 ran 1.075× as fast as 50 + 50 (median of
+    /// six alternated rounds), 58 + 42 1.06×, 62 + 38 1.01×, and 46 + 54 slower.
+    #[must_use]
+    pub fn world_group_extra_for(cross_cpu_extra: Duration) -> usize {
+        (2.0 * cross_cpu_extra.as_secs_f64() / AGENT_TICK.as_secs_f64()).round() as usize
+    }
+
     /// The plan for `n` agents; `t` should be [`TransportParams::resolved`].
     #[must_use]
     pub fn new(n: usize, t: &TransportParams) -> Self {
@@ -221,6 +253,7 @@ impl WakePlan {
             t.cpus
         };
         let t = &t.resolved(n);
+        let extra = t.world_group_extra.unwrap_or(0);
         let chains: Vec<Vec<usize>> = match t.wake {
             WakeStrategy::Broadcast | WakeStrategy::Auto | WakeStrategy::Gang => {
                 (0..n).map(|i| vec![i]).collect()
@@ -230,18 +263,16 @@ impl WakePlan {
                     Self::auto_chains(n, cpus)
                 } else {
                     t.chains
-                }
-                .clamp(1, n.max(1));
-                // Contiguous blocks, so chain c holds agents c·n/k .. (c+1)·n/k.
-                (0..k)
-                    .map(|c| (c * n / k..(c + 1) * n / k).collect())
-                    .filter(|v: &Vec<usize>| !v.is_empty())
-                    .collect()
+                };
+                blocks(n, k, extra).map(Iterator::collect).collect()
             }
         };
         let gang_of: Vec<usize> = if t.wake == WakeStrategy::Gang {
-            let k = t.chains.clamp(1, n.max(1)).min(crate::gang::MAX_GANGS);
-            (0..n).map(|i| i * k / n).collect()
+            let k = t.chains.min(crate::gang::MAX_GANGS);
+            blocks(n, k, extra)
+                .enumerate()
+                .flat_map(|(g, block)| block.map(move |_| g))
+                .collect()
         } else {
             Vec::new()
         };
@@ -301,6 +332,17 @@ impl WakePlan {
     #[must_use]
     pub fn is_gang(&self) -> bool {
         !self.gang_of.is_empty()
+    }
+
+    /// Agents per group (gang) or per chain, the world's CPU's first.
+    #[must_use]
+    pub fn block_sizes(&self) -> Vec<usize> {
+        match self.gang_of.last() {
+            Some(&last) => (0..=last)
+                .map(|g| self.gang_of.iter().filter(|&&x| x == g).count())
+                .collect(),
+            None => self.chains.iter().map(Vec::len).collect(),
+        }
     }
 
     /// Agent indices per chain, in wake order.
@@ -365,6 +407,25 @@ impl WakePlan {
     }
 }
 
+/// Agents 0..n cut into `k` contiguous blocks (k clamped to 1..=n): the first, on the
+/// world's CPU, `extra` agents longer than the others (at most as long as leaves each other
+/// block one), the others alike to within one, the longer ones first.
+fn blocks(n: usize, k: usize, extra: usize) -> impl Iterator<Item = std::ops::Range<usize>> {
+    let k = k.clamp(1, n.max(1));
+    let extra = extra.min(n.saturating_sub(k));
+    // The others share what the first block's extra leaves, as evenly as whole agents go;
+    // the first takes its extra and an even share.
+    let even = (n - extra) / k;
+    let left = (n - extra) % k;
+    let len = move |b: usize| even + usize::from(b < left) + if b == 0 { extra } else { 0 };
+    let mut start = 0;
+    (0..k).filter(move |_| n > 0).map(move |b| {
+        let block = start..start + len(b);
+        start = block.end;
+        block
+    })
+}
+
 /// Number of CPUs this process may run on.
 #[must_use]
 pub fn available_cpus() -> usize {
@@ -399,6 +460,7 @@ mod tests {
             wake: WakeStrategy::Gang,
             cpus: 2,
             chains: 2,
+            world_group_extra: Some(0),
             ..TransportParams::default()
         };
         let plan = WakePlan::new(7, &t);
@@ -446,6 +508,81 @@ mod tests {
         );
         assert!(!chain.is_gang());
         assert_eq!(chain.gang_of(0), None);
+    }
+
+    #[test]
+    fn the_world_cpus_group_takes_the_turns_of_two_cross_cpu_wake_ups() {
+        let us = Duration::from_micros;
+        // 2 × 30 µs at 8 µs a turn: 7.5 turns, rounded.
+        assert_eq!(WakePlan::world_group_extra_for(us(30)), 8);
+        assert_eq!(WakePlan::world_group_extra_for(us(3)), 1);
+        assert_eq!(WakePlan::world_group_extra_for(Duration::ZERO), 0);
+        let plan = |n, wake, cpus, extra| {
+            WakePlan::new(
+                n,
+                &TransportParams {
+                    wake,
+                    cpus,
+                    chains: cpus,
+                    world_group_extra: Some(extra),
+                    ..TransportParams::default()
+                },
+            )
+        };
+        for wake in [WakeStrategy::Gang, WakeStrategy::Chain] {
+            let p = plan(100, wake, 2, 8);
+            assert_eq!(p.block_sizes(), [54, 46], "{wake:?}");
+            // Contiguous, in order, every agent once: the first 54 with the world on CPU 0.
+            let cpus: Vec<_> = (0..100).map(|i| p.cpu_of_agent(i)).collect();
+            assert!(
+                cpus[..54].iter().all(|&c| c == Some(0)),
+                "{wake:?}: {cpus:?}"
+            );
+            assert!(
+                cpus[54..].iter().all(|&c| c == Some(1)),
+                "{wake:?}: {cpus:?}"
+            );
+            // Each other block keeps one agent at least; the rest goes evenly, longer first.
+            assert_eq!(plan(7, wake, 2, 100).block_sizes(), [6, 1], "{wake:?}");
+            assert_eq!(
+                plan(100, wake, 3, 8).block_sizes(),
+                [39, 31, 30],
+                "{wake:?}"
+            );
+            assert_eq!(plan(7, wake, 3, 0).block_sizes(), [3, 2, 2], "{wake:?}");
+            assert_eq!(plan(2, wake, 4, 3).block_sizes(), [1, 1], "{wake:?}");
+        }
+        let chains = plan(100, WakeStrategy::Chain, 2, 8);
+        let order: Vec<usize> = chains.chains().concat();
+        assert_eq!(order, (0..100).collect::<Vec<_>>());
+        // Left to the launcher: only a plan with a group per CPU, pinned, gets an extra,
+        // and a value given is kept.
+        let auto = |wake, pin_cpus, chains| {
+            TransportParams {
+                wake,
+                pin_cpus,
+                chains,
+                cpus: 2,
+                ..TransportParams::default()
+            }
+            .resolved(100)
+            .world_group_extra
+        };
+        let measured = crate::handoff::cross_cpu_extra().map_or(0, WakePlan::world_group_extra_for);
+        assert_eq!(auto(WakeStrategy::Gang, true, 2), Some(measured));
+        assert_eq!(auto(WakeStrategy::Chain, true, 2), Some(0), "given only");
+        assert_eq!(auto(WakeStrategy::Gang, false, 2), Some(0));
+        assert_eq!(auto(WakeStrategy::Broadcast, true, 0), Some(0));
+        assert_eq!(
+            auto(WakeStrategy::Gang, true, 3),
+            Some(0),
+            "a group shares CPU 0"
+        );
+        let given = TransportParams {
+            world_group_extra: Some(5),
+            ..TransportParams::default()
+        };
+        assert_eq!(given.resolved(100).world_group_extra, Some(5));
     }
 
     #[test]
@@ -514,6 +651,9 @@ mod tests {
         assert_eq!(plan.cpu_of_agent(4), Some(expected - 1));
         let big = WakePlan::new(100, &auto);
         assert!(big.is_gang());
+        let extra = crate::handoff::cross_cpu_extra().map_or(0, WakePlan::world_group_extra_for);
+        let world_group = 50 + extra.div_ceil(2);
+        assert_eq!(big.block_sizes(), [world_group, 100 - world_group]);
         assert_eq!(big.gang_of(49), Some(0));
         assert_eq!(big.cpu_of_agent(99), Some(1));
         // Datagram wake-ups poll 50 µs up to 64 agents; a small flock that polls is broadcast.

@@ -69,6 +69,8 @@ mod tests {
             chains: groups,
             cpus,
             pin_cpus,
+            // Equal groups: agents 0 and 1 on the world's CPU whatever a wake-up costs here.
+            world_group_extra: Some(0),
             ..TransportParams::default()
         };
         WakePlan::new(n, &t)

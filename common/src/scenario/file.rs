@@ -320,6 +320,7 @@ mod tests {
             controller: ControllerParams::default(),
             transport: crate::wake::TransportParams {
                 spin_us: Some(1),
+                world_group_extra: Some(1),
                 ..Default::default()
             },
             reference: ReferenceSection {

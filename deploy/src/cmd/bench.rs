@@ -31,6 +31,8 @@ pub enum BenchCommand {
     /// answer waking the world; the default on `ipc-futex`); the fifth is woken in gangs
     /// too, but passes its samples and answers through one shared-memory table of a row per
     /// agent, written in place, instead of iceoryx2 ports (the floor of a table transport).
+    /// Chains and gangs are cut as the framework cuts them, the world's CPU's longer by
+    /// `[transport] world_group_extra` (the rows' labels show the agents per group).
     /// The skeletons wait as the framework rows they are compared with: blocking, or with the
     /// same adaptive poll first (five skeletons per poll budget among the rows; at the defaults, 50 µs up to 64
     /// agents, blocking above). The framework: a flock on a ring graph at 1 kHz, every agent
@@ -51,7 +53,7 @@ pub enum BenchCommand {
     /// "transport", "wake", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "ticks_per_s_runs",
     /// "world_cpu_us", "agent_cpu_us", "cpu_busy"}],
     /// "rows": [{"agents", "transport",
-    /// "transport_used", "wake", "chains", "pinned", "spin_us", "samples", "ticks", "loop_wall_s",
+    /// "transport_used", "wake", "chains", "groups", "pinned", "spin_us", "samples", "ticks", "loop_wall_s",
     /// "real_time_factor", "ticks_per_s", "ticks_per_s_runs", "tick_wall_us", "vs_datagram_skeleton",
     /// "vs_futex_skeleton", "vs_chain_skeleton", "vs_gang_skeleton", "tick_cost_per_agent_handoffs",
     /// "tick_cost_per_agent_pipe_handoffs", "world_cpu_us", "agent_cpu_us",
@@ -86,7 +88,7 @@ pub enum BenchCommand {
     /// is a terminal.
     ///
     /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "ticks", "samples", "warmup",
-    /// "one_way", "framework": [{"agents", "wait", "wake", "chains", "pinned", "spin_us",
+    /// "one_way", "framework": [{"agents", "wait", "wake", "chains", "groups", "pinned", "spin_us",
     /// "ticks", "hops": {"sense", "neighbour", "command", "tick"}}], "baselines":
     /// [{"transport", "wait", "placement", "cpus", "one_way", "rtt_half", "neighbour_ratio":
     /// {"<N>": x}}]}, "wait" being "blocking" | "spinning", where each
@@ -151,6 +153,17 @@ struct ScaleRow {
     realtime_miss_rate_100hz: Option<f64>,
     realtime_miss_rate_1khz: Option<f64>,
     agent_rss_mib: f64,
+}
+
+/// `auto` (`None`) or a number of agents, for `--world-group-extra`.
+fn parse_group_extra(text: &str) -> Result<Option<usize>, String> {
+    match text {
+        "auto" => Ok(None),
+        n => n
+            .parse()
+            .map(Some)
+            .map_err(|_| format!("`{n}` is neither `auto` nor a number of agents")),
+    }
 }
 
 /// A generated flock of `n` on a circle and a ring graph, hovering at (0, 10) m.
@@ -305,6 +318,12 @@ pub struct LockstepArgs {
     /// one host), or both (`ports,table`).
     #[arg(long, num_args = 1.., value_delimiter = ',', default_values_t = [SamplePath::Auto])]
     pub samples: Vec<SamplePath>,
+    /// Agents the world's CPU's chain or group takes beyond each other one, side by side
+    /// (`[transport] world_group_extra`): a number, or `auto` (from this machine's measured
+    /// cross-CPU wake-up), e.g. `0,auto`. The skeletons keep `auto`.
+    #[arg(long, num_args = 1.., value_delimiter = ',', value_parser = parse_group_extra,
+          default_values = ["auto"])]
+    pub world_group_extra: Vec<Option<usize>>,
     /// Round trips of the hand-off floor per placement (two one-way samples each).
     #[arg(long, default_value_t = 20_000)]
     pub handoff_samples: u64,
@@ -353,6 +372,8 @@ const SKELETONS: [(TransportKind, SkeletonWake); 5] = [
 pub(crate) struct TransportInfo {
     pub wake: String,
     pub chains: usize,
+    /// Agents per chain or group, the world's CPU's first (empty for a broadcast).
+    pub groups: Vec<usize>,
     pub pinned: bool,
     pub spin_us: u64,
     /// Where the sense records, terms and commands went (`[transport] samples`).
@@ -367,14 +388,19 @@ impl TransportInfo {
         Self {
             wake: t.wake.as_str().to_string(),
             chains: if grouped { t.chains.min(n) } else { n },
+            groups: match grouped {
+                true => vtolflock_common::wake::WakePlan::new(n, t).block_sizes(),
+                false => Vec::new(),
+            },
             pinned: grouped && t.pin_cpus,
             spin_us: t.spin_us.unwrap_or(0),
             samples: t.samples,
         }
     }
 
-    /// "broadcast, spin 50 µs", "2 chains, pinned, spin 0 µs" or "2 gangs, pinned, …", and
-    /// ", table" after a run whose samples went through the sample table.
+    /// "broadcast, spin 50 µs", "2 chains, pinned, spin 0 µs" or "2 gangs (54 + 46), pinned,
+    /// …" (the agents per group where they differ), and ", table" after a run whose samples
+    /// went through the sample table.
     fn label(&self) -> String {
         let wake = self.wake_label();
         if self.samples.uses_table() {
@@ -386,8 +412,15 @@ impl TransportInfo {
 
     fn wake_label(&self) -> String {
         if self.wake == "chain" || self.wake == "gang" {
+            let sizes = match self.groups.windows(2).any(|w| w[0] != w[1]) {
+                true => {
+                    let each: Vec<String> = self.groups.iter().map(usize::to_string).collect();
+                    format!(" ({})", each.join(" + "))
+                }
+                false => String::new(),
+            };
             format!(
-                "{} {}{}, {}, spin {} µs",
+                "{} {}{}{sizes}, {}, spin {} µs",
                 self.chains,
                 self.wake,
                 if self.chains == 1 { "" } else { "s" },
@@ -609,6 +642,9 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
     } else {
         args.spin_us.iter().copied().map(Some).collect()
     };
+    let mut extras = args.world_group_extra.clone();
+    extras.sort_unstable();
+    extras.dedup();
     let mut rows = Vec::new();
     let mut skeletons = Vec::new();
     for &n in &args.agents {
@@ -631,14 +667,19 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                         args.samples.iter().map(|p| p.resolved(false)).collect();
                     paths.sort_unstable_by_key(|p| p.as_str());
                     paths.dedup();
-                    for (&spin_us, &samples) in
-                        spins.iter().flat_map(|s| paths.iter().map(move |p| (s, p)))
-                    {
+                    let shapes = spins.iter().flat_map(|s| {
+                        let extras = &extras;
+                        paths
+                            .iter()
+                            .flat_map(move |p| extras.iter().map(move |x| (s, p, x)))
+                    });
+                    for (&spin_us, &samples, &extra) in shapes {
                         let mut scenario =
                             swarm(n, wake, spin_us, kind, ticks).with_context(|| {
                                 format!("bench scenario N = {n}, wake = {wake}, transport = {kind}")
                             })?;
                         scenario.transport.samples = samples;
+                        scenario.transport.world_group_extra = extra;
                         configs.push(FrameworkConfig {
                             kind,
                             wake: wake.clone(),
@@ -1273,6 +1314,7 @@ mod tests {
             info: TransportInfo {
                 wake: "broadcast".into(),
                 chains: 5,
+                groups: Vec::new(),
                 pinned: false,
                 spin_us: 50,
                 samples: SamplePath::Ports,
@@ -1409,20 +1451,21 @@ mod tests {
 
     #[test]
     fn a_row_on_the_sample_table_says_so() {
-        let info = |samples| TransportInfo {
+        let info = |samples, groups: &[usize]| TransportInfo {
             wake: "gang".into(),
             chains: 2,
+            groups: groups.to_vec(),
             pinned: true,
             spin_us: 0,
             samples,
         };
         assert_eq!(
-            info(SamplePath::Ports).label(),
+            info(SamplePath::Ports, &[50, 50]).label(),
             "2 gangs, pinned, spin 0 µs"
         );
         assert_eq!(
-            info(SamplePath::Table).label(),
-            "2 gangs, pinned, spin 0 µs, table"
+            info(SamplePath::Table, &[54, 46]).label(),
+            "2 gangs (54 + 46), pinned, spin 0 µs, table"
         );
     }
 

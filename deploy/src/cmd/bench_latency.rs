@@ -1030,6 +1030,7 @@ mod tests {
                 transport: TransportInfo {
                     wake: "broadcast".into(),
                     chains: 5,
+                    groups: Vec::new(),
                     pinned: false,
                     spin_us: 50,
                     samples: vtolflock_common::mailbox::SamplePath::Ports,
