@@ -101,14 +101,8 @@ pub fn run<S: TransportService>(
         }
         None => None,
     };
-    let table = if scenario.transport.samples.uses_table() {
-        Some(
-            SampleTable::open(run, scenario.agents.len())
-                .map_err(|source| AgentProcessError::Table { id, source })?,
-        )
-    } else {
-        None
-    };
+    let table = SampleTable::open_if_used(run, &scenario)
+        .map_err(|source| AgentProcessError::Table { id, source })?;
     let channels = Channels {
         node: &node,
         sizing,

@@ -95,6 +95,21 @@ impl SampleTable {
         Self::open_as(run, agents, Creation::Either)
     }
 
+    /// The table of run `run` if its `scenario`'s samples go through one (`[transport]
+    /// samples`), opened as [`Self::open`] does; `None` on ports.
+    ///
+    /// # Errors
+    /// As [`Self::open`].
+    pub fn open_if_used(
+        run: &RunId,
+        scenario: &crate::scenario::Scenario,
+    ) -> io::Result<Option<Self>> {
+        match scenario.transport.samples.uses_table() {
+            true => Self::open(run, scenario.agents.len()).map(Some),
+            false => Ok(None),
+        }
+    }
+
     /// Opens the table of a run that has made it, for a tool that looks on: a run that has
     /// ended is an error, never a new file left behind.
     ///

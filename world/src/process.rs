@@ -92,11 +92,7 @@ pub fn run<S: TransportService>(
         tracing::warn!("world: cannot pin to CPU {cpu} ({e}); running unpinned");
     }
     let ids: Vec<u32> = scenario.agents.iter().map(|a| a.id).collect();
-    let table = if scenario.transport.samples.uses_table() {
-        Some(SampleTable::open(run, ids.len()).map_err(WorldProcessError::Table)?)
-    } else {
-        None
-    };
+    let table = SampleTable::open_if_used(run, &scenario).map_err(WorldProcessError::Table)?;
     let channels = Channels {
         node: &node,
         sizing,
