@@ -125,6 +125,12 @@ fn bench_lockstep_prints_floors_and_framework_and_leaves_nothing() {
     assert_eq!(file, doc);
 
     assert!(doc["machine"]["cpus"].as_u64().unwrap_or(0) >= 1, "{doc}");
+    // How idle CPUs wait, read from this machine: a driver's name or its absence.
+    let idle = doc["machine"]["cpu_idle"].as_str().unwrap_or("");
+    assert!(
+        idle.starts_with("cpuidle ") || idle == "no cpuidle driver",
+        "{doc}"
+    );
     assert_eq!(doc["load_1min"].as_array().map(Vec::len), Some(2));
     let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
     let placements: &[&str] = if cpus > 1 {

@@ -48,7 +48,7 @@ pub enum BenchCommand {
     /// tables, and with `--repeat` above 1 a third: each run's ticks/s in the order run, so
     /// that a run the machine slowed shows beside the medians.
     ///
-    /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "load_1min": [at start, at end],
+    /// JSON: {"machine": {"cpus", "cpu_model", "kernel", "cpu_idle"}, "load_1min": [at start, at end],
     /// "repeat", "handoff": [{"mechanism", "placement", "cpus", "one_way"}], "skeletons": [{"agents",
     /// "transport", "wake", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "ticks_per_s_runs",
     /// "world_cpu_us", "agent_cpu_us", "cpu_busy"}],
@@ -87,7 +87,7 @@ pub enum BenchCommand {
     /// Every row says how it waits. Prints one markdown table; a progress bar on stderr when it
     /// is a terminal.
     ///
-    /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "ticks", "samples", "warmup",
+    /// JSON: {"machine": {"cpus", "cpu_model", "kernel", "cpu_idle"}, "ticks", "samples", "warmup",
     /// "one_way", "framework": [{"agents", "wait", "wake", "chains", "groups", "pinned", "spin_us",
     /// "ticks", "hops": {"sense", "neighbour", "command", "tick"}}], "baselines":
     /// [{"transport", "wait", "placement", "cpus", "one_way", "rtt_half", "neighbour_ratio":
@@ -108,7 +108,7 @@ pub enum BenchCommand {
     /// place). Both check at tick k that every neighbour's tick k−1 terms are there. Beside
     /// them the same-CPU futex hand-off floor, and each skeleton's CPU time per tick.
     ///
-    /// JSON: {"machine": {"cpus", "cpu_model", "kernel"}, "load_1min": [at start, at end],
+    /// JSON: {"machine": {"cpus", "cpu_model", "kernel", "cpu_idle"}, "load_1min": [at start, at end],
     /// "repeat", "handoff": {"count", "p50_us", "p90_us", "p99_us", "p999_us", "max_us"} or
     /// null, "rows": [{"agents", "exchange", "ticks", "loop_wall_s", "ticks_per_s",
     /// "vs_no_terms", "tick_cost_per_agent_handoffs", "world_cpu_us", "agent_cpu_us"}]},
@@ -960,8 +960,14 @@ pub(super) fn machine_line(
     repeat: usize,
 ) -> String {
     format!(
-        "machine: {} CPUs, {}, kernel {}; 1-minute load {:.2} at the start, {:.2} at the end; medians of {} runs",
-        machine.cpus, machine.cpu_model, machine.kernel, load_1min[0], load_1min[1], repeat
+        "machine: {} CPUs, {}, kernel {}, {}; 1-minute load {:.2} at the start, {:.2} at the end; medians of {} runs",
+        machine.cpus,
+        machine.cpu_model,
+        machine.kernel,
+        machine.cpu_idle,
+        load_1min[0],
+        load_1min[1],
+        repeat
     )
 }
 

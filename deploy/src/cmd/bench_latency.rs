@@ -246,6 +246,8 @@ pub(crate) struct Machine {
     pub(crate) cpus: usize,
     pub(crate) cpu_model: String,
     pub(crate) kernel: String,
+    /// How an idle CPU waits ([`cpu_idle`]): it sets what a wake-up across CPUs costs.
+    pub(crate) cpu_idle: String,
 }
 
 #[derive(Debug, Serialize)]
@@ -273,10 +275,52 @@ pub(crate) fn machine() -> Machine {
     let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease")
         .map(|k| k.trim().to_string())
         .unwrap_or_else(|_| "unknown".into());
+    let read = |path: &str| std::fs::read_to_string(path).ok();
     Machine {
         cpus: vtolflock_common::wake::available_cpus(),
         cpu_model,
         kernel,
+        cpu_idle: cpu_idle(
+            read("/sys/devices/system/cpu/cpuidle/current_driver").as_deref(),
+            read("/sys/module/haltpoll/parameters/guest_halt_poll_ns").as_deref(),
+        ),
+    }
+}
+
+/// How an idle CPU waits, from the cpuidle driver's name and, for a KVM guest's `haltpoll`,
+/// how long it polls before it halts: with 0 every idle CPU halts (an exit to the host), and
+/// a wake-up that reaches it waits for the host to run it again. On the 2-vCPU guest of
+/// docs/benchmarks.md a hand-off across CPUs took 31 µs at 0 ns and 5 µs at 200 000.
+fn cpu_idle(driver: Option<&str>, halt_poll_ns: Option<&str>) -> String {
+    let driver = driver
+        .map(str::trim)
+        .filter(|d| !d.is_empty() && *d != "none");
+    match (driver, halt_poll_ns.map(str::trim)) {
+        (None, _) => "no cpuidle driver".to_string(),
+        (Some("haltpoll"), Some(ns)) if !ns.is_empty() => {
+            format!("cpuidle haltpoll, guest_halt_poll_ns {ns}")
+        }
+        (Some(d), _) => format!("cpuidle {d}"),
+    }
+}
+
+#[cfg(test)]
+mod machine_tests {
+    use super::cpu_idle;
+
+    #[test]
+    fn the_idle_line_names_the_driver_and_a_guests_halt_polling() {
+        assert_eq!(
+            cpu_idle(Some("haltpoll\n"), Some("0\n")),
+            "cpuidle haltpoll, guest_halt_poll_ns 0"
+        );
+        assert_eq!(cpu_idle(Some("haltpoll"), None), "cpuidle haltpoll");
+        assert_eq!(
+            cpu_idle(Some("intel_idle\n"), Some("200000")),
+            "cpuidle intel_idle"
+        );
+        assert_eq!(cpu_idle(Some("none\n"), None), "no cpuidle driver");
+        assert_eq!(cpu_idle(None, Some("0")), "no cpuidle driver");
     }
 }
 
