@@ -3,8 +3,10 @@
 //! crates the binary also uses (bitflags through rustix, regex-syntax's Unicode tables). Two
 //! builds with different feature sets of one crate share nothing downstream of it.
 //!
-//! This test resolves both commands' dependency graphs with `cargo tree` and asserts that every
-//! crate the run command builds gets the same features in the test command.
+//! The first test resolves both commands' dependency graphs with `cargo tree` and asserts that
+//! every crate the run command builds gets the same features in the test command. The second
+//! reads the built binary's ELF headers: an agent's turn's functions sit in one `.text.hot`
+//! section (`deploy/build.rs`).
 
 use std::collections::BTreeMap;
 use std::process::Command;
@@ -57,4 +59,78 @@ fn the_test_command_resolves_the_run_command_s_features() {
         "crates the test command would build a second time with other features:\n{}",
         differ.join("\n")
     );
+}
+
+/// An ELF64 little-endian file's sections: (name, address, size, file offset, link).
+fn sections(elf: &[u8]) -> Vec<(String, u64, u64, u64, u32)> {
+    let u16_at = |o: usize| u16::from_le_bytes([elf[o], elf[o + 1]]) as usize;
+    let u32_at = |o: usize| u32::from_le_bytes(elf[o..o + 4].try_into().expect("4 bytes"));
+    let u64_at = |o: usize| u64::from_le_bytes(elf[o..o + 8].try_into().expect("8 bytes"));
+    assert_eq!(&elf[..5], b"\x7fELF\x02", "an ELF64 file");
+    let (shoff, shentsize, shnum, shstrndx) = (
+        u64_at(0x28) as usize,
+        u16_at(0x3a),
+        u16_at(0x3c),
+        u16_at(0x3e),
+    );
+    let header = |i: usize| shoff + i * shentsize;
+    let names_at = u64_at(header(shstrndx) + 0x18) as usize;
+    let name = |at: usize| {
+        let end = elf[at..].iter().position(|&b| b == 0).expect("a NUL") + at;
+        String::from_utf8_lossy(&elf[at..end]).into_owned()
+    };
+    (0..shnum)
+        .map(|i| {
+            let h = header(i);
+            (
+                name(names_at + u32_at(h) as usize),
+                u64_at(h + 0x10),
+                u64_at(h + 0x20),
+                u64_at(h + 0x18),
+                u32_at(h + 0x28),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn the_binary_keeps_an_agents_turn_in_one_hot_text_section() {
+    let elf = std::fs::read(env!("CARGO_BIN_EXE_vtolflock")).expect("the built binary");
+    let sections = sections(&elf);
+    let hot = sections
+        .iter()
+        .find(|s| s.0 == ".text.hot")
+        .unwrap_or_else(|| panic!("no .text.hot section (deploy/build.rs's link option?)"));
+    let (start, end) = (hot.1, hot.1 + hot.2);
+    // The marked functions are there: the agent's turn (its law's step) and the sample
+    // table's read, each found by name in the symbol table.
+    let (_, _, size, offset, link) = sections
+        .iter()
+        .find(|s| s.0 == ".symtab")
+        .expect("a symbol table (the release profile keeps one)")
+        .clone();
+    let strings = sections[link as usize].3 as usize;
+    let mut found = Vec::new();
+    for entry in elf[offset as usize..(offset + size) as usize].chunks_exact(24) {
+        let name_at = strings + u32::from_le_bytes(entry[..4].try_into().expect("4")) as usize;
+        let end_of_name = elf[name_at..].iter().position(|&b| b == 0).expect("NUL") + name_at;
+        let name = String::from_utf8_lossy(&elf[name_at..end_of_name]);
+        let value = u64::from_le_bytes(entry[8..16].try_into().expect("8"));
+        for wanted in ["15vtolflock_agent7control4step", "10RingReader4take"] {
+            if name.contains(wanted) {
+                found.push((wanted, (start..end).contains(&value)));
+            }
+        }
+    }
+    assert!(
+        found.iter().any(|f| f.0.contains("control4step"))
+            && found.iter().any(|f| f.0.contains("RingReader")),
+        "symbols not found: {found:?}"
+    );
+    assert!(
+        found.iter().all(|f| f.1),
+        "outside .text.hot [{start:#x}, {end:#x}): {found:?}"
+    );
+    // Cold code apart too.
+    assert!(sections.iter().any(|s| s.0 == ".text.unlikely"));
 }

@@ -21,6 +21,7 @@ pub struct ErrorTerms {
 
 impl ErrorTerms {
     #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn is_finite(&self) -> bool {
         self.position_error
             .iter()
@@ -109,6 +110,7 @@ fn laplacian(
 /// (L q)_i = deg_i · q_i(k) − Σ_j q_j for q ∈ {z̃1, ż̃1, z̃2}; the sum runs in the order
 /// given, so every process and the in-process simulator add in the same order.
 #[must_use]
+#[unsafe(link_section = ".text.hot.vtolflock")]
 pub fn step(
     own: &VehicleState,
     neighbours: &[ErrorTerms],

@@ -215,6 +215,7 @@ impl AgentCore {
     ///
     /// # Errors
     /// [`AgentCoreError::NotANeighbour`]; the message is then ignored.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn accept(
         &mut self,
         from: u32,
@@ -259,6 +260,7 @@ impl AgentCore {
     /// # Errors
     /// [`AgentCoreError::MissingNeighbour`] in lockstep when a neighbour's message of
     /// tick−1 never came; a non-finite output.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn tick(&mut self, tick: u64, sensed: &VehicleState) -> Result<LawOutput, AgentCoreError> {
         let (ids, slots, first) = (&self.neighbour_ids, &mut self.slots, self.first_tick);
         self.link.release(tick, |from, msg| {

@@ -76,6 +76,7 @@ impl NeighbourSlots {
     /// neighbour list) in place of the older slot. One older than both is dropped: late
     /// (delayed) messages never push out newer ones, so the two slots always hold the two
     /// newest seen, whatever order they came in.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn accept(&mut self, neighbour: usize, msg: Received) {
         let pair = &mut self.slots[neighbour];
         let older = match (&pair[0], &pair[1]) {
@@ -136,6 +137,7 @@ impl NeighbourSlots {
     ///
     /// # Errors
     /// [`ExchangeError::Missing`] for the first neighbour without one.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn gather(&mut self, tick: u64) -> Result<&[ErrorTerms], ExchangeError> {
         let want = tick.wrapping_sub(1);
         self.gathered.clear();

@@ -91,6 +91,7 @@ impl FaultyLink {
     }
 
     /// Hands over, in arrival order, every held message due by `tick`.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn release(&mut self, tick: u64, mut deliver: impl FnMut(u32, Received)) {
         if self.held.is_empty() {
             return;

@@ -68,6 +68,7 @@ pub enum AgentProcessError {
 ///
 /// # Errors
 /// [`AgentProcessError`] for set-up failures, protocol errors and a vanished world.
+#[unsafe(link_section = ".text.hot.vtolflock")]
 pub fn run<S: TransportService>(
     run: &RunId,
     opts: &AgentOptions,

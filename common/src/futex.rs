@@ -6,6 +6,7 @@ use std::time::Duration;
 
 /// Sleeps in the kernel while `word` is `value`, at most `timeout`. A wake-up, a changed
 /// word, a signal and the timeout all return alike: the caller looks at the word again.
+#[unsafe(link_section = ".text.hot.vtolflock")]
 pub fn wait(word: &AtomicU32, value: u32, timeout: Duration) {
     let ts = libc::timespec {
         tv_sec: timeout.as_secs().min(i64::MAX as u64) as libc::time_t,
@@ -27,11 +28,13 @@ pub fn wait(word: &AtomicU32, value: u32, timeout: Duration) {
 }
 
 /// Wakes one waiter sleeping on `word`.
+#[unsafe(link_section = ".text.hot.vtolflock")]
 pub fn wake_one(word: &AtomicU32) {
     wake(word, 1);
 }
 
 /// Wakes every waiter sleeping on `word`, in one syscall.
+#[unsafe(link_section = ".text.hot.vtolflock")]
 pub fn wake_all(word: &AtomicU32) {
     wake(word, i32::MAX);
 }

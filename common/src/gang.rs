@@ -98,6 +98,7 @@ impl Gang {
 
     /// Group `g`'s word now: read it before looking for work, then [`Self::wait`] on it.
     #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn seq(&self, g: usize) -> u32 {
         self.group(g).seq.load(Ordering::SeqCst)
     }
@@ -130,6 +131,7 @@ impl Gang {
     /// nor a later one has been passed on yet (a [`Self::wake_one_to_relay`]), this member
     /// wakes the group's other sleepers. Every member calls it on every change it sees; all
     /// but one only read.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn relay(&self, g: usize, word: u32) {
         let slot = self.group(g);
         let mut passed = slot.relayed.load(Ordering::SeqCst);
@@ -157,6 +159,7 @@ impl Gang {
     /// between looks, then sleeps for the rest of `timeout` if it still is: the word when it
     /// returns, and whether the look caught the change. A signal returns early, as a
     /// wake-up does.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn await_change(
         &self,
         g: usize,
@@ -183,6 +186,7 @@ impl Gang {
 
     /// Sleeps while group `g`'s word is still `seen`, at most `timeout`; the word when it
     /// returns. A signal returns early, as a wake-up does.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn wait(&self, g: usize, seen: u32, timeout: Duration) -> u32 {
         let slot = self.group(g);
         // The sleeper count goes up before the kernel compares the word, and the waker bumps
@@ -198,6 +202,7 @@ impl Gang {
     /// An agent has answered: whether it is the arrival the world waits for, and so must
     /// wake it.
     #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn arrive(&self) -> bool {
         let c = self.count();
         let now = c.arrived.fetch_add(1, Ordering::SeqCst).wrapping_add(1);

@@ -39,6 +39,7 @@ impl HopRecorder {
     }
 
     /// Records `now − send_ns` (0 if the clocks disagree).
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn record_since(&mut self, send_ns: u64, now_ns: u64) {
         self.hist
             .saturating_record(now_ns.saturating_sub(send_ns).max(1));

@@ -1,4 +1,9 @@
 //! Shared by every role: payloads, service names, the iceoryx2 set-up, scenarios, maths.
+//!
+//! Functions an agent runs in every turn carry `#[unsafe(link_section =
+//! ".text.hot.vtolflock")]`: the binary's link keeps them together (`deploy/build.rs`), so a
+//! turn, which starts with a cold TLB after each context switch, touches fewer pages of code.
+//! Mark a function so only if it runs in every turn.
 
 pub mod bootstrap;
 pub mod cpu;

@@ -109,6 +109,7 @@ impl<'t, S: iceoryx2::service::Service, T: Debug + ZeroCopySend + TableRecord> I
     ///
     /// # Errors
     /// [`ServiceError::Port`] when the subscriber fails.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn receive(&mut self) -> Result<Option<T>, ServiceError> {
         match self {
             Self::Port { port, service } => Ok(port
@@ -145,6 +146,7 @@ impl<S: iceoryx2::service::Service, T: Debug + ZeroCopySend + TableRecord> Outbo
     ///
     /// # Errors
     /// [`ServiceError::Port`] when the loan or the send fails (a ring write cannot).
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn send(&self, record: T) -> Result<(), ServiceError> {
         match self {
             Self::Port { port, service } => {

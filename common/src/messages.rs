@@ -153,6 +153,7 @@ impl TryFrom<u32> for RunPhase {
 
 /// CLOCK_MONOTONIC now, ns: comparable across the processes of one host.
 #[must_use]
+#[unsafe(link_section = ".text.hot.vtolflock")]
 pub fn monotonic_ns() -> u64 {
     clock_ns(libc::CLOCK_MONOTONIC)
 }

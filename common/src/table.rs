@@ -200,6 +200,7 @@ impl<T: TableRecord> Ring<'_, T> {
     }
 
     /// Writes `record` as the next one, over the oldest. One writer at a time per ring.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn push(&self, record: &T) {
         let n = self.head().load(Ordering::Acquire);
         let (seq, data) = self.slot(n);
@@ -259,6 +260,7 @@ pub struct RingReader {
 impl RingReader {
     /// The next record of `ring` not yet read, skipping those overwritten since (counted in
     /// [`Self::lost`]); `None` when it has read all that is written.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn take<T: TableRecord>(&mut self, ring: &Ring<'_, T>) -> Option<T> {
         loop {
             // Read again each time round: a writer that laps this reader during the loop

@@ -45,6 +45,7 @@ impl VehicleState {
     }
 
     #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn is_finite(&self) -> bool {
         self.to_array().iter().all(|v| v.is_finite())
     }
@@ -59,6 +60,7 @@ pub struct Inputs {
 
 impl Inputs {
     #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn is_finite(&self) -> bool {
         self.thrust.is_finite() && self.moment.is_finite()
     }

@@ -374,6 +374,7 @@ impl WakePlan {
     /// Whom agent `agent` hands the tick on to when only the agents `present` take part:
     /// the next present member of its chain, or the world.
     #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn next_present(&self, agent: usize, present: impl Fn(usize) -> bool) -> Next {
         let Some(&(c, p)) = self.place.get(agent) else {
             return Next::World;

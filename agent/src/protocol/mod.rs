@@ -207,6 +207,7 @@ impl AgentMachine {
     /// reads a tick instead of 4, docs/performance-log.md). A hint only: handing everything over
     /// at once gives the same ticks (the in-memory driver does so).
     #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn awaits_neighbour(&self, slot: usize) -> bool {
         if self.core.takes_newest() {
             return true;
@@ -232,6 +233,7 @@ impl AgentMachine {
     /// # Errors
     /// A protocol error of the core (a missing neighbour message of tick k−1 in lockstep,
     /// a neighbour message that does not fit); a Failed command has been sent first.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn handle(
         &mut self,
         input: AgentInput<'_>,
@@ -260,6 +262,7 @@ impl AgentMachine {
     /// One tick per Tick token. In a chain a sense sample may already be waiting before the
     /// predecessor has finished that tick, and using it early would hand the tick on twice:
     /// the token, not the sample's presence, says when it is this agent's turn.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     fn run_ticks(&mut self, out: &mut Vec<AgentAction>) -> Result<(), AgentCoreError> {
         while self.tokens > 0 && !self.stopped {
             let Some(mut msg) = self.next_sense() else {
