@@ -919,10 +919,11 @@ fn table(doc: &LatencyDoc) -> String {
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "machine: {} CPUs, {}, kernel {}; framework: {} lockstep ticks per N; baselines: {} round trips after {} warm-up\n",
+        "machine: {} CPUs, {}, kernel {}, {}; framework: {} lockstep ticks per N; baselines: {} round trips after {} warm-up\n",
         doc.machine.cpus,
         doc.machine.cpu_model,
         doc.machine.kernel,
+        doc.machine.cpu_idle,
         doc.ticks,
         doc.samples,
         doc.warmup
