@@ -61,8 +61,24 @@ fn the_test_command_resolves_the_run_command_s_features() {
     );
 }
 
-/// An ELF64 little-endian file's sections: (name, address, size, file offset, link).
-fn sections(elf: &[u8]) -> Vec<(String, u64, u64, u64, u32)> {
+/// One section header of an ELF64 file, the fields the test reads.
+#[derive(Debug, Clone)]
+struct Section {
+    name: String,
+    addr: u64,
+    size: u64,
+    offset: u64,
+    link: u32,
+}
+
+/// The NUL-terminated string at `at`.
+fn c_str(elf: &[u8], at: usize) -> String {
+    let end = elf[at..].iter().position(|&b| b == 0).expect("a NUL") + at;
+    String::from_utf8_lossy(&elf[at..end]).into_owned()
+}
+
+/// An ELF64 little-endian file's sections.
+fn sections(elf: &[u8]) -> Vec<Section> {
     let u16_at = |o: usize| u16::from_le_bytes([elf[o], elf[o + 1]]) as usize;
     let u32_at = |o: usize| u32::from_le_bytes(elf[o..o + 4].try_into().expect("4 bytes"));
     let u64_at = |o: usize| u64::from_le_bytes(elf[o..o + 8].try_into().expect("8 bytes"));
@@ -75,20 +91,16 @@ fn sections(elf: &[u8]) -> Vec<(String, u64, u64, u64, u32)> {
     );
     let header = |i: usize| shoff + i * shentsize;
     let names_at = u64_at(header(shstrndx) + 0x18) as usize;
-    let name = |at: usize| {
-        let end = elf[at..].iter().position(|&b| b == 0).expect("a NUL") + at;
-        String::from_utf8_lossy(&elf[at..end]).into_owned()
-    };
     (0..shnum)
         .map(|i| {
             let h = header(i);
-            (
-                name(names_at + u32_at(h) as usize),
-                u64_at(h + 0x10),
-                u64_at(h + 0x20),
-                u64_at(h + 0x18),
-                u32_at(h + 0x28),
-            )
+            Section {
+                name: c_str(elf, names_at + u32_at(h) as usize),
+                addr: u64_at(h + 0x10),
+                offset: u64_at(h + 0x18),
+                size: u64_at(h + 0x20),
+                link: u32_at(h + 0x28),
+            }
         })
         .collect()
 }
@@ -97,24 +109,21 @@ fn sections(elf: &[u8]) -> Vec<(String, u64, u64, u64, u32)> {
 fn the_binary_keeps_an_agents_turn_in_one_hot_text_section() {
     let elf = std::fs::read(env!("CARGO_BIN_EXE_vtolflock")).expect("the built binary");
     let sections = sections(&elf);
-    let hot = sections
-        .iter()
-        .find(|s| s.0 == ".text.hot")
+    let named = |name: &str| sections.iter().find(|s| s.name == name);
+    let hot = named(".text.hot")
         .unwrap_or_else(|| panic!("no .text.hot section (deploy/build.rs's link option?)"));
-    let (start, end) = (hot.1, hot.1 + hot.2);
+    let (start, end) = (hot.addr, hot.addr + hot.size);
     // The marked functions are there: the agent's turn (its law's step) and the sample
     // table's read, each found by name in the symbol table.
-    let (_, _, size, offset, link) = sections
-        .iter()
-        .find(|s| s.0 == ".symtab")
-        .expect("a symbol table (the release profile keeps one)")
-        .clone();
-    let strings = sections[link as usize].3 as usize;
+    let symtab = named(".symtab").expect("a symbol table (the release profile keeps one)");
+    let strings = sections[symtab.link as usize].offset as usize;
+    let entries = &elf[symtab.offset as usize..(symtab.offset + symtab.size) as usize];
     let mut found = Vec::new();
-    for entry in elf[offset as usize..(offset + size) as usize].chunks_exact(24) {
-        let name_at = strings + u32::from_le_bytes(entry[..4].try_into().expect("4")) as usize;
-        let end_of_name = elf[name_at..].iter().position(|&b| b == 0).expect("NUL") + name_at;
-        let name = String::from_utf8_lossy(&elf[name_at..end_of_name]);
+    for entry in entries.chunks_exact(24) {
+        let name = c_str(
+            &elf,
+            strings + u32::from_le_bytes(entry[..4].try_into().expect("4")) as usize,
+        );
         let value = u64::from_le_bytes(entry[8..16].try_into().expect("8"));
         for wanted in ["15vtolflock_agent7control4step", "10RingReader4take"] {
             if name.contains(wanted) {
@@ -132,5 +141,5 @@ fn the_binary_keeps_an_agents_turn_in_one_hot_text_section() {
         "outside .text.hot [{start:#x}, {end:#x}): {found:?}"
     );
     // Cold code apart too.
-    assert!(sections.iter().any(|s| s.0 == ".text.unlikely"));
+    assert!(named(".text.unlikely").is_some());
 }
