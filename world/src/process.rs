@@ -7,7 +7,7 @@ use crate::protocol::{Wait, WorldAction, WorldError, WorldInput, WorldMachine, W
 use crate::record::snapshot::Snapshotter;
 use crate::record::{RecordError, RecordOptions, Recorder};
 use crate::report::RunReport;
-use crate::wake_order::take_other_cpus_first;
+use crate::wake_order::goes_first;
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::cpu::TickCpu;
@@ -132,8 +132,6 @@ pub fn run<S: TransportService>(
     let mut events = EventLog::new(Some(&run.events_path()));
     // Sized for the busiest tick (every sample, every wake-up, the stop): no growth per tick.
     let mut out: Vec<WorldAction> = Vec::with_capacity(4 * ids.len() + 16);
-    // Gang: the other CPUs' part of a drain, carried out first (crate::wake_order).
-    let mut early: Vec<WorldAction> = Vec::with_capacity(2 * ids.len());
     let mut gone: Vec<i32> = Vec::new();
     machine.start(monotonic_ns(), &mut out);
     if let Some(r) = &mut recorder {
@@ -145,22 +143,30 @@ pub fn run<S: TransportService>(
     loop {
         cpu.start_after_first(machine.tick());
         if let Some(g) = &gang {
-            let due = take_other_cpus_first(machine.plan(), &mut out, &mut early);
-            for action in early.drain(..) {
-                if let WorldAction::Sense { index, msg } = action {
-                    publish_sense(&sense[index], msg)?;
+            let mut due = 0_u64;
+            for action in &out {
+                match (goes_first(machine.plan(), action), action) {
+                    (Some(_), WorldAction::Sense { index, msg }) => {
+                        publish_sense(&sense[*index], msg)?;
+                    }
+                    (Some((group, true)), _) => due |= 1 << group,
+                    _ => {}
                 }
             }
             groups_in(due).for_each(|group| g.wake_one_to_relay(group));
         }
-        for action in out.drain(..) {
+        // Read in place, then cleared: the actions are 256 bytes each.
+        for action in &out {
+            if gang.is_some() && goes_first(machine.plan(), action).is_some() {
+                continue;
+            }
             match action {
-                WorldAction::Sense { index, msg } => publish_sense(&sense[index], msg)?,
-                WorldAction::WakeAgent { index } => match machine.plan().gang_of(index) {
+                WorldAction::Sense { index, msg } => publish_sense(&sense[*index], msg)?,
+                WorldAction::WakeAgent { index } => match machine.plan().gang_of(*index) {
                     // A gang member takes its group's next bump, below, as its turn.
                     Some(g) => due_gangs |= 1 << g,
                     None => {
-                        let _ = wake[index].notify_with_custom_event_id(Signal::Tick.id());
+                        let _ = wake[*index].notify_with_custom_event_id(Signal::Tick.id());
                     }
                 },
                 WorldAction::Scan => {
@@ -184,20 +190,21 @@ pub fn run<S: TransportService>(
                 }
                 WorldAction::FaultRequest(req) => {
                     fault_requests
-                        .send_copy(req)
+                        .send_copy(*req)
                         .map_err(|e| port_err("fault")(&e))?;
                     bootstrap.notify_launcher(Signal::Fault)?;
                 }
                 WorldAction::Status(m) => {
-                    let _ = status.send_copy(m);
+                    let _ = status.send_copy(*m);
                 }
                 WorldAction::CleanupDeadNodes => {
                     let cleaned = node.try_cleanup_dead_nodes();
                     tracing::debug!(?cleaned, "dead nodes cleaned");
                 }
-                WorldAction::Log(e) => events.append(&e),
+                WorldAction::Log(e) => events.append(e),
             }
         }
+        out.clear();
         if let Some(g) = &gang {
             // The groups on the world's own CPU: the others were woken first, above.
             groups_in(due_gangs).for_each(|group| g.wake(group));
@@ -371,11 +378,11 @@ fn step(
 /// vanished agent may fail: nobody reads it.
 fn publish_sense<S: TransportService>(
     out: &Outbox<'_, S, SenseMsg>,
-    msg: SenseMsg,
+    msg: &SenseMsg,
 ) -> Result<(), ServiceError> {
     let msg = SenseMsg {
         send_ns: monotonic_ns(),
-        ..msg
+        ..*msg
     };
     match out.send(msg) {
         Err(e) if msg.flags == 0 => Err(e),

@@ -8,38 +8,27 @@
 use crate::protocol::WorldAction;
 use vtolflock_common::wake::WakePlan;
 
-/// Moves the samples and wake-ups of the agents in relaying groups
-/// ([`WakePlan::gang_relays`]) from `out` to `early`, each list keeping its order, and
-/// returns the groups to wake once `early`'s samples are out (bit g for group g). Each
-/// agent's samples stay in order, and a group's wake-up still follows its samples.
-pub fn take_other_cpus_first(
-    plan: &WakePlan,
-    out: &mut Vec<WorldAction>,
-    early: &mut Vec<WorldAction>,
-) -> u64 {
-    early.clear();
-    // Unpinned, or all on the world's CPU: nothing to look at in every drain.
+/// Whether a drain's `action` is carried out first: the sample or the wake-up of an agent in
+/// a relaying group ([`WakePlan::gang_relays`]). `Some((group, wakes))`, `wakes` for the
+/// wake-up; the driver wakes the groups once all their samples of the drain are out. Taken
+/// in the drain's order, each agent's samples stay in order and a group's wake-up follows
+/// them. A predicate, not a split into two lists: the driver reads the drain twice in
+/// place, where moving its 256-byte actions into a second list and closing the gaps cost the
+/// world 5 % of its instructions a tick at N = 100.
+#[must_use]
+pub fn goes_first(plan: &WakePlan, action: &WorldAction) -> Option<(usize, bool)> {
+    // Unpinned, or all on the world's CPU: nothing goes first.
     if !plan.any_gang_relays() {
-        return 0;
+        return None;
     }
-    let relaying = |index: usize| plan.gang_of(index).filter(|&g| plan.gang_relays(g));
-    let mut due = 0_u64;
-    out.retain(|action| {
-        let (index, wake) = match *action {
-            WorldAction::Sense { index, .. } => (index, false),
-            WorldAction::WakeAgent { index } => (index, true),
-            _ => return true,
-        };
-        let Some(group) = relaying(index) else {
-            return true;
-        };
-        if wake {
-            due |= 1 << group;
-        }
-        early.push(action.clone());
-        false
-    });
-    due
+    let (index, wakes) = match *action {
+        WorldAction::Sense { index, .. } => (index, false),
+        WorldAction::WakeAgent { index } => (index, true),
+        _ => return None,
+    };
+    plan.gang_of(index)
+        .filter(|&g| plan.gang_relays(g))
+        .map(|g| (g, wakes))
 }
 
 #[cfg(test)]
@@ -63,6 +52,24 @@ mod tests {
         }
     }
 
+    /// The drain as the world's loop reads it: the part that goes first, the rest, and the
+    /// groups the first part wakes.
+    fn split(plan: &WakePlan, drain: &[WorldAction]) -> (Vec<WorldAction>, Vec<WorldAction>, u64) {
+        let (mut early, mut rest, mut due) = (Vec::new(), Vec::new(), 0_u64);
+        for action in drain {
+            match goes_first(plan, action) {
+                Some((group, wakes)) => {
+                    if wakes {
+                        due |= 1 << group;
+                    }
+                    early.push(action.clone());
+                }
+                None => rest.push(action.clone()),
+            }
+        }
+        (early, rest, due)
+    }
+
     fn gang_plan(n: usize, groups: usize, cpus: usize, pin_cpus: bool) -> WakePlan {
         let t = TransportParams {
             wake: WakeStrategy::Gang,
@@ -81,7 +88,7 @@ mod tests {
         // Four agents, two groups on two CPUs: agents 2 and 3 are on the world's other CPU.
         let plan = gang_plan(4, 2, 2, true);
         assert!(plan.gang_relays(1) && !plan.gang_relays(0) && plan.any_gang_relays());
-        let mut out = vec![
+        let out = vec![
             sense(0, 7),
             sense(2, 7),
             WorldAction::WakePlanner,
@@ -92,8 +99,7 @@ mod tests {
             WorldAction::WakeAgent { index: 3 },
             sense(1, 7),
         ];
-        let mut early = vec![WorldAction::Scan];
-        let due = take_other_cpus_first(&plan, &mut out, &mut early);
+        let (early, out, due) = split(&plan, &out);
         assert_eq!(due, 0b10);
         assert_eq!(
             early,
@@ -120,9 +126,8 @@ mod tests {
     fn a_sample_without_a_wake_up_is_taken_and_wakes_no_group() {
         // A removal notice to agent 3 alone: out first, but nobody's turn.
         let plan = gang_plan(4, 2, 2, true);
-        let mut out = vec![sense(3, 9), sense(0, 9)];
-        let mut early = Vec::new();
-        assert_eq!(take_other_cpus_first(&plan, &mut out, &mut early), 0);
+        let (early, out, due) = split(&plan, &[sense(3, 9), sense(0, 9)]);
+        assert_eq!(due, 0);
         assert_eq!(early, vec![sense(3, 9)]);
         assert_eq!(out, vec![sense(0, 9)]);
     }
@@ -131,12 +136,11 @@ mod tests {
     fn nothing_moves_when_no_group_is_on_another_cpu() {
         for plan in [gang_plan(4, 2, 2, false), gang_plan(4, 2, 1, true)] {
             assert!(!plan.any_gang_relays());
-            let mut out = vec![sense(3, 1), WorldAction::WakeAgent { index: 3 }];
-            let before = out.clone();
-            let mut early = Vec::new();
-            assert_eq!(take_other_cpus_first(&plan, &mut out, &mut early), 0);
+            let drain = [sense(3, 1), WorldAction::WakeAgent { index: 3 }];
+            let (early, out, due) = split(&plan, &drain);
+            assert_eq!(due, 0);
             assert!(early.is_empty());
-            assert_eq!(out, before);
+            assert_eq!(out, drain);
         }
     }
 }
