@@ -137,13 +137,14 @@ impl WorldEngine {
             if !next.is_finite() {
                 return Err(self.divergence(i, DivergenceCause::NonFiniteState));
             }
-            let distance = (next.x - centre[0]).hypot(next.y - centre[1]);
-            // Written so that a NaN distance counts as out of bounds.
-            if distance.is_nan() || distance > self.divergence_radius_m {
+            let (dx, dy) = (next.x - centre[0], next.y - centre[1]);
+            // Squared, to spare a hypot per vehicle and tick; a NaN counts as out of bounds.
+            let (d_sq, radius) = (dx * dx + dy * dy, self.divergence_radius_m);
+            if d_sq.is_nan() || d_sq > radius * radius {
                 return Err(self.divergence(
                     i,
                     DivergenceCause::OutOfBounds {
-                        distance_m: distance,
+                        distance_m: dx.hypot(dy),
                     },
                 ));
             }

@@ -37,7 +37,10 @@ pub fn snapshot(
 pub struct MetricsScratch {
     shifted: Vec<[f64; 2]>,
     velocities: Vec<[f64; 2]>,
-    by_r: Vec<(f64, usize)>,
+    /// Each point set's order by distance from its mean, kept from tick to tick: it barely
+    /// changes, so the next tick sorts it in about n steps ([`sort_far_first`]).
+    shifted_by_r: Vec<(f64, usize)>,
+    velocities_by_r: Vec<(f64, usize)>,
 }
 
 impl MetricsScratch {
@@ -66,9 +69,9 @@ impl MetricsScratch {
             _ => None,
         };
         Snapshot {
-            formation_error: max_pair_sq(&self.shifted, &mut self.by_r).sqrt(),
+            formation_error: max_pair_sq(&self.shifted, &mut self.shifted_by_r).sqrt(),
             centroid_error,
-            velocity_disagreement: max_pair_sq(&self.velocities, &mut self.by_r).sqrt(),
+            velocity_disagreement: max_pair_sq(&self.velocities, &mut self.velocities_by_r).sqrt(),
         }
     }
 }
@@ -90,8 +93,10 @@ fn pair_sq(a: [f64; 2], b: [f64; 2]) -> f64 {
 /// (relative) for rounding, far beyond the few ulps of error in r and in the pair values,
 /// and only skipped pairs depend on it: every value that counts is a [`pair_sq`] as the
 /// loop computes it, and a max over the same values is the same bits. Non-finite points
-/// (a diverged run) take the all-pairs loop, whose NaN handling they then keep. `by_r` is
-/// scratch space.
+/// (a diverged run) take the all-pairs loop, whose NaN handling they then keep. Any order
+/// from the farthest point down gives the same result (the pairs skipped cannot beat it),
+/// so `by_r` may hold the last call's order as a head start: if it has an entry per point,
+/// its indices are taken as they are and only the distances are new.
 fn max_pair_sq(points: &[[f64; 2]], by_r: &mut Vec<(f64, usize)>) -> f64 {
     const SMALL: usize = 16;
     const SLACK: f64 = 1.0 + 1e-9;
@@ -103,14 +108,16 @@ fn max_pair_sq(points: &[[f64; 2]], by_r: &mut Vec<(f64, usize)>) -> f64 {
         .iter()
         .fold((0.0, 0.0), |(x, y), p| (x + p[0], y + p[1]));
     let c = [sx / n as f64, sy / n as f64];
-    by_r.clear();
-    by_r.extend(
-        points
-            .iter()
-            .enumerate()
-            .map(|(i, p)| ((p[0] - c[0]).hypot(p[1] - c[1]), i)),
-    );
-    by_r.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+    let from_mean = |p: [f64; 2]| distance(p[0] - c[0], p[1] - c[1]);
+    if by_r.len() == n {
+        for e in by_r.iter_mut() {
+            e.0 = from_mean(points[e.1]);
+        }
+    } else {
+        by_r.clear();
+        by_r.extend(points.iter().enumerate().map(|(i, &p)| (from_mean(p), i)));
+    }
+    sort_far_first(by_r);
     // A real pair to start from: the point farthest from the mean against every other.
     let far = points[by_r[0].1];
     let mut best = points.iter().fold(0.0_f64, |m, &p| m.max(pair_sq(far, p)));
@@ -133,6 +140,37 @@ fn max_pair_sq(points: &[[f64; 2]], by_r: &mut Vec<(f64, usize)>) -> f64 {
         }
     }
     best
+}
+
+/// `dx.hypot(dy)` within an ulp or two, without `hypot`'s cost where the squares neither
+/// overflow nor lose bits below the normal range; the pruning's bound allows 1e-9.
+fn distance(dx: f64, dy: f64) -> f64 {
+    let sq = dx * dx + dy * dy;
+    if (1e-290..f64::INFINITY).contains(&sq) {
+        sq.sqrt()
+    } else {
+        dx.hypot(dy)
+    }
+}
+
+/// Sorts by distance, largest first, starting from the order `v` is in: insertion, which
+/// takes about n steps on last tick's order, and the full sort if it gets far past that
+/// (the first tick, a flock that reshuffles).
+fn sort_far_first(v: &mut [(f64, usize)]) {
+    let budget = 8 * v.len();
+    let mut moves = 0;
+    for i in 1..v.len() {
+        let mut j = i;
+        while j > 0 && v[j - 1].0.total_cmp(&v[j].0).is_lt() {
+            v.swap(j - 1, j);
+            j -= 1;
+            moves += 1;
+        }
+        if moves > budget {
+            v.sort_unstable_by(|a, b| b.0.total_cmp(&a.0));
+            return;
+        }
+    }
 }
 
 /// The largest [`pair_sq`] over all pairs i < j, starting from 0 (`f64::max` passes over
@@ -300,6 +338,56 @@ mod tests {
             max_pair_sq(&nan, &mut Vec::new()).to_bits(),
             max_pair_sq_all(&nan).to_bits()
         );
+    }
+
+    /// With the order kept from call to call, as the world's scratch keeps it: a flock that
+    /// drifts, one that turns inside out (the full sort's fallback), and sets of another size.
+    #[test]
+    fn pruned_max_pair_from_the_last_order_equals_all_pairs() {
+        let mut g = Mix(11);
+        let mut by_r = Vec::new();
+        let mut points: Vec<[f64; 2]> = (0..100).map(|_| [g.unit(), g.unit()]).collect();
+        for step in 0..300 {
+            match step % 50 {
+                // Inside out: the farthest point becomes the nearest.
+                17 => points
+                    .iter_mut()
+                    .for_each(|p| *p = [1.0 / (p[0] + 0.01), -p[1]]),
+                // Another flock size: the kept order no longer fits.
+                33 => points.truncate(points.len() - 3),
+                _ => points.iter_mut().for_each(|p| {
+                    p[0] += 0.01 * (g.unit() - 0.5);
+                    p[1] += 0.01 * (g.unit() - 0.5);
+                }),
+            }
+            let (fast, all) = (max_pair_sq(&points, &mut by_r), max_pair_sq_all(&points));
+            assert_eq!(
+                fast.to_bits(),
+                all.to_bits(),
+                "step {step}: {fast} vs {all}"
+            );
+            assert!(
+                by_r.windows(2).all(|w| w[0].0 >= w[1].0),
+                "step {step}: not far first"
+            );
+        }
+    }
+
+    #[test]
+    fn distance_is_hypot_to_an_ulp_from_tiny_to_huge() {
+        for (dx, dy) in [
+            (3.0, 4.0),
+            (1e-300, 1e-300),
+            (1e200, 1.0),
+            (0.0, 0.0),
+            (-2.5e-150, 7e-151),
+        ] {
+            let (d, h) = (distance(dx, dy), f64::hypot(dx, dy));
+            assert!(
+                (d - h).abs() <= 2.0 * f64::EPSILON * h,
+                "{dx:e}, {dy:e}: {d:e} vs {h:e}"
+            );
+        }
     }
 
     #[test]
