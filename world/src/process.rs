@@ -7,7 +7,7 @@ use crate::protocol::{Wait, WorldAction, WorldError, WorldInput, WorldMachine, W
 use crate::record::snapshot::Snapshotter;
 use crate::record::{RecordError, RecordOptions, Recorder};
 use crate::report::RunReport;
-use crate::wake_order::goes_first;
+use crate::wake_order;
 use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::cpu::TickCpu;
@@ -144,22 +144,17 @@ pub fn run<S: TransportService>(
         cpu.start_after_first(machine.tick());
         if let Some(g) = &gang {
             let mut due = 0_u64;
-            for action in &out {
-                match (goes_first(machine.plan(), action), action) {
-                    (Some(_), WorldAction::Sense { index, msg }) => {
-                        publish_sense(&sense[*index], msg)?;
-                    }
-                    (Some((group, true)), _) => due |= 1 << group,
+            for (action, group) in wake_order::first_part(machine.plan(), &out) {
+                match action {
+                    WorldAction::Sense { index, msg } => publish_sense(&sense[*index], msg)?,
+                    WorldAction::WakeAgent { .. } => due |= 1 << group,
                     _ => {}
                 }
             }
             groups_in(due).for_each(|group| g.wake_one_to_relay(group));
         }
         // Read in place, then cleared: the actions are 256 bytes each.
-        for action in &out {
-            if gang.is_some() && goes_first(machine.plan(), action).is_some() {
-                continue;
-            }
+        for action in wake_order::rest(machine.plan(), &out) {
             match action {
                 WorldAction::Sense { index, msg } => publish_sense(&sense[*index], msg)?,
                 WorldAction::WakeAgent { index } => match machine.plan().gang_of(*index) {

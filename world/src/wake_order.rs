@@ -8,27 +8,43 @@
 use crate::protocol::WorldAction;
 use vtolflock_common::wake::WakePlan;
 
-/// Whether a drain's `action` is carried out first: the sample or the wake-up of an agent in
-/// a relaying group ([`WakePlan::gang_relays`]). `Some((group, wakes))`, `wakes` for the
-/// wake-up; the driver wakes the groups once all their samples of the drain are out. Taken
-/// in the drain's order, each agent's samples stay in order and a group's wake-up follows
-/// them. A predicate, not a split into two lists: the driver reads the drain twice in
-/// place, where moving its 256-byte actions into a second list and closing the gaps cost the
-/// world 5 % of its instructions a tick at N = 100.
-#[must_use]
-pub fn goes_first(plan: &WakePlan, action: &WorldAction) -> Option<(usize, bool)> {
+/// The group of a relaying group ([`WakePlan::gang_relays`]) whose agent `action` is for (a
+/// sample or a wake-up): such actions are carried out first.
+fn relaying_group(plan: &WakePlan, action: &WorldAction) -> Option<usize> {
     // Unpinned, or all on the world's CPU: nothing goes first.
     if !plan.any_gang_relays() {
         return None;
     }
-    let (index, wakes) = match *action {
-        WorldAction::Sense { index, .. } => (index, false),
-        WorldAction::WakeAgent { index } => (index, true),
+    let index = match *action {
+        WorldAction::Sense { index, .. } | WorldAction::WakeAgent { index } => index,
         _ => return None,
     };
-    plan.gang_of(index)
-        .filter(|&g| plan.gang_relays(g))
-        .map(|g| (g, wakes))
+    plan.gang_of(index).filter(|&g| plan.gang_relays(g))
+}
+
+/// The drain's part that goes first, in its order, each action with its group: the samples
+/// and wake-ups of the relaying groups' agents. The driver publishes the samples and wakes
+/// each group that has a wake-up here once they are all out, so each agent's samples stay in
+/// order and a group's wake-up follows them. The drain is read in place, twice with
+/// [`rest`]: moving its 256-byte actions into a second list and closing the gaps cost the
+/// world 5 % of its instructions a tick at N = 100.
+pub fn first_part<'a>(
+    plan: &'a WakePlan,
+    drain: &'a [WorldAction],
+) -> impl Iterator<Item = (&'a WorldAction, usize)> + 'a {
+    drain
+        .iter()
+        .filter_map(move |a| relaying_group(plan, a).map(|g| (a, g)))
+}
+
+/// The rest of the drain, in its order: everything [`first_part`] leaves.
+pub fn rest<'a>(
+    plan: &'a WakePlan,
+    drain: &'a [WorldAction],
+) -> impl Iterator<Item = &'a WorldAction> + 'a {
+    drain
+        .iter()
+        .filter(move |a| relaying_group(plan, a).is_none())
 }
 
 #[cfg(test)]
@@ -52,22 +68,19 @@ mod tests {
         }
     }
 
-    /// The drain as the world's loop reads it: the part that goes first, the rest, and the
-    /// groups the first part wakes.
-    fn split(plan: &WakePlan, drain: &[WorldAction]) -> (Vec<WorldAction>, Vec<WorldAction>, u64) {
-        let (mut early, mut rest, mut due) = (Vec::new(), Vec::new(), 0_u64);
-        for action in drain {
-            match goes_first(plan, action) {
-                Some((group, wakes)) => {
-                    if wakes {
-                        due |= 1 << group;
-                    }
-                    early.push(action.clone());
+    /// The drain as the world's loop reads it: the part that goes first, the groups it
+    /// wakes (bit g for group g), and the rest.
+    fn split(plan: &WakePlan, drain: &[WorldAction]) -> (Vec<WorldAction>, u64, Vec<WorldAction>) {
+        let mut due = 0_u64;
+        let early = first_part(plan, drain)
+            .map(|(a, g)| {
+                if matches!(a, WorldAction::WakeAgent { .. }) {
+                    due |= 1 << g;
                 }
-                None => rest.push(action.clone()),
-            }
-        }
-        (early, rest, due)
+                a.clone()
+            })
+            .collect();
+        (early, due, rest(plan, drain).cloned().collect())
     }
 
     fn gang_plan(n: usize, groups: usize, cpus: usize, pin_cpus: bool) -> WakePlan {
@@ -99,7 +112,7 @@ mod tests {
             WorldAction::WakeAgent { index: 3 },
             sense(1, 7),
         ];
-        let (early, out, due) = split(&plan, &out);
+        let (early, due, out) = split(&plan, &out);
         assert_eq!(due, 0b10);
         assert_eq!(
             early,
@@ -126,7 +139,7 @@ mod tests {
     fn a_sample_without_a_wake_up_is_taken_and_wakes_no_group() {
         // A removal notice to agent 3 alone: out first, but nobody's turn.
         let plan = gang_plan(4, 2, 2, true);
-        let (early, out, due) = split(&plan, &[sense(3, 9), sense(0, 9)]);
+        let (early, due, out) = split(&plan, &[sense(3, 9), sense(0, 9)]);
         assert_eq!(due, 0);
         assert_eq!(early, vec![sense(3, 9)]);
         assert_eq!(out, vec![sense(0, 9)]);
@@ -137,7 +150,7 @@ mod tests {
         for plan in [gang_plan(4, 2, 2, false), gang_plan(4, 2, 1, true)] {
             assert!(!plan.any_gang_relays());
             let drain = [sense(3, 1), WorldAction::WakeAgent { index: 3 }];
-            let (early, out, due) = split(&plan, &drain);
+            let (early, due, out) = split(&plan, &drain);
             assert_eq!(due, 0);
             assert!(early.is_empty());
             assert_eq!(out, drain);
