@@ -138,6 +138,7 @@ impl AgentCore {
 
     /// Adds the edge to graph neighbour `id` back (it rejoined); its values count from its
     /// first message on. Returns false if it is not a graph neighbour or already present.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn add_neighbour(&mut self, id: u32) -> bool {
         if self.graph_neighbour_ids.binary_search(&id).is_err() {
             return false;

@@ -57,6 +57,7 @@ impl FaultyLink {
     }
 
     /// The verdict on `sender`'s message of tick `tick` (normally read at tick + 1).
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn judge(&mut self, sender: u32, tick: u64) -> Verdict {
         let mut verdict = Verdict::Deliver;
         for &(index, f) in &self.faults {

@@ -154,7 +154,8 @@ pub fn run<S: TransportService>(
         // One send stamp for what this turn publishes: a clock read is a cold vDSO page,
         // and the samples go out within a microsecond of each other.
         let mut stamp: Option<u64> = None;
-        for action in out.drain(..) {
+        // Read in place, then cleared: a `drain` adds its drop, a function on a page of its own.
+        for &action in &out {
             match action {
                 AgentAction::Neighbour(n) => {
                     let mut n = NeighbourMsg {
@@ -220,6 +221,7 @@ pub fn run<S: TransportService>(
                 }
             }
         }
+        out.clear();
         if let Some(e) = failure {
             return Err(e.into());
         }

@@ -39,6 +39,7 @@ impl TickCpu {
 
     /// Marks the start at the first call with at least one tick done; later calls only
     /// compare.
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn start_after_first(&mut self, ticks_done: u64) {
         if self.mark.is_none() && ticks_done >= 1 {
             self.mark = Some((thread_cpu_ns(), ticks_done));

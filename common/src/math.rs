@@ -7,6 +7,7 @@ pub type Vector2 = nalgebra::Vector2<f64>;
 
 /// Maps an angle into (−π, π].
 #[must_use]
+#[unsafe(link_section = ".text.hot.vtolflock")]
 pub fn wrap_angle(angle_rad: f64) -> f64 {
     use std::f64::consts::PI;
     let wrapped = rem_two_pi(angle_rad + PI) - PI;

@@ -55,6 +55,7 @@ pub struct NeighbourMsg {
 
 impl NeighbourMsg {
     #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn is_finite(&self) -> bool {
         self.position_error
             .iter()

@@ -57,6 +57,7 @@ impl Reference {
 
     /// r_d, ṙ_d, r̈_d at time `t` (s). `None` gives zeros.
     #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn at(&self, t: f64) -> ReferencePoint {
         match *self {
             Self::Sinusoid {

@@ -221,10 +221,13 @@ impl AgentMachine {
         };
         // An early message may have gone into the core at the last tick already.
         let have = self.core.holds(nid, want)
-            || self
-                .inbox
-                .get(slot)
-                .is_some_and(|q| q.iter().any(|m| m.tick == want && m.sender_id == nid));
+            || self.inbox.get(slot).is_some_and(|q| {
+                // The two slices' iterators inline; `VecDeque::iter` stayed a call into
+                // a cold page.
+                let (front, back) = q.as_slices();
+                let sent = |m: &NeighbourMsg| m.tick == want && m.sender_id == nid;
+                front.iter().any(sent) || back.iter().any(sent)
+            });
         next.flags != 0 || !have
     }
 
