@@ -4,7 +4,6 @@
 use hdrhistogram::Histogram;
 use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
 use serde::{Deserialize, Serialize};
-use std::borrow::Cow;
 
 /// Highest latency tracked, ns (10 s); above it values saturate.
 const MAX_NS: u64 = 10_000_000_000;
@@ -24,18 +23,10 @@ pub enum LatencyError {
     Codec(String),
 }
 
-/// Values a recorder holds before it adds them to its histogram. The histogram's code and
-/// counters lie on pages of their own (28 KiB of counters), which a turn that records into
-/// them walks in from a cold TLB; in batches they are touched once in this many records.
-const BATCH: usize = 32;
-
 /// One hop's histogram, in ns.
 #[derive(Debug, Clone)]
 pub struct HopRecorder {
     hist: Histogram<u64>,
-    /// Recorded, not yet in `hist`: the first `pending_len`.
-    pending: [u64; BATCH],
-    pending_len: usize,
 }
 
 impl HopRecorder {
@@ -43,52 +34,20 @@ impl HopRecorder {
     /// Never for these fixed bounds; kept typed for symmetry.
     pub fn new() -> Result<Self, LatencyError> {
         Histogram::new_with_bounds(1, MAX_NS, SIGNIFICANT_DIGITS)
-            .map(Self::from_histogram)
+            .map(|hist| Self { hist })
             .map_err(|e| LatencyError::Create(format!("{e:?}")))
-    }
-
-    fn from_histogram(hist: Histogram<u64>) -> Self {
-        Self {
-            hist,
-            pending: [0; BATCH],
-            pending_len: 0,
-        }
     }
 
     /// Records `now − send_ns` (0 if the clocks disagree).
     #[unsafe(link_section = ".text.hot.vtolflock")]
     pub fn record_since(&mut self, send_ns: u64, now_ns: u64) {
-        self.pending[self.pending_len] = now_ns.saturating_sub(send_ns).max(1);
-        self.pending_len += 1;
-        if self.pending_len == BATCH {
-            self.flush();
-        }
-    }
-
-    #[cold]
-    fn flush(&mut self) {
-        for &ns in &self.pending[..self.pending_len] {
-            self.hist.saturating_record(ns);
-        }
-        self.pending_len = 0;
-    }
-
-    /// The histogram with every value recorded so far.
-    fn settled(&self) -> Cow<'_, Histogram<u64>> {
-        if self.pending_len == 0 {
-            return Cow::Borrowed(&self.hist);
-        }
-        let mut hist = self.hist.clone();
-        for &ns in &self.pending[..self.pending_len] {
-            hist.saturating_record(ns);
-        }
-        Cow::Owned(hist)
+        self.hist
+            .saturating_record(now_ns.saturating_sub(send_ns).max(1));
     }
 
     pub fn merge(&mut self, other: &HopRecorder) {
-        self.flush();
         // Same bounds on both sides, so adding cannot fail.
-        let _ = self.hist.add(&*other.settled());
+        let _ = self.hist.add(&other.hist);
     }
 
     /// # Errors
@@ -96,7 +55,7 @@ impl HopRecorder {
     pub fn to_bytes(&self) -> Result<Vec<u8>, LatencyError> {
         let mut out = Vec::new();
         V2Serializer::new()
-            .serialize(&*self.settled(), &mut out)
+            .serialize(&self.hist, &mut out)
             .map_err(|e| LatencyError::Codec(format!("{e:?}")))?;
         Ok(out)
     }
@@ -107,20 +66,19 @@ impl HopRecorder {
         let hist: Histogram<u64> = Deserializer::new()
             .deserialize(&mut &bytes[..])
             .map_err(|e| LatencyError::Codec(format!("{e:?}")))?;
-        Ok(Self::from_histogram(hist))
+        Ok(Self { hist })
     }
 
     #[must_use]
     pub fn stats(&self) -> HopStats {
         let us = |ns: u64| ns as f64 / 1e3;
-        let hist = self.settled();
         HopStats {
-            count: hist.len(),
-            p50_us: us(hist.value_at_quantile(0.5)),
-            p90_us: us(hist.value_at_quantile(0.9)),
-            p99_us: us(hist.value_at_quantile(0.99)),
-            p999_us: us(hist.value_at_quantile(0.999)),
-            max_us: us(hist.max()),
+            count: self.hist.len(),
+            p50_us: us(self.hist.value_at_quantile(0.5)),
+            p90_us: us(self.hist.value_at_quantile(0.9)),
+            p99_us: us(self.hist.value_at_quantile(0.99)),
+            p999_us: us(self.hist.value_at_quantile(0.999)),
+            max_us: us(self.hist.max()),
         }
     }
 }
@@ -182,37 +140,5 @@ mod tests {
         // A send stamp later than now counts as the smallest latency, not a panic.
         r.record_since(10, 5);
         assert_eq!(r.stats().count, 1001);
-    }
-
-    /// Values still in a batch count for every reader, as if recorded one by one.
-    #[test]
-    fn every_reader_sees_the_values_a_batch_still_holds() {
-        for n in [0, 1, BATCH - 1, BATCH, BATCH + 1, 3 * BATCH + 7] {
-            let mut batched = HopRecorder::new().expect("bounds");
-            let mut direct =
-                Histogram::<u64>::new_with_bounds(1, MAX_NS, SIGNIFICANT_DIGITS).expect("bounds");
-            for i in 0..n as u64 {
-                let ns = 1_000 + i * 7_919 % 50_000;
-                batched.record_since(0, ns);
-                direct.saturating_record(ns);
-            }
-            let want = HopRecorder::from_histogram(direct.clone()).stats();
-            assert_eq!(want.count, n as u64);
-            assert_eq!(batched.stats(), want, "n = {n}");
-            let decoded =
-                HopRecorder::from_bytes(&batched.to_bytes().expect("encode")).expect("decode");
-            assert_eq!(decoded.stats(), want, "n = {n}: bytes");
-            // Both sides of a merge may hold a batch.
-            let mut merged = batched.clone();
-            merged.record_since(0, 123_456);
-            merged.merge(&batched);
-            direct.add(direct.clone()).expect("same bounds");
-            direct.saturating_record(123_456);
-            assert_eq!(
-                merged.stats(),
-                HopRecorder::from_histogram(direct).stats(),
-                "n = {n}: merge"
-            );
-        }
     }
 }
