@@ -20,25 +20,63 @@ use std::time::{Duration, Instant};
 const ROUND_TRIPS: usize = 200;
 
 /// A placement whose measurement takes longer than this (a machine too busy to say) gives
-/// up: every launch of a flock in pinned chains or groups pays the measurement, 5–10 ms on
-/// a quiet VM.
+/// up: every launch of a flock in pinned chains or groups pays the measurement,
+/// [`WANTED`] times 5–10 ms on a quiet VM.
 const GIVE_UP: Duration = Duration::from_millis(250);
 
+/// Measurements of the difference kept, of which the median is used. A single one decided
+/// the groups of a whole run, and of every round of a bench: on a noisy guest two bench
+/// runs of ten came out cut equal, and 4 of 88 measurements there gave a hand-off across of
+/// 0.2 µs, the two threads passing the turn without either going to sleep
+/// (docs/performance-log.md).
+const WANTED: usize = 3;
+
+/// Attempts at most, for the [`WANTED`] measurements.
+const MAX_ATTEMPTS: usize = 6;
+
 /// The one-way hand-off across the first two allowed CPUs minus the one on the first CPU
-/// alone (zero if it is not more): measured at the first call, then remembered. `None`
-/// with fewer than two allowed CPUs, where pinning fails, or on a machine too busy to
-/// measure within a quarter of a second per placement.
+/// alone: the median of [`WANTED`] measurements in which the peer slept, taken at the
+/// first call, then remembered. `None` with fewer than two allowed CPUs, where pinning
+/// fails, or where no attempt of [`MAX_ATTEMPTS`] measured a wake-up (the machine too busy
+/// to measure within a quarter of a second per placement, or the peer never asleep; said
+/// once, as a warning).
 pub fn cross_cpu_extra() -> Option<Duration> {
     static EXTRA: OnceLock<Option<Duration>> = OnceLock::new();
     *EXTRA.get_or_init(|| {
         let allowed = crate::rt::allowed_cpus().ok()?;
         let (&a, &b) = (allowed.first()?, allowed.get(1)?);
-        let same = one_way(a, a, GIVE_UP)?;
-        let across = one_way(a, b, GIVE_UP)?;
-        let extra = across.saturating_sub(same);
-        tracing::debug!(?same, ?across, ?extra, "hand-off measured");
-        Some(extra)
+        let attempt = || {
+            let same = one_way(a, a, GIVE_UP)?;
+            let across = one_way(a, b, GIVE_UP)?;
+            tracing::debug!(?same, ?across, "hand-off measured");
+            wake_up_extra(same, across)
+        };
+        let extra = median((0..MAX_ATTEMPTS).filter_map(|_| attempt()).take(WANTED));
+        match extra {
+            Some(extra) => tracing::debug!(?extra, "cross-CPU wake-up's extra cost"),
+            None => tracing::warn!(
+                "the cross-CPU wake-up could not be measured on CPUs {a} and {b} \
+                 (too busy, or pinning failed): wake plans take it as unknown"
+            ),
+        }
+        extra
     })
+}
+
+/// What a wake-up across CPUs costs beyond one on the same CPU, or `None` if the measured
+/// hand-off across was the cheaper: a hand-off on one CPU is a context switch, and one
+/// across can only be cheaper when the sleeper never slept (the turn came back before its
+/// wait began, both CPUs awake), which is not the wake-up the plans need.
+fn wake_up_extra(same: Duration, across: Duration) -> Option<Duration> {
+    across.checked_sub(same)
+}
+
+/// The median (the lower of the middle two for an even count); `None` for none.
+fn median(values: impl Iterator<Item = Duration>) -> Option<Duration> {
+    let mut values: Vec<Duration> = values.collect();
+    values.sort_unstable();
+    let middle = values.len().checked_sub(1)? / 2;
+    Some(values[middle])
 }
 
 /// The median one-way hand-off between a thread on `cpu_a` and one on `cpu_b`; `None` if
@@ -112,6 +150,25 @@ mod tests {
             let across = one_way(allowed[0], other, PATIENT).expect("two CPUs");
             assert!(across > Duration::ZERO, "{across:?}");
         }
+    }
+
+    #[test]
+    fn the_kept_extra_is_the_median_of_the_measurements() {
+        let us = Duration::from_micros;
+        let median_us = |xs: &[u64]| median(xs.iter().copied().map(us));
+        assert_eq!(median_us(&[20, 2, 25]), Some(us(20)));
+        assert_eq!(median_us(&[25, 19]), Some(us(19)));
+        assert_eq!(median_us(&[22]), Some(us(22)));
+        assert_eq!(median_us(&[]), None);
+    }
+
+    #[test]
+    fn a_hand_off_across_cheaper_than_on_one_cpu_is_no_wake_up() {
+        let us = Duration::from_micros;
+        assert_eq!(wake_up_extra(us(3), us(25)), Some(us(22)));
+        assert_eq!(wake_up_extra(us(3), us(3)), Some(Duration::ZERO));
+        // Both threads awake: the turn passed through the cache, no one slept.
+        assert_eq!(wake_up_extra(us(3), Duration::from_nanos(200)), None);
     }
 
     #[test]
