@@ -71,12 +71,11 @@ fn wake_up_extra(same: Duration, across: Duration) -> Option<Duration> {
     across.checked_sub(same)
 }
 
-/// The median (the lower of the middle two for an even count); `None` for none.
-fn median(values: impl Iterator<Item = Duration>) -> Option<Duration> {
-    let mut values: Vec<Duration> = values.collect();
+/// The median (the upper of the middle two for an even count); `None` for none.
+fn median<T: Ord + Copy>(values: impl Iterator<Item = T>) -> Option<T> {
+    let mut values: Vec<T> = values.collect();
     values.sort_unstable();
-    let middle = values.len().checked_sub(1)? / 2;
-    Some(values[middle])
+    values.get(values.len() / 2).copied()
 }
 
 /// The median one-way hand-off between a thread on `cpu_a` and one on `cpu_b`; `None` if
@@ -125,8 +124,7 @@ fn one_way(cpu_a: usize, cpu_b: usize, give_up: Duration) -> Option<Duration> {
                     samples.push(t.elapsed());
                 }
             }
-            samples.sort_unstable();
-            Some(samples[samples.len() / 2] / 2)
+            median(samples.into_iter()).map(|round_trip| round_trip / 2)
         });
         let a = a.join().ok().flatten();
         let b_ok = b.join().unwrap_or(false);
@@ -157,7 +155,7 @@ mod tests {
         let us = Duration::from_micros;
         let median_us = |xs: &[u64]| median(xs.iter().copied().map(us));
         assert_eq!(median_us(&[20, 2, 25]), Some(us(20)));
-        assert_eq!(median_us(&[25, 19]), Some(us(19)));
+        assert_eq!(median_us(&[25, 19]), Some(us(25)));
         assert_eq!(median_us(&[22]), Some(us(22)));
         assert_eq!(median_us(&[]), None);
     }
