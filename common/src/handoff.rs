@@ -35,7 +35,7 @@ const WANTED: usize = 3;
 const MAX_ATTEMPTS: usize = 6;
 
 /// The one-way hand-off across the first two allowed CPUs minus the one on the first CPU
-/// alone: the median of [`WANTED`] measurements in which the peer slept, taken at the
+/// alone: the median of up to [`WANTED`] measurements in which the peer slept, taken at the
 /// first call, then remembered. `None` with fewer than two allowed CPUs, where pinning
 /// fails, or where no attempt of [`MAX_ATTEMPTS`] measured a wake-up (the machine too busy
 /// to measure within a quarter of a second per placement, or the peer never asleep; said
@@ -56,7 +56,8 @@ pub fn cross_cpu_extra() -> Option<Duration> {
             Some(extra) => tracing::debug!(?extra, "cross-CPU wake-up's extra cost"),
             None => tracing::warn!(
                 "the cross-CPU wake-up could not be measured on CPUs {a} and {b} \
-                 (too busy, or pinning failed): wake plans take it as unknown"
+                 (too busy, pinning failed, or the turn never found its thread asleep): \
+                 wake plans take it as unknown"
             ),
         }
         extra
