@@ -21,7 +21,8 @@ const ROUND_TRIPS: usize = 200;
 
 /// A placement whose measurement takes longer than this (a machine too busy to say) gives
 /// up: every launch of a flock in pinned chains or groups pays the measurement,
-/// [`WANTED`] times 5–10 ms on a quiet VM.
+/// [`WANTED`] times or more, each 5–25 ms on a quiet VM (about 22 ms on the 2-vCPU guest of
+/// docs/performance-log.md, whose cross-CPU hand-off costs 20–29 µs).
 const GIVE_UP: Duration = Duration::from_millis(250);
 
 /// Measurements of the difference kept, of which the median is used. A single one decided
