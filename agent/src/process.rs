@@ -145,6 +145,11 @@ pub fn run<S: TransportService>(
     let mut out: Vec<AgentAction> = Vec::with_capacity(8);
     machine.ready(&mut out);
     let mut spin = AdaptiveSpin::new(scenario.transport.spin());
+    // Gang: the poll after the group's last answer of a tick, and whether this turn's
+    // answer was that one ([`Gang::answer`]).
+    let lockstep = scenario.mode == vtolflock_common::scenario::Mode::Lockstep;
+    let mut tail_spin = AdaptiveSpin::new(scenario.transport.tail_spin(lockstep));
+    let mut last_of_group = false;
     let mut sense_hop = HopRecorder::new()?;
     let mut neighbour_hop = HopRecorder::new()?;
     // A protocol error ends the agent, after the Failed command the machine sent for it.
@@ -195,7 +200,10 @@ pub fn run<S: TransportService>(
                 AgentAction::WakeWorld(signal) => {
                     // Gang: an answer only counts itself in, and the last one wakes the world.
                     let counted_only = signal == Signal::Command
-                        && gang.as_ref().is_some_and(|(g, _, _)| !g.arrive());
+                        && gang.as_ref().is_some_and(|(g, group, _)| {
+                            last_of_group = g.answer(*group);
+                            !g.arrive()
+                        });
                     if !counted_only {
                         world
                             .notify_with_custom_event_id(signal.id())
@@ -227,7 +235,11 @@ pub fn run<S: TransportService>(
         }
         let mut tokens = 0;
         // The wait is for the tick after the last one run.
-        let budget = spin.budget(machine.last_tick().wrapping_add(1));
+        let tail = std::mem::take(&mut last_of_group);
+        let budget = match tail {
+            true => tail_spin.budget(machine.last_tick().wrapping_add(1)),
+            false => spin.budget(machine.last_tick().wrapping_add(1)),
+        };
         let caught = match &mut gang {
             // Each bump of the group's word is a turn handed over (the world sends no
             // listener event to a gang member).
@@ -255,7 +267,10 @@ pub fn run<S: TransportService>(
                 .caught
             }
         };
-        spin.record(budget, caught);
+        match tail {
+            true => tail_spin.record(budget, caught),
+            false => spin.record(budget, caught),
+        }
         // The samples' arrival, as this turn sees it: one clock read for all of them.
         let woke_ns = monotonic_ns();
         while let Some(s) = sense.receive()? {

@@ -21,7 +21,7 @@
 use crate::run::RunId;
 use crate::shm_map::{self, Creation, ShmMap};
 use std::io;
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::{AtomicU32, AtomicU64, Ordering};
 use std::time::Duration;
 
 /// Groups a segment holds: one per CPU a run plans for, at most.
@@ -51,6 +51,15 @@ struct GroupSlot {
     sleepers: AtomicU32,
     /// The last word whose wake-up was passed on to the whole group ([`Gang::relay`]).
     relayed: AtomicU32,
+    /// Until when (`monotonic_ns`) a member looks at the word without sleeping
+    /// ([`Gang::await_change`]'s poll), 0 when none does: while one does, a
+    /// [`Gang::wake_one_to_relay`] makes no syscall, since that one relays. A time, not a
+    /// flag, so that a member killed while it looked blocks no wake-up past its poll.
+    watch_until_ns: AtomicU64,
+    /// Answers of the group's members since the run began (wrapping).
+    answered: AtomicU32,
+    /// The answer that completes the group's turns of its latest wake-up ([`Gang::due`]).
+    done_at: AtomicU32,
 }
 
 #[repr(C)]
@@ -103,6 +112,26 @@ impl Gang {
         self.group(g).seq.load(Ordering::SeqCst)
     }
 
+    /// Group `g`'s next wake-up hands out `turns` turns: the member whose answer is the
+    /// last of them learns so from [`Self::answer`]. Call it before the wake-up. A hint, as
+    /// the count is: a late answer of an earlier turn only moves who is told.
+    pub fn due(&self, g: usize, turns: u32) {
+        let slot = self.group(g);
+        let now = slot.answered.load(Ordering::SeqCst);
+        slot.done_at
+            .store(now.wrapping_add(turns), Ordering::SeqCst);
+    }
+
+    /// A member of group `g` has answered: whether it is the last answer of its group's
+    /// latest wake-up ([`Self::due`]), and so its CPU has no other member left to run.
+    #[must_use]
+    #[unsafe(link_section = ".text.hot.vtolflock")]
+    pub fn answer(&self, g: usize) -> bool {
+        let slot = self.group(g);
+        let now = slot.answered.fetch_add(1, Ordering::SeqCst).wrapping_add(1);
+        now == slot.done_at.load(Ordering::SeqCst)
+    }
+
     /// Wakes every agent of group `g` that sleeps, and makes the next [`Self::wait`] of one
     /// that does not yet return at once.
     pub fn wake(&self, g: usize) {
@@ -122,7 +151,13 @@ impl Gang {
     pub fn wake_one_to_relay(&self, g: usize) {
         let slot = self.group(g);
         slot.seq.fetch_add(1, Ordering::SeqCst);
-        if slot.sleepers.load(Ordering::SeqCst) > 0 {
+        // A watcher sees the bump and relays it: no syscall, and no interrupt to its CPU.
+        // (It clears its mark before it counts itself a sleeper and looks at the word again,
+        // and the bump comes before this read: if this read saw the mark, that look sees the
+        // bump.) A mark past its time is a watcher that died looking.
+        let until = slot.watch_until_ns.load(Ordering::SeqCst);
+        let watched = until != 0 && crate::messages::monotonic_ns() < until;
+        if !watched && slot.sleepers.load(Ordering::SeqCst) > 0 {
             crate::futex::wake_one(&slot.seq);
         }
     }
@@ -168,17 +203,27 @@ impl Gang {
         timeout: Duration,
     ) -> (u32, bool) {
         if !spin.is_zero() {
+            let mark = &self.group(g).watch_until_ns;
+            let spin_ns = u64::try_from(spin.as_nanos()).unwrap_or(u64::MAX);
+            mark.store(
+                crate::messages::monotonic_ns().saturating_add(spin_ns),
+                Ordering::SeqCst,
+            );
             let until = std::time::Instant::now() + spin;
-            loop {
+            let seen_change = loop {
                 let now = self.seq(g);
                 if now != seen {
-                    return (now, std::time::Instant::now() <= until);
+                    break Some((now, std::time::Instant::now() <= until));
                 }
                 if std::time::Instant::now() >= until {
-                    break;
+                    break None;
                 }
                 // SAFETY: sched_yield has no preconditions.
                 unsafe { libc::sched_yield() };
+            };
+            mark.store(0, Ordering::SeqCst);
+            if let Some(found) = seen_change {
+                return found;
             }
         }
         (self.wait(g, seen, timeout), false)
@@ -343,6 +388,12 @@ mod tests {
         );
     }
 
+    impl Gang {
+        fn answered_wraps_at(&self, g: usize, at: u32) {
+            self.group(g).answered.store(at, Ordering::SeqCst);
+        }
+    }
+
     fn sleepers_of(s: &Segment, g: usize) -> u32 {
         s.1.group(g).sleepers.load(Ordering::SeqCst)
     }
@@ -421,6 +472,70 @@ mod tests {
         let (word, slept) = late.join().expect("late sleeper");
         assert_eq!(word, 2);
         assert!(slept >= Duration::from_millis(250), "woken after {slept:?}");
+    }
+
+    #[test]
+    fn only_the_last_answer_of_a_groups_turns_is_told_so() {
+        let s = Segment::new();
+        s.1.answered_wraps_at(1, u32::MAX - 1);
+        s.1.due(1, 3);
+        assert!(!s.1.answer(0), "another group's answer counts there");
+        assert_eq!(
+            [s.1.answer(1), s.1.answer(1), s.1.answer(1)],
+            [false, false, true]
+        );
+        // A straggler past the last is not told; the next wake-up's last is.
+        assert!(!s.1.answer(1));
+        s.1.due(1, 1);
+        assert!(s.1.answer(1));
+    }
+
+    #[test]
+    fn a_watcher_takes_the_relay_and_the_world_wakes_nobody() {
+        let s = Arc::new(Segment::new());
+        let sleeper = {
+            let s = Arc::clone(&s);
+            std::thread::spawn(move || s.1.wait(0, 0, Duration::from_secs(5)))
+        };
+        until_sleepers(&s, 0, 1);
+        let watcher = {
+            let s = Arc::clone(&s);
+            std::thread::spawn(move || {
+                s.1.await_change(0, 0, Duration::from_secs(5), Duration::from_secs(5))
+            })
+        };
+        let t = Instant::now();
+        while s.1.group(0).watch_until_ns.load(Ordering::SeqCst) == 0
+            && t.elapsed() < Duration::from_secs(2)
+        {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        s.1.wake_one_to_relay(0);
+        assert_eq!(watcher.join().expect("watcher"), (1, true));
+        assert_eq!(s.1.group(0).watch_until_ns.load(Ordering::SeqCst), 0);
+        std::thread::sleep(Duration::from_millis(200));
+        assert_eq!(sleepers_of(&s, 0), 1, "the world woke the sleeper itself");
+        // The watcher, as a member, passes the word on.
+        s.1.relay(0, 1);
+        assert_eq!(sleeper.join().expect("sleeper"), 1);
+    }
+
+    #[test]
+    fn a_watchers_mark_past_its_time_does_not_stop_the_wake_up() {
+        let s = Arc::new(Segment::new());
+        // A watcher that died looking: its mark stays, its time passes.
+        s.1.group(0)
+            .watch_until_ns
+            .store(crate::messages::monotonic_ns(), Ordering::SeqCst);
+        let sleeper = {
+            let s = Arc::clone(&s);
+            std::thread::spawn(move || s.1.wait(0, 0, Duration::from_secs(5)))
+        };
+        until_sleepers(&s, 0, 1);
+        let t = Instant::now();
+        s.1.wake_one_to_relay(0);
+        assert_eq!(sleeper.join().expect("sleeper"), 1);
+        assert!(t.elapsed() < Duration::from_secs(4), "{:?}", t.elapsed());
     }
 
     #[test]

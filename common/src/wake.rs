@@ -87,9 +87,31 @@ pub struct TransportParams {
     /// gangs, from what a cross-CPU wake-up costs here, measured once by the launcher; 0 for
     /// chains and where the plan has no group per CPU.
     pub world_group_extra: Option<usize>,
+    /// Gangs in lockstep: the group's last member to answer a tick polls for its group's
+    /// next wake-up up to this long (yielding between polls), µs, before it blocks, as the
+    /// adaptive `spin_us` poll does. Its CPU has nothing else left to run by then, so the
+    /// poll takes nobody's time, and it keeps the CPU from idling: on a VM an idle vCPU
+    /// halts, and a wake-up sent to it waits for the host to run it again (a cross-CPU
+    /// futex hand-off 30 µs on the 2-vCPU guest of docs/benchmarks.md, against 3 µs on one
+    /// CPU). A relaying group's poller also spares the world that wake-up's syscall
+    /// ([`crate::gang::Gang::wake_one_to_relay`]). Default: 1000 in lockstep, 0 in real time
+    /// (a paced tick's next wake-up is most of a period away).
+    pub tail_spin_us: Option<u64>,
 }
 
+/// [`TransportParams::tail_spin_us`]'s default in lockstep, µs: the world's serial part and
+/// the other CPU's last turns, with room (N = 256 on the 2-vCPU guest: 200–400 µs).
+pub const LOCKSTEP_TAIL_SPIN_US: u64 = 1000;
+
 impl TransportParams {
+    /// The poll of a gang's last answer before its next wait ([`Self::tail_spin_us`]), in
+    /// lockstep or in real time.
+    #[must_use]
+    pub fn tail_spin(&self, lockstep: bool) -> std::time::Duration {
+        let default = if lockstep { LOCKSTEP_TAIL_SPIN_US } else { 0 };
+        std::time::Duration::from_micros(self.tail_spin_us.unwrap_or(default))
+    }
+
     /// The spin budget (after [`Self::resolved`]; 0 if unresolved and unset).
     #[must_use]
     pub fn spin(&self) -> std::time::Duration {
@@ -171,6 +193,7 @@ impl Default for TransportParams {
             spin_us: None,
             samples: crate::mailbox::SamplePath::Auto,
             world_group_extra: None,
+            tail_spin_us: None,
         }
     }
 }
@@ -452,6 +475,22 @@ pub fn pin_to_cpu(index: usize) -> std::io::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_tail_poll_is_on_in_lockstep_and_off_in_real_time_unless_given() {
+        let us = Duration::from_micros;
+        let auto = TransportParams::default();
+        assert_eq!(auto.tail_spin(true), us(LOCKSTEP_TAIL_SPIN_US));
+        assert_eq!(auto.tail_spin(false), Duration::ZERO);
+        let given = TransportParams {
+            tail_spin_us: Some(7),
+            ..TransportParams::default()
+        };
+        assert_eq!(
+            (given.tail_spin(true), given.tail_spin(false)),
+            (us(7), us(7))
+        );
+    }
 
     #[test]
     fn a_gang_plan_groups_contiguous_blocks_pinned_one_per_cpu() {

@@ -91,17 +91,20 @@ fn the_shown_defaults_uncommented_are_the_defaults() {
     let mut s = Scenario::from_toml_str(&text, "shown.toml")
         .unwrap_or_else(|e| panic!("{e}\n--- the text:\n{text}"));
     // The examples: four faults (the stop with a duration is a stop and a cont), the actuator
-    // limits, a spin budget and the world's group's extra agents.
+    // limits, a spin budget, the world's group's extra agents and a tail poll (given, it
+    // holds in real time too).
     assert_eq!(s.faults.len(), 5, "{:?}", s.faults);
     assert_eq!(s.vehicle.thrust_limits, Some([0.0, 20.0]));
     assert_eq!(s.vehicle.moment_limit, Some(50.0));
     assert_eq!(s.transport.spin_us, Some(50));
     assert_eq!(s.transport.world_group_extra, Some(8));
+    assert_eq!(s.transport.tail_spin_us, Some(1000));
     s.faults.clear();
     s.vehicle.thrust_limits = None;
     s.vehicle.moment_limit = None;
     s.transport.spin_us = None;
     s.transport.world_group_extra = None;
+    s.transport.tail_spin_us = None;
     // And one host for everything, which makes the wake-up broadcast (issue 11).
     assert_eq!(s.hosts.as_ref().map(|h| h.hosts.len()), Some(1));
     assert_eq!(

@@ -12,7 +12,7 @@ use std::time::Duration;
 use vtolflock_common::bootstrap::{BootstrapError, receive_scenario};
 use vtolflock_common::cpu::TickCpu;
 use vtolflock_common::events::Signal;
-use vtolflock_common::gang::{Gang, groups_in};
+use vtolflock_common::gang::{Gang, MAX_GANGS, groups_in};
 use vtolflock_common::mailbox::{Channels, Inbox, Outbox, SampleTable};
 use vtolflock_common::messages::{CommandMsg, SenseMsg, monotonic_ns};
 use vtolflock_common::role::Role;
@@ -114,6 +114,8 @@ pub fn run<S: TransportService>(
     // Gang: the groups woken by this drain of actions, one bit each, and the count of
     // answers before the command ports were last read.
     let mut due_gangs: u64 = 0;
+    // Gang: the turns each group's coming wake-up hands out ([`Gang::due`]).
+    let mut turns = [0_u32; MAX_GANGS];
     let mut arrivals_before_read: u32 = 0;
     let status = services::status(&node)?.publisher()?;
     let fault_requests = services::fault_request(&node)?.publisher()?;
@@ -147,11 +149,17 @@ pub fn run<S: TransportService>(
             for (action, group) in wake_order::first_part(machine.plan(), &out) {
                 match action {
                     WorldAction::Sense { index, msg } => publish_sense(&sense[*index], msg)?,
-                    WorldAction::WakeAgent { .. } => due |= 1 << group,
+                    WorldAction::WakeAgent { .. } => {
+                        due |= 1 << group;
+                        turns[group] += 1;
+                    }
                     _ => {}
                 }
             }
-            groups_in(due).for_each(|group| g.wake_one_to_relay(group));
+            groups_in(due).for_each(|group| {
+                g.due(group, std::mem::take(&mut turns[group]));
+                g.wake_one_to_relay(group);
+            });
         }
         // Read in place, then cleared: the actions are 256 bytes each.
         for action in wake_order::rest(machine.plan(), &out) {
@@ -159,7 +167,10 @@ pub fn run<S: TransportService>(
                 WorldAction::Sense { index, msg } => publish_sense(&sense[*index], msg)?,
                 WorldAction::WakeAgent { index } => match machine.plan().gang_of(*index) {
                     // A gang member takes its group's next bump, below, as its turn.
-                    Some(g) => due_gangs |= 1 << g,
+                    Some(g) => {
+                        due_gangs |= 1 << g;
+                        turns[g] += 1;
+                    }
                     None => {
                         let _ = wake[*index].notify_with_custom_event_id(Signal::Tick.id());
                     }
@@ -202,7 +213,10 @@ pub fn run<S: TransportService>(
         out.clear();
         if let Some(g) = &gang {
             // The groups on the world's own CPU: the others were woken first, above.
-            groups_in(due_gangs).for_each(|group| g.wake(group));
+            groups_in(due_gangs).for_each(|group| {
+                g.due(group, std::mem::take(&mut turns[group]));
+                g.wake(group);
+            });
             due_gangs = 0;
         }
         let now = monotonic_ns();

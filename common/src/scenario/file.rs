@@ -321,6 +321,7 @@ mod tests {
             transport: crate::wake::TransportParams {
                 spin_us: Some(1),
                 world_group_extra: Some(1),
+                tail_spin_us: Some(1),
                 ..Default::default()
             },
             reference: ReferenceSection {

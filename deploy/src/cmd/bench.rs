@@ -35,7 +35,9 @@ pub enum BenchCommand {
     /// `[transport] world_group_extra` (the rows' labels show the agents per group).
     /// The skeletons wait as the framework rows they are compared with: blocking, or with the
     /// same adaptive poll first (five skeletons per poll budget among the rows; at the defaults, 50 µs up to 64
-    /// agents, blocking above). The framework: a flock on a ring graph at 1 kHz, every agent
+    /// agents, blocking above), and with the same tail poll (`--tail-spin-us`: a tick's last
+    /// answer of each group, a gang's group or the whole broadcast, polls before its next
+    /// wait, as the framework's gangs do in lockstep; chains have none). The framework: a flock on a ring graph at 1 kHz, every agent
     /// its own process, tick loop only (start-up excluded). Each figure is the
     /// median of `--repeat` runs, framework and skeletons taking turns: a round runs each
     /// configuration once, back to back. A ratio to a skeleton is the median of the rounds'
@@ -49,7 +51,7 @@ pub enum BenchCommand {
     /// that a run the machine slowed shows beside the medians.
     ///
     /// JSON: {"machine": {"cpus", "cpu_model", "kernel", "cpu_idle"}, "load_1min": [at start, at end],
-    /// "repeat", "handoff": [{"mechanism", "placement", "cpus", "one_way"}], "skeletons": [{"agents",
+    /// "repeat", "tail_spin_us", "handoff": [{"mechanism", "placement", "cpus", "one_way"}], "skeletons": [{"agents",
     /// "transport", "wake", "spin_us", "ticks", "loop_wall_s", "ticks_per_s", "ticks_per_s_runs",
     /// "world_cpu_us", "agent_cpu_us", "cpu_busy"}],
     /// "rows": [{"agents", "transport",
@@ -310,6 +312,12 @@ pub struct LockstepArgs {
     /// Runs per configuration and per skeleton; every figure is the median.
     #[arg(long, default_value_t = 3)]
     pub repeat: usize,
+    /// The poll of a tick's last answer of each gang group before its next wait, µs
+    /// (`[transport] tail_spin_us`; 0: it blocks as the others), for the framework rows and
+    /// the skeletons alike (a skeleton's groups: its gangs, or the whole broadcast; chains
+    /// have none, in the framework or the skeleton).
+    #[arg(long, default_value_t = vtolflock_common::wake::LOCKSTEP_TAIL_SPIN_US)]
+    pub tail_spin_us: u64,
     /// Service type of the framework rows (`both`: a row of each, side by side).
     #[arg(long, value_enum, default_value_t = TransportChoice::Both)]
     pub transport: TransportChoice,
@@ -503,6 +511,8 @@ struct LockstepDoc {
     machine: super::bench_latency::Machine,
     load_1min: [f64; 2],
     repeat: usize,
+    /// The tail poll of the framework rows and the skeletons, µs (`--tail-spin-us`).
+    tail_spin_us: u64,
     handoff: Vec<HandoffRow>,
     skeletons: Vec<SkeletonRow>,
     rows: Vec<Row>,
@@ -680,6 +690,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                             })?;
                         scenario.transport.samples = samples;
                         scenario.transport.world_group_extra = extra;
+                        scenario.transport.tail_spin_us = Some(args.tail_spin_us);
                         configs.push(FrameworkConfig {
                             kind,
                             wake: wake.clone(),
@@ -723,6 +734,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
                             wake,
                             exchange,
                             spin,
+                            tail_spin: std::time::Duration::from_micros(args.tail_spin_us),
                         },
                         Vec::new(),
                     )
@@ -934,6 +946,7 @@ fn lockstep(args: &LockstepArgs, format: Format) -> Result<u8> {
         machine: super::bench_latency::machine(),
         load_1min: [load_start, load_1min()],
         repeat,
+        tail_spin_us: args.tail_spin_us,
         handoff,
         skeletons,
         rows,
@@ -976,6 +989,11 @@ fn lockstep_table(doc: &LockstepDoc) -> String {
     use std::fmt::Write;
     let mut out = machine_line(&doc.machine, doc.load_1min, doc.repeat);
     out.push('\n');
+    let _ = writeln!(
+        out,
+        "tail poll: {} µs, framework gangs and the gang and broadcast skeletons alike (a tick's last answer of each group polls this long before its next wait; chains have none)",
+        doc.tail_spin_us
+    );
     for h in &doc.handoff {
         let _ = writeln!(
             out,
@@ -1346,6 +1364,7 @@ mod tests {
             machine: super::super::bench_latency::machine(),
             load_1min: [1.0, 2.0],
             repeat: 1,
+            tail_spin_us: 1000,
             handoff: vec![HandoffRow {
                 mechanism: Handoff::Futex,
                 placement: "same-cpu",
@@ -1494,6 +1513,7 @@ mod tests {
             machine: super::super::bench_latency::machine(),
             load_1min: [1.0, 1.0],
             repeat: 1,
+            tail_spin_us: 0,
             handoff: Vec::new(),
             skeletons: vec![
                 skeleton(TransportKind::Ipc, SkeletonWake::Broadcast, 700.0, 18.0),

@@ -111,6 +111,7 @@ pub fn execute(args: &ExchangeArgs, format: Format) -> Result<u8> {
                     wake: SkeletonWake::Chain,
                     exchange,
                     spin: std::time::Duration::ZERO,
+                    tail_spin: std::time::Duration::ZERO,
                 };
                 match super::bench_floor::skeleton(shape, n, ticks, warmup) {
                     Ok(run) => runs[i].push(run),

@@ -130,6 +130,14 @@ pub struct SkeletonAgentArgs {
     /// (a gang member); without it, wait on the agent's listener.
     #[arg(long, conflicts_with = "next")]
     pub gang: Option<usize>,
+    /// The group whose last answer of a tick polls for its next wake-up (`--tail-spin-us`):
+    /// a gang's group, or 0 for a broadcast, counted in the run's gang segment.
+    #[arg(long)]
+    pub tail_group: Option<usize>,
+    /// The last answer of its tail group polls up to this long before its next wait,
+    /// adaptively, as a framework gang member does (`[transport] tail_spin_us`), µs.
+    #[arg(long, default_value_t = 0, requires = "tail_group")]
+    pub tail_spin_us: u64,
     /// Read the samples from, and write the answers into, the run's skeleton table instead
     /// of iceoryx2 ports (a gang member of a table skeleton; no terms).
     #[arg(long, requires = "gang")]
@@ -591,6 +599,26 @@ pub struct SkeletonShape {
     /// Every wait polls up to this long first (adaptively, [`AdaptiveSpin`]) as the
     /// framework's do; zero: blocking waits.
     pub spin: Duration,
+    /// A tick's last answer of each group (a gang's group, or the whole broadcast) polls
+    /// up to this long before its next wait, as the framework's gangs do
+    /// (`[transport] tail_spin_us`); zero: it waits as the others. Not in chains, as not in
+    /// the framework's: a chain's last answer is its tail, whose next wake-up comes last in
+    /// the next tick, so its poll would stand in the way of its whole chain (at N = 100
+    /// the chain skeleton ran 1 350 ticks/s with it against 1 552 without).
+    pub tail_spin: Duration,
+}
+
+/// Each agent's tail group (its gang's group, or 0 in a broadcast) and each group's agents.
+fn tail_groups(plan: Option<&WakePlan>, n: usize) -> (Vec<usize>, Vec<u32>) {
+    let group_of: Vec<usize> = (0..n)
+        .map(|i| plan.and_then(|p| p.gang_of(i)).unwrap_or(0))
+        .collect();
+    let groups = group_of.iter().max().map_or(0, |&g| g + 1);
+    let mut members = vec![0; groups];
+    for &g in &group_of {
+        members[g] += 1;
+    }
+    (group_of, members)
 }
 
 /// Runs the skeleton `shape` once with `n` agents: the wall time of `ticks` ticks after
@@ -639,11 +667,15 @@ fn skeleton_world<S: TransportService>(
     }
     let plan = wake_plan(shape, n);
     let node = services::node::<S>(&guard.run, Role::World)?;
-    // Made before the agents start, inside the run's namespace (the guard removes it).
-    let gang = match shape.wake {
-        w if w.is_gang() => Some(Gang::open(&guard.run).context("opening the gang segment")?),
-        _ => None,
+    // Made before the agents start, inside the run's namespace (the guard removes it). A
+    // skeleton that is no gang uses it only to count each group's answers for the tail poll.
+    let tail = !shape.tail_spin.is_zero() && shape.wake != SkeletonWake::Chain;
+    let segment = match shape.wake.is_gang() || tail {
+        true => Some(Gang::open(&guard.run).context("opening the gang segment")?),
+        false => None,
     };
+    let gang = segment.as_ref().filter(|_| shape.wake.is_gang());
+    let (tail_group_of, tail_members) = tail_groups(plan.as_ref(), n);
     let table = match shape.wake {
         SkeletonWake::GangTable => {
             if shape.exchange != Exchange::None {
@@ -697,6 +729,14 @@ fn skeleton_world<S: TransportService>(
             "--exchange".into(),
             shape.exchange.as_str().into(),
         ];
+        if tail {
+            args.extend([
+                "--tail-group".into(),
+                tail_group_of[id as usize].to_string(),
+                "--tail-spin-us".into(),
+                shape.tail_spin.as_micros().to_string(),
+            ]);
+        }
         if let Some(plan) = &plan {
             if let Some(g) = plan.gang_of(id as usize) {
                 args.extend(["--gang".into(), g.to_string()]);
@@ -801,7 +841,11 @@ fn skeleton_world<S: TransportService>(
         senses: &senses,
         wakes: &wakes,
         woken_first: &woken_first,
-        gang: gang.as_ref().map(|segment| SkeletonGang {
+        tails: segment
+            .as_ref()
+            .filter(|_| tail)
+            .map(|s| (s, tail_members.as_slice())),
+        gang: gang.map(|segment| SkeletonGang {
             segment,
             groups: &groups,
             relaying: &relaying,
@@ -872,6 +916,8 @@ struct WorldPorts<'a, S: TransportService> {
     /// gangs).
     woken_first: &'a [usize],
     gang: Option<SkeletonGang<'a>>,
+    /// With a tail poll: the segment that counts the answers, and each tail group's agents.
+    tails: Option<(&'a Gang, &'a [u32])>,
     /// A table skeleton's table: the samples and answers go through it, not the ports.
     table: Option<&'a Table>,
 }
@@ -915,6 +961,7 @@ fn tick_loop<S: TransportService>(
         wakes,
         woken_first,
         gang,
+        tails,
         table,
     } = *ports;
     let n = senses.len();
@@ -958,6 +1005,12 @@ fn tick_loop<S: TransportService>(
                 .map_err(|e| port_err("skeleton sense")(&e))?;
             Ok(())
         };
+        // Before any wake-up: which answer will be each group's last.
+        if let Some((segment, members)) = tails {
+            for (g, &m) in members.iter().enumerate() {
+                segment.due(g, m);
+            }
+        }
         match gang {
             // As the framework's world goes (`vtolflock_world::wake_order`): the samples of
             // the groups on other CPUs and their wake-ups first, then the world's own CPU's.
@@ -1309,6 +1362,7 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
         pin_to_cpu(cpu).with_context(|| format!("pinning skeleton agent {id} to CPU {cpu}"))?;
     }
     let mut adaptive = AdaptiveSpin::new(Duration::from_micros(args.spin_us));
+    let mut tail_spin = AdaptiveSpin::new(Duration::from_micros(args.tail_spin_us));
     let mut next_tick = 0;
     let node = services::node::<S>(run, Role::Agent(id))?;
     // Installs the signal handler; a termination request already pending ends the agent.
@@ -1359,9 +1413,23 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
     // A tick is run only for a wake-up given for it, as the framework's agents do: a chain
     // member may find its next sample before its predecessor has handed that tick on, and
     // answering it early would wake the world with a tick still running.
+    // With a tail poll: the segment that counts answers (the gang's own, for a gang), and
+    // whether this agent's last answer was its group's last of the tick.
+    let tails = match args.tail_group {
+        Some(group) if args.tail_spin_us > 0 => Some((
+            Gang::open(run).with_context(|| format!("agent {id}: the gang segment"))?,
+            group,
+        )),
+        _ => None,
+    };
+    let mut last_of_group = false;
     let mut tokens = 0;
     loop {
-        let budget = adaptive.budget(next_tick);
+        let tail = std::mem::take(&mut last_of_group);
+        let budget = match tail {
+            true => tail_spin.budget(next_tick),
+            false => adaptive.budget(next_tick),
+        };
         let (woken, caught) = match &mut gang {
             // Each bump of the group's word is a turn; the timeout only lets a termination
             // request be seen (a signal also ends the sleep).
@@ -1390,7 +1458,10 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
                 "skeleton agent wake",
             )?,
         };
-        adaptive.record(budget, caught);
+        match tail {
+            true => tail_spin.record(budget, caught),
+            false => adaptive.record(budget, caught),
+        }
         if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
             return Ok(0);
         }
@@ -1405,6 +1476,9 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
             }
             next_tick = m.tick + 1;
             t.put_answer(id as usize, &m);
+            if let Some((segment, group)) = &tails {
+                last_of_group = segment.answer(*group);
+            }
             // Counted in; only the answer the world waits for wakes it.
             if g.arrive()
                 && world
@@ -1437,6 +1511,9 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
                 .write_payload(SkeletonMsg { agent_id: id, ..m })
                 .send()
                 .map_err(|e| port_err("skeleton answer")(&e))?;
+            if let Some((segment, group)) = &tails {
+                last_of_group = segment.answer(*group);
+            }
             let woken = match (&successor, &gang) {
                 (Some(s), _) => s
                     .notify_with_custom_event_id(Signal::Tick.id())
