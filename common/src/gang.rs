@@ -493,20 +493,29 @@ mod tests {
     #[test]
     fn a_watcher_takes_the_relay_and_the_world_wakes_nobody() {
         let s = Arc::new(Segment::new());
+        let (tid_tx, tid_rx) = std::sync::mpsc::channel();
         let sleeper = {
             let s = Arc::clone(&s);
-            std::thread::spawn(move || s.1.wait(0, 0, Duration::from_secs(5)))
+            std::thread::spawn(move || {
+                // SAFETY: gettid has no preconditions.
+                let _ = tid_tx.send(unsafe { libc::gettid() });
+                s.1.wait(0, 0, Duration::from_secs(30))
+            })
         };
+        let tid = tid_rx.recv().expect("sleeper's tid");
         until_sleepers(&s, 0, 1);
+        // Inside FUTEX_WAIT, not between its count and its look at the word: only a
+        // wake-up can end that sleep now.
+        until_asleep(&[tid]);
         let watcher = {
             let s = Arc::clone(&s);
             std::thread::spawn(move || {
-                s.1.await_change(0, 0, Duration::from_secs(5), Duration::from_secs(5))
+                s.1.await_change(0, 0, Duration::from_secs(30), Duration::from_secs(30))
             })
         };
         let t = Instant::now();
         while s.1.group(0).watch_until_ns.load(Ordering::SeqCst) == 0
-            && t.elapsed() < Duration::from_secs(2)
+            && t.elapsed() < Duration::from_secs(20)
         {
             std::thread::sleep(Duration::from_millis(1));
         }
