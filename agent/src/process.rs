@@ -14,7 +14,7 @@ use vtolflock_common::messages::{CommandMsg, NeighbourMsg, SenseMsg, monotonic_n
 use vtolflock_common::role::Role;
 use vtolflock_common::run::RunId;
 use vtolflock_common::services::{self, EventPorts, PubSubPorts, ServiceError, Sizing, port_err};
-use vtolflock_common::spin::AdaptiveSpin;
+use vtolflock_common::spin::WaitPolls;
 use vtolflock_common::transport::TransportService;
 use vtolflock_common::wake::pin_to_cpu;
 
@@ -144,11 +144,13 @@ pub fn run<S: TransportService>(
     std::thread::sleep(opts.test_startup_delay);
     let mut out: Vec<AgentAction> = Vec::with_capacity(8);
     machine.ready(&mut out);
-    let mut spin = AdaptiveSpin::new(scenario.transport.spin());
-    // Gang: the poll after the group's last answer of a tick, and whether this turn's
+    // Gang: the tail poll after the group's last answer of a tick, and whether this turn's
     // answer was that one ([`Gang::answer`]).
     let lockstep = scenario.mode == vtolflock_common::scenario::Mode::Lockstep;
-    let mut tail_spin = AdaptiveSpin::new(scenario.transport.tail_spin(lockstep));
+    let mut polls = WaitPolls::new(
+        scenario.transport.spin(),
+        scenario.transport.tail_spin(lockstep),
+    );
     let mut last_of_group = false;
     let mut sense_hop = HopRecorder::new()?;
     let mut neighbour_hop = HopRecorder::new()?;
@@ -198,12 +200,13 @@ pub fn run<S: TransportService>(
                         .map_err(|e| port_err("agent wake")(&e))?;
                 }
                 AgentAction::WakeWorld(signal) => {
-                    // Gang: an answer only counts itself in, and the last one wakes the world.
-                    let counted_only = signal == Signal::Command
-                        && gang.as_ref().is_some_and(|(g, group, _)| {
-                            last_of_group = g.answer(*group);
-                            !g.arrive()
-                        });
+                    // Gang: an answer counts itself in, in its group (for the tail poll) and
+                    // for the world; only the one the world waits for wakes it.
+                    let mut counted_only = false;
+                    if let (Signal::Command, Some((g, group, _))) = (signal, &gang) {
+                        last_of_group = g.answer(*group);
+                        counted_only = !g.arrive();
+                    }
                     if !counted_only {
                         world
                             .notify_with_custom_event_id(signal.id())
@@ -236,10 +239,7 @@ pub fn run<S: TransportService>(
         let mut tokens = 0;
         // The wait is for the tick after the last one run.
         let tail = std::mem::take(&mut last_of_group);
-        let budget = match tail {
-            true => tail_spin.budget(machine.last_tick().wrapping_add(1)),
-            false => spin.budget(machine.last_tick().wrapping_add(1)),
-        };
+        let budget = polls.budget(machine.last_tick().wrapping_add(1), tail);
         let caught = match &mut gang {
             // Each bump of the group's word is a turn handed over (the world sends no
             // listener event to a gang member).
@@ -267,10 +267,7 @@ pub fn run<S: TransportService>(
                 .caught
             }
         };
-        match tail {
-            true => tail_spin.record(budget, caught),
-            false => spin.record(budget, caught),
-        }
+        polls.record(tail, budget, caught);
         // The samples' arrival, as this turn sees it: one clock read for all of them.
         let woke_ns = monotonic_ns();
         while let Some(s) = sense.receive()? {

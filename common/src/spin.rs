@@ -65,6 +65,44 @@ impl AdaptiveSpin {
     }
 }
 
+/// A gang member's two poll budgets: the usual one before every wait, and the tail poll
+/// after its group's last answer of a tick (`[transport] tail_spin_us`), each learning from
+/// its own polls: a tail poll that keeps missing (a loaded machine, a slow world) turns off
+/// only itself.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WaitPolls {
+    usual: AdaptiveSpin,
+    tail: AdaptiveSpin,
+}
+
+impl WaitPolls {
+    /// Polls of up to `usual` before every wait, `tail` after a group's last answer.
+    #[must_use]
+    pub fn new(usual: Duration, tail: Duration) -> Self {
+        Self {
+            usual: AdaptiveSpin::new(usual),
+            tail: AdaptiveSpin::new(tail),
+        }
+    }
+
+    /// The poll before the wait for tick `tick`, after the group's last answer or not.
+    #[must_use]
+    pub fn budget(&self, tick: u64, after_last: bool) -> Duration {
+        match after_last {
+            true => self.tail.budget(tick),
+            false => self.usual.budget(tick),
+        }
+    }
+
+    /// How that poll went ([`AdaptiveSpin::record`]).
+    pub fn record(&mut self, after_last: bool, polled: Duration, caught: bool) {
+        match after_last {
+            true => self.tail.record(polled, caught),
+            false => self.usual.record(polled, caught),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -112,6 +150,25 @@ mod tests {
         // A probe that caught its event turns it back on.
         s.record(s.budget(2 * PROBE_EVERY), true);
         assert_eq!(s.budget(2 * PROBE_EVERY + 1), MAX);
+    }
+
+    #[test]
+    fn the_tail_poll_serves_only_after_a_last_answer_and_learns_apart() {
+        let tail = Duration::from_micros(1000);
+        let mut p = WaitPolls::new(Duration::ZERO, tail);
+        assert_eq!(
+            (p.budget(1, false), p.budget(1, true)),
+            (Duration::ZERO, tail)
+        );
+        // Tail polls that keep missing turn off the tail poll only.
+        let mut q = WaitPolls::new(MAX, tail);
+        for tick in 1..=u64::from(MISSES_OFF) {
+            q.record(true, q.budget(tick, true), false);
+        }
+        assert_eq!(q.budget(20, true), Duration::ZERO);
+        assert_eq!(q.budget(20, false), MAX);
+        p.record(false, Duration::ZERO, false);
+        assert_eq!(p.budget(20, true), tail);
     }
 
     #[test]

@@ -99,8 +99,9 @@ pub struct TransportParams {
     pub tail_spin_us: Option<u64>,
 }
 
-/// [`TransportParams::tail_spin_us`]'s default in lockstep, µs: the world's serial part and
-/// the other CPU's last turns, with room (N = 256 on the 2-vCPU guest: 200–400 µs).
+/// [`TransportParams::tail_spin_us`]'s default in lockstep, µs: room for the world's serial
+/// part and the other CPU's last turns (the world alone 210–290 µs of CPU a tick at N = 256
+/// on the 2-vCPU guest; 3000 µs there measured no different, docs/performance-log.md).
 pub const LOCKSTEP_TAIL_SPIN_US: u64 = 1000;
 
 impl TransportParams {

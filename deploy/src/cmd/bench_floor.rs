@@ -47,7 +47,7 @@ use vtolflock_common::services::{
     self, EventPorts, Ipc, IpcFutex, PubSubPorts, TransportKind, TransportService, Woken, port_err,
 };
 use vtolflock_common::shm_map::{self, Creation, ShmMap};
-use vtolflock_common::spin::AdaptiveSpin;
+use vtolflock_common::spin::{AdaptiveSpin, WaitPolls};
 use vtolflock_common::wake::{Next, TransportParams, WakePlan, WakeStrategy, pin_to_cpu};
 
 use super::skeleton_table::{Record, Table};
@@ -1356,13 +1356,26 @@ impl<S: TransportService> Terms<S> {
 /// A gang member's longest sleep between looks for a termination request.
 const GANG_WAIT: Duration = Duration::from_secs(1);
 
+/// A skeleton agent's answer counted in its tail group, if it has one (in the counting-only
+/// segment, or in its gang's): whether it was the group's last of the tick.
+fn tail_answer(
+    counting: Option<&Gang>,
+    gang: Option<&(Gang, usize, u32)>,
+    group: Option<usize>,
+) -> bool {
+    let segment = counting.or(gang.map(|(g, _, _)| g));
+    matches!((segment, group), (Some(s), Some(g)) if s.answer(g))
+}
+
 fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Result<u8> {
     let (id, agents) = (args.id, args.agents);
     if let Some(cpu) = args.cpu {
         pin_to_cpu(cpu).with_context(|| format!("pinning skeleton agent {id} to CPU {cpu}"))?;
     }
-    let mut adaptive = AdaptiveSpin::new(Duration::from_micros(args.spin_us));
-    let mut tail_spin = AdaptiveSpin::new(Duration::from_micros(args.tail_spin_us));
+    let mut polls = WaitPolls::new(
+        Duration::from_micros(args.spin_us),
+        Duration::from_micros(args.tail_spin_us),
+    );
     let mut next_tick = 0;
     let node = services::node::<S>(run, Role::Agent(id))?;
     // Installs the signal handler; a termination request already pending ends the agent.
@@ -1410,26 +1423,24 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
     world
         .notify_with_custom_event_id(Signal::Ready.id())
         .map_err(|e| port_err("skeleton world wake")(&e))?;
+    // With a tail poll: the segment that counts answers (a gang member's own mapping, so
+    // that the count touches no page the framework's agent does not), and whether this
+    // agent's last answer was its group's last of the tick.
+    let counting = match args.tail_group {
+        Some(_) if args.tail_spin_us > 0 && gang.is_none() => {
+            Some(Gang::open(run).with_context(|| format!("agent {id}: the gang segment"))?)
+        }
+        _ => None,
+    };
+    let tail_group = args.tail_group.filter(|_| args.tail_spin_us > 0);
+    let mut last_of_group = false;
     // A tick is run only for a wake-up given for it, as the framework's agents do: a chain
     // member may find its next sample before its predecessor has handed that tick on, and
     // answering it early would wake the world with a tick still running.
-    // With a tail poll: the segment that counts answers (the gang's own, for a gang), and
-    // whether this agent's last answer was its group's last of the tick.
-    let tails = match args.tail_group {
-        Some(group) if args.tail_spin_us > 0 => Some((
-            Gang::open(run).with_context(|| format!("agent {id}: the gang segment"))?,
-            group,
-        )),
-        _ => None,
-    };
-    let mut last_of_group = false;
     let mut tokens = 0;
     loop {
         let tail = std::mem::take(&mut last_of_group);
-        let budget = match tail {
-            true => tail_spin.budget(next_tick),
-            false => adaptive.budget(next_tick),
-        };
+        let budget = polls.budget(next_tick, tail);
         let (woken, caught) = match &mut gang {
             // Each bump of the group's word is a turn; the timeout only lets a termination
             // request be seen (a signal also ends the sleep).
@@ -1458,10 +1469,7 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
                 "skeleton agent wake",
             )?,
         };
-        match tail {
-            true => tail_spin.record(budget, caught),
-            false => adaptive.record(budget, caught),
-        }
+        polls.record(tail, budget, caught);
         if woken == Woken::Signal && node.wait(Duration::ZERO).is_err() {
             return Ok(0);
         }
@@ -1476,9 +1484,7 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
             }
             next_tick = m.tick + 1;
             t.put_answer(id as usize, &m);
-            if let Some((segment, group)) = &tails {
-                last_of_group = segment.answer(*group);
-            }
+            last_of_group = tail_answer(counting.as_ref(), gang.as_ref(), tail_group);
             // Counted in; only the answer the world waits for wakes it.
             if g.arrive()
                 && world
@@ -1511,9 +1517,7 @@ fn agent_loop<S: TransportService>(run: &RunId, args: &SkeletonAgentArgs) -> Res
                 .write_payload(SkeletonMsg { agent_id: id, ..m })
                 .send()
                 .map_err(|e| port_err("skeleton answer")(&e))?;
-            if let Some((segment, group)) = &tails {
-                last_of_group = segment.answer(*group);
-            }
+            last_of_group = tail_answer(counting.as_ref(), gang.as_ref(), tail_group);
             let woken = match (&successor, &gang) {
                 (Some(s), _) => s
                     .notify_with_custom_event_id(Signal::Tick.id())
