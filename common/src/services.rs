@@ -811,8 +811,8 @@ where
 /// timeout polls once: the kernel reads a zero socket timeout as "block forever", so the
 /// datagram kind would never return from one.
 ///
-/// On [`IpcFutex`], `timed_wait` polls adaptively rather than sleeping in the kernel (see
-/// [`crate::transport`]); use [`block_events`] where no deadline is needed.
+/// On both kinds the wait sleeps in the kernel (a socket `recv` with a timeout, or
+/// `FUTEX_WAIT`: see [`crate::transport`]); use [`block_events`] where no deadline is needed.
 ///
 /// # Errors
 /// [`ServiceError::Port`] for real listener failures.
@@ -845,23 +845,33 @@ pub enum Woken {
     Signal,
 }
 
-/// `listener.blocking_wait`: sleeps until a notification or a signal. On [`IpcFutex`] this
-/// is a futex sleep (`sem_wait`), on [`Ipc`] a blocking `recv`. A signal ends the wait only
-/// once iceoryx2's handler is installed (the node's first `wait`) and only in the thread it
-/// is delivered to: wait on the main thread, or block SIGINT/SIGTERM in the others.
+/// How long [`block_events`] sleeps before it looks again: iceoryx2's datagram event can
+/// lose a wake-up (see [`crate::transport`], "Lost wake-ups"), and a timed wait that ends
+/// resets the state that lost it. The same 20 ms as the processes' watchdog.
+pub const BLOCK_SLICE: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// Sleeps until a notification or a signal: timed waits of [`BLOCK_SLICE`] until one brings
+/// events (the same syscalls as `blocking_wait`: a `recv` on [`Ipc`], a `FUTEX_WAIT` on
+/// [`IpcFutex`]), so that a lost wake-up costs one slice instead of the process. A signal
+/// ends the wait only once iceoryx2's handler is installed (the node's first `wait`) and
+/// only in the thread it is delivered to: wait on the main thread, or block SIGINT/SIGTERM
+/// in the others.
 ///
 /// # Errors
 /// [`ServiceError::Port`] for real listener failures.
 pub fn block_events<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
     listener: &iceoryx2::port::listener::Listener<S>,
-    callback: F,
+    mut callback: F,
     service: &str,
 ) -> Result<Woken, ServiceError> {
     use iceoryx2::port::listener::ListenerWaitError;
-    match listener.blocking_wait(callback) {
-        Ok(n) => Ok(Woken::Events(n)),
-        Err(ListenerWaitError::InterruptSignal) => Ok(Woken::Signal),
-        Err(e) => Err(port_err(service)(&e)),
+    loop {
+        match listener.timed_wait(&mut callback, BLOCK_SLICE) {
+            Ok(0) => {}
+            Ok(n) => return Ok(Woken::Events(n)),
+            Err(ListenerWaitError::InterruptSignal) => return Ok(Woken::Signal),
+            Err(e) => return Err(port_err(service)(&e)),
+        }
     }
 }
 

@@ -56,11 +56,22 @@
 //!   (The same function with [`Ipc`] compiles: see the test
 //!   `a_datagram_listener_attaches_to_a_waitset`; a WaitSet of the futex type still serves
 //!   intervals.) The project does not use WaitSets: each process waits on exactly one
-//!   listener (the world on its wake-up event, an agent on its own), with `blocking_wait` or
-//!   a bounded `timed_wait`, and reads its subscribers after every wake-up. Interval and
+//!   listener (the world on its wake-up event, an agent on its own), with a bounded
+//!   `timed_wait` (in slices, where it has no deadline), and reads its subscribers after every wake-up. Interval and
 //!   deadline timers, which a WaitSet would provide, are the wait's timeout; a peer's death
 //!   wakes a blocked listener through `notifier_dead_event` when someone (the launcher, which
 //!   reaps the children) runs dead-node cleanup.
+//! - Lost wake-ups: both kinds share iceoryx2-cal's event state machine (`EventImpl`,
+//!   `event/common.rs`), which can strand a sleeping listener. A notifier marks the event
+//!   NOTIFIED only *after* its post, and every notifier that finds the mark skips its post.
+//!   If the listener's drain took a post whose notifier had not yet marked (preempted between
+//!   the two) and the listener then slept, the mark lands over an empty buffer and nobody
+//!   posts again. A CI run's skeleton world hung so in a blocking `recv`, deaf even to its
+//!   watchdog. The futex kind's waiter reads the mark itself and returns on it
+//!   (`futex_event`, whose `lost_wakeup_tests` force the interleaving); the datagram kind is
+//!   iceoryx2's own, so a wait there must end now and then: every timed wait that ends
+//!   resets the mark and drains the bit set. The processes' waits are bounded by their 20 ms
+//!   watchdog, and [`crate::services::block_events`] sleeps in slices of as long.
 //! - Dead notifiers: `notifier_dead_event` reaches the listener when someone runs
 //!   dead-node cleanup (`Node::try_cleanup_dead_nodes`, or opening the service), exactly as
 //!   with datagrams, and the cleanup frees the dead process's ports.
@@ -71,7 +82,7 @@
 
 mod futex_event;
 
-pub use futex_event::FutexShmCountingBitSet;
+pub use futex_event::{FutexShmCountingBitSet, strandings_averted};
 
 use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;

@@ -346,6 +346,13 @@ pub fn run<S: TransportService>(
         }
     }
     tracing::debug!(waits, "world: tick loop done");
+    let averted = vtolflock_common::transport::strandings_averted();
+    if averted > 0 {
+        tracing::info!(
+            averted,
+            "world: waits that found iceoryx2's lost wake-up and did not sleep through it"
+        );
+    }
     let loop_wall = machine.tick_loop_wall_ns(monotonic_ns());
     let world_cpu = cpu.per_tick_ns(machine.tick());
     publish_snapshot(&snapshots, snap.fill(&machine, monotonic_ns()));

@@ -14,6 +14,16 @@
 //! Ordering: the poster adds to the word, then reads `waiters`; the waiter adds to
 //! `waiters`, then the kernel compares the word (both read-modify-writes are `SeqCst`), so
 //! at least one of them sees the other and no post is lost.
+//!
+//! The waiter also reads iceoryx2's notification state, the byte beside the word in the
+//! segment's `State`, because iceoryx2-cal's event state machine (`event/common.rs`, 0.10
+//! and its main branch) can otherwise strand it: a notifier marks the event NOTIFIED *after*
+//! its post, and a notifier that sees the mark skips its post. If a listener's drain took the
+//! post before the mark landed and the listener then slept, the mark stands over an empty
+//! word and no notifier posts again (a CI run hung so; `lost_wakeup_tests` forces it). So a
+//! wait returns at once on NOTIFIED with nothing posted (iceoryx2 then resets the mark and
+//! drains the bit set), and while a notifier is between its claim and its mark (PENDING) it
+//! sleeps in short slices, to see the mark land.
 
 use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
 use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
@@ -30,7 +40,7 @@ use std::fmt::Debug;
 use std::marker::PhantomData;
 use std::mem::MaybeUninit;
 use std::ptr::NonNull;
-use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::atomic::{AtomicU8, AtomicU32, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 /// The event type of [`super::IpcFutex`].
@@ -43,6 +53,26 @@ pub type FutexShmCountingBitSet = EventImpl<
 >;
 
 type FutexStorage = posix_shared_memory::Storage<State<RelocatableCountingBitSet, FutexMgmt>>;
+
+/// iceoryx2-cal's notification states (`event/common.rs`, private there): no notifier since
+/// the last drain; a notifier between its claim and its mark; marked, after a post.
+const NOTIFICATION_STATE_PENDING: u8 = 1;
+const NOTIFICATION_STATE_NOTIFIED: u8 = 2;
+
+/// Waits in this process that found iceoryx2's mark over an empty word (see the module doc):
+/// each would have slept for good.
+static STRANDINGS_AVERTED: AtomicU64 = AtomicU64::new(0);
+
+/// How many of this process's waits on a futex event found iceoryx2's mark over an empty
+/// word and returned instead of sleeping for good (see the module doc).
+#[must_use]
+pub fn strandings_averted() -> u64 {
+    STRANDINGS_AVERTED.load(Ordering::Relaxed)
+}
+
+/// The sleep's slice while a notifier is between its claim and its mark: a few instructions,
+/// unless it was preempted there.
+const PENDING_SLICE: Duration = Duration::from_millis(1);
 
 /// Posts beyond this many unconsumed ones report a full buffer (the listener drains them
 /// all at its next wait; the bit set still holds every event id).
@@ -90,11 +120,26 @@ impl FutexMgmt {
         self.word.swap(0, Ordering::SeqCst) > 0
     }
 
-    /// Sleeps until a post, `timeout` (`None`: forever) or a signal.
-    fn wait(&self, timeout: Option<Duration>) -> Result<bool, ListenerWaitError> {
+    /// Sleeps until a post, `timeout` (`None`: forever) or a signal, or until iceoryx2's
+    /// `notification` state (see the module doc) says a post was taken before its mark: then
+    /// it returns `Ok(true)` with nothing posted, and the caller's drain finds the events.
+    fn wait(
+        &self,
+        timeout: Option<Duration>,
+        notification: &AtomicU8,
+    ) -> Result<bool, ListenerWaitError> {
         let deadline = timeout.map(|t| Instant::now() + t);
         loop {
             if self.take_all() {
+                return Ok(true);
+            }
+            let state = notification.load(Ordering::SeqCst);
+            if state == NOTIFICATION_STATE_NOTIFIED {
+                // Still nothing posted under the mark: its post was taken before it, and
+                // a sleep here would have been for good.
+                if self.word.load(Ordering::SeqCst) == 0 {
+                    STRANDINGS_AVERTED.fetch_add(1, Ordering::Relaxed);
+                }
                 return Ok(true);
             }
             let left = match deadline {
@@ -104,10 +149,18 @@ impl FutexMgmt {
                 },
                 None => None,
             };
+            let left = match state {
+                NOTIFICATION_STATE_PENDING => {
+                    Some(left.map_or(PENDING_SLICE, |l| l.min(PENDING_SLICE)))
+                }
+                _ => left,
+            };
             let ts = left.map(|l| libc::timespec {
                 tv_sec: l.as_secs().min(i64::MAX as u64) as libc::time_t,
                 tv_nsec: libc::c_long::from(l.subsec_nanos() as i32),
             });
+            #[cfg(test)]
+            seam::run(&seam::BEFORE_SLEEP);
             self.waiters.fetch_add(1, Ordering::SeqCst);
             // SAFETY: FUTEX_WAIT on a valid, aligned u32 in a shared mapping, with a valid
             // relative timeout or none; the kernel only reads the word.
@@ -169,7 +222,10 @@ impl<E: EventState, S: DynamicStorage<State<E, FutexMgmt>>> HandlerInterface<E, 
 
     fn notify(&self) -> Result<(), NotifierNotifyError> {
         // SAFETY: see the `Send` impl: the segment outlives this handle.
-        unsafe { &*self.mgmt }.post()
+        let posted = unsafe { &*self.mgmt }.post();
+        #[cfg(test)]
+        seam::run(&seam::AFTER_POST);
+        posted
     }
 }
 
@@ -177,6 +233,8 @@ impl<E: EventState, S: DynamicStorage<State<E, FutexMgmt>>> HandlerInterface<E, 
 #[derive(Debug)]
 pub struct FutexWaiter<E, S> {
     mgmt: *const FutexMgmt,
+    /// iceoryx2's notification state in the same `State` (see the module doc).
+    notification: *const AtomicU8,
     _data: PhantomData<(E, S)>,
 }
 
@@ -193,6 +251,11 @@ impl<E, S> FutexWaiter<E, S> {
     fn mgmt(&self) -> &FutexMgmt {
         // SAFETY: the iceoryx2 `Waiter` owning this value keeps the segment mapped.
         unsafe { &*self.mgmt }
+    }
+
+    fn notification(&self) -> &AtomicU8 {
+        // SAFETY: as for `mgmt`: a field of the same mapped `State`.
+        unsafe { &*self.notification }
     }
 }
 
@@ -218,12 +281,26 @@ impl<E: EventState, S: DynamicStorage<State<E, FutexMgmt>>> WaiterInterface<E, F
         _config: &Configuration,
         mgmt: &mut MaybeUninit<FutexMgmt>,
     ) -> Result<Self, ListenerCreateError> {
+        // iceoryx2's listener builder hands over `&mut State::handle` of the `State` it is
+        // initialising in the segment (`event/common.rs`); `State` is `repr(C)`, so its
+        // notification state lies at a fixed offset from it.
+        let handle = std::ptr::from_mut(mgmt).cast::<u8>();
+        let state = handle
+            .wrapping_sub(std::mem::offset_of!(State<E, FutexMgmt>, handle))
+            .cast::<State<E, FutexMgmt>>();
+        // SAFETY: `state` is the `State` whose `handle` field `mgmt` is (see above), mapped
+        // for as long as the `Waiter` that will own this value, and its notification state
+        // is already written (iceoryx2 writes the `State` before it creates the waiter).
+        // iceoryx2's atomic derefs to the platform's.
+        let notification: &AtomicU8 = unsafe { &(*state).notification_state };
+        let notification = std::ptr::from_ref(notification);
         let mgmt = mgmt.write(FutexMgmt {
             word: AtomicU32::new(0),
             waiters: AtomicU32::new(0),
         });
         Ok(Self {
             mgmt: mgmt as *const FutexMgmt,
+            notification,
             _data: PhantomData,
         })
     }
@@ -234,18 +311,55 @@ impl<E: EventState, S: DynamicStorage<State<E, FutexMgmt>>> WaiterInterface<E, F
     }
 
     fn timed_wait(&self, timeout: Duration) -> Result<(), ListenerWaitError> {
-        self.mgmt().wait(Some(timeout)).map(|_| ())
+        self.mgmt()
+            .wait(Some(timeout), self.notification())
+            .map(|_| ())
     }
 
     fn blocking_wait(&self) -> Result<(), ListenerWaitError> {
-        self.mgmt().wait(None).map(|_| ())
+        self.mgmt().wait(None, self.notification()).map(|_| ())
     }
 
     fn empty_buffer(&self) -> Result<(), ListenerWaitError> {
+        #[cfg(test)]
+        seam::run(&seam::BEFORE_EMPTY);
         self.mgmt().take_all();
         Ok(())
     }
 }
+
+/// Test seams where iceoryx2's event state machine and this trigger interleave: after a
+/// notifier's post, before a listener's drain empties the word, before a listener sleeps.
+/// Per thread, so that tests running beside each other do not meet.
+#[cfg(test)]
+mod seam {
+    use std::cell::RefCell;
+    use std::thread::LocalKey;
+
+    pub type Hook = RefCell<Option<Box<dyn FnMut()>>>;
+
+    thread_local! {
+        pub static AFTER_POST: Hook = const { RefCell::new(None) };
+        pub static BEFORE_EMPTY: Hook = const { RefCell::new(None) };
+        pub static BEFORE_SLEEP: Hook = const { RefCell::new(None) };
+    }
+
+    pub fn run(hook: &'static LocalKey<Hook>) {
+        hook.with(|h| {
+            if let Some(f) = h.borrow_mut().as_mut() {
+                f();
+            }
+        });
+    }
+
+    /// Sets this thread's `hook`.
+    pub fn set(hook: &'static LocalKey<Hook>, f: impl FnMut() + 'static) {
+        hook.with(|h| *h.borrow_mut() = Some(Box::new(f)));
+    }
+}
+
+#[cfg(test)]
+mod lost_wakeup_tests;
 
 #[cfg(test)]
 mod tests {
@@ -258,13 +372,65 @@ mod tests {
         }
     }
 
+    /// iceoryx2's notification state with no notifier since the last drain.
+    fn idle() -> AtomicU8 {
+        AtomicU8::new(0)
+    }
+
+    /// Runs `wait(None)` on a thread from `state`, `then` runs once the waiter sleeps (or
+    /// after 50 ms if it never does); the wait's result and how long it took.
+    fn forever_wait_from(state: u8, then: impl FnOnce(&AtomicU8)) -> (bool, Duration) {
+        let m = std::sync::Arc::new(fresh());
+        let notification = std::sync::Arc::new(AtomicU8::new(state));
+        let (tx, rx) = std::sync::mpsc::channel();
+        let (waiter, seen) = (
+            std::sync::Arc::clone(&m),
+            std::sync::Arc::clone(&notification),
+        );
+        std::thread::spawn(move || {
+            let started = Instant::now();
+            let woke = waiter.wait(None, &seen);
+            let _ = tx.send((woke, started.elapsed()));
+        });
+        let started = Instant::now();
+        while m.waiters.load(Ordering::SeqCst) == 0 && started.elapsed() < Duration::from_millis(50)
+        {
+            std::thread::yield_now();
+        }
+        then(&notification);
+        match rx.recv_timeout(Duration::from_secs(20)) {
+            Ok((woke, took)) => (woke == Ok(true), took),
+            Err(_) => {
+                // Free the thread before failing: a post ends any sleep.
+                m.post().expect("post");
+                panic!("a wait from state {state} did not return");
+            }
+        }
+    }
+
+    #[test]
+    fn a_mark_over_an_empty_word_ends_the_wait_at_once() {
+        let (woke, took) = forever_wait_from(NOTIFICATION_STATE_NOTIFIED, |_| {});
+        assert!(woke);
+        assert!(took < Duration::from_secs(5), "{took:?}");
+    }
+
+    #[test]
+    fn a_mark_that_lands_while_the_waiter_sleeps_wakes_it() {
+        let (woke, took) = forever_wait_from(NOTIFICATION_STATE_PENDING, |n| {
+            n.store(NOTIFICATION_STATE_NOTIFIED, Ordering::SeqCst);
+        });
+        assert!(woke);
+        assert!(took < Duration::from_secs(5), "{took:?}");
+    }
+
     #[test]
     fn posts_are_consumed_all_at_once() {
         let m = fresh();
         assert!(!m.take_all());
         m.post().expect("post");
         m.post().expect("post");
-        assert_eq!(m.wait(Some(Duration::ZERO)), Ok(true));
+        assert_eq!(m.wait(Some(Duration::ZERO), &idle()), Ok(true));
         assert!(!m.take_all(), "one wait consumes every pending post");
     }
 
@@ -272,7 +438,7 @@ mod tests {
     fn a_timed_wait_without_a_post_times_out() {
         let m = fresh();
         let started = Instant::now();
-        assert_eq!(m.wait(Some(Duration::from_millis(20))), Ok(false));
+        assert_eq!(m.wait(Some(Duration::from_millis(20)), &idle()), Ok(false));
         assert!(started.elapsed() >= Duration::from_millis(20));
         assert_eq!(m.waiters.load(Ordering::SeqCst), 0);
     }
@@ -289,7 +455,7 @@ mod tests {
             poster.post().expect("post");
         });
         let started = Instant::now();
-        assert_eq!(m.wait(Some(Duration::from_secs(10))), Ok(true));
+        assert_eq!(m.wait(Some(Duration::from_secs(10)), &idle()), Ok(true));
         assert!(started.elapsed() < Duration::from_secs(5));
         t.join().expect("poster");
         assert_eq!(m.waiters.load(Ordering::SeqCst), 0);

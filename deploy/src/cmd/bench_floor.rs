@@ -11,8 +11,10 @@
 //!   [`SkeletonMsg`] to every agent and wakes it; every agent answers with one sample and wakes
 //!   the world; the world blocks until all N answers are in. No law, no metrics, no
 //!   membership: the naive design on raw iceoryx2, once per [`TransportKind`], waiting as the
-//!   framework rows they stand beside: blocking (`blocking_wait`: a socket `recv` for
-//!   datagrams, a futex sleep for futexes), or after the same adaptive poll
+//!   framework rows they stand beside: blocking ([`services::block_events`]: a socket
+//!   `recv` for datagrams, a futex sleep for futexes, in 20 ms slices against iceoryx2's
+//!   lost wake-up, as the framework's waits are bounded by their watchdog), or after the
+//!   same adaptive poll
 //!   ([`AdaptiveSpin`]). Two more are woken as the framework wakes its agents: in its chains
 //!   ([`SkeletonWake::Chain`]), and in its gangs ([`SkeletonWake::Gang`]); a fifth is woken
 //!   in gangs but passes the samples and answers through a shared-memory table in place of
@@ -852,6 +854,7 @@ fn skeleton_world<S: TransportService>(
         }),
         table: table.as_ref(),
     };
+    let averted_before = vtolflock_common::transport::strandings_averted();
     let result = tick_loop(&ports, ticks, warmup, spin, &mut || {
         at_start = (vtolflock_common::cpu::thread_cpu_ns(), agent_cpu_ns());
     });
@@ -860,6 +863,13 @@ fn skeleton_world<S: TransportService>(
         .1
         .zip(agent_cpu_ns())
         .map(|(from, to)| to.saturating_sub(from));
+    let averted = vtolflock_common::transport::strandings_averted() - averted_before;
+    if averted > 0 {
+        tracing::info!(
+            averted,
+            "skeleton N = {n}: waits that found iceoryx2's lost wake-up and did not sleep through it"
+        );
+    }
     let peer_died = watchdog.stop();
     let wall = match (result, peer_died) {
         (Ok(wall), None) => wall,
