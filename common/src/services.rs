@@ -838,7 +838,7 @@ pub fn wait_events<S: iceoryx2::service::Service, F: FnMut(EventActivation)>(
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[must_use]
 pub enum Woken {
-    /// Notifications arrived: this many (0 is possible, for coalesced wake-ups).
+    /// Notifications arrived: this many (at least one: a wait that drains none goes on).
     Events(u64),
     /// A signal interrupted the wait; ask the node (`node.wait(Duration::ZERO)`) whether it
     /// was a termination request.

@@ -377,9 +377,13 @@ mod tests {
         AtomicU8::new(0)
     }
 
-    /// Runs `wait(None)` on a thread from `state`, `then` runs once the waiter sleeps (or
-    /// after 50 ms if it never does); the wait's result and how long it took.
-    fn forever_wait_from(state: u8, then: impl FnOnce(&AtomicU8)) -> (bool, Duration) {
+    /// Runs `wait(None)` on a thread from `state`; `then` runs once the waiter is about to
+    /// sleep (`sleeps`) or at once. The wait's result and how long it took.
+    fn forever_wait_from(
+        state: u8,
+        sleeps: bool,
+        then: impl FnOnce(&AtomicU8),
+    ) -> (bool, Duration) {
         let m = std::sync::Arc::new(fresh());
         let notification = std::sync::Arc::new(AtomicU8::new(state));
         let (tx, rx) = std::sync::mpsc::channel();
@@ -393,8 +397,11 @@ mod tests {
             let _ = tx.send((woke, started.elapsed()));
         });
         let started = Instant::now();
-        while m.waiters.load(Ordering::SeqCst) == 0 && started.elapsed() < Duration::from_millis(50)
-        {
+        while sleeps && m.waiters.load(Ordering::SeqCst) == 0 {
+            assert!(
+                started.elapsed() < Duration::from_secs(20),
+                "the waiter never slept"
+            );
             std::thread::yield_now();
         }
         then(&notification);
@@ -410,14 +417,14 @@ mod tests {
 
     #[test]
     fn a_mark_over_an_empty_word_ends_the_wait_at_once() {
-        let (woke, took) = forever_wait_from(NOTIFICATION_STATE_NOTIFIED, |_| {});
+        let (woke, took) = forever_wait_from(NOTIFICATION_STATE_NOTIFIED, false, |_| {});
         assert!(woke);
         assert!(took < Duration::from_secs(5), "{took:?}");
     }
 
     #[test]
     fn a_mark_that_lands_while_the_waiter_sleeps_wakes_it() {
-        let (woke, took) = forever_wait_from(NOTIFICATION_STATE_PENDING, |n| {
+        let (woke, took) = forever_wait_from(NOTIFICATION_STATE_PENDING, true, |n| {
             n.store(NOTIFICATION_STATE_NOTIFIED, Ordering::SeqCst);
         });
         assert!(woke);
