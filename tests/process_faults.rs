@@ -375,6 +375,49 @@ fn a_world_that_hangs_is_killed_after_its_silence_and_the_summary_says_so() {
     assert_clean(&sb, &s);
 }
 
+/// A run that outlives its test's timeout fails the test, and the run, killed, leaves nothing
+/// in `/dev/shm` (it cannot clean up after itself; the test support does).
+#[test]
+fn a_run_killed_at_its_tests_timeout_leaves_no_shared_memory() {
+    let sb = Sandbox::new("tkill");
+    let child = sb
+        .command(&[
+            "run",
+            "--duration-s",
+            "30",
+            "--world-arg=--test-hang-at-tick",
+            "--world-arg=50",
+        ])
+        .spawn()
+        .expect("spawn");
+    let prefix = format!("vtf_p{}t", child.id());
+    let of_run = || -> Vec<std::path::PathBuf> {
+        std::fs::read_dir("/dev/shm")
+            .map(|d| {
+                d.flatten()
+                    .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                    .map(|e| e.path())
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    // Until the run has shared memory to leave.
+    let started = std::time::Instant::now();
+    while of_run().is_empty() {
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "the run made no shared memory"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let timed_out = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        support::wait_with_timeout(child, Duration::from_secs(3))
+    }));
+    assert!(timed_out.is_err(), "the hung run ended by itself");
+    let left = of_run();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+}
+
 /// A scripted world kill at 5 s: every agent stops, and the summary (issue 14) says what
 /// happened: the faults carried out up to the world's death, not the one planned after it.
 #[test]

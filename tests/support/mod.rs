@@ -92,8 +92,11 @@ pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
         }
         if Instant::now() > deadline {
             let tree = process_tree(child.id());
+            let pids = descendants(child.id());
             let _ = child.kill();
-            break (child.wait().expect("wait"), Some(tree));
+            let status = child.wait().expect("wait");
+            remove_runs_of(&pids);
+            break (status, Some(tree));
         }
         std::thread::sleep(Duration::from_millis(20));
     };
@@ -109,6 +112,33 @@ pub fn wait_with_timeout(mut child: Child, timeout: Duration) -> Output {
         );
     }
     out
+}
+
+/// `pid` and its live descendants.
+pub fn descendants(pid: u32) -> Vec<u32> {
+    let mut all = vec![pid];
+    let mut i = 0;
+    while i < all.len() {
+        all.extend(children_of(all[i]));
+        i += 1;
+    }
+    all
+}
+
+/// A run killed at its test's timeout cannot clean up after itself, and the stale-run sweep
+/// of a later launcher may never come on this machine: once `pids` (a killed process and its
+/// descendants, which die with it) are gone, removes what runs they launched left in
+/// `/dev/shm`. Their run directories go with the test's sandbox.
+pub fn remove_runs_of(pids: &[u32]) {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while pids.iter().any(|&p| is_our_process(p)) && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for &pid in pids {
+        for run in vtolflock_common::run::runs_launched_by(pid) {
+            let _ = run.remove_all();
+        }
+    }
 }
 
 /// `pid` and its descendants, a line each, with every thread's state, kernel wait channel and
