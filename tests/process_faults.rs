@@ -391,16 +391,7 @@ fn a_run_killed_at_its_tests_timeout_leaves_no_shared_memory() {
         .spawn()
         .expect("spawn");
     let prefix = format!("vtf_p{}t", child.id());
-    let of_run = || -> Vec<std::path::PathBuf> {
-        std::fs::read_dir("/dev/shm")
-            .map(|d| {
-                d.flatten()
-                    .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-                    .map(|e| e.path())
-                    .collect()
-            })
-            .unwrap_or_default()
-    };
+    let of_run = || support::shm_files_starting(&prefix);
     // Until the run has shared memory to leave.
     let started = std::time::Instant::now();
     while of_run().is_empty() {

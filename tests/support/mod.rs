@@ -181,11 +181,16 @@ pub fn process_tree(pid: u32) -> String {
 
 /// `/dev/shm` files of a run id.
 pub fn shm_leftovers(run_id: &str) -> Vec<PathBuf> {
-    let prefix = format!("vtf_{run_id}_");
+    shm_files_starting(&format!("vtf_{run_id}_"))
+}
+
+/// `/dev/shm` files whose names start with `prefix` (`vtf_p<pid>t`: every run a process
+/// launched).
+pub fn shm_files_starting(prefix: &str) -> Vec<PathBuf> {
     std::fs::read_dir("/dev/shm")
         .map(|d| {
             d.flatten()
-                .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+                .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
                 .map(|e| e.path())
                 .collect()
         })
